@@ -1,0 +1,1 @@
+"""adjust: least-squares attitude with covariance, and predicted-precision formulas."""

@@ -1,0 +1,1 @@
+"""measure: images -> star coordinates with covariance (OpenCV / scikit-image / NumPy)."""

@@ -1,0 +1,92 @@
+"""Background and noise maps (SExtractor-style mesh: sigma-clipped statistics in boxes).
+
+The image is cut into ``box_px`` boxes; in each, a 3-sigma-clipped mode and rms are computed, the
+mesh is median-filtered (3 x 3) against boxes spoilt by bright stars, and bilinearly resampled to
+full resolution (``cv2.resize``).
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+__all__ = ["background_maps"]
+
+
+#: std of a unit Gaussian truncated at +-3 sigma (the clipped std is divided by it)
+_TRUNC3 = 0.98658
+#: at most this many pixels per box enter the statistics (a regular subsample: 1024 values give
+#: the rms to ~2 %, and sorting 16 M pixels would dominate the detection time)
+_MAX_SAMPLES = 1024
+
+
+def _clipped_stats(blocks: np.ndarray, rounds: int = 5, k: float = 3.0):
+    """Background and rms of each row of ``blocks`` (M, n) after k-sigma clipping.
+
+    Rows are sorted once; clipping then only moves the [lo, hi) index range, and the clipped mean
+    and std come from cumulative sums in O(1) per row. The background is SExtractor's mode
+    estimate ``2.5 median - 1.5 mean`` (the median where the two disagree by > 0.3 sigma, a
+    crowded box); the rms is the clipped std corrected for the truncation.
+    """
+    step = max(1, blocks.shape[1] // _MAX_SAMPLES)
+    s = np.sort(blocks[:, ::step].astype(np.float64), axis=1)
+    m, n = s.shape
+    rows = np.arange(m)
+    c1 = np.concatenate([np.zeros((m, 1)), np.cumsum(s, axis=1)], 1)
+    c2 = np.concatenate([np.zeros((m, 1)), np.cumsum(s * s, axis=1)], 1)
+    lo = np.zeros(m, np.int64)
+    hi = np.full(m, n, np.int64)
+
+    def stats(lo, hi, clipped):
+        cnt = np.maximum(hi - lo, 1)
+        med = 0.5 * (s[rows, lo + (cnt - 1) // 2] + s[rows, np.minimum(lo + cnt // 2, n - 1)])
+        mean = (c1[rows, hi] - c1[rows, lo]) / cnt
+        var = np.maximum((c2[rows, hi] - c2[rows, lo]) / cnt - mean**2, 0.0)
+        std = np.sqrt(var) / (_TRUNC3 if clipped else 1.0)
+        return med, mean, std
+
+    med, mean, std = stats(lo, hi, False)
+    for _ in range(rounds):
+        half = k * np.maximum(std, 1e-12)
+        nlo = np.sum(s < (med - half)[:, None], axis=1)
+        nhi = np.maximum(np.sum(s <= (med + half)[:, None], axis=1), nlo + 1)
+        if np.array_equal(nlo, lo) and np.array_equal(nhi, hi):
+            break
+        lo, hi = nlo, nhi
+        med, mean, std = stats(lo, hi, True)
+    crowded = np.abs(mean - med) > 0.3 * np.maximum(std, 1e-12)
+    bkg = np.where(crowded, med, 2.5 * med - 1.5 * mean)
+    return bkg, std
+
+
+def background_maps(image: np.ndarray, box_px: int = 64) -> tuple[np.ndarray, np.ndarray]:
+    """Background level and rms maps of ``image`` (H, W), same shape, same units (float32)."""
+    H, W = image.shape
+    box = int(max(8, min(box_px, H // 2 or 1, W // 2 or 1)))
+    ny, nx = max(1, H // box), max(1, W // box)
+    hh, ww = ny * box, nx * box
+    # boxes over the central hh x ww region; the remainder at the edges is filled by replication
+    y0, x0 = (H - hh) // 2, (W - ww) // 2
+    sub = image[y0:y0 + hh, x0:x0 + ww]
+    # a regular subsample of each box (rows and columns strided alike) before any copy is made
+    st = max(1, int(np.sqrt(box * box / _MAX_SAMPLES)))
+    view = sub.reshape(ny, box, nx, box)[:, ::st, :, ::st]
+    blocks = view.transpose(0, 2, 1, 3).reshape(ny * nx, -1)
+    med, rms = _clipped_stats(blocks)
+    med = med.reshape(ny, nx)
+    rms = rms.reshape(ny, nx)
+    if ny >= 3 and nx >= 3:
+        from scipy.ndimage import median_filter
+
+        med = median_filter(med, size=3, mode="nearest")
+        rms = median_filter(rms, size=3, mode="nearest")
+    return _upsample(med, H, W, hh, ww, y0, x0), np.maximum(_upsample(rms, H, W, hh, ww, y0, x0), 1e-6)
+
+
+def _upsample(mesh: np.ndarray, H: int, W: int, hh: int, ww: int, y0: int, x0: int) -> np.ndarray:
+    """Bilinear interpolation between box centres (``cv2.resize``), edges replicated."""
+    m = mesh.astype(np.float32)
+    if m.size == 1:
+        return np.full((H, W), m.flat[0], np.float32)
+    full = cv2.resize(m, (ww, hh), interpolation=cv2.INTER_LINEAR)
+    return cv2.copyMakeBorder(full, y0, H - hh - y0, x0, W - ww - x0, cv2.BORDER_REPLICATE)

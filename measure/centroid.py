@@ -1,0 +1,273 @@
+"""Sub-pixel centroids with per-star 2 x 2 covariance, vectorised over all stars.
+
+Estimators (``method``):
+
+- ``"gaussian-fit"``: weighted Gauss-Newton / Levenberg-Marquardt fit of a pixel-integrated
+  Gaussian (u, v, flux F, background B, sigma) to each star's window. Weights are the inverse
+  model variance, ``var = (model - B) / gain + rms_bkg^2`` (photon noise of the star plus the
+  background's measured noise); saturated pixels get zero weight. The covariance is the inverse
+  Fisher information ``(J^T W J)^-1`` at the solution. All stars iterate together as a batch of
+  5 x 5 normal equations (no per-star Python loop).
+- ``"windowed"``: SExtractor's XWIN iteration, ``x <- x + 2 sum(w I (x_i - x)) / sum(w I)`` with a
+  Gaussian window of the PSF sigma; error from SExtractor's ERRX2WIN formula.
+- ``"moments"``: background-subtracted centre of mass in a (2 ceil(2.5 s) + 1)^2 window.
+
+Pixels: (u, v) OpenCV convention, pixel (i, j) spans [i - 1/2, i + 1/2].
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.special import erf
+
+__all__ = ["Centroids", "measure_centroids", "extract_windows"]
+
+_SQRT2 = np.sqrt(2.0)
+_INV_SQRT2PI = 1.0 / np.sqrt(2.0 * np.pi)
+
+
+@dataclass(frozen=True)
+class Centroids:
+    """Measured stars (arrays of length N).
+
+    ``cov_px2`` is (N, 2, 2) in px^2 (u, v order); ``ok`` False where the estimator failed
+    (no convergence, non-positive flux); ``sigma_psf_px`` is the fitted width (NaN for moments).
+    """
+
+    u_px: np.ndarray
+    v_px: np.ndarray
+    cov_px2: np.ndarray
+    flux: np.ndarray
+    snr: np.ndarray
+    background: np.ndarray
+    sigma_psf_px: np.ndarray
+    ok: np.ndarray
+
+    @property
+    def sigma_u_px(self) -> np.ndarray:
+        return np.sqrt(self.cov_px2[:, 0, 0])
+
+    @property
+    def sigma_v_px(self) -> np.ndarray:
+        return np.sqrt(self.cov_px2[:, 1, 1])
+
+
+def extract_windows(image: np.ndarray, u0, v0, half: int, fill=np.nan) -> np.ndarray:
+    """Windows (N, 2 half + 1, 2 half + 1) centred on integer pixels (u0, v0); outside -> ``fill``."""
+    H, W = image.shape
+    size = 2 * half + 1
+    off = np.arange(-half, half + 1)
+    rows = np.asarray(v0)[:, None] + off[None, :]
+    cols = np.asarray(u0)[:, None] + off[None, :]
+    r = np.clip(rows, 0, H - 1)
+    c = np.clip(cols, 0, W - 1)
+    win = image[r[:, :, None], c[:, None, :]].astype(np.float64)
+    bad = ((rows < 0) | (rows >= H))[:, :, None] | ((cols < 0) | (cols >= W))[:, None, :]
+    if bad.any():
+        win = np.where(bad, fill, win)
+    return win.reshape(len(u0), size, size)
+
+
+def _pix_integrated(centre, sigma, edges_lo):
+    """1-D pixel-integrated Gaussian and its derivatives wrt centre and sigma.
+
+    centre, sigma: (N,); edges_lo: (N, S) lower pixel edges. Returns E, dE/dc, dE/ds (N, S).
+    """
+    c = centre[:, None]
+    s = sigma[:, None]
+    t0 = (edges_lo - c) / s
+    t1 = (edges_lo + 1.0 - c) / s
+    E = 0.5 * (erf(t1 / _SQRT2) - erf(t0 / _SQRT2))
+    p0 = _INV_SQRT2PI * np.exp(-0.5 * t0 * t0)
+    p1 = _INV_SQRT2PI * np.exp(-0.5 * t1 * t1)
+    dEdc = -(p1 - p0) / s
+    dEds = -(t1 * p1 - t0 * p0) / s
+    return E, dEdc, dEds
+
+
+def _moments(win, bkg_win, half):
+    off = np.arange(-half, half + 1, dtype=float)
+    I = np.where(np.isfinite(win), win, 0.0) - bkg_win
+    F = I.sum(axis=(1, 2))
+    Fs = np.where(np.abs(F) > 0, F, 1.0)
+    du = (I * off[None, None, :]).sum(axis=(1, 2)) / Fs
+    dv = (I * off[None, :, None]).sum(axis=(1, 2)) / Fs
+    return I, F, du, dv
+
+
+def measure_centroids(image: np.ndarray, u0, v0, *, rms: np.ndarray, background: np.ndarray,
+                      method: str = "gaussian-fit", psf_sigma_px: float = 1.0,
+                      gain_e_per_adu: float | None = None, saturation_adu: float | None = None,
+                      max_iter: int = 30) -> Centroids:
+    """Measure centroids of stars detected at integer pixels (u0, v0).
+
+    Parameters
+    ----------
+    image : ndarray (H, W)
+    u0, v0 : ndarray[int] (N,)
+        Peak pixels from :func:`~.detect.detect_stars`.
+    rms, background : ndarray (H, W)
+        Noise and background maps (same units as the image).
+    method : {"gaussian-fit", "windowed", "moments"}
+    psf_sigma_px : float
+        Starting PSF sigma (and the window scale).
+    gain_e_per_adu : float, optional
+        Electrons per ADU; with it the star's photon noise enters the weights and the covariance.
+    saturation_adu : float, optional
+        Pixels at or above it are excluded from the fit.
+    """
+    u0 = np.asarray(u0, np.int64)
+    v0 = np.asarray(v0, np.int64)
+    n = u0.size
+    s0 = max(float(psf_sigma_px), 0.3)
+    if n == 0:
+        e = np.zeros(0)
+        return Centroids(e, e, np.zeros((0, 2, 2)), e, e, e, e, np.zeros(0, bool))
+    if method == "moments":
+        half = int(np.ceil(2.5 * s0))
+    else:
+        half = max(3, int(np.ceil(3.0 * s0)))
+    win = extract_windows(image, u0, v0, half)
+    bw = extract_windows(background, u0, v0, half, fill=0.0)
+    rw = extract_windows(rms, u0, v0, half, fill=np.inf)
+    bkg_c = bw[:, half, half][:, None, None]
+    valid = np.isfinite(win)
+    if saturation_adu is not None:
+        valid &= win < saturation_adu
+    var_b = rw**2
+    off = np.arange(-half, half + 1, dtype=float)
+    if method == "moments":
+        I, F, du, dv = _moments(win, bkg_c, half)
+        Fs = np.where(F > 0, F, np.nan)
+        var = np.where(np.isfinite(var_b), var_b, 0.0) + (np.maximum(I, 0) / gain_e_per_adu if gain_e_per_adu else 0.0)
+        cu = (var * (off[None, None, :] - du[:, None, None]) ** 2).sum(axis=(1, 2)) / Fs**2
+        cv = (var * (off[None, :, None] - dv[:, None, None]) ** 2).sum(axis=(1, 2)) / Fs**2
+        cov = np.zeros((n, 2, 2)); cov[:, 0, 0] = cu; cov[:, 1, 1] = cv
+        noise = np.sqrt(var.sum(axis=(1, 2)))
+        ok = (F > 0) & np.isfinite(cu) & np.isfinite(cv)
+        return Centroids(u0 + du, v0 + dv, cov, F, F / noise, bkg_c[:, 0, 0], np.full(n, np.nan), ok)
+    if method == "windowed":
+        return _windowed(win, bkg_c[:, 0, 0], var_b, valid, u0, v0, half, s0, gain_e_per_adu, max_iter)
+    if method != "gaussian-fit":
+        raise ValueError(f"unknown centroid method {method!r}")
+    return _gauss_fit(win, var_b, valid, u0, v0, half, s0, bkg_c[:, 0, 0], gain_e_per_adu, max_iter)
+
+
+def _windowed(win, bkg, var_b, valid, u0, v0, half, s0, gain, max_iter):
+    n = u0.size
+    off = np.arange(-half, half + 1, dtype=float)
+    I = np.where(valid, win - bkg[:, None, None], 0.0)
+    du = np.zeros(n); dv = np.zeros(n)
+    for _ in range(max_iter):
+        w = np.exp(-0.5 * ((off[None, None, :] - du[:, None, None]) ** 2
+                           + (off[None, :, None] - dv[:, None, None]) ** 2) / s0**2) * valid
+        wI = w * I
+        S = wI.sum(axis=(1, 2))
+        Ss = np.where(S > 0, S, np.nan)
+        ddu = 2 * (wI * (off[None, None, :] - du[:, None, None])).sum(axis=(1, 2)) / Ss
+        ddv = 2 * (wI * (off[None, :, None] - dv[:, None, None])).sum(axis=(1, 2)) / Ss
+        ddu = np.clip(np.nan_to_num(ddu), -1, 1); ddv = np.clip(np.nan_to_num(ddv), -1, 1)
+        du += ddu; dv += ddv
+        if np.max(np.hypot(ddu, ddv)) < 2e-5:
+            break
+    var = np.where(np.isfinite(var_b), var_b, 0.0) + (np.maximum(I, 0) / gain if gain else 0.0)
+    w = np.exp(-0.5 * ((off[None, None, :] - du[:, None, None]) ** 2 + (off[None, :, None] - dv[:, None, None]) ** 2) / s0**2) * valid
+    S = (w * I).sum(axis=(1, 2))
+    Ss = np.where(S > 0, S, np.nan)
+    cu = 4 * (w**2 * var * (off[None, None, :] - du[:, None, None]) ** 2).sum(axis=(1, 2)) / Ss**2
+    cv = 4 * (w**2 * var * (off[None, :, None] - dv[:, None, None]) ** 2).sum(axis=(1, 2)) / Ss**2
+    cov = np.zeros((n, 2, 2)); cov[:, 0, 0] = cu; cov[:, 1, 1] = cv
+    F = I.sum(axis=(1, 2))
+    noise = np.sqrt(var.sum(axis=(1, 2)))
+    ok = (S > 0) & (np.abs(du) < half) & (np.abs(dv) < half) & np.isfinite(cu)
+    return Centroids(u0 + du, v0 + dv, cov, F, F / noise, bkg, np.full(n, s0), ok)
+
+
+def _gauss_fit(win, var_b, valid, u0, v0, half, s0, bkg0, gain, max_iter):
+    n = u0.size
+    size = 2 * half + 1
+    edges = np.arange(-half, half + 1, dtype=float)[None, :] - 0.5
+    edges = np.broadcast_to(edges, (n, size))
+    data = np.where(valid, win, 0.0)
+    # start: moments for the centre, the window sum for the flux
+    hm = min(half, int(np.ceil(2 * s0)))
+    core = np.where(valid, win, bkg0[:, None, None])[:, half - hm:half + hm + 1, half - hm:half + hm + 1]
+    I, F, du, dv = _moments(core, bkg0[:, None, None], hm)
+    p = np.stack([np.clip(du, -1, 1), np.clip(dv, -1, 1), np.maximum(F, 1e-3), bkg0, np.full(n, s0)], 1)
+    wts_b = np.where(valid & np.isfinite(var_b), 1.0 / np.where(var_b > 0, var_b, np.inf), 0.0)
+    lam = np.full(n, 1e-3)
+    active = np.ones(n, bool)
+
+    def model_and_jac(p):
+        Ex, dEx_du, dEx_ds = _pix_integrated(p[:, 0], p[:, 4], edges)
+        Ey, dEy_dv, dEy_ds = _pix_integrated(p[:, 1], p[:, 4], edges)
+        F_ = p[:, 2][:, None, None]
+        psf = Ey[:, :, None] * Ex[:, None, :]
+        m = F_ * psf + p[:, 3][:, None, None]
+        J = np.empty((n, size, size, 5))
+        J[..., 0] = F_ * Ey[:, :, None] * dEx_du[:, None, :]
+        J[..., 1] = F_ * dEy_dv[:, :, None] * Ex[:, None, :]
+        J[..., 2] = psf
+        J[..., 3] = 1.0
+        J[..., 4] = F_ * (dEy_ds[:, :, None] * Ex[:, None, :] + Ey[:, :, None] * dEx_ds[:, None, :])
+        return m, J
+
+    def weights(m, p):
+        if gain:
+            star = np.maximum(m - p[:, 3][:, None, None], 0.0) / gain
+            return np.where(wts_b > 0, 1.0 / (1.0 / np.where(wts_b > 0, wts_b, 1.0) + star), 0.0)
+        return wts_b
+
+    def chi2(m, w):
+        return (w * (data - m) ** 2).sum(axis=(1, 2))
+
+    m, J = model_and_jac(p)
+    w = weights(m, p)
+    c2 = chi2(m, w)
+    for _ in range(max_iter):
+        r = data - m
+        JW = J * w[..., None]
+        A = np.einsum("nijk,nijl->nkl", JW, J)
+        g = np.einsum("nijk,nij->nk", JW, r)
+        diag = np.einsum("nkk->nk", A)
+        Ad = A + lam[:, None, None] * np.eye(5)[None] * np.maximum(diag, 1e-30)[:, :, None]
+        try:
+            step = np.linalg.solve(Ad, g[..., None])[..., 0]
+        except np.linalg.LinAlgError:
+            step = np.zeros_like(g)
+            for k in range(n):
+                try:
+                    step[k] = np.linalg.solve(Ad[k], g[k])
+                except np.linalg.LinAlgError:
+                    active[k] = False
+        step[~active] = 0.0
+        pn = p + step
+        pn[:, 4] = np.clip(pn[:, 4], 0.25, 3 * half)
+        pn[:, 0:2] = np.clip(pn[:, 0:2], -half, half)
+        mn, Jn = model_and_jac(pn)
+        wn = weights(mn, pn)
+        c2n = chi2(mn, wn)
+        better = c2n <= c2
+        p = np.where(better[:, None], pn, p)
+        m = np.where(better[:, None, None], mn, m)
+        J = np.where(better[:, None, None, None], Jn, J)
+        w = np.where(better[:, None, None], wn, w)
+        lam = np.where(better, lam * 0.3, lam * 10.0)
+        moved = np.max(np.abs(step[:, :2]), axis=1)
+        done = better & (moved < 1e-6)
+        c2 = np.where(better, c2n, c2)
+        active &= ~done & (lam < 1e8)
+        if not active.any():
+            break
+    JW = J * w[..., None]
+    A = np.einsum("nijk,nijl->nkl", JW, J)
+    cov = np.full((n, 5, 5), np.nan)
+    good = np.linalg.cond(A) < 1e14
+    if good.any():
+        cov[good] = np.linalg.inv(A[good])
+    ok = good & (p[:, 2] > 0) & (np.abs(p[:, 0]) < half - 0.5) & (np.abs(p[:, 1]) < half - 0.5)
+    flux = p[:, 2]
+    snr = flux / np.sqrt(np.where(np.isfinite(cov[:, 2, 2]) & (cov[:, 2, 2] > 0), cov[:, 2, 2], np.inf))
+    return Centroids(u0 + p[:, 0], v0 + p[:, 1], cov[:, :2, :2], flux, snr, p[:, 3], p[:, 4], ok)

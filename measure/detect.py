@@ -1,0 +1,100 @@
+"""Star detection: matched filter on the background-subtracted image, local maxima, minimum area.
+
+The matched filter for a faint point source in white noise is the PSF itself (here a Gaussian of
+the expected sigma, ``cv2.GaussianBlur``); its output noise is rms * sqrt(sum k^2). A detection is
+a local maximum of the filtered image above ``threshold_sigma`` times that noise whose connected
+above-threshold region has at least ``min_area_px`` pixels. Flags (bits): 1 saturated, 2 edge
+(the fitting window leaves the image), 4 blended (another peak within 3 sigma + 1 px).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .background import background_maps
+
+__all__ = ["Detections", "detect_stars", "FLAG_SATURATED", "FLAG_EDGE", "FLAG_BLEND"]
+
+FLAG_SATURATED = 1
+FLAG_EDGE = 2
+FLAG_BLEND = 4
+
+
+@dataclass(frozen=True)
+class Detections:
+    """Peaks found in an image (arrays of length N), brightest first."""
+
+    u_px: np.ndarray      # integer peak column
+    v_px: np.ndarray      # integer peak row
+    snr_filter: np.ndarray  # matched-filter SNR at the peak
+    flags: np.ndarray
+    background: np.ndarray  # (H, W) map
+    rms: np.ndarray         # (H, W) map
+
+
+def detect_stars(image: np.ndarray, *, psf_sigma_px: float = 1.0, threshold_sigma: float = 5.0,
+                 min_area_px: int = 3, window_half_px: int | None = None,
+                 saturation_adu: float | None = None, background=None) -> Detections:
+    """Find star-like peaks in ``image`` (H, W).
+
+    Parameters
+    ----------
+    psf_sigma_px : float
+        Expected PSF sigma (sets the matched filter and the blend radius).
+    threshold_sigma : float
+        Detection threshold in units of the matched filter's noise.
+    min_area_px : int
+        Minimum number of connected pixels above the threshold (rejects single noise spikes).
+    window_half_px : int, optional
+        Half-width of the measuring window (for the edge flag); default ceil(3 sigma) + 1.
+    saturation_adu : float, optional
+        Pixels at or above this level are saturated.
+    background : (bkg, rms), optional
+        Precomputed maps.
+    """
+    img = np.asarray(image, np.float64)
+    H, W = img.shape
+    bkg, rms = background if background is not None else background_maps(img)
+    sub = (img - bkg).astype(np.float32)
+    s = max(float(psf_sigma_px), 0.5)
+    k = int(2 * np.ceil(3 * s) + 1)
+    filt = cv2.GaussianBlur(sub, (k, k), s, borderType=cv2.BORDER_REFLECT)
+    k1 = cv2.getGaussianKernel(k, s).ravel()
+    noise_f = rms * float(np.sum(k1**2))  # sqrt(sum k2d^2) = sum k1^2 for a separable kernel
+    snr = filt / noise_f.astype(np.float32)
+    above = (snr >= threshold_sigma).astype(np.uint8)
+    n_lab, labels, stats, _ = cv2.connectedComponentsWithStats(above, connectivity=8)
+    r_max = max(1, int(np.ceil(1.5 * s)))
+    dil = cv2.dilate(filt, np.ones((2 * r_max + 1, 2 * r_max + 1), np.uint8))
+    peak = (above > 0) & (filt >= dil)
+    vv, uu = np.nonzero(peak)
+    lab = labels[vv, uu]
+    ok = stats[lab, cv2.CC_STAT_AREA] >= min_area_px
+    vv, uu = vv[ok], uu[ok]
+    # plateaus (saturated cores) give several equal maxima: keep one per plateau
+    if vv.size:
+        _, first = np.unique(np.stack([labels[vv, uu], (vv // (r_max + 1)), (uu // (r_max + 1))], 1),
+                             axis=0, return_index=True)
+        vv, uu = vv[np.sort(first)], uu[np.sort(first)]
+    order = np.argsort(-snr[vv, uu], kind="stable")
+    vv, uu = vv[order], uu[order]
+    flags = np.zeros(vv.size, np.int32)
+    half = window_half_px if window_half_px is not None else int(np.ceil(3 * s)) + 1
+    edge = (uu < half) | (vv < half) | (uu >= W - half) | (vv >= H - half)
+    flags[edge] |= FLAG_EDGE
+    if saturation_adu is not None and vv.size:
+        r = max(1, int(np.ceil(2 * s)))
+        sat_img = (img >= saturation_adu).astype(np.uint8)
+        sat_near = cv2.dilate(sat_img, np.ones((2 * r + 1, 2 * r + 1), np.uint8))
+        flags[sat_near[vv, uu] > 0] |= FLAG_SATURATED
+    if vv.size > 1:
+        from scipy.spatial import cKDTree
+
+        tree = cKDTree(np.stack([uu, vv], 1).astype(float))
+        pairs = tree.query_pairs(3 * s + 1.0, output_type="ndarray")
+        if pairs.size:
+            flags[np.unique(pairs.ravel())] |= FLAG_BLEND
+    return Detections(uu.astype(np.int64), vv.astype(np.int64), snr[vv, uu].astype(np.float64), flags, bkg, rms)

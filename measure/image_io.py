@@ -1,0 +1,102 @@
+"""Reading images for measurement: FITS, TIFF (8/16 bit), PNG and JPEG.
+
+Colour images (3 or 4 channels) are converted to luminance with OpenCV's BT.601 weights.
+An unreadable, empty, all-constant or NaN-filled image is refused with :class:`DataError`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..scenes.errors import DataError
+
+__all__ = ["MeasuredImage", "read_image", "check_image"]
+
+
+@dataclass(frozen=True)
+class MeasuredImage:
+    """An image ready for measurement.
+
+    Attributes
+    ----------
+    data : ndarray (H, W) float64
+        Pixel values (ADU for FITS; 0-255 or 0-65535 for 8/16-bit files).
+    gain_e_per_adu : float or None
+        From the FITS ``GAIN`` card when present (then photon noise enters the weights).
+    saturation_adu : float or None
+        Level at or above which a pixel is saturated (FITS ``SATURATE``; the dtype's maximum else).
+    header : dict
+        Selected FITS cards (``PSFSIGMA``, ``RDNOISE``...).
+    """
+
+    data: np.ndarray
+    gain_e_per_adu: float | None = None
+    saturation_adu: float | None = None
+    header: dict = field(default_factory=dict)
+
+
+def check_image(data: np.ndarray, name: str) -> np.ndarray:
+    """Refuse images that cannot be measured; return a float64 (H, W) array."""
+    a = np.asarray(data)
+    if a.ndim == 3 and a.shape[2] in (3, 4):
+        raise DataError(f"{name}: a {a.shape[2]}-channel array; give a single-channel image "
+                        "(files in colour are converted to luminance when read)")
+    if a.ndim != 2:
+        raise DataError(f"{name}: expected a 2-D image, got an array of shape {a.shape}")
+    if a.shape[0] < 8 or a.shape[1] < 8:
+        raise DataError(f"{name}: image of {a.shape[1]} x {a.shape[0]} px is too small to measure (>= 8 x 8)")
+    a = a.astype(np.float64)
+    finite = np.isfinite(a)
+    if not finite.any():
+        raise DataError(f"{name}: every pixel is NaN or infinite")
+    if finite.mean() < 0.5:
+        raise DataError(f"{name}: {100 * (1 - finite.mean()):.0f}% of the pixels are NaN or infinite")
+    vals = a[finite]
+    if vals.min() == vals.max():
+        raise DataError(f"{name}: every pixel has the same value ({vals.min():g}); there is nothing to measure")
+    if not finite.all():
+        a = np.where(finite, a, np.median(vals))
+    return a
+
+
+def read_image(path: str | Path) -> MeasuredImage:
+    """Read an image file (FITS, TIFF, PNG, JPEG) as a :class:`MeasuredImage`."""
+    p = Path(path)
+    if not p.is_file():
+        raise DataError(f"{p}: image file not found")
+    suffix = p.suffix.lower()
+    if suffix in (".fits", ".fit", ".fts"):
+        from astropy.io import fits
+
+        try:
+            with fits.open(p, memmap=False) as hdul:
+                hdu = next((h for h in hdul if getattr(h, "data", None) is not None), None)
+                if hdu is None:
+                    raise DataError(f"{p}: the FITS file holds no image data")
+                data = np.array(hdu.data)
+                hdr = hdu.header
+                gain = float(hdr["GAIN"]) if "GAIN" in hdr else None
+                sat = float(hdr["SATURATE"]) if "SATURATE" in hdr else None
+                keep = {k: hdr[k] for k in ("PSFSIGMA", "RDNOISE", "BIASADU", "SKYE", "EXPTIME") if k in hdr}
+        except DataError:
+            raise
+        except Exception as exc:  # astropy raises OSError, ValueError, TypeError on corrupt files
+            raise DataError(f"{p}: not a readable FITS file ({exc.__class__.__name__}: {exc})") from None
+        return MeasuredImage(check_image(data, str(p)), gain, sat, keep)
+    import cv2
+
+    raw = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+    if raw is None:
+        raise DataError(f"{p}: not a readable image (expected FITS, TIFF, PNG or JPEG)")
+    sat = float(np.iinfo(raw.dtype).max) if np.issubdtype(raw.dtype, np.integer) else None
+    if raw.ndim == 3:
+        if raw.shape[2] == 4:
+            raw = cv2.cvtColor(raw, cv2.COLOR_BGRA2GRAY)
+        elif raw.shape[2] == 3:
+            raw = cv2.cvtColor(raw, cv2.COLOR_BGR2GRAY)
+        else:
+            raise DataError(f"{p}: unsupported {raw.shape[2]}-channel image")
+    return MeasuredImage(check_image(raw, str(p)), None, sat, {})

@@ -1,0 +1,84 @@
+"""The ``stellarframe`` command line (DESIGN.md "Public interface"). Parsing only: the work is in
+:mod:`.commands`. Exit codes: 0 ok, 2 bad input (one line on stderr naming file/table/key), 1 a bug.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+__all__ = ["main", "build_parser"]
+
+NOT_BUILT = {
+    "campaign": 6, "budget": 8, "solve": 4, "centroid-test": 4, "reseau": 8, "triangulate": 9,
+}
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2 (argparse's default prints usage too)
+        self.exit(2, f"stellarframe: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="stellarframe", description="Simulate and measure stellar and terrain camera images.")
+    from .. import __version__
+
+    p.add_argument("--version", action="version", version=f"stellarframe {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    def scene_opts(sp):
+        sp.add_argument("--set", dest="overrides", action="append", default=[], metavar="TABLE.KEY=VALUE",
+                        help="override a scene key (TOML value); repeatable")
+        sp.add_argument("--seed", type=int, default=None, help="replace scene.seed")
+
+    r = sub.add_parser("render", help="render a scene: image.fits, truth.csv, scene.toml, provenance.json")
+    r.add_argument("scene"); r.add_argument("--out", required=True); scene_opts(r)
+    m = sub.add_parser("measure", help="detect and centroid the stars of an image: stars.csv")
+    m.add_argument("image"); m.add_argument("--scene", default=None); m.add_argument("--out", required=True)
+    m.add_argument("--psf-sigma-px", type=float, default=None, help="expected PSF sigma (default: FITS PSFSIGMA or 1.0)")
+    m.add_argument("--centroid", choices=("gaussian-fit", "windowed", "moments"), default=None)
+    m.add_argument("--threshold-sigma", type=float, default=None)
+    scene_opts(m)
+    a = sub.add_parser("adjust", help="least-squares attitude from DIR/stars.csv: solution.json")
+    a.add_argument("dir"); a.add_argument("--scene", required=True); scene_opts(a)
+    rn = sub.add_parser("run", help="render + measure + adjust + report")
+    rn.add_argument("scene"); rn.add_argument("--out", required=True); scene_opts(rn)
+    pr = sub.add_parser("precision", help="predicted attitude precision (Qian eqs. 4-9, MoP eq. 7)")
+    pr.add_argument("--stars", type=int, required=True)
+    pr.add_argument("--layout", required=True, help="grid, squares, or a CSV of film coordinates x_mm,y_mm")
+    pr.add_argument("--focal-length-mm", type=float, required=True)
+    pr.add_argument("--half-field-mm", type=float, required=True)
+    pr.add_argument("--ra-deg", type=float, default=0.0)
+    pr.add_argument("--dec-deg", type=float, required=True)
+    pr.add_argument("--swing-deg", type=float, default=0.0)
+    pr.add_argument("--m0-um", type=float, required=True)
+    pr.add_argument("--json", action="store_true")
+    for name, issue in NOT_BUILT.items():
+        sp = sub.add_parser(name, help=f"not built yet (issue {issue})")
+        sp.add_argument("rest", nargs=argparse.REMAINDER)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    from ..scenes.errors import StellarframeInputError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command in NOT_BUILT:
+        print(f"stellarframe: error: '{args.command}' is not built yet (issue {NOT_BUILT[args.command]})",
+              file=sys.stderr)
+        return 2
+    from . import commands
+
+    try:
+        return getattr(commands, "cmd_" + args.command)(args)
+    except StellarframeInputError as exc:
+        print(f"stellarframe: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("stellarframe: interrupted; nothing was written", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,196 @@
+"""The work behind each ``stellarframe`` command (the CLI only parses)."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ..scenes.errors import DataError, StellarframeInputError
+from ..scenes.loader import load_scene
+from .outputs import OutputDir, read_csv, write_csv, write_json
+from .provenance import provenance
+
+__all__ = ["cmd_render", "cmd_measure", "cmd_adjust", "cmd_run", "cmd_precision"]
+
+
+def _scene(args, path=None):
+    return load_scene(path or args.scene, args.overrides, args.seed)
+
+
+def cmd_render(args) -> int:
+    from ..render.stars import render_star_field
+    from ..scenes.catalog import load_hipparcos
+    from .stellar import write_render
+
+    scene = _scene(args)
+    out = OutputDir(args.out)
+    rendered = render_star_field(scene, load_hipparcos())
+    with out as stage:
+        write_render(stage, scene, rendered)
+        write_json(stage / "provenance.json", provenance(scene, command="render", renderer=scene.render.renderer))
+    for n in rendered.notes:
+        print(f"note: {n}", file=sys.stderr)
+    print(f"rendered {len(rendered.truth['id'])} stars into {Path(args.out).resolve()}")
+    return 0
+
+
+def cmd_measure(args) -> int:
+    from ..measure.identify import match_nearest
+    from ..measure.image_io import MeasuredImage, read_image
+    from .stellar import measure_image, stars_table
+
+    scene = _scene(args, args.scene) if args.scene else None
+    if args.psf_sigma_px is not None and not args.psf_sigma_px > 0:
+        raise StellarframeInputError(f"--psf-sigma-px must be > 0, got {args.psf_sigma_px}")
+    if args.threshold_sigma is not None and not args.threshold_sigma > 0:
+        raise StellarframeInputError(f"--threshold-sigma must be > 0, got {args.threshold_sigma}")
+    out = OutputDir(args.out)
+    img = read_image(args.image)
+    gain, sat = img.gain_e_per_adu, img.saturation_adu
+    if scene is not None:
+        d = scene.detector
+        gain = gain or d.gain_e_per_adu
+        sat = sat or float(min(2**d.bits - 1, d.full_well_e / d.gain_e_per_adu + d.bias_adu))
+        if img.data.shape != (scene.camera.height_px, scene.camera.width_px):
+            raise StellarframeInputError(
+                f"{args.image}: image is {img.data.shape[1]} x {img.data.shape[0]} px but the scene's camera is "
+                f"{scene.camera.width_px} x {scene.camera.height_px} ({scene.source}: [camera] width_px, height_px)")
+    sigma = args.psf_sigma_px or (scene.optics.psf_sigma_um / scene.camera.pixel_pitch_um if scene else None) \
+        or float(img.header.get("PSFSIGMA", 1.0))
+    method = args.centroid or (scene.measure.centroid if scene else "gaussian-fit")
+    thr = args.threshold_sigma or (scene.measure.detect_threshold_sigma if scene else 5.0)
+    image = MeasuredImage(img.data, gain, sat, img.header)
+    det, cen = measure_image(image, psf_sigma_px=sigma, method=method, threshold_sigma=thr)
+    ids = np.array([""] * len(cen.u_px), dtype=object)
+    if scene is not None:
+        from ..scenes.catalog import load_hipparcos
+        from ..scenes.forward import ForwardModel
+
+        fs = ForwardModel(scene).field_stars(load_hipparcos())
+        m = match_nearest(cen.u_px, cen.v_px, fs.u_px, fs.v_px, scene.measure.match_radius_px)
+        ids[m.det] = [f"HIP {h}" for h in fs.stars.hip[m.cat]]
+    with out as stage:
+        write_csv(stage / "stars.csv", stars_table(det, cen, ids, gain))
+        write_json(stage / "provenance.json", provenance(scene, command="measure", inputs={
+            "image": str(args.image), "psf_sigma_px": sigma, "centroid": method, "threshold_sigma": thr}))
+    print(f"measured {len(cen.u_px)} stars ({int((ids != '').sum())} identified) into {Path(args.out).resolve()}")
+    return 0
+
+
+def _floats(col: list[str], name: str, path: Path) -> np.ndarray:
+    try:
+        return np.array([float(x) if x != "" else np.nan for x in col])
+    except ValueError:
+        raise DataError(f"{path}: column {name} holds a value that is not a number") from None
+
+
+def cmd_adjust(args) -> int:
+    from ..scenes.catalog import load_hipparcos
+    from ..scenes.forward import ForwardModel
+    from .stellar import FLAG_UNUSED_IN_ADJUSTMENT, adjust_from_measurement, solution_record
+
+    d = Path(args.dir)
+    if not d.is_dir():
+        raise DataError(f"{d}: not a folder (expected the output folder of 'stellarframe measure' or 'run')")
+    scene = _scene(args)
+    path = d / "stars.csv"
+    cols = read_csv(path)
+    need = ("u_px", "v_px", "sigma_u_px", "sigma_v_px", "id")
+    missing = [c for c in need if c not in cols]
+    if missing:
+        raise DataError(f"{path}: missing column(s) {', '.join(missing)}")
+    u, v = _floats(cols["u_px"], "u_px", path), _floats(cols["v_px"], "v_px", path)
+    su, sv = _floats(cols["sigma_u_px"], "sigma_u_px", path), _floats(cols["sigma_v_px"], "sigma_v_px", path)
+    cuv = _floats(cols["cov_uv_px2"], "cov_uv_px2", path) if "cov_uv_px2" in cols else np.zeros_like(u)
+    flags = _floats(cols["flags"], "flags", path).astype(int) if "flags" in cols else np.zeros(len(u), int)
+    ids = np.array(cols["id"], dtype=object)
+    use = np.nonzero((ids != "") & ((flags & (FLAG_UNUSED_IN_ADJUSTMENT | 8)) == 0) & np.isfinite(u + v + su + sv))[0]
+    hips = []
+    for i in use:
+        t = ids[i].split()
+        if len(t) != 2 or t[0] != "HIP" or not t[1].isdigit():
+            raise DataError(f"{path}: id {ids[i]!r} on line {i + 2} is not of the form 'HIP <number>'")
+        hips.append(int(t[1]))
+    if len(use) < 2:
+        raise DataError(f"{path}: {len(use)} identified star(s) usable; the attitude needs at least 2 "
+                        "(run 'stellarframe measure' with --scene to identify them)")
+    fm = ForwardModel(scene)
+    stars = load_hipparcos().by_hip(hips, fm.epoch)
+    cov = np.zeros((len(use), 2, 2))
+    cov[:, 0, 0], cov[:, 1, 1], cov[:, 0, 1], cov[:, 1, 0] = su[use] ** 2, sv[use] ** 2, cuv[use], cuv[use]
+    sol = adjust_from_measurement(fm, u[use], v[use], cov, stars)
+    truth = scene if (d / "truth.csv").is_file() else None
+    rec = solution_record(sol, ids[use], truth)
+    with OutputDir(d) as stage:
+        write_json(stage / "solution.json", rec)
+    s = rec["sigma_arcsec"]
+    print(f"attitude ra {rec['ra_deg']:.6f} dec {rec['dec_deg']:.6f} swing {rec['swing_deg']:.6f} deg "
+          f"(sigma {s['ra']:.2f}\", {s['dec']:.2f}\", {s['swing']:.2f}\") from {rec['n_stars']} stars -> {d / 'solution.json'}")
+    return 0
+
+
+def cmd_run(args) -> int:
+    from .stellar import run_stellar
+
+    scene = _scene(args)
+    out = OutputDir(args.out)
+    with out as stage:
+        rec = run_stellar(scene, stage)
+    s, e = rec["sigma_arcsec"], rec["truth"]["error_arcsec"]
+    outdir = Path(args.out).resolve()
+    print(f"{scene.scene.name}: {rec['n_stars']} stars; error ra {e['ra']:+.3f}\" dec {e['dec']:+.3f}\" "
+          f"swing {e['swing']:+.3f}\" (sigma {s['ra']:.3f}\", {s['dec']:.3f}\", {s['swing']:.3f}\"); m0 {rec['m0_um']:.3f} um")
+    print(f"outputs in {outdir} (report: {outdir / 'report.html'})")
+    return 0
+
+
+def cmd_precision(args) -> int:
+    from ..adjust import precision as P
+
+    n, f, d, m0 = args.stars, args.focal_length_mm, args.half_field_mm, args.m0_um * 1e-3
+    for name, val in (("--stars", n), ("--focal-length-mm", f), ("--half-field-mm", d), ("--m0-um", args.m0_um)):
+        if not val > 0:
+            raise StellarframeInputError(f"{name} must be > 0, got {val}")
+    if not -90 < args.dec_deg < 90:
+        raise StellarframeInputError(f"--dec-deg must be in (-90, 90), got {args.dec_deg}")
+    a0, d0, k0 = np.radians([args.ra_deg, args.dec_deg, args.swing_deg])
+    out: dict = {}
+    try:
+        if args.layout == "grid":
+            xy = P.layout_grid(n, d)
+        elif args.layout == "squares":
+            xy = P.layout_squares(n, d)
+        else:
+            cols = read_csv(Path(args.layout))
+            if "x_mm" not in cols or "y_mm" not in cols:
+                raise DataError(f"{args.layout}: needs columns x_mm,y_mm")
+            xy = np.stack([_floats(cols["x_mm"], "x_mm", Path(args.layout)),
+                           _floats(cols["y_mm"], "y_mm", Path(args.layout))], 1)
+            if len(xy) != n:
+                raise DataError(f"{args.layout}: holds {len(xy)} stars but --stars is {n}")
+    except ValueError as exc:
+        raise StellarframeInputError(f"--layout {args.layout}: {exc}") from None
+    try:
+        out["eq4"] = P.classical(xy, f, m0, a0, d0, k0).arcsec()
+    except np.linalg.LinAlgError:
+        raise StellarframeInputError("the star layout does not determine the attitude (singular normal matrix)") from None
+    if args.layout == "grid" and n == 4:
+        out["eq5"] = P.qian_eq5(f, d, m0, d0).arcsec()
+    if args.layout == "grid" and n == 9:
+        out["eq6"] = P.qian_eq6(f, d, m0, d0).arcsec()
+    if args.layout == "squares":
+        out["eq8"] = P.qian_eq8(n, f, d, m0, d0).arcsec()
+        out["eq9"] = P.qian_eq9(n, f, d, m0, d0).arcsec()
+    out["eq7"] = P.manual_eq7(n, f, 2 * d, m0).arcsec()
+    out["liebe"] = P.liebe(n, f, 2 * d, m0, d0).arcsec()
+    out["quest"] = P.quest(xy, f, m0, a0, d0, k0).arcsec()
+    if args.json:
+        print(json.dumps(out, indent=2, sort_keys=True))
+    else:
+        print("formula   M_alpha0 (\")  M_delta0 (\")  M_kappa0 (\")")
+        for k, v in out.items():
+            print(f"{k:8s} {v['ra_arcsec']:13.4f} {v['dec_arcsec']:13.4f} {v['swing_arcsec']:13.4f}")
+    return 0

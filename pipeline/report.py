@@ -1,0 +1,89 @@
+"""``report.html`` with its PNG plots (matplotlib, Agg backend: no display needed)."""
+
+from __future__ import annotations
+
+import html
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["write_run_report"]
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _field_plot(path: Path, adu, det, cen, use, sol, scale_px_per_um: float):
+    plt = _plt()
+    H, W = adu.shape
+    step = max(1, int(np.ceil(max(H, W) / 1024)))
+    thumb = adu[::step, ::step].astype(float)
+    lo, hi = np.percentile(thumb, [5, 99.7])
+    fig, ax = plt.subplots(figsize=(8, 8 * H / W), dpi=110)
+    ax.imshow(np.arcsinh((thumb - lo) / max(hi - lo, 1e-9) * 10), cmap="gray", origin="upper",
+              extent=(-0.5, W - 0.5, H - 0.5, -0.5))
+    ax.scatter(cen.u_px, cen.v_px, s=30, facecolors="none", edgecolors="tab:orange", lw=0.6, label="detections")
+    r = sol.residuals_um
+    k = 200.0 / max(np.max(np.hypot(r[:, 0], r[:, 1])), 1e-12)  # longest arrow 200 px
+    # Qian's (x, y) run along (u, v): residual vectors plot directly in pixel axes
+    ax.quiver(cen.u_px[use], cen.v_px[use], r[:, 0] * k, r[:, 1] * k, color="tab:cyan", angles="xy",
+              scale_units="xy", scale=1, width=0.003, label=f"residuals x {k:.0f} px/um")
+    ax.set_xlim(-0.5, W - 0.5); ax.set_ylim(H - 0.5, -0.5)
+    ax.set_xlabel("u (px)"); ax.set_ylabel("v (px)"); ax.legend(loc="upper right", fontsize=8)
+    ax.set_title("Image, detections and adjustment residuals")
+    fig.tight_layout(); fig.savefig(path); plt.close(fig)
+
+
+def _residual_hist(path: Path, sol, cov_scale_um):
+    plt = _plt()
+    r = sol.residuals_um
+    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=110)
+    z = (r / cov_scale_um[:, None]).ravel()
+    ax.hist(z, bins=30, density=True, alpha=0.7, label="residual / stated sigma")
+    t = np.linspace(-4, 4, 200)
+    ax.plot(t, np.exp(-t**2 / 2) / np.sqrt(2 * np.pi), "k-", lw=1, label="N(0, 1)")
+    ax.set_xlabel("normalised residual"); ax.legend(fontsize=8); ax.set_title("Centroid residuals against their sigma")
+    fig.tight_layout(); fig.savefig(path); plt.close(fig)
+
+
+def write_run_report(stage: Path, scene, rendered, det, cen, table, use, sol, rec) -> None:
+    pitch_um = scene.camera.pixel_pitch_um
+    _field_plot(stage / "field.png", rendered.adu, det, cen, use, sol, 1 / pitch_um)
+    sig_um = np.sqrt(0.5 * (table["sigma_u_px"][use] ** 2 + table["sigma_v_px"][use] ** 2)) * pitch_um
+    _residual_hist(stage / "residuals.png", sol, sig_um)
+    s = rec["sigma_arcsec"]
+    rows = [("ra (alpha0)", rec["ra_deg"], s["ra"], "ra"), ("dec (delta0)", rec["dec_deg"], s["dec"], "dec"),
+            ("swing (kappa0)", rec["swing_deg"], s["swing"], "swing")]
+    tr = rec.get("truth")
+    body = []
+    for name, val, sg, key in rows:
+        err = f"{tr['error_arcsec'][key]:+.3f}" if tr else ""
+        z = f"{tr['normalised_error'][key]:+.2f}" if tr else ""
+        body.append(f"<tr><td>{name}</td><td>{val:.8f}</td><td>{sg:.3f}</td><td>{err}</td><td>{z}</td></tr>")
+    ident = rec.get("identification", {})
+    notes = "".join(f"<li>{html.escape(n)}</li>" for n in rec.get("notes", []))
+    page = f"""<!doctype html><html><head><meta charset="utf-8"><title>stellarframe run: {html.escape(scene.scene.name)}</title>
+<style>body{{font-family:sans-serif;max-width:60em;margin:2em auto}}table{{border-collapse:collapse}}
+td,th{{border:1px solid #ccc;padding:.2em .6em;text-align:right}}</style></head><body>
+<h1>{html.escape(scene.scene.name)}</h1>
+<p>Scene <code>{html.escape(scene.source)}</code>, epoch {html.escape(scene.scene.epoch_utc)} UTC, seed {scene.scene.seed},
+renderer {html.escape(scene.render.renderer)}, centroids {html.escape(scene.measure.centroid)}.</p>
+<h2>Attitude (Qian eq. 1-4)</h2>
+<table><tr><th>angle</th><th>estimate (deg)</th><th>sigma (arcsec)</th><th>error (arcsec)</th><th>error / sigma</th></tr>
+{''.join(body)}</table>
+<p>{rec['n_stars']} stars used (redundancy {rec['redundancy']}); m0 = {rec['m0_um']:.3f} um a posteriori against
+{rec['sigma_ref_um']:.3f} um stated; chi-square p = {rec['chi2_pvalue']:.3f}.
+Detections {ident.get('detections', '')}, identified {ident.get('identified', '')}, catalogue stars in the field
+{ident.get('catalogue_stars_in_field', '')}.</p>
+<ul>{notes}</ul>
+<h2>Image</h2><img src="field.png" alt="field" style="max-width:100%">
+<h2>Residuals</h2><img src="residuals.png" alt="residual histogram">
+</body></html>
+"""
+    (stage / "report.html").write_text(page, encoding="utf-8")

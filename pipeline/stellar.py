@@ -1,0 +1,222 @@
+"""The stellar pipeline's stages, each usable on its own: render, measure, identify, adjust.
+
+``run_stellar`` chains them (``stellarframe run``): analytic render -> detection + centroids ->
+identification by the nearest predicted position from the nominal attitude -> least-squares
+attitude with covariance -> products in the output folder (DESIGN.md "Files in DIR").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..adjust.attitude import ARCSEC_PER_RAD, AttitudeSolution, solve_attitude
+from ..measure.centroid import Centroids, measure_centroids
+from ..measure.detect import FLAG_BLEND, FLAG_EDGE, FLAG_SATURATED, Detections, detect_stars
+from ..measure.identify import match_nearest
+from ..measure.image_io import MeasuredImage
+from ..render.fits_io import write_fits
+from ..render.stars import StarRender, render_star_field
+from ..render.wcs import fit_tan_sip
+from ..scenes.catalog import MAS_TO_RAD, Catalog, StarSet, load_hipparcos
+from ..scenes.distortion import distort
+from ..scenes.errors import StellarframeInputError
+from ..scenes.forward import ForwardModel
+from ..scenes.loader import scene_hash, scene_to_toml
+from ..scenes.model import Scene
+from ..scenes.rotations import R_cam_from_icrs_qian
+from .outputs import write_csv, write_json
+from .provenance import provenance
+
+__all__ = ["StarMeasurement", "measure_image", "stars_table", "film_covariance", "catalog_covariance_mm2",
+           "adjust_from_measurement", "solution_record", "write_render", "run_stellar"]
+
+FLAG_UNUSED_IN_ADJUSTMENT = FLAG_SATURATED | FLAG_EDGE | FLAG_BLEND
+
+
+@dataclass(frozen=True)
+class StarMeasurement:
+    """Detections and their centroids, plus identification when a scene was given."""
+
+    detections: Detections
+    centroids: Centroids
+    ids: np.ndarray  # object array of "HIP n" or ""
+    cat_index: np.ndarray  # index into the predicted star list, -1 when unidentified
+    gain_e_per_adu: float | None
+    notes: list
+
+
+def measure_image(image: MeasuredImage, *, psf_sigma_px: float, method: str = "gaussian-fit",
+                  threshold_sigma: float = 5.0) -> tuple[Detections, Centroids]:
+    """Detect and centroid the stars of an image."""
+    det = detect_stars(image.data, psf_sigma_px=psf_sigma_px, threshold_sigma=threshold_sigma,
+                       saturation_adu=image.saturation_adu)
+    cen = measure_centroids(image.data, det.u_px, det.v_px, rms=det.rms, background=det.background,
+                            method=method, psf_sigma_px=psf_sigma_px, gain_e_per_adu=image.gain_e_per_adu,
+                            saturation_adu=image.saturation_adu)
+    return det, cen
+
+
+def stars_table(det: Detections, cen: Centroids, ids, gain: float | None) -> dict:
+    """Columns of ``stars.csv`` (DESIGN.md)."""
+    flux_e = cen.flux * gain if gain else cen.flux
+    flags = det.flags | np.where(cen.ok, 0, 8)
+    return {"u_px": cen.u_px, "v_px": cen.v_px, "sigma_u_px": cen.sigma_u_px, "sigma_v_px": cen.sigma_v_px,
+            "cov_uv_px2": cen.cov_px2[:, 0, 1], "flux_e": flux_e, "snr": cen.snr,
+            "sigma_psf_px": cen.sigma_psf_px, "flags": flags, "id": np.asarray(ids, dtype=object)}
+
+
+def film_covariance(fm: ForwardModel, u, v, cov_px2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Measured pixels -> ideal film coordinates in Qian's frame (mm) and their covariance (mm^2).
+
+    The undistortion's Jacobian carries the centroid covariance to the ideal coordinates.
+    """
+    cam = fm.intrinsics
+    rays = cam.rays(u, v)
+    xn, yn = rays[:, 0] / rays[:, 2], rays[:, 1] / rays[:, 2]
+    h = 1e-7
+    ax, ay = distort(xn + h, yn, cam.dist)
+    bx, by = distort(xn - h, yn, cam.dist)
+    cx, cy = distort(xn, yn + h, cam.dist)
+    dx, dy = distort(xn, yn - h, cam.dist)
+    J = np.empty((len(xn), 2, 2))
+    J[:, 0, 0], J[:, 1, 0] = (ax - bx) / (2 * h), (ay - by) / (2 * h)
+    J[:, 0, 1], J[:, 1, 1] = (cx - dx) / (2 * h), (cy - dy) / (2 * h)
+    Jinv = np.linalg.inv(J)
+    cov_mm2 = Jinv @ np.asarray(cov_px2) @ np.transpose(Jinv, (0, 2, 1)) * cam.pixel_pitch_mm**2
+    f = cam.focal_length_mm
+    return f * xn, f * yn, cov_mm2
+
+
+def catalog_covariance_mm2(fm: ForwardModel, stars: StarSet, directions) -> np.ndarray:
+    """Catalogue position errors projected onto the film (Qian frame), (n, 2, 2) mm^2."""
+    ra, dec = stars.ra_rad, stars.dec_rad
+    e_ra = np.stack([-np.sin(ra), np.cos(ra), np.zeros_like(ra)], 1)
+    e_de = np.stack([-np.sin(dec) * np.cos(ra), -np.sin(dec) * np.sin(ra), np.cos(dec)], 1)
+    X = np.asarray(directions) @ fm.R_cam_from_icrs.T
+    f = fm.intrinsics.focal_length_mm
+    P = np.zeros((len(X), 2, 3))
+    P[:, 0, 0] = f / X[:, 2]; P[:, 0, 2] = -f * X[:, 0] / X[:, 2] ** 2
+    P[:, 1, 1] = f / X[:, 2]; P[:, 1, 2] = -f * X[:, 1] / X[:, 2] ** 2
+    g_ra = np.einsum("nij,nj->ni", P, e_ra @ fm.R_cam_from_icrs.T) * (stars.sigma_ra_cosdec_mas * MAS_TO_RAD)[:, None]
+    g_de = np.einsum("nij,nj->ni", P, e_de @ fm.R_cam_from_icrs.T) * (stars.sigma_dec_mas * MAS_TO_RAD)[:, None]
+    return g_ra[:, :, None] * g_ra[:, None, :] + g_de[:, :, None] * g_de[:, None, :]
+
+
+def adjust_from_measurement(fm: ForwardModel, u, v, cov_px2, stars: StarSet, R0=None) -> AttitudeSolution:
+    """Least-squares attitude from identified stars (pixels, covariances, catalogue stars).
+
+    The stars' apparent directions come from the scene's systematic models (aberration,
+    deflection, refraction) applied to the catalogue places: the corrections are taken as exact
+    here (operational correction models with residuals arrive with the error-budget issue).
+    """
+    directions = fm.apparent(stars)
+    x, y, cov = film_covariance(fm, u, v, cov_px2)
+    cov = cov + catalog_covariance_mm2(fm, stars, directions)
+    return solve_attitude(directions, x, y, cov, fm.intrinsics.focal_length_mm,
+                          fm.R_cam_from_icrs if R0 is None else R0)
+
+
+def _wrap_arcsec(d_rad: float) -> float:
+    return float(((d_rad + np.pi) % (2 * np.pi) - np.pi) * ARCSEC_PER_RAD)
+
+
+def solution_record(sol: AttitudeSolution, ids, truth_scene: Scene | None) -> dict:
+    """``solution.json`` (DESIGN.md)."""
+    rec = {
+        "ra_deg": np.degrees(sol.ra_rad), "dec_deg": np.degrees(sol.dec_rad),
+        "swing_deg": np.degrees(sol.swing_rad),
+        "sigma_arcsec": sol.sigma_arcsec,
+        "sigma_apriori_arcsec": {k: float(v) for k, v in zip(("ra", "dec", "swing"),
+                                  np.sqrt(np.diag(sol.cov_euler_apriori_rad2)) * ARCSEC_PER_RAD)},
+        "covariance_rad2": {"parameters": ["ra", "dec", "swing"], "matrix": sol.cov_euler_rad2},
+        "covariance_rotvec_cam_rad2": sol.cov_rotvec_rad2,
+        "m0_um": sol.m0_um, "sigma_ref_um": sol.sigma_ref_um, "n_stars": sol.n_stars,
+        "redundancy": sol.redundancy, "chi2": sol.chi2, "chi2_pvalue": sol.chi2_pvalue,
+        "iterations": sol.iterations,
+        "residuals_um": [{"id": str(i), "x": float(r[0]), "y": float(r[1])} for i, r in zip(ids, sol.residuals_um)],
+        "R_cam_from_icrs": sol.R_cam_from_icrs, "notes": sol.notes,
+        "conventions": "Qian eq. (1) angles: ra = alpha0, dec = delta0, swing = kappa0; sigma_arcsec.ra is "
+                       "M_alpha0 (not multiplied by cos delta0); covariance = Q m0^2 (Qian eq. 4)",
+    }
+    if truth_scene is not None:
+        a = truth_scene.attitude
+        err = {"ra": _wrap_arcsec(sol.ra_rad - np.radians(a.ra_deg)),
+               "dec": _wrap_arcsec(sol.dec_rad - np.radians(a.dec_deg)),
+               "swing": _wrap_arcsec(sol.swing_rad - np.radians(a.swing_deg))}
+        sig = sol.sigma_arcsec
+        rec["truth"] = {"ra_deg": a.ra_deg, "dec_deg": a.dec_deg, "swing_deg": a.swing_deg,
+                        "error_arcsec": err,
+                        "normalised_error": {k: err[k] / sig[k] for k in ("ra", "dec", "swing")}}
+    return rec
+
+
+def write_render(stage: Path, scene: Scene, rendered: StarRender) -> None:
+    """image.fits (TAN-SIP WCS, provenance cards), truth.csv and scene.toml into ``stage``."""
+    t = rendered.truth
+    wcs, err_px, degree = fit_tan_sip(rendered.forward, t["ra_deg"], t["dec_deg"], t["u_px"], t["v_px"])
+    d, o = scene.detector, scene.optics
+    cards = {
+        "BUNIT": ("adu", "pixel unit"), "EXPTIME": (o.exposure_s, "[s] exposure"),
+        "GAIN": (d.gain_e_per_adu, "[e-/adu]"), "RDNOISE": (d.read_noise_e, "[e-] read noise"),
+        "BIASADU": (d.bias_adu, "[adu] bias"), "SKYE": (d.sky_e_per_px, "[e-/px] sky"),
+        "SATURATE": (float(min(2**d.bits - 1, d.full_well_e / d.gain_e_per_adu + d.bias_adu)), "[adu]"),
+        "PSFSIGMA": (o.psf_sigma_um / scene.camera.pixel_pitch_um, "[px] PSF sigma"),
+        "DATE-OBS": (scene.scene.epoch_utc, "UTC"), "SCENE": (scene.scene.name, "scene name"),
+        "SCENEHSH": (scene_hash(scene)[:64], ""),
+        "SEED": (scene.scene.seed, "noise seed"), "RENDERER": (scene.render.renderer, ""),
+        "VARIANT": ("none", "Mitsuba variant"), "WCSMAXER": (err_px, "[px] max WCS error"),
+        "SIPORDER": (degree, "SIP order"), "CREATOR": ("stellarframe", ""),
+    }
+    write_fits(stage / "image.fits", rendered.adu, wcs=wcs, cards=cards)
+    write_csv(stage / "truth.csv", t)
+    (stage / "scene.toml").write_text(scene_to_toml(scene), encoding="utf-8")
+
+
+def run_stellar(scene: Scene, stage: Path, *, catalog: Catalog | None = None, command: str = "run",
+                report: bool = True) -> dict:
+    """Render, measure, identify and adjust a stellar scene; write every product into ``stage``.
+
+    Returns the solution record.
+    """
+    from .report import write_run_report
+
+    catalog = catalog or load_hipparcos()
+    rendered = render_star_field(scene, catalog)
+    write_render(stage, scene, rendered)
+    fm = rendered.forward
+    d = scene.detector
+    sat = float(min(2**d.bits - 1, d.full_well_e / d.gain_e_per_adu + d.bias_adu))
+    image = MeasuredImage(rendered.adu.astype(np.float64), d.gain_e_per_adu, sat, {})
+    sigma_px = scene.optics.psf_sigma_um / scene.camera.pixel_pitch_um
+    det, cen = measure_image(image, psf_sigma_px=sigma_px, method=scene.measure.centroid,
+                             threshold_sigma=scene.measure.detect_threshold_sigma)
+    # identification: predictions from the nominal attitude (the scene's) and the forward model
+    fs = rendered.field
+    m = match_nearest(cen.u_px, cen.v_px, fs.u_px, fs.v_px, scene.measure.match_radius_px)
+    ids = np.array([""] * len(cen.u_px), dtype=object)
+    ids[m.det] = [f"HIP {h}" for h in fs.stars.hip[m.cat]]
+    table = stars_table(det, cen, ids, d.gain_e_per_adu)
+    write_csv(stage / "stars.csv", table)
+    use = m.det[((table["flags"][m.det] & (FLAG_UNUSED_IN_ADJUSTMENT | 8)) == 0)]
+    cat_of = dict(zip(m.det.tolist(), m.cat.tolist()))
+    cat_idx = np.array([cat_of[i] for i in use], dtype=np.int64)
+    if use.size < 2:
+        raise StellarframeInputError(
+            f"{scene.source}: only {use.size} usable identified star(s) in the image (of {len(fs.stars)} "
+            "catalogue stars in the field): raise sky.magnitude_limit, the exposure or the aperture")
+    sol = adjust_from_measurement(fm, cen.u_px[use], cen.v_px[use], cen.cov_px2[use], fs.stars.take(cat_idx))
+    rec = solution_record(sol, ids[use], scene)
+    rec["identification"] = {"detections": int(len(cen.u_px)), "identified": int(m.det.size),
+                             "used": int(use.size), "ambiguous": int(m.ambiguous.size),
+                             "unmatched_detections": int(m.unmatched_det.size),
+                             "catalogue_stars_in_field": int(len(fs.stars)),
+                             "catalogue_stars_not_found": int(m.unmatched_cat.size)}
+    rec["notes"] = list(rec["notes"]) + list(rendered.notes)
+    write_json(stage / "solution.json", rec)
+    write_json(stage / "provenance.json", provenance(scene, command=command, renderer=scene.render.renderer))
+    if report:
+        write_run_report(stage, scene, rendered, det, cen, table, use, sol, rec)
+    return rec

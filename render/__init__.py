@@ -1,0 +1,1 @@
+"""render: scene -> pixels and truth (analytic renderer; Mitsuba arrives with issue 3)."""

@@ -1,0 +1,57 @@
+"""Detector model: expected electrons -> digital numbers (ADU), deterministic by seed.
+
+Order of operations (a CCD/CMOS pipeline): photo-electrons and sky ~ Poisson(expected); the well
+saturates at ``full_well_e``; read noise ~ Normal(0, read_noise_e) is added; divide by the gain,
+add the bias; round and clip to the ADC range [0, 2^bits - 1].
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..scenes.model import Detector
+
+__all__ = ["apply_detector", "DetectorResult", "adu_dtype"]
+
+
+@dataclass(frozen=True)
+class DetectorResult:
+    adu: np.ndarray          # (H, W) integer image
+    saturated: np.ndarray    # (H, W) bool: full well or ADC ceiling reached
+
+
+def adu_dtype(bits: int):
+    """Smallest unsigned dtype that holds a ``bits``-bit ADC."""
+    return np.uint8 if bits <= 8 else np.uint16 if bits <= 16 else np.uint32
+
+
+def apply_detector(expected_e: np.ndarray, det: Detector, rng: np.random.Generator | None,
+                   *, noise: bool = True) -> DetectorResult:
+    """Turn an image of expected electrons (stars + sky) into ADU.
+
+    Parameters
+    ----------
+    expected_e : ndarray (H, W), float
+        Expected electrons per pixel, sky included.
+    det : Detector
+    rng : numpy Generator
+        Source of the photon and read noise (None with ``noise=False``).
+    noise : bool
+        False gives the noise-free image (expected values, saturated and quantised).
+    """
+    if noise:
+        e = rng.poisson(expected_e).astype(np.float64)
+    else:
+        e = np.array(expected_e, dtype=np.float64)
+    well = e >= det.full_well_e
+    np.minimum(e, det.full_well_e, out=e)
+    if noise and det.read_noise_e > 0:
+        e += rng.normal(0.0, det.read_noise_e, size=e.shape)
+    adu = e / det.gain_e_per_adu + det.bias_adu
+    top = float(2**det.bits - 1)
+    np.rint(adu, out=adu)
+    ceiling = adu >= top
+    np.clip(adu, 0.0, top, out=adu)
+    return DetectorResult(adu.astype(adu_dtype(det.bits)), well | ceiling)

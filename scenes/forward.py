@@ -1,0 +1,142 @@
+"""The analytic forward model: where does a star land on the film (the truth of every test).
+
+catalogue place at epoch (:mod:`.catalog`, ERFA ``pmsafe``)
+ -> parallax (observer's barycentric position)
+ -> gravitational deflection by the Sun (``erfa.ldsun``)
+ -> relativistic aberration, observer velocity = Earth (``epv00``) + platform (:mod:`.aberration`)
+ -> refraction for a ground site (:mod:`.refraction`)
+ -> camera frame: ``R_cam_from_icrs`` from Qian eq. (1) (:mod:`.rotations`)
+ -> collinearity x = -f U/W, y = -f V/W (Qian eq. 1) -> OpenCV distortion -> pixel.
+
+The inverse, pixel -> apparent direction, undistorts iteratively (:func:`.distortion.undistort`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import erfa
+import numpy as np
+
+from .aberration import AU_M, DAY_S, aberrate
+from .camera import Intrinsics
+from .catalog import MAS_TO_RAD, Catalog, StarSet
+from .model import Scene
+from .platform import (EARTH_EQUATORIAL_RADIUS_M, GM_EARTH_M3_S2, ObserverState, earth_state,
+                       kepler_state, site_state)
+from .refraction import refract_towards_zenith, refraction_constants
+from .rotations import R_cam_from_icrs_qian
+from .timescales import Epoch, parse_epoch_utc
+
+__all__ = ["observer_state", "apparent_directions", "ForwardModel", "FieldStars"]
+
+
+def observer_state(scene: Scene, epoch: Epoch) -> ObserverState:
+    """The camera's barycentric position and velocity at the epoch, from the [platform] table."""
+    pvh, pvb = earth_state(epoch)
+    p = scene.platform
+    r_geo = np.zeros(3)
+    v_geo = np.zeros(3)
+    zenith = None
+    if p.kind == "ground":
+        r_geo, v_geo, zenith = site_state(epoch, p.latitude_deg, p.longitude_deg, p.height_m)
+    elif p.kind == "orbit":
+        a_m = (p.a_km * 1e3) if p.a_km is not None else EARTH_EQUATORIAL_RADIUS_M + p.altitude_km * 1e3
+        e = p.e if p.a_km is not None else 0.0
+        r_geo, v_geo = kepler_state(a_m, e, np.radians(p.i_deg), np.radians(p.raan_deg),
+                                    np.radians(p.argp_deg), np.radians(p.true_anomaly_deg))
+    if p.velocity_km_s is not None:
+        v_geo = np.asarray(p.velocity_km_s, float) * 1e3
+    pos_bary_au = pvb[0] + r_geo / AU_M
+    vel_bary = pvb[1] * AU_M / DAY_S + v_geo
+    sun_obs_au = pvh[0] + r_geo / AU_M
+    return ObserverState(pos_bary_au, vel_bary, sun_obs_au, zenith, v_geo)
+
+
+def apparent_directions(stars: StarSet, observer: ObserverState, scene: Scene) -> np.ndarray:
+    """Apparent (observed) unit directions of ``stars`` for this observer, shape (N, 3)."""
+    fx = scene.effects
+    p = stars.unit
+    if fx.parallax:
+        px_rad = np.where(stars.parallax_mas > 0, stars.parallax_mas, 0.0) * MAS_TO_RAD
+        # star position in au: unit / parallax; the observer's offset shifts it by up to px rad
+        q = p - px_rad[:, None] * observer.position_bary_au[None, :]
+        p = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    em = float(np.linalg.norm(observer.sun_to_observer_au))
+    if fx.light_deflection:
+        e = observer.sun_to_observer_au / em
+        p = np.asarray(erfa.ldsun(p, e, em))
+    if fx.aberration:
+        p = aberrate(p, observer.velocity_bary_m_s, em)
+    if fx.refraction:
+        a = scene.atmosphere
+        refa, refb = refraction_constants(a.pressure_hpa, a.temperature_c, a.relative_humidity,
+                                          scene.optics.wavelength_nm)
+        p = refract_towards_zenith(p, observer.zenith_gcrs, refa, refb)
+    return p
+
+
+@dataclass(frozen=True)
+class FieldStars:
+    """Catalogue stars that image inside the format (arrays of length N)."""
+
+    stars: StarSet
+    apparent: np.ndarray  # (N, 3) apparent directions, ICRS axes
+    u_px: np.ndarray
+    v_px: np.ndarray
+    x_mm: np.ndarray
+    y_mm: np.ndarray
+
+
+class ForwardModel:
+    """Scene -> pixels, and back. Built once per scene; vectorised over stars.
+
+    Parameters
+    ----------
+    scene : Scene
+    """
+
+    def __init__(self, scene: Scene):
+        self.scene = scene
+        self.epoch = parse_epoch_utc(scene.scene.epoch_utc)
+        self.observer = observer_state(scene, self.epoch)
+        a = scene.attitude
+        self.R_cam_from_icrs = R_cam_from_icrs_qian(np.radians(a.ra_deg), np.radians(a.dec_deg),
+                                                    np.radians(a.swing_deg))
+        self.intrinsics = Intrinsics.from_camera(scene.camera, distortion=scene.effects.distortion)
+
+    def apparent(self, stars: StarSet) -> np.ndarray:
+        return apparent_directions(stars, self.observer, self.scene)
+
+    def project(self, directions_icrs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Apparent unit directions (N, 3), ICRS axes -> u, v (OpenCV pixels), in-front mask."""
+        X = np.asarray(directions_icrs, float) @ self.R_cam_from_icrs.T
+        return self.intrinsics.project(X)
+
+    def pixel_to_direction(self, u, v) -> np.ndarray:
+        """Pixels -> apparent unit directions in ICRS axes, (N, 3)."""
+        return self.intrinsics.rays(u, v) @ self.R_cam_from_icrs
+
+    def boresight(self) -> np.ndarray:
+        return self.R_cam_from_icrs[2].copy()
+
+    def field_stars(self, catalog: Catalog, *, margin_px: float = 0.0) -> FieldStars:
+        """Stars brighter than the scene's magnitude limit whose images fall inside the format.
+
+        ``margin_px`` > 0 keeps stars that far outside the edge too (their PSF wings reach in).
+        """
+        cam = self.intrinsics
+        # search a little wider than the format: distortion can pull stars in from outside
+        radius = min(cam.half_diagonal_rad() * 1.3 + np.radians(0.5), np.radians(89.0))
+        stars = catalog.cone(self.boresight(), radius, self.epoch, self.scene.sky.magnitude_limit)
+        p = self.apparent(stars)
+        X = p @ self.R_cam_from_icrs.T
+        # keep only directions well in front (|field angle| < 89 deg) before distorting
+        ok = X[:, 2] > np.cos(np.radians(89.0))
+        u, v, front = cam.project(np.where(ok[:, None], X, [0.0, 0.0, 1.0]))
+        keep = ok & front & cam.inside(u, v, -margin_px)
+        idx = np.nonzero(keep)[0]
+        # A strongly distorted model can fold over far off-axis; check that each kept image maps
+        # back to its own direction (it must, for a valid camera model).
+        x_mm, y_mm = cam.pixel_to_film_mm(u[idx], v[idx])
+        return FieldStars(stars.take(idx), p[idx], u[idx], v[idx], x_mm, y_mm)

@@ -1,0 +1,289 @@
+"""TOML scene files: loading, ``--set`` overrides, validation and writing back.
+
+Every problem raises :class:`~.errors.SceneError` naming the file, the table and the key and
+saying what is expected (unknown keys get a did-you-mean).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import hashlib
+import math
+import re
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+
+from .errors import SceneError
+from .model import REQUIRED, SUBTABLES, TABLES, Scene
+from .model import REQUIRED_TABLES
+from .timescales import parse_epoch_utc
+
+__all__ = ["load_scene", "parse_scene", "apply_overrides", "parse_override", "scene_to_dict",
+           "scene_to_toml", "scene_hash", "validate_scene"]
+
+
+def _did_you_mean(word: str, options) -> str:
+    close = difflib.get_close_matches(word, list(options), n=1, cutoff=0.5)
+    return f" (did you mean '{close[0]}'?)" if close else ""
+
+
+def _describe(meta: dict) -> str:
+    kind = meta["kind"]
+    if kind == "floats":
+        return f"a list of {meta['length']} numbers"
+    if kind == "str" and meta["choices"]:
+        return "one of " + ", ".join(f'"{c}"' for c in meta["choices"])
+    return {"float": "a number", "int": "an integer", "bool": "true or false", "str": "a string"}[kind]
+
+
+def _check_value(value: Any, meta: dict, *, file: str, table: str, key: str) -> Any:
+    """Type- and range-check one value; returns it converted (int -> float, list -> tuple)."""
+    def fail(msg: str):
+        raise SceneError(msg, file=file, table=table, key=key)
+
+    kind = meta["kind"]
+    if kind == "bool":
+        if not isinstance(value, bool):
+            fail(f"expected true or false, got {value!r}")
+        return value
+    if kind == "str":
+        if not isinstance(value, str):
+            fail(f"expected {_describe(meta)}, got {value!r}")
+        if meta["choices"] and value not in meta["choices"]:
+            fail(f"{value!r} is not allowed; expected {_describe(meta)}{_did_you_mean(value, meta['choices'])}")
+        return value
+    if kind == "floats":
+        if not isinstance(value, (list, tuple)) or len(value) != meta["length"]:
+            fail(f"expected {_describe(meta)}, got {value!r}")
+        out = []
+        for v in value:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                fail(f"expected {_describe(meta)} (finite numbers), got {value!r}")
+            out.append(float(v))
+        return tuple(out)
+    if kind == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            fail(f"expected an integer, got {value!r}")
+    else:  # float
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            fail(f"expected a number, got {value!r}")
+        if not math.isfinite(value):
+            fail(f"expected a finite number, got {value!r}")
+        value = float(value)
+    bounds = []
+    if meta["gt"] is not None and not value > meta["gt"]:
+        bounds.append(f"> {meta['gt']}")
+    if meta["ge"] is not None and not value >= meta["ge"]:
+        bounds.append(f">= {meta['ge']}")
+    if meta["lt"] is not None and not value < meta["lt"]:
+        bounds.append(f"< {meta['lt']}")
+    if meta["le"] is not None and not value <= meta["le"]:
+        bounds.append(f"<= {meta['le']}")
+    if bounds:
+        ops = {"gt": ">", "ge": ">=", "lt": "<", "le": "<="}
+        allowed = " and ".join(f"{ops[o]} {meta[o]}" for o in ops if meta[o] is not None)
+        fail(f"{value!r} is out of range; expected {allowed}")
+    return value
+
+
+def _build(cls, raw: Any, *, file: str, table: str):
+    """Build dataclass ``cls`` from the TOML table ``raw``."""
+    if not isinstance(raw, dict):
+        raise SceneError(f"expected a table, got {raw!r}", file=file, table=table)
+    names = {f.name: f for f in dataclasses.fields(cls)}
+    subs = {k: c for (t, k), c in SUBTABLES.items() if t == table}
+    for key in raw:
+        if key not in names:
+            raise SceneError(f"unknown key{_did_you_mean(key, names)}; allowed keys: "
+                             + ", ".join(names), file=file, table=table, key=key)
+    kwargs = {}
+    for name, f in names.items():
+        if name in subs:
+            if name in raw:
+                if not isinstance(raw[name], dict):
+                    raise SceneError(f"expected a table [{table}.{name}], got {raw[name]!r}", file=file,
+                                     table=table, key=name)
+                kwargs[name] = _build(subs[name], raw[name], file=file, table=f"{table}.{name}")
+            continue
+        meta = f.metadata
+        if name not in raw:
+            if f.default is REQUIRED or (f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING):
+                raise SceneError(f"missing key; expected {_describe(meta)}"
+                                 + (f" ({meta['doc']})" if meta.get("doc") else ""),
+                                 file=file, table=table, key=name)
+            continue
+        kwargs[name] = _check_value(raw[name], meta, file=file, table=table, key=name)
+    return cls(**kwargs)
+
+
+def validate_scene(scene: Scene) -> None:
+    """Checks that span keys or tables (the per-key checks ran in :func:`parse_scene`)."""
+    file = scene.source
+    try:
+        parse_epoch_utc(scene.scene.epoch_utc)
+    except ValueError as exc:
+        raise SceneError(str(exc), file=file, table="scene", key="epoch_utc") from None
+    p = scene.platform
+    if p.kind == "ground":
+        for k in ("latitude_deg", "longitude_deg"):
+            if getattr(p, k) is None:
+                raise SceneError('missing key; a platform of kind "ground" needs latitude_deg and longitude_deg',
+                                 file=file, table="platform", key=k)
+    if p.kind == "orbit" and p.altitude_km is None and p.a_km is None:
+        raise SceneError('missing key; a platform of kind "orbit" needs altitude_km (circular) or the '
+                         "Keplerian elements a_km, e, i_deg, raan_deg, argp_deg, true_anomaly_deg",
+                         file=file, table="platform", key="altitude_km")
+    if p.kind == "orbit" and p.altitude_km is not None and p.a_km is not None:
+        raise SceneError("give altitude_km or a_km, not both", file=file, table="platform", key="a_km")
+    if p.velocity_km_s is not None and math.hypot(*p.velocity_km_s) >= 299_792.458:
+        raise SceneError("the platform speed must be below the speed of light", file=file,
+                         table="platform", key="velocity_km_s")
+    if scene.effects.refraction:
+        if p.kind != "ground":
+            raise SceneError('refraction of starlight needs a camera on the ground (platform.kind = "ground"); '
+                             "the terrain camera's photogrammetric refraction arrives with terrain scenes",
+                             file=file, table="effects", key="refraction")
+        if scene.atmosphere.model != "standard":
+            raise SceneError('refraction needs an atmosphere: set atmosphere.model = "standard"',
+                             file=file, table="effects", key="refraction")
+    cam = scene.camera
+    # the format must subtend less than 180 degrees: a pinhole cannot image beyond it
+    half_diag_mm = 0.5 * math.hypot(cam.width_px, cam.height_px) * cam.pixel_pitch_um * 1e-3
+    if half_diag_mm / cam.focal_length_mm > 20:
+        raise SceneError(f"the format's half-diagonal ({half_diag_mm:.1f} mm) is over 20 focal lengths; "
+                         "check focal_length_mm and pixel_pitch_um (units: mm and um)",
+                         file=file, table="camera", key="focal_length_mm")
+
+
+def parse_scene(raw: dict, *, source: str = "<memory>") -> Scene:
+    """Validate a scene given as a nested dict (parsed TOML)."""
+    for table in raw:
+        if table not in TABLES:
+            raise SceneError(f"unknown table{_did_you_mean(table, TABLES)}; allowed tables: "
+                             + ", ".join(TABLES), file=source, table=table)
+    for table in REQUIRED_TABLES:
+        if table not in raw:
+            raise SceneError("missing table", file=source, table=table)
+    kwargs = {t: _build(cls, raw[t], file=source, table=t) for t, cls in TABLES.items() if t in raw}
+    scene = Scene(**kwargs, source=source)
+    validate_scene(scene)
+    return scene
+
+
+_BARE = re.compile(r"^[A-Za-z_][A-Za-z0-9_\-]*$")
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """Split ``table.key=value`` into (["table", "key"], value); value parsed as TOML.
+
+    A bare word (``gaussian``) is taken as a string for convenience; anything else must be a
+    TOML value (``1.5``, ``true``, ``"x"``, ``[0.0, 0.0]``).
+    """
+    if "=" not in text:
+        raise SceneError(f"override {text!r} is not of the form table.key=value", file="--set")
+    path, value_text = text.split("=", 1)
+    parts = [p.strip() for p in path.strip().split(".")]
+    if len(parts) < 2 or any(not p for p in parts):
+        raise SceneError(f"override {text!r}: the key must be table.key (e.g. camera.focal_length_mm=150)",
+                         file="--set")
+    value_text = value_text.strip()
+    try:
+        value = tomllib.loads(f"v = {value_text}")["v"]
+    except tomllib.TOMLDecodeError:
+        if value_text not in ("true", "false") and _BARE.match(value_text):
+            value = value_text
+        else:
+            raise SceneError(f"cannot read {value_text!r} as a TOML value (numbers as 1.5, booleans as "
+                             'true/false, strings in quotes "x", lists as [1.0, 2.0])',
+                             file="--set", table=".".join(parts[:-1]), key=parts[-1]) from None
+    return parts, value
+
+
+def apply_overrides(raw: dict, overrides: list[str]) -> dict:
+    """Return a copy of ``raw`` with ``--set`` overrides applied (keys checked against the schema)."""
+    import copy
+
+    out = copy.deepcopy(raw)
+    for text in overrides:
+        parts, value = parse_override(text)
+        table = parts[0]
+        if table not in TABLES:
+            raise SceneError(f"unknown table{_did_you_mean(table, TABLES)}", file="--set", table=table)
+        cls = TABLES[table]
+        if len(parts) == 3 and (table, parts[1]) in SUBTABLES:
+            sub = SUBTABLES[(table, parts[1])]
+            valid = [f.name for f in dataclasses.fields(sub)]
+            tname = f"{table}.{parts[1]}"
+            if parts[2] not in valid:
+                raise SceneError(f"unknown key{_did_you_mean(parts[2], valid)}", file="--set", table=tname,
+                                 key=parts[2])
+            out.setdefault(table, {}).setdefault(parts[1], {})[parts[2]] = value
+            continue
+        valid = [f.name for f in dataclasses.fields(cls)]
+        if len(parts) != 2 or parts[1] not in valid:
+            key = ".".join(parts[1:])
+            raise SceneError(f"unknown key{_did_you_mean(key, valid)}", file="--set", table=table, key=key)
+        out.setdefault(table, {})[parts[1]] = value
+    return out
+
+
+def load_scene(path: str | Path, overrides: list[str] | None = None, seed: int | None = None) -> Scene:
+    """Read, override and validate a scene file.
+
+    Parameters
+    ----------
+    path : path-like
+        The TOML scene file.
+    overrides : list of str
+        ``table.key=value`` strings (``--set``).
+    seed : int, optional
+        Replaces ``scene.seed`` (``--seed``).
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise SceneError("scene file not found" if not p.exists() else "not a file", file=str(p))
+    try:
+        raw = tomllib.loads(p.read_text(encoding="utf-8"))
+    except UnicodeDecodeError:
+        raise SceneError("not a UTF-8 text file (expected a TOML scene)", file=str(p)) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise SceneError(f"not valid TOML: {exc}", file=str(p)) from None
+    raw = apply_overrides(raw, list(overrides or []))
+    if seed is not None:
+        if seed < 0:
+            raise SceneError("--seed must be >= 0", file="--seed")
+        raw.setdefault("scene", {})["seed"] = seed
+    return parse_scene(raw, source=str(p))
+
+
+def scene_to_dict(scene: Scene) -> dict:
+    """The resolved scene as a TOML-ready dict (defaults filled in, absent optionals dropped)."""
+    out: dict[str, Any] = {}
+    for table in TABLES:
+        obj = getattr(scene, table)
+        d = {}
+        for f in dataclasses.fields(obj):
+            v = getattr(obj, f.name)
+            if v is None:
+                continue
+            if dataclasses.is_dataclass(v):
+                v = {g.name: getattr(v, g.name) for g in dataclasses.fields(v)}
+            elif isinstance(v, tuple):
+                v = list(v)
+            d[f.name] = v
+        out[table] = d
+    return out
+
+
+def scene_to_toml(scene: Scene) -> str:
+    """The resolved scene as TOML text (what ``scene.toml`` in an output folder holds)."""
+    return tomli_w.dumps(scene_to_dict(scene))
+
+
+def scene_hash(scene: Scene) -> str:
+    """SHA-256 of the resolved scene's TOML text (provenance)."""
+    return hashlib.sha256(scene_to_toml(scene).encode()).hexdigest()

@@ -1,0 +1,217 @@
+"""The scene model: frozen dataclasses, one per TOML table (DESIGN.md "Scene file").
+
+Each field carries its validation in ``metadata`` (type, range, choices, unit); :mod:`.loader`
+reads it, so the schema, the defaults and the checks are written once, here. Change a scene with
+``dataclasses.replace`` or with ``--set table.key=value`` on the command line.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+__all__ = [
+    "REQUIRED", "spec", "SceneInfo", "Distortion", "Camera", "Attitude", "Platform", "Sky", "Optics",
+    "Detector", "Atmosphere", "Film", "Effects", "RenderSettings", "MeasureSettings", "Scene",
+    "TABLES", "SUBTABLES",
+]
+
+
+class _Required:
+    def __repr__(self) -> str:
+        return "REQUIRED"
+
+
+REQUIRED: Any = _Required()
+
+
+def spec(default: Any = REQUIRED, *, kind: str = "float", gt=None, ge=None, lt=None, le=None,
+         choices: tuple | None = None, length: int | None = None, optional: bool = False, doc: str = ""):
+    """A validated scene field.
+
+    ``kind`` is one of ``float``, ``int``, ``bool``, ``str``, ``floats`` (a list of ``length``
+    floats). ``optional`` fields default to None (absent from the file).
+    """
+    meta = dict(kind=kind, gt=gt, ge=ge, lt=lt, le=le, choices=choices, length=length,
+                optional=optional, doc=doc)
+    if optional:
+        return field(default=None, metadata=meta)
+    if default is REQUIRED:
+        return field(metadata=meta)
+    if isinstance(default, (list, dict)):
+        raise TypeError("use tuples for list defaults")
+    return field(default=default, metadata=meta)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SceneInfo:
+    kind: str = spec("stellar", kind="str", choices=("stellar", "terrain"), doc="camera type")
+    name: str = spec("unnamed", kind="str")
+    seed: int = spec(0, kind="int", ge=0, le=2**63 - 1, doc="random seed of the detector noise")
+    epoch_utc: str = spec(kind="str", doc='ISO-8601 UTC instant, e.g. "2026-06-01T00:00:00"')
+
+
+@dataclass(frozen=True, kw_only=True)
+class Distortion:
+    """OpenCV's model, names and order (DESIGN.md)."""
+
+    k1: float = spec(0.0, ge=-10, le=10)
+    k2: float = spec(0.0, ge=-100, le=100)
+    p1: float = spec(0.0, ge=-1, le=1)
+    p2: float = spec(0.0, ge=-1, le=1)
+    k3: float = spec(0.0, ge=-1000, le=1000)
+    k4: float = spec(0.0, ge=-10, le=10)
+    k5: float = spec(0.0, ge=-100, le=100)
+    k6: float = spec(0.0, ge=-1000, le=1000)
+    s1: float = spec(0.0, ge=-1, le=1)
+    s2: float = spec(0.0, ge=-1, le=1)
+    s3: float = spec(0.0, ge=-1, le=1)
+    s4: float = spec(0.0, ge=-1, le=1)
+    tau_x: float = spec(0.0, ge=-0.5, le=0.5, doc="sensor tilt, rad")
+    tau_y: float = spec(0.0, ge=-0.5, le=0.5, doc="sensor tilt, rad")
+
+    def coefficients(self) -> tuple[float, ...]:
+        """The 14 coefficients in OpenCV's order."""
+        return tuple(getattr(self, f.name) for f in fields(self))
+
+
+@dataclass(frozen=True, kw_only=True)
+class Camera:
+    focal_length_mm: float = spec(gt=0, le=1e5)
+    principal_point_mm: tuple = spec((0.0, 0.0), kind="floats", length=2,
+                                     doc="(x0, y0) film coordinates of the principal point, mm")
+    pixel_pitch_um: float = spec(gt=0, le=1e4)
+    width_px: int = spec(kind="int", ge=1, le=200_000)
+    height_px: int = spec(kind="int", ge=1, le=200_000)
+    distortion: Distortion = field(default_factory=Distortion)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Attitude:
+    ra_deg: float = spec(0.0, ge=0, lt=360, doc="Qian's alpha0")
+    dec_deg: float = spec(0.0, ge=-90, le=90, doc="Qian's delta0")
+    swing_deg: float = spec(0.0, gt=-360, lt=360, doc="Qian's kappa0")
+    omega_deg: float = spec(0.0, gt=-180, le=180, doc="terrain, GOPSS eq. 3.7")
+    phi_deg: float = spec(0.0, gt=-90, lt=90, doc="terrain, GOPSS eq. 3.7")
+    kappa_deg: float = spec(0.0, gt=-360, lt=360, doc="terrain, GOPSS eq. 3.7")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Platform:
+    kind: str = spec("inertial", kind="str", choices=("ground", "orbit", "inertial"))
+    latitude_deg: float | None = spec(optional=True, ge=-90, le=90)
+    longitude_deg: float | None = spec(optional=True, ge=-180, le=360)
+    height_m: float = spec(0.0, ge=-500, le=100_000)
+    altitude_km: float | None = spec(optional=True, gt=0, le=1e6, doc="circular orbit altitude")
+    a_km: float | None = spec(optional=True, gt=6378.137, le=1e7, doc="semi-major axis")
+    e: float = spec(0.0, ge=0, lt=1)
+    i_deg: float = spec(0.0, ge=0, le=180)
+    raan_deg: float = spec(0.0, ge=-360, le=360)
+    argp_deg: float = spec(0.0, ge=-360, le=360)
+    true_anomaly_deg: float = spec(0.0, ge=-360, le=360)
+    velocity_km_s: tuple | None = spec(optional=True, kind="floats", length=3,
+                                       doc="platform velocity relative to the geocentre, GCRS axes")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Sky:
+    catalog: str = spec("hipparcos2", kind="str", choices=("hipparcos2",))
+    magnitude_limit: float = spec(7.0, ge=-2, le=14, doc="Hipparcos Hp")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Optics:
+    aperture_mm: float = spec(50.0, gt=0, le=1e4)
+    exposure_s: float = spec(0.1, gt=0, le=1e5)
+    psf: str = spec("gaussian", kind="str", choices=("gaussian", "airy"))
+    psf_sigma_um: float = spec(10.0, gt=0, le=1e4)
+    wavelength_nm: float = spec(550.0, ge=200, le=3000)
+    transmission: float = spec(1.0, gt=0, le=1)
+    zero_point_photons_per_m2_s: float = spec(8.4e9, gt=0, doc="mag-0 photon flux, see photometry.py")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Detector:
+    quantum_efficiency: float = spec(0.6, gt=0, le=1)
+    gain_e_per_adu: float = spec(1.0, gt=0, le=1e6)
+    read_noise_e: float = spec(5.0, ge=0, le=1e6)
+    full_well_e: float = spec(100_000.0, gt=0, le=1e12)
+    bits: int = spec(16, kind="int", ge=1, le=32)
+    sky_e_per_px: float = spec(0.0, ge=0, le=1e12)
+    bias_adu: float = spec(100.0, ge=0, le=1e9)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Atmosphere:
+    model: str = spec("none", kind="str", choices=("none", "standard"))
+    pressure_hpa: float = spec(1013.25, ge=0, le=1200)
+    temperature_c: float = spec(15.0, ge=-100, le=60)
+    relative_humidity: float = spec(0.5, ge=0, le=1)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Film:
+    reseau_pitch_mm: float = spec(10.0, gt=0, le=1000)
+    reseau_arm_mm: float = spec(0.5, gt=0, le=100)
+    reseau_line_um: float = spec(20.0, gt=0, le=1000)
+    shrinkage_ppm: float = spec(500.0, ge=-1e5, le=1e5)
+    random_distortion_um: float = spec(1.5, ge=0, le=1e4)
+    random_correlation_mm: float = spec(20.0, gt=0, le=1e4)
+    unflatness_um: float = spec(0.0, ge=0, le=1e4)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Effects:
+    aberration: bool = spec(True, kind="bool")
+    refraction: bool = spec(False, kind="bool")
+    distortion: bool = spec(True, kind="bool")
+    film_deformation: bool = spec(False, kind="bool")
+    light_deflection: bool = spec(True, kind="bool", doc="gravitational deflection by the Sun")
+    parallax: bool = spec(True, kind="bool", doc="annual stellar parallax")
+
+
+@dataclass(frozen=True, kw_only=True)
+class RenderSettings:
+    renderer: str = spec("analytic", kind="str", choices=("analytic", "mitsuba"))
+    variant: str = spec("auto", kind="str")
+    spp: int = spec(1, kind="int", ge=1, le=1_000_000)
+    threads: int = spec(0, kind="int", ge=0, le=4096, doc="0: all cores")
+    stamp_radius_sigma: float = spec(6.0, ge=3, le=50, doc="PSF splat half-width in sigmas")
+
+
+@dataclass(frozen=True, kw_only=True)
+class MeasureSettings:
+    centroid: str = spec("gaussian-fit", kind="str", choices=("gaussian-fit", "windowed", "moments"))
+    detect_threshold_sigma: float = spec(5.0, gt=0, le=1e4)
+    match_radius_px: float = spec(3.0, gt=0, le=1e4, doc="identification radius around predictions")
+    reseau_correction: str = spec("local", kind="str", choices=("local", "polynomial"))
+
+
+#: table name -> dataclass, in file order.
+TABLES = {
+    "scene": SceneInfo, "camera": Camera, "attitude": Attitude, "platform": Platform, "sky": Sky,
+    "optics": Optics, "detector": Detector, "atmosphere": Atmosphere, "film": Film, "effects": Effects,
+    "render": RenderSettings, "measure": MeasureSettings,
+}
+#: (table, key) -> dataclass of nested sub-tables.
+SUBTABLES = {("camera", "distortion"): Distortion}
+REQUIRED_TABLES = ("scene", "camera", "attitude")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Scene:
+    """A whole validated scene. ``source`` is the file it came from (for messages)."""
+
+    scene: SceneInfo
+    camera: Camera
+    attitude: Attitude
+    platform: Platform = field(default_factory=Platform)
+    sky: Sky = field(default_factory=Sky)
+    optics: Optics = field(default_factory=Optics)
+    detector: Detector = field(default_factory=Detector)
+    atmosphere: Atmosphere = field(default_factory=Atmosphere)
+    film: Film = field(default_factory=Film)
+    effects: Effects = field(default_factory=Effects)
+    render: RenderSettings = field(default_factory=RenderSettings)
+    measure: MeasureSettings = field(default_factory=MeasureSettings)
+    source: str = "<memory>"
