@@ -23,11 +23,13 @@ def _field_plot(path: Path, adu, det, cen, use, sol, scale_px_per_um: float):
     plt = _plt()
     H, W = adu.shape
     step = max(1, int(np.ceil(max(H, W) / 1024)))
-    thumb = adu[::step, ::step].astype(float)
+    # block maximum, not decimation: a star of a few pixels must survive the thumbnail
+    hh, ww = (H // step) * step, (W // step) * step
+    thumb = adu[:hh, :ww].reshape(hh // step, step, ww // step, step).max(axis=(1, 3)).astype(float)
     lo, hi = np.percentile(thumb, [5, 99.7])
     fig, ax = plt.subplots(figsize=(8, 8 * H / W), dpi=110)
     ax.imshow(np.arcsinh((thumb - lo) / max(hi - lo, 1e-9) * 10), cmap="gray", origin="upper",
-              extent=(-0.5, W - 0.5, H - 0.5, -0.5))
+              extent=(-0.5, ww - 0.5, hh - 0.5, -0.5))
     ax.scatter(cen.u_px, cen.v_px, s=30, facecolors="none", edgecolors="tab:orange", lw=0.6, label="detections")
     r = sol.residuals_um
     k = 200.0 / max(np.max(np.hypot(r[:, 0], r[:, 1])), 1e-12)  # longest arrow 200 px

@@ -1,0 +1,137 @@
+"""Bad input: each case exits with code 2, names the file / table / key, and writes nothing."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from stellarframe.pipeline.cli import main
+
+from ..conftest import SCENES
+
+BASE = (SCENES / "qian-stellar.toml").read_text()
+
+
+def _edit(text: str, old: str, new: str) -> str:
+    assert old in text, old
+    return text.replace(old, new, 1)
+
+
+# (name, scene text transform or None, extra CLI args, words the message must contain)
+SCENE_CASES = [
+    ("misspelled key", lambda t: _edit(t, "focal_length_mm = 125.63", "focal_lenght_mm = 125.63"), [],
+     ["[camera] focal_lenght_mm", "did you mean 'focal_length_mm'"]),
+    ("wrong unit in key", lambda t: _edit(t, "focal_length_mm = 125.63", "focal_length_m = 0.12563"), [],
+     ["[camera] focal_length_m", "focal_length_mm"]),
+    ("missing key", lambda t: _edit(t, "pixel_pitch_um = 10.25\n", ""), [], ["[camera] pixel_pitch_um", "missing"]),
+    ("string for a number", lambda t: _edit(t, "width_px = 4096", 'width_px = "4096"'), [],
+     ["[camera] width_px", "integer"]),
+    ("float for an integer", lambda t: _edit(t, "width_px = 4096", "width_px = 4096.5"), [],
+     ["[camera] width_px", "integer"]),
+    ("focal length <= 0", lambda t: _edit(t, "focal_length_mm = 125.63", "focal_length_mm = 0.0"), [],
+     ["[camera] focal_length_mm", "> 0"]),
+    ("|dec| > 90", lambda t: _edit(t, "dec_deg = 25.0", "dec_deg = 95.0"), [], ["[attitude] dec_deg", "<= 90"]),
+    ("pixel pitch <= 0", lambda t: _edit(t, "pixel_pitch_um = 10.25", "pixel_pitch_um = -10.25"), [],
+     ["[camera] pixel_pitch_um", "> 0"]),
+    ("negative noise", lambda t: _edit(t, "read_noise_e = 8.0", "read_noise_e = -1.0"), [],
+     ["[detector] read_noise_e", ">= 0"]),
+    ("width 0", lambda t: _edit(t, "width_px = 4096", "width_px = 0"), [], ["[camera] width_px", ">= 1"]),
+    ("bits > 32", lambda t: _edit(t, "bits = 16", "bits = 40"), [], ["[detector] bits", "<= 32"]),
+    ("epoch unparsable", lambda t: _edit(t, 'epoch_utc = "2026-06-01T00:00:00"', 'epoch_utc = "June 1st"'), [],
+     ["[scene] epoch_utc", "ISO-8601"]),
+    ("unknown table", lambda t: _edit(t, "[optics]", "[optic]"), [], ["[optic]", "did you mean 'optics'"]),
+    ("misspelled choice", lambda t: _edit(t, 'psf = "gaussian"', 'psf = "gausian"'), [],
+     ["[optics] psf", "did you mean 'gaussian'"]),
+    ("number for a boolean", lambda t: _edit(t, "aberration = true", "aberration = 1"), [],
+     ["[effects] aberration", "true or false"]),
+    ("NaN", lambda t: _edit(t, "exposure_s = 0.2", "exposure_s = nan"), [], ["[optics] exposure_s", "finite"]),
+    ("not TOML", lambda t: t + "\n[[[broken\n", [], ["not valid TOML"]),
+    ("refraction in orbit", lambda t: _edit(t, "refraction = false", "refraction = true"), [],
+     ["[effects] refraction", "ground"]),
+    ("ground site without latitude", lambda t: _edit(t, 'kind = "inertial"', 'kind = "ground"\nlongitude_deg = 10.0'), [],
+     ["[platform] latitude_deg", "ground"]),
+    ("list of the wrong length", lambda t: _edit(t, "principal_point_mm = [0.0, 0.0]", "principal_point_mm = [0.0]"), [],
+     ["[camera] principal_point_mm", "2 numbers"]),
+    ("unbuilt renderer", lambda t: _edit(t, 'renderer = "analytic"', 'renderer = "mitsuba"'), [],
+     ["[render] renderer", "not built yet"]),
+    ("override unknown key", None, ["--set", "camera.focal_lenght_mm=100"], ["--set", "[camera] focal_lenght_mm", "did you mean"]),
+    ("override unknown table", None, ["--set", "camra.focal_length_mm=100"], ["--set", "[camra]", "did you mean 'camera'"]),
+    ("override not key=value", None, ["--set", "camera.focal_length_mm"], ["--set", "table.key=value"]),
+    ("override bad TOML value", None, ["--set", "camera.principal_point_mm=[0.0,"], ["--set", "TOML value"]),
+    ("override out of range", None, ["--set", "attitude.dec_deg=-91"], ["[attitude] dec_deg", ">= -90"]),
+    ("override wrong type", None, ["--set", "camera.focal_length_mm=long"], ["[camera] focal_length_mm", "a number"]),
+    ("negative seed", None, ["--seed", "-3"], ["--seed", ">= 0"]),
+]
+
+
+@pytest.mark.parametrize("name,transform,extra,words", SCENE_CASES, ids=[c[0] for c in SCENE_CASES])
+@pytest.mark.parametrize("command", ["run", "render"])
+def test_bad_scene_is_refused_and_nothing_is_written(tmp_path, capsys, name, transform, extra, words, command):
+    scene = tmp_path / "scene.toml"
+    scene.write_text(transform(BASE) if transform else BASE)
+    out = tmp_path / "out"
+    code = main([command, str(scene), "--out", str(out), *extra])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert err.count("\n") == 1, "one line on stderr"
+    for w in words:
+        assert w in err, (w, err)
+    if not any(w == "--set" for w in words) and "--seed" not in words:
+        assert str(scene) in err  # the message names the file
+    assert not out.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["scene.toml"], "staging left behind"
+
+
+def test_missing_scene_file(tmp_path, capsys):
+    code = main(["run", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert code == 2 and "nope.toml" in err and "not found" in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_existing_output_folder_is_left_untouched_on_error(tmp_path, capsys):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "keep.txt").write_text("precious")
+    scene = tmp_path / "s.toml"
+    scene.write_text(_edit(BASE, "bits = 16", "bits = 0"))
+    assert main(["run", str(scene), "--out", str(out)]) == 2
+    assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
+
+
+def test_out_is_a_file(tmp_path, capsys):
+    f = tmp_path / "file"
+    f.write_text("x")
+    assert main(["run", str(SCENES / "qian-stellar.toml"), "--out", str(f)]) == 2
+    assert "not a folder" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("kind", ["zeros", "nan", "garbage", "missing", "rgb-fits"])
+def test_bad_images_are_refused(tmp_path, capsys, kind):
+    from astropy.io import fits
+
+    p = tmp_path / "img.fits"
+    if kind == "zeros":
+        fits.PrimaryHDU(np.zeros((64, 64), np.float32)).writeto(p)
+    elif kind == "nan":
+        fits.PrimaryHDU(np.full((64, 64), np.nan, np.float32)).writeto(p)
+    elif kind == "garbage":
+        p.write_bytes(b"SIMPLE  = nonsense" * 50)
+    elif kind == "rgb-fits":
+        fits.PrimaryHDU(np.ones((3, 64, 64), np.float32)).writeto(p)
+    out = tmp_path / "out"
+    code = main(["measure", str(p), "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2 and "img.fits" in err, err
+    assert not out.exists()
+
+
+def test_unbuilt_commands_say_so(capsys):
+    assert main(["campaign", "x.toml", "--trials", "3"]) == 2
+    assert "not built yet" in capsys.readouterr().err
+
+
+def test_precision_bad_layout(capsys):
+    code = main(["precision", "--stars", "6", "--layout", "grid", "--focal-length-mm", "100", "--half-field-mm", "10",
+                 "--dec-deg", "10", "--m0-um", "5"])
+    assert code == 2 and "square number" in capsys.readouterr().err

@@ -1,0 +1,118 @@
+"""End to end: stellarframe run on the bundled scenes, determinism, and the CLI stage by stage."""
+
+import json
+
+import numpy as np
+import pytest
+
+from stellarframe.pipeline.cli import main
+
+from ..conftest import SCENES
+
+#: The attitude error must lie within this many of its own sigmas (issue 2); a 4-sigma excursion
+#: has probability 6e-5 per angle, so a failure means a real inconsistency.
+N_SIGMA = 4.0
+#: issue 3: astropy's WCS must map each truth star within 0.05 px of its forward-model pixel
+WCS_TOL_PX = 0.05
+
+
+@pytest.fixture(scope="module")
+def qian_runs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("qian")
+    a, b = d / "a", d / "b"
+    assert main(["run", str(SCENES / "qian-stellar.toml"), "--out", str(a)]) == 0
+    assert main(["run", str(SCENES / "qian-stellar.toml"), "--out", str(b)]) == 0
+    return a, b
+
+
+def test_products_are_all_there(qian_runs):
+    a, _ = qian_runs
+    for name in ("image.fits", "truth.csv", "stars.csv", "solution.json", "scene.toml", "provenance.json",
+                 "report.html", "field.png", "residuals.png"):
+        assert (a / name).is_file(), name
+    prov = json.loads((a / "provenance.json").read_text())
+    assert prov["seed"] == 20260601 and len(prov["scene_hash"]) == 64
+    assert prov["versions"]["stellarframe"] and prov["mitsuba_variant"].startswith("none")
+
+
+def test_attitude_error_within_its_covariance(qian_runs):
+    sol = json.loads((qian_runs[0] / "solution.json").read_text())
+    assert sol["n_stars"] >= 100
+    for k in ("ra", "dec", "swing"):
+        assert abs(sol["truth"]["normalised_error"][k]) < N_SIGMA, (k, sol["truth"])
+    # the a-posteriori m0 agrees with the stated centroid sigmas (chi-square test not rejected at 0.1 %)
+    assert sol["chi2_pvalue"] > 1e-3
+
+
+def test_same_seed_gives_byte_identical_products(qian_runs):
+    a, b = qian_runs
+    for name in ("image.fits", "solution.json", "truth.csv", "stars.csv"):
+        assert (a / name).read_bytes() == (b / name).read_bytes(), name
+
+
+def test_a_different_seed_changes_the_noise_only(tmp_path, qian_runs):
+    from astropy.io import fits
+
+    out = tmp_path / "s2"
+    assert main(["render", str(SCENES / "qian-stellar.toml"), "--out", str(out), "--seed", "7"]) == 0
+    a = fits.getdata(qian_runs[0] / "image.fits").astype(float)
+    b = fits.getdata(out / "image.fits").astype(float)
+    assert not np.array_equal(a, b)
+    assert (qian_runs[0] / "truth.csv").read_bytes() == (out / "truth.csv").read_bytes()
+
+
+def test_fits_wcs_maps_every_truth_star(qian_runs):
+    from astropy.io import fits
+    from astropy.wcs import WCS
+
+    from stellarframe.pipeline.outputs import read_csv
+
+    hdr = fits.getheader(qian_runs[0] / "image.fits")
+    w = WCS(hdr)
+    t = read_csv(qian_runs[0] / "truth.csv")
+    ra, dec = np.array(t["ra_deg"], float), np.array(t["dec_deg"], float)
+    u, v = w.world_to_pixel_values(ra, dec)
+    err = np.hypot(u - np.array(t["u_px"], float), v - np.array(t["v_px"], float))
+    assert err.max() < WCS_TOL_PX
+    assert hdr["BUNIT"] == "adu" and hdr["SEED"] == 20260601 and hdr["CTYPE1"] == "RA---TAN-SIP"
+
+
+@pytest.mark.parametrize("scene", ["gopss-stellar", "ground-calibration"])
+def test_other_bundled_scenes_run(tmp_path, scene):
+    out = tmp_path / scene
+    assert main(["run", str(SCENES / f"{scene}.toml"), "--out", str(out)]) == 0
+    sol = json.loads((out / "solution.json").read_text())
+    for k in ("ra", "dec", "swing"):
+        assert abs(sol["truth"]["normalised_error"][k]) < N_SIGMA, (k, sol["truth"])
+
+
+def test_measure_then_adjust_from_the_command_line(tmp_path, qian_runs):
+    a, _ = qian_runs
+    m = tmp_path / "m"
+    assert main(["measure", str(a / "image.fits"), "--scene", str(SCENES / "qian-stellar.toml"), "--out", str(m)]) == 0
+    assert (a / "stars.csv").read_bytes() == (m / "stars.csv").read_bytes()
+    # adjust writes solution.json into the folder; with truth.csv beside it the truth is reported
+    (m / "truth.csv").write_bytes((a / "truth.csv").read_bytes())
+    assert main(["adjust", str(m), "--scene", str(SCENES / "qian-stellar.toml")]) == 0
+    s1 = json.loads((a / "solution.json").read_text())
+    s2 = json.loads((m / "solution.json").read_text())
+    assert s2["ra_deg"] == pytest.approx(s1["ra_deg"], abs=1e-12)
+    assert s2["n_stars"] == s1["n_stars"]
+
+
+def test_measure_without_a_scene_detects_only(tmp_path, qian_runs):
+    m = tmp_path / "m"
+    assert main(["measure", str(qian_runs[0] / "image.fits"), "--out", str(m)]) == 0
+    from stellarframe.pipeline.outputs import read_csv
+
+    t = read_csv(m / "stars.csv")
+    assert len(t["u_px"]) >= 100 and all(i == "" for i in t["id"])
+
+
+def test_a_field_with_no_star_renders_sky_only(tmp_path, capsys):
+    out = tmp_path / "empty"
+    assert main(["render", str(SCENES / "qian-stellar.toml"), "--out", str(out), "--set", "sky.magnitude_limit=-2"]) == 0
+    assert "no catalogue star" in capsys.readouterr().err
+    from stellarframe.pipeline.outputs import read_csv
+
+    assert len(read_csv(out / "truth.csv")["id"]) == 0
