@@ -26,7 +26,9 @@ def _field_plot(path: Path, adu, det, cen, use, sol, scale_px_per_um: float):
     # block maximum, not decimation: a star of a few pixels must survive the thumbnail
     hh, ww = (H // step) * step, (W // step) * step
     thumb = adu[:hh, :ww].reshape(hh // step, step, ww // step, step).max(axis=(1, 3)).astype(float)
-    lo, hi = np.percentile(thumb, [5, 99.7])
+    lo = float(np.median(thumb))
+    noise = float(np.median(np.abs(thumb - lo))) * 1.4826 + 1e-9
+    hi = lo + 30 * noise  # asinh stretch: noise near black, stars bright but not clipped flat
     fig, ax = plt.subplots(figsize=(8, 8 * H / W), dpi=110)
     ax.imshow(np.arcsinh((thumb - lo) / max(hi - lo, 1e-9) * 10), cmap="gray", origin="upper",
               extent=(-0.5, ww - 0.5, hh - 0.5, -0.5))
