@@ -2,18 +2,22 @@
 
 Observation equations (Qian eq. 1 in the canonical frame, DESIGN.md): for a star of apparent unit
 direction ``s`` (ICRS axes), ``X = R_cam_from_icrs s`` and the ideal (undistorted) film coordinates
-are ``x = f X/Z``, ``y = f Y/Z`` (Qian's x, y; mm). Linearised (eq. 2) ``B Delta - L = V`` with
-weight ``P``, normal equations (eq. 3) and ``Q = (B^T P B)^-1``, ``m_i = sqrt(Q_ii) m0`` (eq. 4).
+are ``x = x0 + f X/Z``, ``y = y0 + f Y/Z`` (Qian's x, y; mm; x0 = y0 = 0 unless self-calibrated).
+Linearised (eq. 2) ``B Delta - L = V`` with weight ``P``, normal equations (eq. 3),
+``Q = (B^T P B)^-1`` and ``m_i = sqrt(Q_ii) m0`` (eq. 4).
 
-The unknowns are a small rotation vector ``dtheta`` (camera axes) applied as
-``R <- exp([dtheta]x) R``: this parameterisation has no singularity at the pole (at delta0 -> 90
-deg alpha0 and kappa0 couple, but the rotation does not care). The covariance is converted to
-(alpha0, delta0, kappa0) with the Jacobian of the Euler angles at the solution.
+The attitude unknowns are a small rotation vector ``dtheta`` (camera axes) applied as
+``R <- exp([dtheta]x) R``: no singularity at the pole (at delta0 -> 90 deg alpha0 and kappa0 couple,
+the rotation does not care). The covariance is converted to (alpha0, delta0, kappa0) with the
+analytic Jacobian of the Euler angles (:func:`euler_jacobian`), so it is exact to first order at any
+declination short of the pole itself.
 
-Weights: ``P_i = sigma_ref^2 Sigma_i^-1`` with ``Sigma_i`` the 2 x 2 covariance of star i's
-film coordinates (centroid covariance through the undistortion, plus the catalogue position error
-projected onto the film) and ``sigma_ref`` the rms of the stated sigmas, so ``m0`` (a posteriori,
-um) is comparable with the centroid errors and ``chi2 = V^T Sigma^-1 V`` follows chi^2(2n - 3).
+Weights: ``P_i = sigma_ref^2 Sigma_i^-1`` with ``Sigma_i`` the 2 x 2 covariance of star i's film
+coordinates and ``sigma_ref`` the rms of the stated sigmas, so ``m0`` (a posteriori, um) compares
+with the centroid errors and ``chi2 = V^T Sigma^-1 V`` follows chi^2(redundancy) when the stated
+covariances are right. Blunders are found by Baarda's data snooping: the w-test on the
+decorrelated residuals ``w = v~ / sqrt(r_ii)`` (r_ii the redundancy number), the star with the
+largest |w| above the critical value removed and the adjustment repeated.
 """
 
 from __future__ import annotations
@@ -24,11 +28,14 @@ import numpy as np
 from scipy import stats
 
 from ..scenes.errors import StellarframeInputError
-from ..scenes.rotations import attitude_from_R_cam_from_icrs, rotvec_matrix
+from ..scenes.rotations import FLIP_XY, attitude_from_R_cam_from_icrs, rotvec_matrix
 
-__all__ = ["AttitudeSolution", "solve_attitude", "euler_jacobian", "AttitudeError", "ARCSEC_PER_RAD"]
+__all__ = ["AttitudeSolution", "solve_attitude", "euler_jacobian", "design_rotvec", "AttitudeError",
+           "ARCSEC_PER_RAD", "W_CRITICAL_0001"]
 
 ARCSEC_PER_RAD = 180.0 / np.pi * 3600.0
+#: Baarda's critical value for the w-test at alpha0 = 0.1 % (two-sided normal)
+W_CRITICAL_0001 = float(stats.norm.isf(0.0005))
 
 
 class AttitudeError(StellarframeInputError):
@@ -47,19 +54,23 @@ class AttitudeSolution:
     cov_euler_rad2 : ndarray (3, 3)
         A-posteriori covariance of (alpha0, delta0, kappa0), Q m0^2 (Qian eq. 4).
     cov_euler_apriori_rad2 : ndarray (3, 3)
-        The same with the stated centroid sigmas (m0 = sigma_ref).
+        The same with the stated centroid sigmas (m0 = sigma_ref): the predicted precision.
     cov_rotvec_rad2 : ndarray (3, 3)
         A-posteriori covariance of the rotation vector, camera axes.
-    m0_um : float
-        A-posteriori standard error of unit weight, um.
-    sigma_ref_um : float
-        A-priori standard error of unit weight (rms of the stated sigmas), um.
+    m0_um, sigma_ref_um : float
+        A-posteriori and a-priori standard errors of unit weight, um.
     n_stars, redundancy : int
+        Stars used (after blunder removal) and 2 n + constraints - unknowns.
     chi2, chi2_pvalue : float
         ``V^T Sigma^-1 V`` and its upper-tail probability under chi^2(redundancy).
     residuals_um : ndarray (n, 2)
-        Observed minus computed film coordinates (x, y of Qian), um.
-    iterations : int
+        Observed minus computed film coordinates (Qian's x, y), um, for the stars used.
+    used : ndarray[int]
+        Indices (into the input) of the stars used; ``rejected`` those removed by the w-test.
+    w_max : ndarray (n_input,)
+        Largest |w| of each input star's two coordinates in the final adjustment (NaN if rejected).
+    calibration : dict or None
+        Self-calibrated ``f_mm``, ``x0_mm``, ``y0_mm`` with their sigmas.
     """
 
     R_cam_from_icrs: np.ndarray
@@ -77,6 +88,10 @@ class AttitudeSolution:
     chi2_pvalue: float
     residuals_um: np.ndarray
     iterations: int
+    used: np.ndarray
+    rejected: np.ndarray
+    w_max: np.ndarray
+    calibration: dict | None = None
     notes: list = field(default_factory=list)
 
     @property
@@ -85,19 +100,58 @@ class AttitudeSolution:
         return {"ra": float(s[0]), "dec": float(s[1]), "swing": float(s[2]),
                 "ra_cosdec": float(s[0] * np.cos(self.dec_rad))}
 
+    @property
+    def sigma_apriori_arcsec(self) -> dict:
+        s = np.sqrt(np.diag(self.cov_euler_apriori_rad2)) * ARCSEC_PER_RAD
+        return {"ra": float(s[0]), "dec": float(s[1]), "swing": float(s[2]),
+                "ra_cosdec": float(s[0] * np.cos(self.dec_rad))}
 
-def euler_jacobian(R_cam_from_icrs: np.ndarray, h: float = 1e-7) -> np.ndarray:
-    """d(alpha0, delta0, kappa0) / d(rotation vector in camera axes), (3, 3), central differences."""
-    J = np.zeros((3, 3))
-    for k in range(3):
-        e = np.zeros(3)
-        e[k] = h
-        a1 = np.array(attitude_from_R_cam_from_icrs(rotvec_matrix(e) @ R_cam_from_icrs))
-        a0 = np.array(attitude_from_R_cam_from_icrs(rotvec_matrix(-e) @ R_cam_from_icrs))
-        d = a1 - a0
-        d[[0, 2]] = (d[[0, 2]] + np.pi) % (2 * np.pi) - np.pi
-        J[:, k] = d / (2 * h)
-    return J
+
+def euler_jacobian(R_cam_from_icrs) -> np.ndarray:
+    """d(alpha0, delta0, kappa0) / d(rotation vector, camera axes), analytic; (..., 3, 3).
+
+    With ``R' = (I + [t]x) R`` and ``M = diag(-1, -1, 1) R`` (Qian's matrix), ``M' = (I + [t']x) M``
+    with ``t' = (-t_x, -t_y, t_z)``. The boresight is M's third row ``b`` (alpha = atan2(b_y, b_x),
+    delta = asin b_z) and ``db = -t'_y M[0] + t'_x M[1]``; kappa = atan2(M[0, 2], M[1, 2]) with
+    ``dM02 = -t'_z M12 + t'_y M22``, ``dM12 = t'_z M02 - t'_x M22``.
+    """
+    R = np.asarray(R_cam_from_icrs, float)
+    M = FLIP_XY @ R
+    m0, m1, b = M[..., 0, :], M[..., 1, :], M[..., 2, :]
+    J = np.zeros(R.shape[:-2] + (3, 3))
+    # derivatives wrt t' = (tx', ty', tz'); then chain with t' = (-tx, -ty, tz)
+    dbx = np.stack([m1[..., 0], -m0[..., 0], np.zeros_like(b[..., 0])], -1)
+    dby = np.stack([m1[..., 1], -m0[..., 1], np.zeros_like(b[..., 0])], -1)
+    dbz = np.stack([m1[..., 2], -m0[..., 2], np.zeros_like(b[..., 0])], -1)
+    # at the pole itself alpha0 and kappa0 are undefined; keep the numbers finite (and huge)
+    rho2 = np.maximum(b[..., 0] ** 2 + b[..., 1] ** 2, 1e-300)
+    J[..., 0, :] = (b[..., 0, None] * dby - b[..., 1, None] * dbx) / rho2[..., None]
+    J[..., 1, :] = dbz / np.sqrt(rho2)[..., None]
+    M02, M12, M22 = M[..., 0, 2], M[..., 1, 2], M[..., 2, 2]
+    z = np.zeros_like(M02)
+    dM02 = np.stack([z, M22, -M12], -1)
+    dM12 = np.stack([-M22, z, M02], -1)
+    J[..., 2, :] = (M12[..., None] * dM02 - M02[..., None] * dM12) / np.maximum(M02**2 + M12**2, 1e-300)[..., None]
+    return J * np.array([-1.0, -1.0, 1.0])
+
+
+def design_rotvec(X, f_mm) -> np.ndarray:
+    """d(x, y)/d(dtheta) for x = f X/Z, y = f Y/Z and X' = X + dtheta x X; X (..., 3) -> (..., 2, 3)."""
+    X = np.asarray(X, float)
+    Xc, Yc, Zc = X[..., 0], X[..., 1], X[..., 2]
+    A = np.empty(X.shape[:-1] + (2, 3))
+    # d(fX/Z)/dX . (-[X]x) written out
+    A[..., 0, 0] = -f_mm * Xc * Yc / Zc**2
+    A[..., 0, 1] = f_mm * (1 + Xc**2 / Zc**2)
+    A[..., 0, 2] = -f_mm * Yc / Zc
+    A[..., 1, 0] = -f_mm * (1 + Yc**2 / Zc**2)
+    A[..., 1, 1] = f_mm * Xc * Yc / Zc**2
+    A[..., 1, 2] = f_mm * Xc / Zc
+    return A
+
+
+# kept for the precision formulas, which build the design from unit vectors
+_design = design_rotvec
 
 
 def _project(R, s, f_mm):
@@ -105,24 +159,91 @@ def _project(R, s, f_mm):
     return X, f_mm * X[:, 0] / X[:, 2], f_mm * X[:, 1] / X[:, 2]
 
 
-def _design(X, f_mm):
-    """d(x, y)/d(dtheta) for x = f X/Z, y = f Y/Z, X' = X + dtheta x X: shape (n, 2, 3)."""
-    Xc, Yc, Zc = X[:, 0], X[:, 1], X[:, 2]
-    dproj = np.zeros((len(X), 2, 3))
-    dproj[:, 0, 0] = f_mm / Zc
-    dproj[:, 0, 2] = -f_mm * Xc / Zc**2
-    dproj[:, 1, 1] = f_mm / Zc
-    dproj[:, 1, 2] = -f_mm * Yc / Zc**2
-    # d(dtheta x X)/d(dtheta) = -[X]x
-    Xx = np.zeros((len(X), 3, 3))
-    Xx[:, 0, 1], Xx[:, 0, 2] = -Zc, Yc
-    Xx[:, 1, 0], Xx[:, 1, 2] = Zc, -Xc
-    Xx[:, 2, 0], Xx[:, 2, 1] = -Yc, Xc
-    return dproj @ (-Xx)
+def _check_inputs(s, x, y, C):
+    n = len(s)
+    if n < 2:
+        raise AttitudeError(f"an attitude needs at least 2 identified stars, got {n}")
+    if C.shape != (n, 2, 2) or not np.all(np.isfinite(C)):
+        raise AttitudeError("each star needs a finite 2 x 2 covariance")
+    if x.shape != (n,) or y.shape != (n,) or not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
+        raise AttitudeError("each star needs finite film coordinates x, y")
+    if np.any(np.linalg.eigvalsh(C)[:, 0] <= 0):
+        raise AttitudeError("a star's 2 x 2 covariance is not positive definite")
+    # Directions that are all parallel (one star measured n times, or antipodes) leave the rotation
+    # about that direction free. (Stars along one image line are not degenerate under perspective.)
+    sv = np.linalg.svd(s, compute_uv=False)
+    if sv[1] < 1e-9 * sv[0]:
+        raise AttitudeError(f"the {n} star directions are collinear (all along one line through the "
+                            "origin): the rotation about it is undetermined")
+
+
+def _adjust(s, x, y, W, f_mm, R, calib, prior, max_iter, tol_rad):
+    """Gauss-Newton on the stars given; returns R, calibration, N, residuals, A, iterations."""
+    n = len(s)
+    npar = 6 if calib is not None else 3
+    it = 0
+    cal = np.zeros(3) if calib is None else np.array(calib, float)  # (df, x0, y0)
+    for it in range(1, max_iter + 1):
+        f = f_mm + cal[0]
+        X, xc, yc = _project(R, s, f)
+        if np.any(X[:, 2] <= 0):
+            raise AttitudeError("a star lies behind the camera for the approximate attitude")
+        r = np.stack([x - (cal[1] + xc), y - (cal[2] + yc)], 1)
+        A = np.zeros((n, 2, npar))
+        A[:, :, :3] = design_rotvec(X, f)
+        if npar == 6:
+            A[:, 0, 3], A[:, 1, 3] = X[:, 0] / X[:, 2], X[:, 1] / X[:, 2]
+            A[:, 0, 4] = 1.0
+            A[:, 1, 5] = 1.0
+        N = np.einsum("nki,nkl,nlj->ij", A, W, A)
+        b = np.einsum("nki,nkl,nl->i", A, W, r)
+        if npar == 6:  # calibration priors as weighted pseudo-observations
+            Pp = np.diag(1.0 / np.asarray(prior, float) ** 2)
+            N[3:, 3:] += Pp
+            b[3:] += Pp @ (np.array(calib, float) - cal)
+        ev = np.linalg.eigvalsh(N)
+        if not ev[0] > 1e-12 * ev[-1]:
+            raise AttitudeError(f"rank-deficient geometry ({n} stars): the normal matrix has condition "
+                                f"{ev[-1] / max(ev[0], 1e-300):.2g}")
+        step = np.linalg.solve(N, b)
+        R = rotvec_matrix(step[:3]) @ R
+        if npar == 6:
+            cal = cal + step[3:]
+        if np.linalg.norm(step[:3]) < tol_rad and (npar == 3 or np.max(np.abs(step[3:])) < 1e-12):
+            break
+    f = f_mm + cal[0]
+    X, xc, yc = _project(R, s, f)
+    r = np.stack([x - (cal[1] + xc), y - (cal[2] + yc)], 1)
+    A = np.zeros((n, 2, npar))
+    A[:, :, :3] = design_rotvec(X, f)
+    if npar == 6:
+        A[:, 0, 3], A[:, 1, 3] = X[:, 0] / X[:, 2], X[:, 1] / X[:, 2]
+        A[:, 0, 4] = 1.0
+        A[:, 1, 5] = 1.0
+    N = np.einsum("nki,nkl,nlj->ij", A, W, A)
+    n_con = 0
+    if npar == 6:
+        N[3:, 3:] += np.diag(1.0 / np.asarray(prior, float) ** 2)
+        n_con = 3
+    return R, cal, N, r, A, it, n_con
+
+
+def _w_statistics(A, W, N, r):
+    """Baarda w for every coordinate (n, 2): whitened residual over sqrt(redundancy number)."""
+    L = np.linalg.cholesky(W)  # W = L L^T; whitened residual L^T r has unit covariance a priori
+    Lt = np.transpose(L, (0, 2, 1))
+    rw = np.einsum("nij,nj->ni", Lt, r)
+    Aw = np.einsum("nij,njk->nik", Lt, A)
+    Ninv = np.linalg.inv(N)
+    h = np.einsum("nik,kl,nil->ni", Aw, Ninv, Aw)  # hat-matrix diagonal
+    red = np.clip(1.0 - h, 1e-12, None)
+    return rw / np.sqrt(red)
 
 
 def solve_attitude(directions_icrs, x_mm, y_mm, cov_mm2, f_mm: float, R0: np.ndarray, *,
-                   max_iter: int = 20, tol_rad: float = 1e-13) -> AttitudeSolution:
+                   max_iter: int = 20, tol_rad: float = 1e-13, snooping: bool = False,
+                   w_critical: float = W_CRITICAL_0001, self_calibrate: bool = False,
+                   calibration_prior_mm=(1.0, 1.0, 1.0)) -> AttitudeSolution:
     """Solve the attitude from identified stars.
 
     Parameters
@@ -138,59 +259,61 @@ def solve_attitude(directions_icrs, x_mm, y_mm, cov_mm2, f_mm: float, R0: np.nda
         Principal distance.
     R0 : ndarray (3, 3)
         Approximate R_cam_from_icrs (a few degrees off is fine).
+    snooping : bool
+        Baarda data snooping: remove, one at a time, the star with the largest |w| > ``w_critical``.
+    self_calibrate : bool
+        Also estimate f, x0, y0, constrained to their nominal values (f_mm, 0, 0) with the prior
+        sigmas ``calibration_prior_mm`` (needs a wide, well-spread field to be worth it).
     """
     s = np.asarray(directions_icrs, float)
     x = np.asarray(x_mm, float)
     y = np.asarray(y_mm, float)
-    n = len(s)
-    if n < 2:
-        raise AttitudeError(f"an attitude needs at least 2 identified stars, got {n}")
     C = np.asarray(cov_mm2, float)
-    if C.shape != (n, 2, 2) or not np.all(np.isfinite(C)):
-        raise AttitudeError("each star needs a finite 2 x 2 covariance")
-    W = np.linalg.inv(C)
-    # Directions that are all parallel (one star measured n times, or antipodes) leave the rotation
-    # about that direction free. (Stars along one image line are not degenerate under perspective.)
-    sv = np.linalg.svd(s, compute_uv=False)
-    if sv[1] < 1e-9 * sv[0]:
-        raise AttitudeError(f"the {n} star directions are collinear (all along one line through the "
-                            "origin): the rotation about it is undetermined")
-    R = np.array(R0, float)
-    it = 0
-    for it in range(1, max_iter + 1):
-        X, xc, yc = _project(R, s, f_mm)
-        if np.any(X[:, 2] <= 0):
-            raise AttitudeError("a star lies behind the camera for the approximate attitude")
-        r = np.stack([x - xc, y - yc], 1)
-        A = _design(X, f_mm)
-        N = np.einsum("nki,nkl,nlj->ij", A, W, A)
-        b = np.einsum("nki,nkl,nl->i", A, W, r)
-        ev = np.linalg.eigvalsh(N)
-        if ev[0] <= 1e-12 * ev[-1]:
-            raise AttitudeError(f"rank-deficient geometry ({n} stars): the normal matrix has condition "
-                                f"{ev[-1] / max(ev[0], 1e-300):.2g}")
-        dtheta = np.linalg.solve(N, b)
-        R = rotvec_matrix(dtheta) @ R
-        if np.linalg.norm(dtheta) < tol_rad:
+    _check_inputs(s, x, y, C)
+    n_in = len(s)
+    keep = np.arange(n_in)
+    rejected = []
+    calib0 = (0.0, 0.0, 0.0) if self_calibrate else None
+    npar = 6 if self_calibrate else 3
+    while True:
+        W = np.linalg.inv(C[keep])
+        R, cal, N, r, A, it, n_con = _adjust(s[keep], x[keep], y[keep], W, f_mm, np.array(R0, float),
+                                             calib0, calibration_prior_mm, max_iter, tol_rad)
+        red = 2 * len(keep) + n_con - npar
+        w = _w_statistics(A, W, N, r) if red > 0 else np.zeros((len(keep), 2))
+        wmax = np.max(np.abs(w), axis=1)
+        if not snooping or red <= 1 or wmax.max() <= w_critical or len(keep) <= 3:
             break
-    X, xc, yc = _project(R, s, f_mm)
-    A = _design(X, f_mm)
-    N = np.einsum("nki,nkl,nlj->ij", A, W, A)
-    r = np.stack([x - xc, y - yc], 1)
+        worst = int(np.argmax(wmax))
+        rejected.append(int(keep[worst]))
+        keep = np.delete(keep, worst)
+        R0 = R  # restart from the current solution
     chi2 = float(np.einsum("nk,nkl,nl->", r, W, r))
-    red = 2 * n - 3
+    if self_calibrate:  # the prior pseudo-observations' residuals count too
+        chi2 += float(np.sum((cal / np.asarray(calibration_prior_mm)) ** 2))
     Ninv = np.linalg.inv(N)
-    sigma_ref_mm = float(np.sqrt(np.mean(np.trace(C, axis1=1, axis2=2) / 2)))
-    vf = chi2 / red  # a-posteriori variance factor (red >= 1 since n >= 2)
-    cov_rv = Ninv * vf
+    sigma_ref_mm = float(np.sqrt(np.mean(np.trace(C[keep], axis1=1, axis2=2) / 2)))
+    vf = chi2 / red if red > 0 else 1.0  # a-posteriori variance factor
     J = euler_jacobian(R)
+    Nrv = Ninv[:3, :3]
     alpha, delta, kappa = attitude_from_R_cam_from_icrs(R)
     notes = []
     if red < 3:
         notes.append(f"redundancy {red}: m0 and the chi-square test rest on very few degrees of freedom")
+    if abs(np.degrees(delta)) > 89.99:
+        notes.append("the boresight is within 0.01 deg of the pole: alpha0 and kappa0 are individually "
+                     "ill-defined there (their sum is not); see covariance_rotvec_cam_rad2")
+    wfull = np.full(n_in, np.nan)
+    wfull[keep] = wmax
+    calibration = None
+    if self_calibrate:
+        sc = np.sqrt(np.diag(Ninv[3:, 3:]) * vf)
+        calibration = {"f_mm": f_mm + cal[0], "x0_mm": cal[1], "y0_mm": cal[2],
+                       "sigma_f_mm": sc[0], "sigma_x0_mm": sc[1], "sigma_y0_mm": sc[2]}
     return AttitudeSolution(
         R_cam_from_icrs=R, ra_rad=alpha, dec_rad=delta, swing_rad=kappa,
-        cov_euler_rad2=J @ cov_rv @ J.T, cov_euler_apriori_rad2=J @ Ninv @ J.T, cov_rotvec_rad2=cov_rv,
-        m0_um=float(sigma_ref_mm * np.sqrt(vf) * 1e3), sigma_ref_um=sigma_ref_mm * 1e3, n_stars=n,
-        redundancy=red, chi2=chi2, chi2_pvalue=float(stats.chi2.sf(chi2, red)),
-        residuals_um=r * 1e3, iterations=it, notes=notes)
+        cov_euler_rad2=J @ Nrv @ J.T * vf, cov_euler_apriori_rad2=J @ Nrv @ J.T, cov_rotvec_rad2=Nrv * vf,
+        m0_um=float(sigma_ref_mm * np.sqrt(vf) * 1e3), sigma_ref_um=sigma_ref_mm * 1e3, n_stars=len(keep),
+        redundancy=red, chi2=chi2, chi2_pvalue=float(stats.chi2.sf(chi2, red)) if red > 0 else float("nan"),
+        residuals_um=r * 1e3, iterations=it, used=keep, rejected=np.array(rejected, dtype=np.int64),
+        w_max=wfull, calibration=calibration, notes=notes)

@@ -36,7 +36,8 @@ def _field_plot(path: Path, adu, det, cen, use, sol, scale_px_per_um: float):
     r = sol.residuals_um
     k = 200.0 / max(np.max(np.hypot(r[:, 0], r[:, 1])), 1e-12)  # longest arrow 200 px
     # Qian's (x, y) run along (u, v): residual vectors plot directly in pixel axes
-    ax.quiver(cen.u_px[use], cen.v_px[use], r[:, 0] * k, r[:, 1] * k, color="tab:cyan", angles="xy",
+    used = np.asarray(use)[sol.used]
+    ax.quiver(cen.u_px[used], cen.v_px[used], r[:, 0] * k, r[:, 1] * k, color="tab:cyan", angles="xy",
               scale_units="xy", scale=1, width=0.003, label=f"residuals x {k:.0f} px/um")
     ax.set_xlim(-0.5, W - 0.5); ax.set_ylim(H - 0.5, -0.5)
     ax.set_xlabel("u (px)"); ax.set_ylabel("v (px)"); ax.legend(loc="upper right", fontsize=8)
@@ -56,11 +57,50 @@ def _residual_hist(path: Path, sol, cov_scale_um):
     fig.tight_layout(); fig.savefig(path); plt.close(fig)
 
 
+def fig3_plot(path: Path, f_mm: float, d_mm: float, delta0_rad: float, m0_um: float, *, run_point=None):
+    """Qian Fig. 3: precision against the number of stars from eq. (4), (8) and (7).
+
+    Eq. (4) is evaluated on square grids (corners at +-d), eq. (8) for its concentric squares
+    (exact there) and eq. (7) with L = 2d. ``run_point`` = (n, {"ra":, "dec":, "swing":}) marks a run.
+    """
+    from ..adjust import precision as P
+
+    plt = _plt()
+    m0 = m0_um * 1e-3
+    k = 180 / np.pi * 3600
+    n_max = max(40, int(run_point[0] * 1.2) if run_point is not None else 40)
+    ns = np.arange(4, n_max + 1)
+    eq8 = np.array([[getattr(P.qian_eq8(n, f_mm, d_mm, m0, delta0_rad), a) * k for a in ("ra", "dec", "swing")] for n in ns])
+    eq7 = np.array([[getattr(P.manual_eq7(n, f_mm, 2 * d_mm, m0), a) * k for a in ("ra", "dec", "swing")] for n in ns])
+    grid_n = np.array([k * k for k in range(2, int(np.sqrt(n_max)) + 1)])
+    eq4 = np.array([[getattr(P.classical(P.layout_grid(n, d_mm), f_mm, m0, 0.0, delta0_rad, 0.0), a) * k
+                     for a in ("ra", "dec", "swing")] for n in grid_n])
+    fig, axes = plt.subplots(1, 3, figsize=(11, 3.6), dpi=110)
+    for i, (ax, name) in enumerate(zip(axes, ("M alpha0", "M delta0", "M kappa0"))):
+        ax.plot(ns, eq8[:, i], "-", label="eq. (8)")
+        ax.plot(ns, eq7[:, i], "--", label="eq. (7), L = 2d")
+        ax.plot(grid_n, eq4[:, i], "o", label="eq. (4), grid")
+        if run_point is not None:
+            key = ("ra", "dec", "swing")[i]
+            ax.plot([run_point[0]], [run_point[1][key]], "r*", ms=10, label="this run")
+        ax.set_xlabel("number of stars n"); ax.set_ylabel(f"{name} (arcsec)"); ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.suptitle(f"Qian Fig. 3: f = {f_mm:g} mm, d = {d_mm:.2f} mm, delta0 = {np.degrees(delta0_rad):.1f} deg, "
+                 f"m0 = {m0_um:.3g} um", fontsize=9)
+    fig.tight_layout(); fig.savefig(path); plt.close(fig)
+
+
 def write_run_report(stage: Path, scene, rendered, det, cen, table, use, sol, rec) -> None:
     pitch_um = scene.camera.pixel_pitch_um
     _field_plot(stage / "field.png", rendered.adu, det, cen, use, sol, 1 / pitch_um)
-    sig_um = np.sqrt(0.5 * (table["sigma_u_px"][use] ** 2 + table["sigma_v_px"][use] ** 2)) * pitch_um
+    used = np.asarray(use)[sol.used]
+    sig_um = np.sqrt(0.5 * (table["sigma_u_px"][used] ** 2 + table["sigma_v_px"][used] ** 2)) * pitch_um
     _residual_hist(stage / "residuals.png", sol, sig_um)
+    cam = scene.camera
+    d_mm = 0.5 * min(cam.width_px, cam.height_px) * cam.pixel_pitch_um * 1e-3
+    fig3_plot(stage / "fig3.png", cam.focal_length_mm, d_mm, sol.dec_rad, sol.m0_um,
+              run_point=(sol.n_stars, rec["sigma_arcsec"]))
     s = rec["sigma_arcsec"]
     rows = [("ra (alpha0)", rec["ra_deg"], s["ra"], "ra"), ("dec (delta0)", rec["dec_deg"], s["dec"], "dec"),
             ("swing (kappa0)", rec["swing_deg"], s["swing"], "swing")]
@@ -88,6 +128,11 @@ Detections {ident.get('detections', '')}, identified {ident.get('identified', ''
 <ul>{notes}</ul>
 <h2>Image</h2><img src="field.png" alt="field" style="max-width:100%">
 <h2>Residuals</h2><img src="residuals.png" alt="residual histogram">
+<h2>Precision against the number of stars (Qian Fig. 3)</h2>
+<p>Predicted by Qian's eq. (8) and the Manual of Photogrammetry's eq. (7) for this camera (d = half the
+shorter side of the format) at this run's a-posteriori m0, with the classical eq. (4) on square grids;
+the star marks this run's own covariance (its stars are not laid out on squares, so it need not fall on a curve).</p>
+<img src="fig3.png" alt="Qian Fig. 3" style="max-width:100%">
 </body></html>
 """
     (stage / "report.html").write_text(page, encoding="utf-8")

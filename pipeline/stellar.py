@@ -116,7 +116,7 @@ def adjust_from_measurement(fm: ForwardModel, u, v, cov_px2, stars: StarSet, R0=
     x, y, cov = film_covariance(fm, u, v, cov_px2)
     cov = cov + catalog_covariance_mm2(fm, stars, directions)
     return solve_attitude(directions, x, y, cov, fm.intrinsics.focal_length_mm,
-                          fm.R_cam_from_icrs if R0 is None else R0)
+                          fm.R_cam_from_icrs if R0 is None else R0, snooping=True)
 
 
 def _wrap_arcsec(d_rad: float) -> float:
@@ -124,19 +124,24 @@ def _wrap_arcsec(d_rad: float) -> float:
 
 
 def solution_record(sol: AttitudeSolution, ids, truth_scene: Scene | None) -> dict:
-    """``solution.json`` (DESIGN.md)."""
+    """``solution.json`` (DESIGN.md). ``ids`` names the stars given to the adjustment."""
+    ids = np.asarray(ids, dtype=object)
+    used_ids = ids[sol.used]
     rec = {
         "ra_deg": np.degrees(sol.ra_rad), "dec_deg": np.degrees(sol.dec_rad),
         "swing_deg": np.degrees(sol.swing_rad),
         "sigma_arcsec": sol.sigma_arcsec,
-        "sigma_apriori_arcsec": {k: float(v) for k, v in zip(("ra", "dec", "swing"),
-                                  np.sqrt(np.diag(sol.cov_euler_apriori_rad2)) * ARCSEC_PER_RAD)},
+        "sigma_apriori_arcsec": sol.sigma_apriori_arcsec,
         "covariance_rad2": {"parameters": ["ra", "dec", "swing"], "matrix": sol.cov_euler_rad2},
         "covariance_rotvec_cam_rad2": sol.cov_rotvec_rad2,
         "m0_um": sol.m0_um, "sigma_ref_um": sol.sigma_ref_um, "n_stars": sol.n_stars,
         "redundancy": sol.redundancy, "chi2": sol.chi2, "chi2_pvalue": sol.chi2_pvalue,
         "iterations": sol.iterations,
-        "residuals_um": [{"id": str(i), "x": float(r[0]), "y": float(r[1])} for i, r in zip(ids, sol.residuals_um)],
+        "residuals_um": [{"id": str(i), "x": float(r[0]), "y": float(r[1]), "w": float(w)}
+                         for i, r, w in zip(used_ids, sol.residuals_um, sol.w_max[sol.used])],
+        "rejected": [{"id": str(ids[k]), "reason": "w-test (Baarda data snooping, alpha0 = 0.1 %)"}
+                     for k in sol.rejected],
+        "calibration": sol.calibration,
         "R_cam_from_icrs": sol.R_cam_from_icrs, "notes": sol.notes,
         "conventions": "Qian eq. (1) angles: ra = alpha0, dec = delta0, swing = kappa0; sigma_arcsec.ra is "
                        "M_alpha0 (not multiplied by cos delta0); covariance = Q m0^2 (Qian eq. 4)",
