@@ -183,7 +183,8 @@ def _adjust(s, x, y, W, f_mm, R, calib, prior, max_iter, tol_rad):
     npar = 6 if calib is not None else 3
     it = 0
     cal = np.zeros(3) if calib is None else np.array(calib, float)  # (df, x0, y0)
-    for it in range(1, max_iter + 1):
+
+    def linearise(R, cal):
         f = f_mm + cal[0]
         X, xc, yc = _project(R, s, f)
         if np.any(X[:, 2] <= 0):
@@ -196,11 +197,15 @@ def _adjust(s, x, y, W, f_mm, R, calib, prior, max_iter, tol_rad):
             A[:, 0, 4] = 1.0
             A[:, 1, 5] = 1.0
         N = np.einsum("nki,nkl,nlj->ij", A, W, A)
-        b = np.einsum("nki,nkl,nl->i", A, W, r)
         if npar == 6:  # calibration priors as weighted pseudo-observations
-            Pp = np.diag(1.0 / np.asarray(prior, float) ** 2)
-            N[3:, 3:] += Pp
-            b[3:] += Pp @ (np.array(calib, float) - cal)
+            N[3:, 3:] += np.diag(1.0 / np.asarray(prior, float) ** 2)
+        return r, A, N
+
+    for it in range(1, max_iter + 1):
+        r, A, N = linearise(R, cal)
+        b = np.einsum("nki,nkl,nl->i", A, W, r)
+        if npar == 6:
+            b[3:] += (np.array(calib, float) - cal) / np.asarray(prior, float) ** 2
         ev = np.linalg.eigvalsh(N)
         if not ev[0] > 1e-12 * ev[-1]:
             raise AttitudeError(f"rank-deficient geometry ({n} stars): the normal matrix has condition "
@@ -211,20 +216,8 @@ def _adjust(s, x, y, W, f_mm, R, calib, prior, max_iter, tol_rad):
             cal = cal + step[3:]
         if np.linalg.norm(step[:3]) < tol_rad and (npar == 3 or np.max(np.abs(step[3:])) < 1e-12):
             break
-    f = f_mm + cal[0]
-    X, xc, yc = _project(R, s, f)
-    r = np.stack([x - (cal[1] + xc), y - (cal[2] + yc)], 1)
-    A = np.zeros((n, 2, npar))
-    A[:, :, :3] = design_rotvec(X, f)
-    if npar == 6:
-        A[:, 0, 3], A[:, 1, 3] = X[:, 0] / X[:, 2], X[:, 1] / X[:, 2]
-        A[:, 0, 4] = 1.0
-        A[:, 1, 5] = 1.0
-    N = np.einsum("nki,nkl,nlj->ij", A, W, A)
-    n_con = 0
-    if npar == 6:
-        N[3:, 3:] += np.diag(1.0 / np.asarray(prior, float) ** 2)
-        n_con = 3
+    r, A, N = linearise(R, cal)
+    n_con = 3 if npar == 6 else 0
     return R, cal, N, r, A, it, n_con
 
 
