@@ -30,7 +30,8 @@ def cmd_render(args) -> int:
     rendered = render_star_field(scene, load_hipparcos())
     with out as stage:
         write_render(stage, scene, rendered)
-        write_json(stage / "provenance.json", provenance(scene, command="render", renderer=scene.render.renderer))
+        write_json(stage / "provenance.json", provenance(scene, command="render", renderer=scene.render.renderer,
+                                                         variant=rendered.variant))
     for n in rendered.notes:
         print(f"note: {n}", file=sys.stderr)
     print(f"rendered {len(rendered.truth['id'])} stars into {Path(args.out).resolve()}")

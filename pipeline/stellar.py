@@ -172,7 +172,7 @@ def write_render(stage: Path, scene: Scene, rendered: StarRender) -> None:
         "DATE-OBS": (scene.scene.epoch_utc, "UTC"), "SCENE": (scene.scene.name, "scene name"),
         "SCENEHSH": (scene_hash(scene)[:64], ""),
         "SEED": (scene.scene.seed, "noise seed"), "RENDERER": (scene.render.renderer, ""),
-        "VARIANT": ("none", "Mitsuba variant"), "WCSMAXER": (err_px, "[px] max WCS error"),
+        "VARIANT": (rendered.variant or "none", "Mitsuba variant"), "WCSMAXER": (err_px, "[px] max WCS error"),
         "SIPORDER": (degree, "SIP order"), "CREATOR": ("stellarframe", ""),
     }
     write_fits(stage / "image.fits", rendered.adu, wcs=wcs, cards=cards)
@@ -221,7 +221,8 @@ def run_stellar(scene: Scene, stage: Path, *, catalog: Catalog | None = None, co
                              "catalogue_stars_not_found": int(m.unmatched_cat.size)}
     rec["notes"] = list(rec["notes"]) + list(rendered.notes)
     write_json(stage / "solution.json", rec)
-    write_json(stage / "provenance.json", provenance(scene, command=command, renderer=scene.render.renderer))
+    write_json(stage / "provenance.json", provenance(scene, command=command, renderer=scene.render.renderer,
+                                                     variant=rendered.variant))
     if report:
         write_run_report(stage, scene, rendered, det, cen, table, use, sol, rec)
     return rec

@@ -1,6 +1,7 @@
 """Detector model: expected electrons -> digital numbers (ADU), deterministic by seed.
 
-Order of operations (a CCD/CMOS pipeline): photo-electrons and sky ~ Poisson(expected); the well
+Order of operations (a CCD/CMOS pipeline): hot pixels and cosmic-ray tracks (optional) add to the
+expected charge; photo-electrons and sky ~ Poisson(expected); the well
 saturates at ``full_well_e``; read noise ~ Normal(0, read_noise_e) is added; divide by the gain,
 add the bias; round and clip to the ADC range [0, 2^bits - 1].
 """
@@ -27,6 +28,25 @@ def adu_dtype(bits: int):
     return np.uint8 if bits <= 8 else np.uint16 if bits <= 16 else np.uint32
 
 
+def _defects(shape, det: Detector, rng: np.random.Generator) -> np.ndarray:
+    """Hot pixels (exponentially distributed excess) and straight cosmic-ray tracks, in e-."""
+    H, W = shape
+    extra = np.zeros(shape)
+    n_hot = int(round(det.hot_pixel_fraction * H * W))
+    if n_hot:
+        idx = rng.choice(H * W, n_hot, replace=False)
+        extra.flat[idx] += rng.exponential(det.hot_pixel_e, n_hot)
+    for _ in range(det.cosmic_rays):
+        length = rng.uniform(1, 15)
+        ang = rng.uniform(0, np.pi)
+        y0, x0 = rng.uniform(0, H), rng.uniform(0, W)
+        t = np.linspace(0, length, max(2, int(length * 2)))
+        ys = np.clip((y0 + t * np.sin(ang)).astype(int), 0, H - 1)
+        xs = np.clip((x0 + t * np.cos(ang)).astype(int), 0, W - 1)
+        extra[ys, xs] = det.cosmic_ray_e * rng.uniform(0.5, 1.5)
+    return extra
+
+
 def apply_detector(expected_e: np.ndarray, det: Detector, rng: np.random.Generator | None,
                    *, noise: bool = True) -> DetectorResult:
     """Turn an image of expected electrons (stars + sky) into ADU.
@@ -41,6 +61,9 @@ def apply_detector(expected_e: np.ndarray, det: Detector, rng: np.random.Generat
     noise : bool
         False gives the noise-free image (expected values, saturated and quantised).
     """
+    expected_e = np.asarray(expected_e, np.float64)
+    if noise and (det.hot_pixel_fraction > 0 or det.cosmic_rays > 0):
+        expected_e = expected_e + _defects(expected_e.shape, det, rng)
     if noise:
         e = rng.poisson(expected_e).astype(np.float64)
     else:

@@ -1,9 +1,12 @@
-"""The analytic star-field renderer: pixel-integrated PSF splats + the detector model.
+"""Star-field rendering: the analytic renderer (truth, fast path) or Mitsuba (renderer of record).
 
-This is the truth and the fast path (issue 3 adds Mitsuba as the renderer of record): every star
-of the catalogue whose image falls on or near the format is splatted at its forward-model position
-with its expected electrons, the sky is added, and :mod:`.detector` draws the noise.
-Deterministic: the noise comes from ``numpy.random.default_rng(scene.seed)``.
+Both select the same catalogue stars, give them the same expected electrons (magnitude, aperture,
+exposure, QE, optional cos^4 vignetting) and hand the noise-free image of expected electrons to
+the same detector model (:mod:`.detector`); they differ only in how the PSF reaches the pixels:
+the analytic renderer splats the exact pixel-integrated Gaussian (or a sub-pixel-integrated Airy
+pattern) at the forward-model position; Mitsuba light-traces the stars through the stellarframe
+sensor (:mod:`.mitsuba_stars`). Deterministic: the noise comes from
+``numpy.random.default_rng(scene.seed)``.
 """
 
 from __future__ import annotations
@@ -18,7 +21,8 @@ from ..scenes.forward import FieldStars, ForwardModel
 from ..scenes.model import Scene
 from ..scenes.photometry import expected_electrons
 from .detector import apply_detector
-from .psf import splat_gaussian
+from .mitsuba_sensor import AIRY_X_MAX
+from .psf import airy_px_per_x, splat_airy, splat_gaussian
 from .truth import star_truth
 
 __all__ = ["StarRender", "render_star_field"]
@@ -39,6 +43,10 @@ class StarRender:
     forward : ForwardModel
     notes : list of str
         Things the user should know (e.g. "no star above the magnitude limit").
+    variant : str or None
+        The Mitsuba variant (None for the analytic renderer).
+    expected_e : ndarray (H, W)
+        The noise-free expected electrons (stars + sky) before the detector.
     """
 
     adu: np.ndarray
@@ -46,6 +54,8 @@ class StarRender:
     field: FieldStars
     forward: ForwardModel
     notes: list
+    variant: str | None = None
+    expected_e: np.ndarray | None = None
 
 
 def render_star_field(scene: Scene, catalog: Catalog, *, noise: bool = True) -> StarRender:
@@ -53,24 +63,33 @@ def render_star_field(scene: Scene, catalog: Catalog, *, noise: bool = True) -> 
     if scene.scene.kind != "stellar":
         raise SceneError('terrain scenes need the terrain renderer (issue 7), not built yet',
                          file=scene.source, table="scene", key="kind")
-    if scene.render.renderer != "analytic":
-        raise SceneError('the Mitsuba renderer arrives with issue 3 and is not built yet; '
-                         'use renderer = "analytic"', file=scene.source, table="render", key="renderer")
-    if scene.optics.psf != "gaussian":
-        raise SceneError('the Airy PSF arrives with the Mitsuba renderer (issue 3) and is not built yet; '
-                         'use psf = "gaussian"', file=scene.source, table="optics", key="psf")
     fm = ForwardModel(scene)
     cam = fm.intrinsics
-    sigma_px = scene.optics.psf_sigma_um * 1e-3 / cam.pixel_pitch_mm
-    margin = scene.render.stamp_radius_sigma * sigma_px
-    wide = fm.field_stars(catalog, margin_px=margin)
     o, d = scene.optics, scene.detector
+    sigma_px = o.psf_sigma_um * 1e-3 / cam.pixel_pitch_mm
+    px_per_x = airy_px_per_x(o.aperture_mm, cam.focal_length_mm, o.wavelength_nm, cam.pixel_pitch_mm)
+    margin = scene.render.stamp_radius_sigma * sigma_px if o.psf == "gaussian" else AIRY_X_MAX * px_per_x
+    wide = fm.field_stars(catalog, margin_px=margin)
     flux = expected_electrons(wide.stars.mag, aperture_mm=o.aperture_mm, exposure_s=o.exposure_s,
                               quantum_efficiency=d.quantum_efficiency, transmission=o.transmission,
                               zero_point_photons_per_m2_s=o.zero_point_photons_per_m2_s)
+    if o.vignetting == "cos4":
+        # cos^4 of the angle between the sensor-side ray and the axis (the sensor applies the same)
+        rays = cam.rays(wide.u_px, wide.v_px)
+        flux = flux * rays[:, 2] ** 4
     shape = (cam.height_px, cam.width_px)
-    expected = np.full(shape, float(d.sky_e_per_px))
-    splat_gaussian(shape, wide.u_px, wide.v_px, flux, sigma_px, scene.render.stamp_radius_sigma, out=expected)
+    variant = None
+    if scene.render.renderer == "mitsuba":
+        from .mitsuba_stars import render_expected_mitsuba
+
+        stars_e, variant = render_expected_mitsuba(scene, fm, wide, flux)
+        expected = stars_e + float(d.sky_e_per_px)
+    else:
+        expected = np.full(shape, float(d.sky_e_per_px))
+        if o.psf == "gaussian":
+            splat_gaussian(shape, wide.u_px, wide.v_px, flux, sigma_px, scene.render.stamp_radius_sigma, out=expected)
+        else:
+            splat_airy(shape, wide.u_px, wide.v_px, flux, px_per_x, AIRY_X_MAX, out=expected)
     rng = np.random.default_rng(scene.scene.seed) if noise else None
     det = apply_detector(expected, d, rng, noise=noise)
     inside = cam.inside(wide.u_px, wide.v_px)
@@ -87,4 +106,4 @@ def render_star_field(scene: Scene, catalog: Catalog, *, noise: bool = True) -> 
     if idx.size == 0:
         notes.append(f"no catalogue star brighter than Hp {scene.sky.magnitude_limit} falls in the field: "
                      "the image holds sky and noise only")
-    return StarRender(det.adu, star_truth(field, flux[idx], sat), field, fm, notes)
+    return StarRender(det.adu, star_truth(field, flux[idx], sat), field, fm, notes, variant, expected)

@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .kernels import aberrate_xyz
+
 __all__ = ["aberrate", "SPEED_OF_LIGHT_M_S", "SCHWARZSCHILD_RADIUS_SUN_AU", "AU_M", "DAY_S"]
 
 SPEED_OF_LIGHT_M_S = 299_792_458.0
@@ -44,12 +46,8 @@ def aberrate(p_natural, v_obs_m_s, sun_distance_au: float) -> np.ndarray:
     """
     p = np.asarray(p_natural, float)
     v = np.asarray(v_obs_m_s, float) / SPEED_OF_LIGHT_M_S
-    v2 = float(v @ v)
-    if v2 >= 1.0:
+    if float(v @ v) >= 1.0:
         raise ValueError("observer speed must be below the speed of light")
-    bm1 = np.sqrt(1.0 - v2)
-    pdv = p @ v
-    w1 = 1.0 + pdv / (1.0 + bm1)
     w2 = SCHWARZSCHILD_RADIUS_SUN_AU / float(sun_distance_au)
-    q = p * bm1 + w1[..., None] * v + w2 * (v - pdv[..., None] * p)
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+    q = aberrate_xyz(p[..., 0], p[..., 1], p[..., 2], tuple(v), w2, np)
+    return np.stack(q, axis=-1)

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .kernels import distort_xy, tilt_coefficients
+
 __all__ = ["COEFF_NAMES", "distort", "undistort", "tilt_matrix", "UndistortionError"]
 
 COEFF_NAMES = ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6", "s1", "s2", "s3", "s4", "tau_x", "tau_y")
@@ -21,26 +23,20 @@ class UndistortionError(ArithmeticError):
 
 def tilt_matrix(tau_x: float, tau_y: float) -> np.ndarray:
     """OpenCV's ``computeTiltProjectionMatrix`` (Scheimpflug sensor tilt), shape (3, 3)."""
-    cx, sx = np.cos(tau_x), np.sin(tau_x)
-    cy, sy = np.cos(tau_y), np.sin(tau_y)
-    rot_x = np.array([[1, 0, 0], [0, cx, sx], [0, -sx, cx]], float)
-    rot_y = np.array([[cy, 0, -sy], [0, 1, 0], [sy, 0, cy]], float)
-    rot_xy = rot_y @ rot_x
-    proj_z = np.array([[rot_xy[2, 2], 0, -rot_xy[0, 2]], [0, rot_xy[2, 2], -rot_xy[1, 2]], [0, 0, 1]], float)
-    return proj_z @ rot_xy
+    return np.array(tilt_coefficients(tau_x, tau_y)).reshape(3, 3)
 
 
-def _coeffs(dist) -> np.ndarray:
+def _coeffs(dist) -> tuple:
     d = np.zeros(14)
     dist = np.asarray(dist, float).ravel()
     if dist.size > 14:
         raise ValueError(f"at most 14 distortion coefficients, got {dist.size}")
     d[: dist.size] = dist
-    return d
+    return tuple(float(c) for c in d)
 
 
 def distort(xn, yn, dist) -> tuple[np.ndarray, np.ndarray]:
-    """Apply the distortion to normalised coordinates.
+    """Apply the distortion to normalised coordinates (:func:`.kernels.distort_xy`).
 
     Parameters
     ----------
@@ -54,22 +50,7 @@ def distort(xn, yn, dist) -> tuple[np.ndarray, np.ndarray]:
     xd, yd : ndarray, shape (N,)
         Distorted normalised coordinates; pixel u = fx xd + cx, v = fy yd + cy.
     """
-    k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4, tx, ty = _coeffs(dist)
-    x = np.asarray(xn, float)
-    y = np.asarray(yn, float)
-    r2 = x * x + y * y
-    r4 = r2 * r2
-    r6 = r4 * r2
-    radial = (1 + k1 * r2 + k2 * r4 + k3 * r6) / (1 + k4 * r2 + k5 * r4 + k6 * r6)
-    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x) + s1 * r2 + s2 * r4
-    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y + s3 * r2 + s4 * r4
-    if tx != 0.0 or ty != 0.0:
-        T = tilt_matrix(tx, ty)
-        w = T[2, 0] * xd + T[2, 1] * yd + T[2, 2]
-        xt = (T[0, 0] * xd + T[0, 1] * yd + T[0, 2]) / w
-        yt = (T[1, 0] * xd + T[1, 1] * yd + T[1, 2]) / w
-        xd, yd = xt, yt
-    return xd, yd
+    return distort_xy(np.asarray(xn, float), np.asarray(yn, float), _coeffs(dist))
 
 
 def undistort(xd, yd, dist, *, tol: float = 1e-13, max_iter: int = 50) -> tuple[np.ndarray, np.ndarray]:

@@ -28,7 +28,8 @@ from .refraction import refract_towards_zenith, refraction_constants
 from .rotations import R_cam_from_icrs_qian
 from .timescales import Epoch, parse_epoch_utc
 
-__all__ = ["observer_state", "apparent_directions", "ForwardModel", "FieldStars"]
+__all__ = ["observer_state", "natural_directions", "sensor_effects", "apparent_directions", "ForwardModel",
+           "FieldStars"]
 
 
 def observer_state(scene: Scene, epoch: Epoch) -> ObserverState:
@@ -53,8 +54,11 @@ def observer_state(scene: Scene, epoch: Epoch) -> ObserverState:
     return ObserverState(pos_bary_au, vel_bary, sun_obs_au, zenith, v_geo)
 
 
-def apparent_directions(stars: StarSet, observer: ObserverState, scene: Scene) -> np.ndarray:
-    """Apparent (observed) unit directions of ``stars`` for this observer, shape (N, 3)."""
+def natural_directions(stars: StarSet, observer: ObserverState, scene: Scene) -> np.ndarray:
+    """Directions after parallax and solar deflection, before aberration and refraction, (N, 3).
+
+    (The Mitsuba sensor applies the rest, :func:`sensor_effects`, in Dr.Jit.)
+    """
     fx = scene.effects
     p = stars.unit
     if fx.parallax:
@@ -66,6 +70,32 @@ def apparent_directions(stars: StarSet, observer: ObserverState, scene: Scene) -
     if fx.light_deflection:
         e = observer.sun_to_observer_au / em
         p = np.asarray(erfa.ldsun(p, e, em))
+    return p
+
+
+def sensor_effects(scene: Scene, observer: ObserverState) -> dict:
+    """Parameters of the aberration and refraction steps (ICRS axes): velocity / c, SRS / s, zenith,
+    refraction constants; None where the effect is off."""
+    from .aberration import SCHWARZSCHILD_RADIUS_SUN_AU, SPEED_OF_LIGHT_M_S
+
+    fx = scene.effects
+    em = float(np.linalg.norm(observer.sun_to_observer_au))
+    out = {"velocity_c": None, "w2": SCHWARZSCHILD_RADIUS_SUN_AU / em, "zenith": None, "refa": 0.0, "refb": 0.0}
+    if fx.aberration:
+        out["velocity_c"] = observer.velocity_bary_m_s / SPEED_OF_LIGHT_M_S
+    if fx.refraction:
+        a = scene.atmosphere
+        out["refa"], out["refb"] = refraction_constants(a.pressure_hpa, a.temperature_c, a.relative_humidity,
+                                                        scene.optics.wavelength_nm)
+        out["zenith"] = observer.zenith_gcrs
+    return out
+
+
+def apparent_directions(stars: StarSet, observer: ObserverState, scene: Scene) -> np.ndarray:
+    """Apparent (observed) unit directions of ``stars`` for this observer, shape (N, 3)."""
+    fx = scene.effects
+    p = natural_directions(stars, observer, scene)
+    em = float(np.linalg.norm(observer.sun_to_observer_au))
     if fx.aberration:
         p = aberrate(p, observer.velocity_bary_m_s, em)
     if fx.refraction:

@@ -128,6 +128,7 @@ class Optics:
     wavelength_nm: float = spec(550.0, ge=200, le=3000)
     transmission: float = spec(1.0, gt=0, le=1)
     zero_point_photons_per_m2_s: float = spec(8.4e9, gt=0, doc="mag-0 photon flux, see photometry.py")
+    vignetting: str = spec("none", kind="str", choices=("none", "cos4"), doc="cos^4 illumination falloff")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -139,6 +140,10 @@ class Detector:
     bits: int = spec(16, kind="int", ge=1, le=32)
     sky_e_per_px: float = spec(0.0, ge=0, le=1e12)
     bias_adu: float = spec(100.0, ge=0, le=1e9)
+    hot_pixel_fraction: float = spec(0.0, ge=0, le=0.1, doc="fraction of pixels with a dark-current excess")
+    hot_pixel_e: float = spec(2000.0, ge=0, le=1e9, doc="mean excess of a hot pixel, e-")
+    cosmic_rays: int = spec(0, kind="int", ge=0, le=1_000_000, doc="cosmic-ray tracks per exposure")
+    cosmic_ray_e: float = spec(3000.0, ge=0, le=1e9, doc="charge deposited per pixel of a track, e-")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -174,7 +179,8 @@ class Effects:
 class RenderSettings:
     renderer: str = spec("analytic", kind="str", choices=("analytic", "mitsuba"))
     variant: str = spec("auto", kind="str")
-    spp: int = spec(1, kind="int", ge=1, le=1_000_000)
+    spp: int = spec(4, kind="int", ge=1, le=1_000_000, doc="Mitsuba samples per pixel")
+    sampler: str = spec("ldsampler", kind="str", choices=("ldsampler", "independent", "stratified"))
     threads: int = spec(0, kind="int", ge=0, le=4096, doc="0: all cores")
     stamp_radius_sigma: float = spec(6.0, ge=3, le=50, doc="PSF splat half-width in sigmas")
 

@@ -15,11 +15,10 @@ from __future__ import annotations
 import erfa
 import numpy as np
 
+from .kernels import refract_xyz
+
 __all__ = ["refraction_constants", "refract_towards_zenith"]
 
-# ERFA clamps the cosine of the zenith distance at this value (z <= ~83 deg) in eraAtioq.
-_CELMIN = 1e-6
-_SELMIN = 0.05
 
 
 def refraction_constants(pressure_hpa: float, temperature_c: float, relative_humidity: float,
@@ -38,19 +37,5 @@ def refract_towards_zenith(p, zenith, refa: float, refb: float) -> np.ndarray:
     p = np.asarray(p, float)
     zen = np.asarray(zenith, float)
     zen = zen / np.linalg.norm(zen)
-    cz = p @ zen
-    # horizontal unit vector of each direction's vertical plane
-    h = p - cz[..., None] * zen
-    sz = np.linalg.norm(h, axis=-1)
-    # Same guarding as eraAtioq: the formula is used down to ~3 deg elevation.
-    r = np.maximum(sz, _CELMIN)
-    czc = np.maximum(cz, _SELMIN)
-    tz = r / czc
-    w = refb * tz * tz
-    dz = (refa + w) * tz / (1.0 + (refa + 3.0 * w) / (czc * czc))
-    z = np.arctan2(sz, cz)
-    z_obs = z - dz
-    hu = h / np.where(sz > 0, sz, 1.0)[..., None]
-    q = np.cos(z_obs)[..., None] * zen + np.sin(z_obs)[..., None] * hu
-    above = cz > 0
-    return np.where(above[..., None], q, p)
+    q = refract_xyz(p[..., 0], p[..., 1], p[..., 2], tuple(zen), refa, refb, np)
+    return np.stack(q, axis=-1)

@@ -1,0 +1,94 @@
+"""``stellarlight``: a light-tracing integrator for star fields, written in Python on Mitsuba's API.
+
+Mitsuba's ``ptracer`` picks an emitter at random for each light path, so a star's flux carries
+binomial noise (~1/sqrt(paths per star)), and places the path's sensor sample independently, so the
+centroid carries sigma/sqrt(paths) noise; it also traces a ray per path that a star field never
+needs. This integrator keeps the physics of ``ptracer``'s directly-visible-emitter step (sample a
+point on an emitter, connect it to the sensor with ``Sensor.sample_direction``, splat into the
+``ImageBlock``) and changes only how paths are allotted:
+
+- path k belongs to emitter k mod n: every star gets the same number of paths and its flux is
+  exact (each path carries flux / paths);
+- the sensor's 2-D sample for path k is point j = k div n of a rank-1 lattice (the R2 sequence,
+  Roberts 2018, in 32-bit fixed point) with a random Cranley-Patterson shift per star: the PSF of
+  every star is sampled by a low-discrepancy set, so the centroid error falls about as 1/paths
+  rather than 1/sqrt(paths).
+
+The emitters are the scene's ``disk`` area emitters; their positions come from
+``Emitter.sample_position`` (a vectorised virtual call). The integrator's total: each star's splats
+add up to its flux (the sensor's importance 1 / (dist^2 crop area) times the emitter's radiance
+times its area gives flux per unit path, divided here by the star's path count).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["register_integrator", "R2_A1", "R2_A2"]
+
+_PLASTIC = 1.324717957244746025960908854
+R2_A1 = 1.0 / _PLASTIC
+R2_A2 = 1.0 / _PLASTIC**2
+_REGISTERED: set = set()
+_STATE: dict = {}
+
+
+def register_integrator(shifts_u32: np.ndarray, star_flux: np.ndarray) -> str:
+    """Register (once per variant) and configure the integrator; returns a config id.
+
+    ``shifts_u32`` (n, 2): each star's Cranley-Patterson shift in 32-bit fixed point; ``star_flux``
+    (n,): each star's electrons, in the order of the scene's emitters.
+    """
+    import drjit as dr
+    import mitsuba as mi
+
+    cid = f"sl{len(_STATE)}"
+    _STATE[cid] = (np.asarray(shifts_u32, np.uint32), np.asarray(star_flux, np.float64))
+    if mi.variant() in _REGISTERED:
+        return cid
+
+    a1 = int(round(R2_A1 * 2**32)) & 0xFFFFFFFF
+    a2 = int(round(R2_A2 * 2**32)) & 0xFFFFFFFF
+
+    class StellarLight(mi.AdjointIntegrator):
+        def __init__(self, props):
+            mi.AdjointIntegrator.__init__(self, props)
+            shifts, flux = _STATE[props.get("config_id")]
+            self.shift_u = mi.UInt32(shifts[:, 0])
+            self.shift_v = mi.UInt32(shifts[:, 1])
+            self.flux = mi.Float(flux.astype(np.float32))
+
+        def sample(self, scene, sensor, sampler, block, sample_scale):
+            emitters = scene.emitters_dr()
+            n = len(scene.emitters())
+            pos_sample = sampler.next_2d()
+            n_paths = dr.width(pos_sample.x)  # the wavefront: film pixels x spp
+            k = dr.arange(mi.UInt32, n_paths)
+            star = k % n
+            j = k // n
+            per_star = n_paths // n + dr.select(star < (n_paths % n), 1, 0)
+            # rank-1 lattice in 32-bit fixed point: integer products wrap modulo 2^32
+            fu = (dr.gather(mi.UInt32, self.shift_u, star) + j * a1) >> 8
+            fv = (dr.gather(mi.UInt32, self.shift_v, star) + j * a2) >> 8
+            psf_sample = mi.Point2f(mi.Float(fu), mi.Float(fv)) * (1.0 / 2**24)
+            emitter = dr.gather(mi.EmitterPtr, emitters, star)
+            time = sensor.shutter_open()
+            ps, pos_weight = emitter.sample_position(time, pos_sample)
+            si = dr.zeros(mi.SurfaceInteraction3f)
+            si.p, si.n, si.time = ps.p, ps.n, ps.time
+            ds, sensor_weight = sensor.sample_direction(si, mi.Point3f(psf_sample.x, psf_sample.y, 0.0))
+            # the sensor weight is 1/(dist^2 crop area) x vignetting; undo the geometric part and
+            # give each path its share of the star's flux
+            crop = sensor.film().crop_size()
+            geom = ds.dist * ds.dist * float(crop[0]) * float(crop[1])
+            value = dr.gather(mi.Float, self.flux, star) / mi.Float(per_star) * sensor_weight[0] * geom
+            active = ds.pdf > 0
+            block.put(ds.uv + mi.Vector2f(block.offset()), si.wavelengths, mi.Spectrum(value), mi.Float(1.0),
+                      mi.Float(0.0), active)
+
+        def to_string(self):
+            return "StellarLight"
+
+    mi.register_integrator("stellarlight", lambda props: StellarLight(props))
+    _REGISTERED.add(mi.variant())
+    return cid

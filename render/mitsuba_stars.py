@@ -1,0 +1,103 @@
+"""Star fields rendered by Mitsuba 3 (the renderer of record): light tracing of tiny emitters.
+
+Each catalogue star near the field is a ``disk`` area emitter facing the camera at D = 1000 units
+along its *natural* direction (parallax and solar deflection applied in float64 by the truth
+model), in the nominal camera frame; its radius subtends 0.01 px. The ``ptracer`` integrator
+(max_depth 1) samples a point on an emitter and connects it to the stellarframe sensor
+(:mod:`.mitsuba_sensor`), which applies aberration, refraction, distortion and the PSF sample.
+Every star gets the same number of light paths (W H spp / n) whatever its brightness.
+
+Photometry: the ``stellarlight`` integrator (:mod:`.mitsuba_integrator`) gives each of a star's
+paths flux / paths, so its splats add up to its expected electrons exactly (what falls outside a
+crop window is dropped). The emitters' radiance L = flux D^2 / A keeps the scene physical for
+Mitsuba's own integrators too (``ptracer`` with this sensor splats L A / D^2 = flux per star).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..scenes.forward import FieldStars, ForwardModel, natural_directions, sensor_effects
+from ..scenes.errors import SceneError
+from ..scenes.model import Scene
+from .mitsuba_integrator import register_integrator
+from .mitsuba_sensor import SensorConfig, register_sensor
+from .psf import airy_px_per_x
+from .variant import VariantError, use_variant
+
+__all__ = ["render_expected_mitsuba", "DISTANCE", "ANGULAR_RADIUS_PX"]
+
+DISTANCE = 1000.0
+#: the emitter disk's radius in pixels of angle (a point source for any PSF of >= 0.3 px)
+ANGULAR_RADIUS_PX = 0.01
+
+
+def _sensor_config(scene: Scene, fm: ForwardModel) -> SensorConfig:
+    cam = fm.intrinsics
+    R = fm.R_cam_from_icrs
+    fx = sensor_effects(scene, fm.observer)
+    v = None if fx["velocity_c"] is None else tuple(float(c) for c in R @ fx["velocity_c"])
+    z = None if fx["zenith"] is None else tuple(float(c) for c in R @ fx["zenith"])
+    o = scene.optics
+    return SensorConfig(
+        f_px=cam.f_px, cx=cam.cx, cy=cam.cy, dist=tuple(float(c) for c in cam.dist), velocity_c=v,
+        w2=float(fx["w2"]), zenith=z, refa=float(fx["refa"]), refb=float(fx["refb"]), psf=o.psf,
+        sigma_px=o.psf_sigma_um * 1e-3 / cam.pixel_pitch_mm,
+        airy_px_per_x=airy_px_per_x(o.aperture_mm, cam.focal_length_mm, o.wavelength_nm, cam.pixel_pitch_mm),
+        vignetting=o.vignetting == "cos4")
+
+
+def render_expected_mitsuba(scene: Scene, fm: ForwardModel, wide: FieldStars, flux_e, *, spp: int | None = None,
+                            crop: tuple | None = None) -> tuple[np.ndarray, str]:
+    """Expected star electrons per pixel (no sky, no noise), (H, W) float64, and the variant used.
+
+    ``crop`` = (x0, y0, w, h) renders that pixel window only (tiles).
+    """
+    try:
+        variant = use_variant(scene.render.variant, scene.render.threads)
+    except VariantError as exc:
+        raise SceneError(str(exc), file=scene.source, table="render", key="variant") from None
+    import mitsuba as mi
+    from mitsuba import ScalarTransform4f as T
+
+    cam = fm.intrinsics
+    H, W = cam.height_px, cam.width_px
+    x0, y0, cw, ch = crop if crop is not None else (0, 0, W, H)
+    if len(wide.stars) == 0:
+        return np.zeros((ch, cw)), variant
+    cfg = _sensor_config(scene, fm)
+    cid = register_sensor(cfg)
+    r = DISTANCE * ANGULAR_RADIUS_PX / cam.f_px
+    area = np.pi * r * r
+    p = natural_directions(wide.stars, fm.observer, scene) @ fm.R_cam_from_icrs.T
+    rfilter = {"type": "box"}  # the sensor samples the PSF; the box filter integrates over the pixel
+    spp_ = int(spp or scene.render.spp)
+    n = len(flux_e)
+    shifts = np.random.default_rng(scene.scene.seed).integers(0, 2**32, size=(n, 2), dtype=np.uint64).astype(np.uint32)
+    icid = register_integrator(shifts, np.asarray(flux_e, float))
+    d = {
+        "type": "scene",
+        "integrator": {"type": "stellarlight", "config_id": icid},
+        "sensor": {"type": "stellarframe", "config_id": cid,
+                   "film": {"type": "hdrfilm", "width": W, "height": H, "crop_offset_x": int(x0),
+                            "crop_offset_y": int(y0), "crop_width": int(cw), "crop_height": int(ch),
+                            "pixel_format": "luminance", "component_format": "float32",
+                            "rfilter": rfilter, "sample_border": True},
+                   "sampler": {"type": scene.render.sampler, "sample_count": int(spp or scene.render.spp)}},
+    }
+    flux = np.asarray(flux_e, float)
+    for i, (pi, fi) in enumerate(zip(p, flux)):
+        # on the plane Z = D (exact in float32), so X/Z carries only half an ulp of rounding
+        pos = pi / pi[2] * DISTANCE
+        up = [0.0, 1.0, 0.0] if abs(pi[1]) < 0.9 else [1.0, 0.0, 0.0]
+        d[f"star{i}"] = {
+            "type": "disk",
+            # the disk's normal (+z) must face the camera at the origin: light leaves its front
+            "to_world": T().look_at(origin=pos.tolist(), target=[0.0, 0.0, 0.0], up=up) @ T().scale(r),
+            "emitter": {"type": "area", "radiance": {"type": "uniform", "value": float(fi * DISTANCE**2 / area)}},
+        }
+    mscene = mi.load_dict(d)
+    img = mi.render(mscene, spp=spp_, seed=int(scene.scene.seed % 2**31))
+    # TensorXf.numpy() is a zero-copy view; np.array(img) would walk the tensor element by element
+    out = img.numpy().astype(np.float64).reshape(ch, cw)
+    return out, variant

@@ -1,0 +1,98 @@
+"""The forward model's per-point formulas, written once for NumPy and for Dr.Jit.
+
+Every function here takes its array module as ``xp`` (``numpy``, or
+:data:`stellarframe.render.mitsuba_sensor.DRJIT_XP` for the Mitsuba sensor) and works on vector
+components (x, y, z) with Python floats as parameters, so the renderer of record and the analytic
+truth evaluate the same expression (the tests compare them to 1e-4 px in float32).
+
+- :func:`aberrate_xyz` — relativistic stellar aberration, ERFA ``eraAb``'s formula.
+- :func:`refract_xyz` — refraction towards the zenith, ERFA ``eraAtioq``'s inversion of
+  A tan z + B tan^3 z.
+- :func:`distort_xy` — OpenCV's distortion model (rational, thin prism, tilt).
+"""
+
+from __future__ import annotations
+
+import math
+
+__all__ = ["aberrate_xyz", "refract_xyz", "distort_xy", "tilt_coefficients"]
+
+# ERFA's guards in eraAtioq (the formula is used down to ~3 deg elevation)
+CELMIN = 1e-6
+SELMIN = 0.05
+
+
+def aberrate_xyz(px, py, pz, v_c: tuple, w2, xp, bm1=None):
+    """Aberrate unit vectors (px, py, pz) for an observer velocity ``v_c`` (units of c).
+
+    ``w2`` is SRS / s (Sun's Schwarzschild radius over the Sun-observer distance, both au);
+    ``bm1 = sqrt(1 - v^2)`` (computed from ``v_c`` when not given). The parameters may be Python
+    floats or (opaque) Dr.Jit scalars.
+    """
+    vx, vy, vz = v_c
+    if bm1 is None:
+        bm1 = math.sqrt(1.0 - float(vx * vx + vy * vy + vz * vz))
+    pdv = px * vx + py * vy + pz * vz
+    w1 = 1.0 + pdv / (1.0 + bm1)
+    qx = px * bm1 + w1 * vx + w2 * (vx - pdv * px)
+    qy = py * bm1 + w1 * vy + w2 * (vy - pdv * py)
+    qz = pz * bm1 + w1 * vz + w2 * (vz - pdv * pz)
+    n = xp.sqrt(qx * qx + qy * qy + qz * qz)
+    return qx / n, qy / n, qz / n
+
+
+def refract_xyz(px, py, pz, zenith: tuple, refa, refb, xp):
+    """Move unit vectors towards the unit ``zenith`` by the refraction angle; below the horizon
+    the direction is returned unchanged."""
+    zx, zy, zz = zenith
+    cz = px * zx + py * zy + pz * zz
+    hx, hy, hz = px - cz * zx, py - cz * zy, pz - cz * zz
+    sz = xp.sqrt(hx * hx + hy * hy + hz * hz)
+    r = xp.maximum(sz, CELMIN)
+    czc = xp.maximum(cz, SELMIN)
+    tz = r / czc
+    w = refb * tz * tz
+    dz = (refa + w) * tz / (1.0 + (refa + 3.0 * w) / (czc * czc))
+    z_obs = xp.arctan2(sz, cz) - dz
+    inv = 1.0 / xp.maximum(sz, 1e-30)
+    c, s = xp.cos(z_obs), xp.sin(z_obs)
+    qx = c * zx + s * hx * inv
+    qy = c * zy + s * hy * inv
+    qz = c * zz + s * hz * inv
+    above = cz > 0
+    return xp.where(above, qx, px), xp.where(above, qy, py), xp.where(above, qz, pz)
+
+
+def tilt_coefficients(tau_x: float, tau_y: float) -> tuple:
+    """OpenCV's ``computeTiltProjectionMatrix`` as 9 Python floats (row major)."""
+    cx, sx = math.cos(tau_x), math.sin(tau_x)
+    cy, sy = math.cos(tau_y), math.sin(tau_y)
+    rx = ((1, 0, 0), (0, cx, sx), (0, -sx, cx))
+    ry = ((cy, 0, -sy), (0, 1, 0), (sy, 0, cy))
+    rxy = [[sum(ry[i][k] * rx[k][j] for k in range(3)) for j in range(3)] for i in range(3)]
+    pz = ((rxy[2][2], 0, -rxy[0][2]), (0, rxy[2][2], -rxy[1][2]), (0, 0, 1))
+    return tuple(float(sum(pz[i][k] * rxy[k][j] for k in range(3))) for i in range(3) for j in range(3))
+
+
+def distort_xy(x, y, coeffs: tuple, tilt: tuple | None = None):
+    """OpenCV distortion of normalised coordinates.
+
+    ``coeffs``: the 14 coefficients in OpenCV order (Python floats or Dr.Jit scalars); ``tilt``:
+    the 9 coefficients of :func:`tilt_coefficients`, computed from ``coeffs`` when they are floats.
+    """
+    k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4, tx, ty = coeffs
+    r2 = x * x + y * y
+    r4 = r2 * r2
+    r6 = r4 * r2
+    radial = (1.0 + k1 * r2 + k2 * r4 + k3 * r6) / (1.0 + k4 * r2 + k5 * r4 + k6 * r6)
+    xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x) + s1 * r2 + s2 * r4
+    yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y + s3 * r2 + s4 * r4
+    if tilt is None and isinstance(tx, float) and (tx != 0.0 or ty != 0.0):
+        tilt = tilt_coefficients(tx, ty)
+    if tilt is not None:
+        t = tilt
+        w = t[6] * xd + t[7] * yd + t[8]
+        xt = (t[0] * xd + t[1] * yd + t[2]) / w
+        yt = (t[3] * xd + t[4] * yd + t[5]) / w
+        xd, yd = xt, yt
+    return xd, yd
