@@ -25,7 +25,7 @@ from .mitsuba_sensor import AIRY_X_MAX
 from .psf import airy_px_per_x, splat_airy, splat_gaussian
 from .truth import star_truth
 
-__all__ = ["StarRender", "render_star_field"]
+__all__ = ["StarRender", "render_star_field", "render_expected"]
 
 
 @dataclass(frozen=True)
@@ -58,8 +58,28 @@ class StarRender:
     expected_e: np.ndarray | None = None
 
 
+def render_expected(scene: Scene, fm: ForwardModel, wide: FieldStars, flux_e) -> tuple[np.ndarray, str | None]:
+    """Noise-free expected electrons per pixel (stars + sky), (H, W), and the Mitsuba variant (or None)."""
+    cam = fm.intrinsics
+    o, d = scene.optics, scene.detector
+    shape = (cam.height_px, cam.width_px)
+    if scene.render.renderer == "mitsuba":
+        from .mitsuba_stars import render_expected_mitsuba
+
+        stars_e, variant = render_expected_mitsuba(scene, fm, wide, flux_e)
+        return stars_e + float(d.sky_e_per_px), variant
+    expected = np.full(shape, float(d.sky_e_per_px))
+    if o.psf == "gaussian":
+        sigma_px = o.psf_sigma_um * 1e-3 / cam.pixel_pitch_mm
+        splat_gaussian(shape, wide.u_px, wide.v_px, flux_e, sigma_px, scene.render.stamp_radius_sigma, out=expected)
+    else:
+        px_per_x = airy_px_per_x(o.aperture_mm, cam.focal_length_mm, o.wavelength_nm, cam.pixel_pitch_mm)
+        splat_airy(shape, wide.u_px, wide.v_px, flux_e, px_per_x, AIRY_X_MAX, out=expected)
+    return expected, None
+
+
 def render_star_field(scene: Scene, catalog: Catalog, *, noise: bool = True) -> StarRender:
-    """Render a stellar scene with the analytic renderer."""
+    """Render a stellar scene (analytic or Mitsuba, per ``scene.render.renderer``) through the detector."""
     if scene.scene.kind != "stellar":
         raise SceneError('terrain scenes need the terrain renderer (issue 7), not built yet',
                          file=scene.source, table="scene", key="kind")
@@ -77,19 +97,7 @@ def render_star_field(scene: Scene, catalog: Catalog, *, noise: bool = True) -> 
         # cos^4 of the angle between the sensor-side ray and the axis (the sensor applies the same)
         rays = cam.rays(wide.u_px, wide.v_px)
         flux = flux * rays[:, 2] ** 4
-    shape = (cam.height_px, cam.width_px)
-    variant = None
-    if scene.render.renderer == "mitsuba":
-        from .mitsuba_stars import render_expected_mitsuba
-
-        stars_e, variant = render_expected_mitsuba(scene, fm, wide, flux)
-        expected = stars_e + float(d.sky_e_per_px)
-    else:
-        expected = np.full(shape, float(d.sky_e_per_px))
-        if o.psf == "gaussian":
-            splat_gaussian(shape, wide.u_px, wide.v_px, flux, sigma_px, scene.render.stamp_radius_sigma, out=expected)
-        else:
-            splat_airy(shape, wide.u_px, wide.v_px, flux, px_per_x, AIRY_X_MAX, out=expected)
+    expected, variant = render_expected(scene, fm, wide, flux)
     rng = np.random.default_rng(scene.scene.seed) if noise else None
     det = apply_detector(expected, d, rng, noise=noise)
     inside = cam.inside(wide.u_px, wide.v_px)

@@ -180,7 +180,8 @@ class RenderSettings:
     renderer: str = spec("analytic", kind="str", choices=("analytic", "mitsuba"))
     variant: str = spec("auto", kind="str")
     spp: int = spec(4, kind="int", ge=1, le=1_000_000, doc="Mitsuba samples per pixel")
-    sampler: str = spec("ldsampler", kind="str", choices=("ldsampler", "independent", "stratified"))
+    sampler: str = spec("independent", kind="str", choices=("independent", "ldsampler", "stratified"),
+                        doc="Mitsuba sampler (it only places photons on the tiny emitter disks; the PSF uses a lattice)")
     threads: int = spec(0, kind="int", ge=0, le=4096, doc="0: all cores")
     stamp_radius_sigma: float = spec(6.0, ge=3, le=50, doc="PSF splat half-width in sigmas")
 
