@@ -168,3 +168,23 @@ def test_unknown_variant_is_a_scene_error(tmp_path, capsys):
     code = main(["render", str(SCENES / "qian-stellar.toml"), "--out", str(tmp_path / "o"),
                  "--set", "render.renderer=\"mitsuba\"", "--set", "render.variant=\"llvm_ad_xyz\""])
     assert code == 2 and "[render] variant" in capsys.readouterr().err
+
+
+def test_multithreaded_renders_differ_only_at_float_round_off():
+    """Several Dr.Jit threads accumulate splats in a nondeterministic order: the difference between
+    two renders must stay at float32 round-off of the accumulated values."""
+    _mitsuba_or_skip()
+    from stellarframe.render.stars import render_star_field
+    from stellarframe.scenes.catalog import load_hipparcos
+
+    sc = _scene("render.threads=0")
+    cat = load_hipparcos()
+    a = render_star_field(sc, cat, noise=False).expected_e
+    b = render_star_field(sc, cat, noise=False).expected_e
+    peak = a.max()
+    assert np.max(np.abs(a - b)) <= 1e-5 * peak  # float32 accumulation: ~1e-7 of the peak per add
+    # photometry: the image holds every star's electrons (plus the sky)
+    r = render_star_field(sc, cat, noise=False)
+    inside = r.expected_e.sum() - sc.detector.sky_e_per_px * r.expected_e.size
+    wide_flux = r.truth["flux_e"].sum()
+    assert inside == pytest.approx(wide_flux, rel=0.02)  # stars just outside the edge spill in/out
