@@ -10,7 +10,7 @@ import sys
 __all__ = ["main", "build_parser"]
 
 NOT_BUILT = {
-    "campaign": 6, "budget": 8, "solve": 4, "centroid-test": 4, "reseau": 8, "triangulate": 9,
+    "campaign": 6, "budget": 8, "centroid-test": 4, "reseau": 8, "triangulate": 9,
 }
 
 
@@ -53,6 +53,12 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--swing-deg", type=float, default=0.0)
     pr.add_argument("--m0-um", type=float, required=True)
     pr.add_argument("--json", action="store_true")
+    so = sub.add_parser("solve", help="identify and solve a real image with no scene (lost-in-space + least squares)")
+    so.add_argument("image"); so.add_argument("--fov-deg", type=float, required=True, help="horizontal field of view")
+    so.add_argument("--out", default=None, help="folder for stars.csv and solution.json (default: print only)")
+    so.add_argument("--epoch-utc", default="2020-01-01T00:00:00", help="epoch of the catalogue places")
+    so.add_argument("--psf-sigma-px", type=float, default=1.5)
+    so.add_argument("--no-distortion", action="store_true", help="do not fit radial distortion")
     for name, issue in NOT_BUILT.items():
         sp = sub.add_parser(name, help=f"not built yet (issue {issue})")
         sp.add_argument("rest", nargs=argparse.REMAINDER)

@@ -13,7 +13,7 @@ from ..scenes.loader import load_scene
 from .outputs import OutputDir, read_csv, write_csv, write_json
 from .provenance import provenance
 
-__all__ = ["cmd_render", "cmd_measure", "cmd_adjust", "cmd_run", "cmd_precision"]
+__all__ = ["cmd_render", "cmd_measure", "cmd_adjust", "cmd_run", "cmd_precision", "cmd_solve"]
 
 
 def _scene(args, path=None):
@@ -194,4 +194,30 @@ def cmd_precision(args) -> int:
         print("formula   M_alpha0 (\")  M_delta0 (\")  M_kappa0 (\")")
         for k, v in out.items():
             print(f"{k:8s} {v['ra_arcsec']:13.4f} {v['dec_arcsec']:13.4f} {v['swing_arcsec']:13.4f}")
+    return 0
+
+
+def cmd_solve(args) -> int:
+    from ..scenes.timescales import parse_epoch_utc
+    from .solve import solve_image
+
+    if not args.psf_sigma_px > 0:
+        raise StellarframeInputError(f"--psf-sigma-px must be > 0, got {args.psf_sigma_px}")
+    try:
+        parse_epoch_utc(args.epoch_utc)
+    except ValueError as exc:
+        raise StellarframeInputError(f"--epoch-utc: {exc}") from None
+    out = OutputDir(args.out) if args.out else None
+    rec, table = solve_image(args.image, args.fov_deg, epoch_utc=args.epoch_utc, psf_sigma_px=args.psf_sigma_px,
+                             fit_k1=not args.no_distortion)
+    if out is not None:
+        with out as stage:
+            write_csv(stage / "stars.csv", table)
+            write_json(stage / "solution.json", rec)
+            write_json(stage / "provenance.json", provenance(None, command="solve", inputs={
+                "image": str(args.image), "fov_deg": args.fov_deg, "epoch_utc": args.epoch_utc}))
+    s = rec["sigma_arcsec"]
+    print(f"{args.image}: ra {rec['ra_deg']:.5f} dec {rec['dec_deg']:.5f} roll {rec['roll_deg']:.3f} deg "
+          f"(boresight sigma {s['boresight']:.1f} arcsec), fov {rec['fov_h_deg']:.3f} deg, {rec['n_stars']} stars, "
+          f"{1e3 * rec['time_s']['total']:.0f} ms" + (f" -> {Path(args.out).resolve()}" if args.out else ""))
     return 0
