@@ -9,7 +9,8 @@ Estimators (``method``):
   Fisher information ``(J^T W J)^-1`` at the solution. All stars iterate together as a batch of
   5 x 5 normal equations (no per-star Python loop).
 - ``"windowed"``: SExtractor's XWIN iteration, ``x <- x + 2 sum(w I (x_i - x)) / sum(w I)`` with a
-  Gaussian window of the PSF sigma; error from SExtractor's ERRX2WIN formula.
+  Gaussian window of the pixel-integrated PSF's width sqrt(sigma^2 + 1/12); error from SExtractor's
+  ERRX2WIN formula.
 - ``"moments"``: background-subtracted centre of mass in a (2 ceil(2.5 s) + 1)^2 window.
 
 Pixels: (u, v) OpenCV convention, pixel (i, j) spans [i - 1/2, i + 1/2].
@@ -157,6 +158,9 @@ def measure_centroids(image: np.ndarray, u0, v0, *, rms: np.ndarray, background:
 
 def _windowed(win, bkg, var_b, valid, u0, v0, half, s0, gain, max_iter):
     n = u0.size
+    # the window matches the *pixel-integrated* profile, sigma^2 + 1/12: the XWIN update's factor 2
+    # assumes window and profile have the same width (undersampled PSFs diverge otherwise)
+    s0 = float(np.sqrt(s0 * s0 + 1.0 / 12.0))
     off = np.arange(-half, half + 1, dtype=float)
     I = np.where(valid, win - bkg[:, None, None], 0.0)
     du = np.zeros(n); dv = np.zeros(n)

@@ -10,7 +10,7 @@ import sys
 __all__ = ["main", "build_parser"]
 
 NOT_BUILT = {
-    "campaign": 6, "budget": 8, "centroid-test": 4, "reseau": 8, "triangulate": 9,
+    "campaign": 6, "budget": 8, "reseau": 8, "triangulate": 9,
 }
 
 
@@ -59,6 +59,16 @@ def build_parser() -> argparse.ArgumentParser:
     so.add_argument("--epoch-utc", default="2020-01-01T00:00:00", help="epoch of the catalogue places")
     so.add_argument("--psf-sigma-px", type=float, default=1.5)
     so.add_argument("--no-distortion", action="store_true", help="do not fit radial distortion")
+    ct = sub.add_parser("centroid-test", help="centroiding accuracy against the Cramer-Rao bound")
+    ct.add_argument("--sigma-px", default="0.5,1.0", help="comma-separated PSF sigmas (px)")
+    ct.add_argument("--snr", default="10,50,300", help="comma-separated SNRs")
+    ct.add_argument("--estimators", default="gaussian-fit,windowed,moments")
+    ct.add_argument("--stars", type=int, default=256, help="spots per cell")
+    ct.add_argument("--background-e", type=float, default=100.0)
+    ct.add_argument("--read-noise-e", type=float, default=5.0)
+    ct.add_argument("--gain-e-per-adu", type=float, default=1.0)
+    ct.add_argument("--seed", type=int, default=0)
+    ct.add_argument("--out", required=True)
     for name, issue in NOT_BUILT.items():
         sp = sub.add_parser(name, help=f"not built yet (issue {issue})")
         sp.add_argument("rest", nargs=argparse.REMAINDER)
@@ -77,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     from . import commands
 
     try:
-        return getattr(commands, "cmd_" + args.command)(args)
+        return getattr(commands, "cmd_" + args.command.replace("-", "_"))(args)
     except StellarframeInputError as exc:
         print(f"stellarframe: error: {exc}", file=sys.stderr)
         return 2

@@ -13,7 +13,7 @@ from ..scenes.loader import load_scene
 from .outputs import OutputDir, read_csv, write_csv, write_json
 from .provenance import provenance
 
-__all__ = ["cmd_render", "cmd_measure", "cmd_adjust", "cmd_run", "cmd_precision", "cmd_solve"]
+__all__ = ["cmd_render", "cmd_measure", "cmd_adjust", "cmd_run", "cmd_precision", "cmd_solve", "cmd_centroid_test"]
 
 
 def _scene(args, path=None):
@@ -220,4 +220,42 @@ def cmd_solve(args) -> int:
     print(f"{args.image}: ra {rec['ra_deg']:.5f} dec {rec['dec_deg']:.5f} roll {rec['roll_deg']:.3f} deg "
           f"(boresight sigma {s['boresight']:.1f} arcsec), fov {rec['fov_h_deg']:.3f} deg, {rec['n_stars']} stars, "
           f"{1e3 * rec['time_s']['total']:.0f} ms" + (f" -> {Path(args.out).resolve()}" if args.out else ""))
+    return 0
+
+
+def _float_list(text: str, name: str, lo: float, hi: float) -> list[float]:
+    try:
+        vals = [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise StellarframeInputError(f"{name} {text!r}: expected comma-separated numbers, e.g. 0.5,1.0") from None
+    if not vals or any(not lo <= x <= hi for x in vals):
+        raise StellarframeInputError(f"{name} {text!r}: each value must be in [{lo}, {hi}]")
+    return vals
+
+
+def cmd_centroid_test(args) -> int:
+    from ..measure.centroid import measure_centroids  # noqa: F401  (fail early if measure is broken)
+    from .centroid_test import ESTIMATORS, run_centroid_test
+
+    sigmas = _float_list(args.sigma_px, "--sigma-px", 0.2, 10.0)
+    snrs = _float_list(args.snr, "--snr", 2.0, 1e5)
+    ests = [e.strip() for e in args.estimators.split(",") if e.strip()]
+    bad = [e for e in ests if e not in ESTIMATORS]
+    if bad or not ests:
+        raise StellarframeInputError(f"--estimators: unknown {', '.join(bad) or '(none)'}; choose from {', '.join(ESTIMATORS)}")
+    if not 16 <= args.stars <= 100_000:
+        raise StellarframeInputError(f"--stars must be in [16, 100000], got {args.stars}")
+    for name, v in (("--background-e", args.background_e), ("--read-noise-e", args.read_noise_e)):
+        if not v >= 0:
+            raise StellarframeInputError(f"{name} must be >= 0, got {v}")
+    if not args.gain_e_per_adu > 0:
+        raise StellarframeInputError(f"--gain-e-per-adu must be > 0, got {args.gain_e_per_adu}")
+    with OutputDir(args.out) as stage:
+        rows = run_centroid_test(stage, sigmas, snrs, ests, args.stars, args.background_e, args.read_noise_e,
+                                 args.gain_e_per_adu, args.seed)
+    print(f"{'estimator':13s} {'sigma':>6s} {'SNR':>6s} {'rms/CRLB':>9s} {'norm std':>9s} {'S-curve px':>11s}")
+    for r in rows:
+        print(f"{r['estimator']:13s} {r['sigma_px']:6.2f} {r['snr']:6.0f} {r['ratio']:9.3f} "
+              f"{r.get('normalised_std', float('nan')):9.3f} {r['phase_bias_noise_free_px']:11.2e}")
+    print(f"outputs in {Path(args.out).resolve()}")
     return 0
