@@ -29,7 +29,7 @@ def _clipped_stats(blocks: np.ndarray, rounds: int = 5, k: float = 3.0):
     crowded box); the rms is the clipped std corrected for the truncation.
     """
     step = max(1, blocks.shape[1] // _MAX_SAMPLES)
-    s = np.sort(blocks[:, ::step].astype(np.float64), axis=1)
+    s = np.sort(blocks[:, ::step], axis=1).astype(np.float64)
     m, n = s.shape
     rows = np.arange(m)
     c1 = np.concatenate([np.zeros((m, 1)), np.cumsum(s, axis=1)], 1)
@@ -70,7 +70,7 @@ def background_maps(image: np.ndarray, box_px: int = 64) -> tuple[np.ndarray, np
     sub = image[y0:y0 + hh, x0:x0 + ww]
     # a regular subsample of each box (rows and columns strided alike) before any copy is made
     st = max(1, int(np.sqrt(box * box / _MAX_SAMPLES)))
-    view = sub.reshape(ny, box, nx, box)[:, ::st, :, ::st]
+    view = np.asarray(sub).reshape(ny, box, nx, box)[:, ::st, :, ::st]
     blocks = view.transpose(0, 2, 1, 3).reshape(ny * nx, -1)
     med, rms = _clipped_stats(blocks)
     med = med.reshape(ny, nx)
@@ -89,4 +89,6 @@ def _upsample(mesh: np.ndarray, H: int, W: int, hh: int, ww: int, y0: int, x0: i
     if m.size == 1:
         return np.full((H, W), m.flat[0], np.float32)
     full = cv2.resize(m, (ww, hh), interpolation=cv2.INTER_LINEAR)
+    if (hh, ww) == (H, W):
+        return full
     return cv2.copyMakeBorder(full, y0, H - hh - y0, x0, W - ww - x0, cv2.BORDER_REPLICATE)

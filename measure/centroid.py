@@ -190,85 +190,84 @@ def _windowed(win, bkg, var_b, valid, u0, v0, half, s0, gain, max_iter):
 
 
 def _gauss_fit(win, var_b, valid, u0, v0, half, s0, bkg0, gain, max_iter):
+    """Levenberg-Marquardt on all stars at once; each iteration works only on the stars still moving."""
     n = u0.size
     size = 2 * half + 1
-    edges = np.arange(-half, half + 1, dtype=float)[None, :] - 0.5
-    edges = np.broadcast_to(edges, (n, size))
-    data = np.where(valid, win, 0.0)
+    P = size * size
+    edges_row = np.arange(-half, half + 1, dtype=float) - 0.5
+    data = np.where(valid, win, 0.0).reshape(n, P)
     # start: moments for the centre, the window sum for the flux
     hm = min(half, int(np.ceil(2 * s0)))
     core = np.where(valid, win, bkg0[:, None, None])[:, half - hm:half + hm + 1, half - hm:half + hm + 1]
     I, F, du, dv = _moments(core, bkg0[:, None, None], hm)
     p = np.stack([np.clip(du, -1, 1), np.clip(dv, -1, 1), np.maximum(F, 1e-3), bkg0, np.full(n, s0)], 1)
-    wts_b = np.where(valid & np.isfinite(var_b), 1.0 / np.where(var_b > 0, var_b, np.inf), 0.0)
+    wts_b = np.where(valid & np.isfinite(var_b), 1.0 / np.where(var_b > 0, var_b, np.inf), 0.0).reshape(n, P)
     lam = np.full(n, 1e-3)
-    active = np.ones(n, bool)
+    eye5 = np.eye(5)
 
     def model_and_jac(p):
+        k = len(p)
+        edges = np.broadcast_to(edges_row, (k, size))
         Ex, dEx_du, dEx_ds = _pix_integrated(p[:, 0], p[:, 4], edges)
         Ey, dEy_dv, dEy_ds = _pix_integrated(p[:, 1], p[:, 4], edges)
         F_ = p[:, 2][:, None, None]
         psf = Ey[:, :, None] * Ex[:, None, :]
-        m = F_ * psf + p[:, 3][:, None, None]
-        J = np.empty((n, size, size, 5))
-        J[..., 0] = F_ * Ey[:, :, None] * dEx_du[:, None, :]
-        J[..., 1] = F_ * dEy_dv[:, :, None] * Ex[:, None, :]
-        J[..., 2] = psf
-        J[..., 3] = 1.0
-        J[..., 4] = F_ * (dEy_ds[:, :, None] * Ex[:, None, :] + Ey[:, :, None] * dEx_ds[:, None, :])
+        m = (F_ * psf + p[:, 3][:, None, None]).reshape(k, P)
+        J = np.empty((k, 5, P))
+        J[:, 0] = (F_ * Ey[:, :, None] * dEx_du[:, None, :]).reshape(k, P)
+        J[:, 1] = (F_ * dEy_dv[:, :, None] * Ex[:, None, :]).reshape(k, P)
+        J[:, 2] = psf.reshape(k, P)
+        J[:, 3] = 1.0
+        J[:, 4] = (F_ * (dEy_ds[:, :, None] * Ex[:, None, :] + Ey[:, :, None] * dEx_ds[:, None, :])).reshape(k, P)
         return m, J
 
-    def weights(m, p):
+    def weights(m, p, wb):
         if gain:
-            star = np.maximum(m - p[:, 3][:, None, None], 0.0) / gain
-            return np.where(wts_b > 0, 1.0 / (1.0 / np.where(wts_b > 0, wts_b, 1.0) + star), 0.0)
-        return wts_b
-
-    def chi2(m, w):
-        return (w * (data - m) ** 2).sum(axis=(1, 2))
+            star = np.maximum(m - p[:, 3][:, None], 0.0) / gain
+            return np.where(wb > 0, 1.0 / (1.0 / np.where(wb > 0, wb, 1.0) + star), 0.0)
+        return wb
 
     m, J = model_and_jac(p)
-    w = weights(m, p)
-    c2 = chi2(m, w)
+    w = weights(m, p, wts_b)
+    c2 = (w * (data - m) ** 2).sum(axis=1)
+    active = np.arange(n)
+    failed = np.zeros(n, bool)
     for _ in range(max_iter):
-        r = data - m
-        JW = J * w[..., None]
-        A = np.einsum("nijk,nijl->nkl", JW, J)
-        g = np.einsum("nijk,nij->nk", JW, r)
-        diag = np.einsum("nkk->nk", A)
-        Ad = A + lam[:, None, None] * np.eye(5)[None] * np.maximum(diag, 1e-30)[:, :, None]
+        if active.size == 0:
+            break
+        a = active
+        pa, ma, Ja, wa, da = p[a], m[a], J[a], w[a], data[a]
+        JW = Ja * wa[:, None, :]
+        A = JW @ np.transpose(Ja, (0, 2, 1))
+        g = (JW @ (da - ma)[:, :, None])[:, :, 0]
+        diag = np.maximum(np.einsum("nkk->nk", A), 1e-30)
+        Ad = A + lam[a][:, None, None] * eye5[None] * diag[:, :, None]
         try:
             step = np.linalg.solve(Ad, g[..., None])[..., 0]
         except np.linalg.LinAlgError:
             step = np.zeros_like(g)
-            for k in range(n):
+            for k in range(len(a)):
                 try:
                     step[k] = np.linalg.solve(Ad[k], g[k])
                 except np.linalg.LinAlgError:
-                    active[k] = False
-        step[~active] = 0.0
-        pn = p + step
+                    failed[a[k]] = True
+        pn = pa + step
         pn[:, 4] = np.clip(pn[:, 4], 0.25, 3 * half)
         pn[:, 0:2] = np.clip(pn[:, 0:2], -half, half)
         mn, Jn = model_and_jac(pn)
-        wn = weights(mn, pn)
-        c2n = chi2(mn, wn)
-        better = c2n <= c2
-        p = np.where(better[:, None], pn, p)
-        m = np.where(better[:, None, None], mn, m)
-        J = np.where(better[:, None, None, None], Jn, J)
-        w = np.where(better[:, None, None], wn, w)
-        lam = np.where(better, lam * 0.3, lam * 10.0)
+        wn = weights(mn, pn, wts_b[a])
+        c2n = (wn * (da - mn) ** 2).sum(axis=1)
+        better = c2n <= c2[a]
+        b = a[better]
+        p[b], m[b], J[b], w[b], c2[b] = pn[better], mn[better], Jn[better], wn[better], c2n[better]
+        lam[a] = np.where(better, lam[a] * 0.3, lam[a] * 10.0)
         moved = np.max(np.abs(step[:, :2]), axis=1)
-        done = better & (moved < 1e-6)
-        c2 = np.where(better, c2n, c2)
-        active &= ~done & (lam < 1e8)
-        if not active.any():
-            break
-    JW = J * w[..., None]
-    A = np.einsum("nijk,nijl->nkl", JW, J)
+        done = (better & (moved < 1e-6)) | (lam[a] >= 1e8) | failed[a]
+        active = a[~done]
+    JW = J * w[:, None, :]
+    A = JW @ np.transpose(J, (0, 2, 1))
     cov = np.full((n, 5, 5), np.nan)
-    good = np.linalg.cond(A) < 1e14
+    good = (np.linalg.cond(A) < 1e14) & ~failed
     if good.any():
         cov[good] = np.linalg.inv(A[good])
     ok = good & (p[:, 2] > 0) & (np.abs(p[:, 0]) < half - 0.5) & (np.abs(p[:, 1]) < half - 0.5)

@@ -2,8 +2,8 @@
 
 The matched filter for a faint point source in white noise is the PSF itself (here a Gaussian of
 the expected sigma, ``cv2.GaussianBlur``); its output noise is rms * sqrt(sum k^2). A detection is
-a local maximum of the filtered image above ``threshold_sigma`` times that noise whose connected
-above-threshold region has at least ``min_area_px`` pixels. Flags (bits): 1 saturated, 2 edge
+a local maximum of the filtered image above ``threshold_sigma`` times that noise with at least
+``min_area_px`` above-threshold pixels in its 5 x 5 neighbourhood. Flags (bits): 1 saturated, 2 edge
 (the fitting window leaves the image), 4 blended (another peak within 3 sigma + 1 px).
 """
 
@@ -55,41 +55,51 @@ def detect_stars(image: np.ndarray, *, psf_sigma_px: float = 1.0, threshold_sigm
     background : (bkg, rms), optional
         Precomputed maps.
     """
-    img = np.asarray(image, np.float64)
+    # float32 throughout: the full-frame passes are memory-bound (a 4096^2 frame is 64 MB per copy)
+    img = np.asarray(image, np.float32)
     H, W = img.shape
     bkg, rms = background if background is not None else background_maps(img)
-    sub = (img - bkg).astype(np.float32)
+    sub = cv2.subtract(img, np.asarray(bkg, np.float32))
     s = max(float(psf_sigma_px), 0.5)
     k = int(2 * np.ceil(3 * s) + 1)
     filt = cv2.GaussianBlur(sub, (k, k), s, borderType=cv2.BORDER_REFLECT)
     k1 = cv2.getGaussianKernel(k, s).ravel()
-    noise_f = rms * float(np.sum(k1**2))  # sqrt(sum k2d^2) = sum k1^2 for a separable kernel
-    snr = filt / noise_f.astype(np.float32)
-    above = (snr >= threshold_sigma).astype(np.uint8)
-    n_lab, labels, stats, _ = cv2.connectedComponentsWithStats(above, connectivity=8)
+    # noise of the filtered image: rms * sqrt(sum k2d^2) = rms * sum k1^2 for a separable kernel
+    thr = np.asarray(rms, np.float32) * np.float32(threshold_sigma * float(np.sum(k1**2)))
+    above = cv2.compare(filt, thr, cv2.CMP_GE)  # 255 where above the threshold
     r_max = max(1, int(np.ceil(1.5 * s)))
     dil = cv2.dilate(filt, np.ones((2 * r_max + 1, 2 * r_max + 1), np.uint8))
-    peak = (above > 0) & (filt >= dil)
-    vv, uu = np.nonzero(peak)
-    lab = labels[vv, uu]
-    ok = stats[lab, cv2.CC_STAT_AREA] >= min_area_px
+    peak = cv2.bitwise_and(above, cv2.compare(filt, dil, cv2.CMP_GE))
+    pts = cv2.findNonZero(peak)
+    pts = np.zeros((0, 2), np.int32) if pts is None else np.asarray(pts).reshape(-1, 2)
+    uu, vv = pts[:, 0].astype(np.int64), pts[:, 1].astype(np.int64)
+    # minimum area: above-threshold pixels in the peak's 5 x 5 neighbourhood (a local stand-in for
+    # the connected region, which would need a full-frame labelling pass)
+    a = 2
+    off = np.arange(-a, a + 1)
+    rr = np.clip(vv[:, None, None] + off[None, :, None], 0, H - 1)
+    cc = np.clip(uu[:, None, None] + off[None, None, :], 0, W - 1)
+    area = (above[rr, cc] > 0).sum(axis=(1, 2))
+    ok = area >= min_area_px
     vv, uu = vv[ok], uu[ok]
-    # plateaus (saturated cores) give several equal maxima: keep one per plateau
+    # plateaus (saturated cores) give several equal maxima: keep one per r_max cell
     if vv.size:
-        _, first = np.unique(np.stack([labels[vv, uu], (vv // (r_max + 1)), (uu // (r_max + 1))], 1),
-                             axis=0, return_index=True)
+        _, first = np.unique(np.stack([vv // (r_max + 1), uu // (r_max + 1)], 1), axis=0, return_index=True)
         vv, uu = vv[np.sort(first)], uu[np.sort(first)]
-    order = np.argsort(-snr[vv, uu], kind="stable")
-    vv, uu = vv[order], uu[order]
+    snr_pk = filt[vv, uu] / (thr[vv, uu] / np.float32(threshold_sigma))
+    order = np.argsort(-snr_pk, kind="stable")
+    vv, uu, snr_pk = vv[order], uu[order], snr_pk[order]
     flags = np.zeros(vv.size, np.int32)
     half = window_half_px if window_half_px is not None else int(np.ceil(3 * s)) + 1
     edge = (uu < half) | (vv < half) | (uu >= W - half) | (vv >= H - half)
     flags[edge] |= FLAG_EDGE
     if saturation_adu is not None and vv.size:
         r = max(1, int(np.ceil(2 * s)))
-        sat_img = (img >= saturation_adu).astype(np.uint8)
-        sat_near = cv2.dilate(sat_img, np.ones((2 * r + 1, 2 * r + 1), np.uint8))
-        flags[sat_near[vv, uu] > 0] |= FLAG_SATURATED
+        # only the neighbourhood of each peak matters: no full-frame pass
+        win = np.arange(-r, r + 1)
+        rr = np.clip(vv[:, None, None] + win[None, :, None], 0, H - 1)
+        cc = np.clip(uu[:, None, None] + win[None, None, :], 0, W - 1)
+        flags[(img[rr, cc] >= saturation_adu).any(axis=(1, 2))] |= FLAG_SATURATED
     if vv.size > 1:
         from scipy.spatial import cKDTree
 
@@ -97,4 +107,4 @@ def detect_stars(image: np.ndarray, *, psf_sigma_px: float = 1.0, threshold_sigm
         pairs = tree.query_pairs(3 * s + 1.0, output_type="ndarray")
         if pairs.size:
             flags[np.unique(pairs.ravel())] |= FLAG_BLEND
-    return Detections(uu.astype(np.int64), vv.astype(np.int64), snr[vv, uu].astype(np.float64), flags, bkg, rms)
+    return Detections(uu.astype(np.int64), vv.astype(np.int64), snr_pk.astype(np.float64), flags, bkg, rms)
