@@ -1,8 +1,8 @@
 """Background and noise maps (SExtractor-style mesh: sigma-clipped statistics in boxes).
 
 The image is cut into ``box_px`` boxes; in each, a 3-sigma-clipped mode and rms are computed, the
-mesh is median-filtered (3 x 3) against boxes spoilt by bright stars, and bilinearly resampled to
-full resolution (``cv2.resize``).
+mesh is median-filtered (3 x 3) against boxes spoilt by bright stars, and interpolated to full
+resolution by a bicubic spline through the box centres (SExtractor's scheme).
 """
 
 from __future__ import annotations
@@ -20,7 +20,8 @@ _TRUNC3 = 0.98658
 _MAX_SAMPLES = 1024
 
 
-def _clipped_stats(blocks: np.ndarray, rounds: int = 5, k: float = 3.0):
+def _clipped_stats(blocks: np.ndarray, rounds: int = 5, k: float = 3.0, max_samples: int = _MAX_SAMPLES,
+                   truncation_correction: bool = True):
     """Background and rms of each row of ``blocks`` (M, n) after k-sigma clipping.
 
     Rows are sorted once; clipping then only moves the [lo, hi) index range, and the clipped mean
@@ -28,7 +29,7 @@ def _clipped_stats(blocks: np.ndarray, rounds: int = 5, k: float = 3.0):
     estimate ``2.5 median - 1.5 mean`` (the median where the two disagree by > 0.3 sigma, a
     crowded box); the rms is the clipped std corrected for the truncation.
     """
-    step = max(1, blocks.shape[1] // _MAX_SAMPLES)
+    step = max(1, blocks.shape[1] // max_samples)
     s = np.sort(blocks[:, ::step], axis=1).astype(np.float64)
     m, n = s.shape
     rows = np.arange(m)
@@ -42,7 +43,7 @@ def _clipped_stats(blocks: np.ndarray, rounds: int = 5, k: float = 3.0):
         med = 0.5 * (s[rows, lo + (cnt - 1) // 2] + s[rows, np.minimum(lo + cnt // 2, n - 1)])
         mean = (c1[rows, hi] - c1[rows, lo]) / cnt
         var = np.maximum((c2[rows, hi] - c2[rows, lo]) / cnt - mean**2, 0.0)
-        std = np.sqrt(var) / (_TRUNC3 if clipped else 1.0)
+        std = np.sqrt(var) / (_TRUNC3 if clipped and truncation_correction else 1.0)
         return med, mean, std
 
     med, mean, std = stats(lo, hi, False)
@@ -59,8 +60,14 @@ def _clipped_stats(blocks: np.ndarray, rounds: int = 5, k: float = 3.0):
     return bkg, std
 
 
-def background_maps(image: np.ndarray, box_px: int = 64) -> tuple[np.ndarray, np.ndarray]:
-    """Background level and rms maps of ``image`` (H, W), same shape, same units (float32)."""
+def background_maps(image: np.ndarray, box_px: int = 64, *, truncation_correction: bool = True
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Background level and rms maps of ``image`` (H, W), same shape, same units (float32).
+
+    ``truncation_correction`` divides the clipped std by 0.98658 (the std of a unit Gaussian cut
+    at +-3 sigma), which makes the rms unbiased; SExtractor does not, so its emulation
+    (:mod:`.isophotal`) turns it off.
+    """
     H, W = image.shape
     box = int(max(8, min(box_px, H // 2 or 1, W // 2 or 1)))
     ny, nx = max(1, H // box), max(1, W // box)
@@ -68,11 +75,13 @@ def background_maps(image: np.ndarray, box_px: int = 64) -> tuple[np.ndarray, np
     # boxes over the central hh x ww region; the remainder at the edges is filled by replication
     y0, x0 = (H - hh) // 2, (W - ww) // 2
     sub = image[y0:y0 + hh, x0:x0 + ww]
-    # a regular subsample of each box (rows and columns strided alike) before any copy is made
-    st = max(1, int(np.sqrt(box * box / _MAX_SAMPLES)))
+    # a regular subsample of each box (rows and columns strided alike) before any copy is made;
+    # small images (< 4 Mpx) use every pixel: there the subsample's noise would show
+    max_samples = _MAX_SAMPLES if H * W > 4_000_000 else box * box
+    st = max(1, int(np.sqrt(box * box / max_samples)))
     view = np.asarray(sub).reshape(ny, box, nx, box)[:, ::st, :, ::st]
     blocks = view.transpose(0, 2, 1, 3).reshape(ny * nx, -1)
-    med, rms = _clipped_stats(blocks)
+    med, rms = _clipped_stats(blocks, max_samples=max_samples, truncation_correction=truncation_correction)
     med = med.reshape(ny, nx)
     rms = rms.reshape(ny, nx)
     if ny >= 3 and nx >= 3:
@@ -84,11 +93,34 @@ def background_maps(image: np.ndarray, box_px: int = 64) -> tuple[np.ndarray, np
 
 
 def _upsample(mesh: np.ndarray, H: int, W: int, hh: int, ww: int, y0: int, x0: int) -> np.ndarray:
-    """Bilinear interpolation between box centres (``cv2.resize``), edges replicated."""
-    m = mesh.astype(np.float32)
-    if m.size == 1:
-        return np.full((H, W), m.flat[0], np.float32)
-    full = cv2.resize(m, (ww, hh), interpolation=cv2.INTER_LINEAR)
-    if (hh, ww) == (H, W):
-        return full
-    return cv2.copyMakeBorder(full, y0, H - hh - y0, x0, W - ww - x0, cv2.BORDER_REPLICATE)
+    """Bicubic-spline interpolation through the box centres, extrapolated to the edges (as
+    SExtractor does); evaluated on a grid of 8 px and resampled bilinearly for large images."""
+    ny, nx = mesh.shape
+    if ny * nx == 1:
+        return np.full((H, W), float(mesh[0, 0]), np.float32)
+    box_y, box_x = hh / ny, ww / nx
+    cy = y0 + (np.arange(ny) + 0.5) * box_y - 0.5
+    cx = x0 + (np.arange(nx) + 0.5) * box_x - 0.5
+    if ny == 1 or nx == 1:  # a single row or column of boxes: 1-D interpolation
+        if ny == 1:
+            row = np.interp(np.arange(W), cx, mesh[0])
+            return np.broadcast_to(row[None, :], (H, W)).astype(np.float32)
+        col = np.interp(np.arange(H), cy, mesh[:, 0])
+        return np.broadcast_to(col[:, None], (H, W)).astype(np.float32)
+    from scipy.interpolate import CubicSpline
+
+    def spl(yq, xq):
+        # natural cubic splines (zero curvature at the end nodes), first along y, then along x
+        cols = CubicSpline(cy, mesh, axis=0, bc_type="natural")(yq) if ny >= 3 else \
+            np.array([np.interp(yq, cy, mesh[:, j]) for j in range(nx)]).T
+        return CubicSpline(cx, cols, axis=1, bc_type="natural")(xq) if nx >= 3 else \
+            np.array([np.interp(xq, cx, row) for row in cols])
+    if H * W <= 4_000_000:
+        return np.ascontiguousarray(spl(np.arange(H, dtype=float), np.arange(W, dtype=float)), np.float32)
+    step = 8
+    gy = (np.arange(-(-H // step)) + 0.5) * step - 0.5  # centres of 8 x 8 cells
+    gx = (np.arange(-(-W // step)) + 0.5) * step - 0.5
+    coarse = spl(gy, gx).astype(np.float32)
+    # cv2.resize samples the coarse grid at (x + 0.5) / 8 - 0.5: exactly the cell centres above
+    full = cv2.resize(coarse, (len(gx) * step, len(gy) * step), interpolation=cv2.INTER_LINEAR)
+    return full[:H, :W]
