@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["Matches", "match_nearest"]
+__all__ = ["Matches", "match_nearest", "TrackingResult", "identify_tracking"]
 
 
 @dataclass(frozen=True)
@@ -54,3 +54,112 @@ def match_nearest(u_det, v_det, u_pred, v_pred, radius_px: float) -> Matches:
     un_det = np.setdiff1d(np.arange(nd), np.concatenate([det_i, np.nonzero(amb)[0]]))
     un_cat = np.setdiff1d(np.arange(nc), cat_i)
     return Matches(det_i, cat_i, np.nonzero(amb)[0], un_det, un_cat)
+
+
+@dataclass(frozen=True)
+class TrackingResult:
+    """Tracking-mode identification: the corrected attitude and the detection <-> star matches."""
+
+    R_cam_from_icrs: np.ndarray
+    matches: Matches
+    votes: int
+    candidates: int
+
+
+def _triad(b1, b2, r1, r2):
+    """Rotations R (m, 3, 3) with R r1 = b1 exactly and R r2 ~ b2 (TRIAD, Black 1964)."""
+    def frame(a, b):
+        t1 = a / np.linalg.norm(a, axis=-1, keepdims=True)
+        t2 = np.cross(a, b)
+        t2 /= np.linalg.norm(t2, axis=-1, keepdims=True)
+        return np.stack([t1, t2, np.cross(t1, t2)], -1)  # columns
+
+    return frame(b1, b2) @ np.transpose(frame(r1, r2), (0, 2, 1))
+
+
+def identify_tracking(rays_cam, flux, cat_dirs, R0, *, half_fov_rad: float, tol_rad: float,
+                      max_error_rad: float = np.radians(3.0), n_det: int = 25, n_cat: int = 60,
+                      cat_mag=None) -> TrackingResult | None:
+    """Identify stars from an approximate attitude that may be off by a few degrees.
+
+    Star pairs vote: every pair of the ``n_det`` brightest detections whose angular separation
+    matches (within ``tol_rad``) a pair of the ``n_cat`` brightest catalogue stars that the prior
+    attitude puts in or near the field proposes the rotation that maps one pair onto the other
+    (TRIAD); proposals further than ``max_error_rad`` from ``R0`` are dropped; the proposal under
+    which most detections land within ``tol_rad`` of a catalogue star wins. False detections and
+    missing stars only cost votes. Returns None when no proposal gets 3 votes.
+
+    Parameters
+    ----------
+    rays_cam : ndarray (n, 3)
+        Unit rays of the detections in the camera frame (undistorted).
+    flux : ndarray (n,)
+        Detection brightness (to pick the brightest).
+    cat_dirs : ndarray (m, 3)
+        Unit directions of the catalogue stars near the field (ICRS).
+    R0 : ndarray (3, 3)
+        Approximate R_cam_from_icrs.
+    """
+    rays = np.asarray(rays_cam, float)
+    cat = np.asarray(cat_dirs, float)
+    if len(rays) < 3 or len(cat) < 3:
+        return None
+    d_sel = np.argsort(-np.asarray(flux, float))[:n_det]
+    pc = cat @ R0.T
+    near = np.nonzero(pc[:, 2] > np.cos(half_fov_rad + max_error_rad))[0]
+    if cat_mag is not None:
+        near = near[np.argsort(np.asarray(cat_mag)[near])]
+    c_sel = near[:n_cat]
+    D, C = rays[d_sel], cat[c_sel]
+    i, j = np.triu_indices(len(D), 1)
+    k, l = np.triu_indices(len(C), 1)
+    ds = np.arccos(np.clip(np.sum(D[i] * D[j], 1), -1, 1))
+    cs = np.arccos(np.clip(np.sum(C[k] * C[l], 1), -1, 1))
+    order = np.argsort(cs)
+    cs_sorted = cs[order]
+    lo = np.searchsorted(cs_sorted, ds - tol_rad)
+    hi = np.searchsorted(cs_sorted, ds + tol_rad)
+    counts = hi - lo
+    if counts.sum() == 0:
+        return None
+    pair_d = np.repeat(np.arange(len(ds)), counts)
+    pair_c = order[np.concatenate([np.arange(a, b) for a, b in zip(lo, hi) if b > a])]
+    # both assignments of the pair's ends
+    bi = np.concatenate([i[pair_d], i[pair_d]]); bj = np.concatenate([j[pair_d], j[pair_d]])
+    rk = np.concatenate([k[pair_c], l[pair_c]]); rl = np.concatenate([l[pair_c], k[pair_c]])
+    Rs = _triad(D[bi], D[bj], C[rk], C[rl])
+    # closeness to the prior: rotation angle of R R0^T
+    tr = np.einsum("mij,ij->m", Rs, R0)
+    ang = np.arccos(np.clip((tr - 1) / 2, -1, 1))
+    keep = ang <= max_error_rad
+    if not keep.any():
+        return None
+    Rs = Rs[keep]
+    pred = np.einsum("mij,nj->mni", Rs, C)  # (m, n_cat, 3)
+    cosd = np.einsum("ai,mni->man", D, pred)  # (m, n_det, n_cat)
+    votes = (cosd.max(axis=2) > np.cos(tol_rad)).sum(axis=1)
+    best = int(np.argmax(votes))
+    if votes[best] < 3:
+        return None
+    R = Rs[best]
+    f = 1.0 / tol_rad  # a tangent-plane 'pixel' of one tolerance
+    for _ in range(3):
+        # all detections against all catalogue stars under the current rotation, then the rotation
+        # re-estimated from every match (Wahba's problem, scipy's align_vectors)
+        pa = cat @ R.T
+        ok = pa[:, 2] > 0
+        m = match_nearest(rays[:, 0] / rays[:, 2] * f, rays[:, 1] / rays[:, 2] * f,
+                          np.where(ok, pa[:, 0] / np.where(ok, pa[:, 2], 1), 1e9) * f,
+                          np.where(ok, pa[:, 1] / np.where(ok, pa[:, 2], 1), 1e9) * f, 2.0)
+        if len(m.det) < 3:
+            break
+        from scipy.spatial.transform import Rotation
+
+        rot, _ = Rotation.align_vectors(rays[m.det], cat[m.cat])
+        R = rot.as_matrix()
+    pa = cat @ R.T
+    ok = pa[:, 2] > 0
+    m = match_nearest(rays[:, 0] / rays[:, 2] * f, rays[:, 1] / rays[:, 2] * f,
+                      np.where(ok, pa[:, 0] / np.where(ok, pa[:, 2], 1), 1e9) * f,
+                      np.where(ok, pa[:, 1] / np.where(ok, pa[:, 2], 1), 1e9) * f, 1.0)
+    return TrackingResult(R, m, int(votes[best]), int(len(Rs)))
