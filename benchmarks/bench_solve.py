@@ -1,0 +1,62 @@
+"""Real star fields (issue 4): ``stellarframe solve`` against tetra3rs alone, per image, one run.
+
+For each of the 13 JPEGs in shared/data/real/starfields: the boresight separation from the
+reference solution (astrometry.net + an independent solver) and the time, for (a) tetra3rs 0.14 with
+its own centroid extraction and default settings, on its database built from our Hipparcos
+catalogue, and (b) stellarframe solve (our detection and Gaussian-fit centroids, tetra3rs
+lost-in-space, our identification of every field star and the plate least squares with focal
+length and radial distortion).
+
+    ./dev bench solve
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import statistics
+import time
+from pathlib import Path
+
+import erfa
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main(argv=None):
+    import tetra3rs
+
+    from stellarframe.measure.image_io import read_image
+    from stellarframe.measure.lost_in_space import solver_database
+    from stellarframe.pipeline.solve import solve_image
+
+    d = Path(os.environ.get("STELLARFRAME_SHARED", ROOT.parent / "shared")) / "data" / "real" / "starfields"
+    rows = list(csv.DictReader(open(d / "solutions.csv")))
+    db = solver_database()
+    print(f"{'image':26s} {'tetra3rs sep':>12s} {'ms':>7s} | {'stellarframe sep':>16s} {'sigma':>6s} {'stars':>5s} {'ms':>7s}")
+    ok_t = ok_s = 0
+    tt, ts = [], []
+    for r in rows:
+        ref = np.radians([float(r["ra_deg"]), float(r["dec_deg"])])
+        img = read_image(d / r["file"]).data.astype(np.float32)
+        t0 = time.perf_counter()
+        ex = tetra3rs.extract_centroids(img)
+        res = db.solve_from_centroids(ex.centroids, fov_estimate_deg=float(r["fov_h_deg"]), image_shape=img.shape)
+        t_t = (time.perf_counter() - t0) * 1e3
+        sep_t = float(np.degrees(erfa.seps(np.radians(res.ra_deg), np.radians(res.dec_deg), *ref)) * 3600) if res else np.inf
+        t0 = time.perf_counter()
+        rec, _ = solve_image(d / r["file"], float(r["fov_h_deg"]))
+        t_s = (time.perf_counter() - t0) * 1e3
+        sep_s = float(np.degrees(erfa.seps(np.radians(rec["ra_deg"]), np.radians(rec["dec_deg"]), *ref)) * 3600)
+        ok_t += sep_t <= 30
+        ok_s += sep_s <= 30
+        tt.append(t_t); ts.append(t_s)
+        print(f"{r['file']:26s} {sep_t:11.1f}\" {t_t:7.1f} | {sep_s:15.1f}\" {rec['sigma_arcsec']['boresight']:5.1f}\" "
+              f"{rec['n_stars']:5d} {t_s:7.1f}")
+    print(f"within 30\": tetra3rs {ok_t}/13, stellarframe {ok_s}/13; median time tetra3rs {statistics.median(tt):.1f} ms, "
+          f"stellarframe {statistics.median(ts):.1f} ms per image (both including centroid extraction)")
+
+
+if __name__ == "__main__":
+    main()
