@@ -101,7 +101,7 @@ def _moments(win, bkg_win, half):
 def measure_centroids(image: np.ndarray, u0, v0, *, rms: np.ndarray, background: np.ndarray,
                       method: str = "gaussian-fit", psf_sigma_px: float = 1.0,
                       gain_e_per_adu: float | None = None, saturation_adu: float | None = None,
-                      max_iter: int = 30) -> Centroids:
+                      max_iter: int = 30, fit_sigma: bool = True) -> Centroids:
     """Measure centroids of stars detected at integer pixels (u0, v0).
 
     Parameters
@@ -118,6 +118,9 @@ def measure_centroids(image: np.ndarray, u0, v0, *, rms: np.ndarray, background:
         Electrons per ADU; with it the star's photon noise enters the weights and the covariance.
     saturation_adu : float, optional
         Pixels at or above it are excluded from the fit.
+    fit_sigma : bool
+        gaussian-fit only: estimate the PSF width too (default), or hold it at ``psf_sigma_px``
+        when the PSF is known (closer to the bound at low SNR).
     """
     u0 = np.asarray(u0, np.int64)
     v0 = np.asarray(v0, np.int64)
@@ -153,7 +156,7 @@ def measure_centroids(image: np.ndarray, u0, v0, *, rms: np.ndarray, background:
         return _windowed(win, bkg_c[:, 0, 0], var_b, valid, u0, v0, half, s0, gain_e_per_adu, max_iter)
     if method != "gaussian-fit":
         raise ValueError(f"unknown centroid method {method!r}")
-    return _gauss_fit(win, var_b, valid, u0, v0, half, s0, bkg_c[:, 0, 0], gain_e_per_adu, max_iter)
+    return _gauss_fit(win, var_b, valid, u0, v0, half, s0, bkg_c[:, 0, 0], gain_e_per_adu, max_iter, fit_sigma)
 
 
 def _windowed(win, bkg, var_b, valid, u0, v0, half, s0, gain, max_iter):
@@ -189,9 +192,13 @@ def _windowed(win, bkg, var_b, valid, u0, v0, half, s0, gain, max_iter):
     return Centroids(u0 + du, v0 + dv, cov, F, F / noise, bkg, np.full(n, s0), ok)
 
 
-def _gauss_fit(win, var_b, valid, u0, v0, half, s0, bkg0, gain, max_iter):
-    """Levenberg-Marquardt on all stars at once; each iteration works only on the stars still moving."""
+def _gauss_fit(win, var_b, valid, u0, v0, half, s0, bkg0, gain, max_iter, fit_sigma=True):
+    """Levenberg-Marquardt on all stars at once; each iteration works only on the stars still moving.
+
+    Parameters (u, v, F, B, sigma); with ``fit_sigma`` False sigma stays at ``s0`` (a known PSF:
+    at low SNR the free width costs a few per cent of centroid variance)."""
     n = u0.size
+    npar = 5 if fit_sigma else 4
     size = 2 * half + 1
     P = size * size
     edges_row = np.arange(-half, half + 1, dtype=float) - 0.5
@@ -203,7 +210,7 @@ def _gauss_fit(win, var_b, valid, u0, v0, half, s0, bkg0, gain, max_iter):
     p = np.stack([np.clip(du, -1, 1), np.clip(dv, -1, 1), np.maximum(F, 1e-3), bkg0, np.full(n, s0)], 1)
     wts_b = np.where(valid & np.isfinite(var_b), 1.0 / np.where(var_b > 0, var_b, np.inf), 0.0).reshape(n, P)
     lam = np.full(n, 1e-3)
-    eye5 = np.eye(5)
+    eye5 = np.eye(npar)
 
     def model_and_jac(p):
         k = len(p)
@@ -213,12 +220,13 @@ def _gauss_fit(win, var_b, valid, u0, v0, half, s0, bkg0, gain, max_iter):
         F_ = p[:, 2][:, None, None]
         psf = Ey[:, :, None] * Ex[:, None, :]
         m = (F_ * psf + p[:, 3][:, None, None]).reshape(k, P)
-        J = np.empty((k, 5, P))
+        J = np.empty((k, npar, P))
         J[:, 0] = (F_ * Ey[:, :, None] * dEx_du[:, None, :]).reshape(k, P)
         J[:, 1] = (F_ * dEy_dv[:, :, None] * Ex[:, None, :]).reshape(k, P)
         J[:, 2] = psf.reshape(k, P)
         J[:, 3] = 1.0
-        J[:, 4] = (F_ * (dEy_ds[:, :, None] * Ex[:, None, :] + Ey[:, :, None] * dEx_ds[:, None, :])).reshape(k, P)
+        if npar == 5:
+            J[:, 4] = (F_ * (dEy_ds[:, :, None] * Ex[:, None, :] + Ey[:, :, None] * dEx_ds[:, None, :])).reshape(k, P)
         return m, J
 
     def weights(m, p, wb):
@@ -251,7 +259,8 @@ def _gauss_fit(win, var_b, valid, u0, v0, half, s0, bkg0, gain, max_iter):
                     step[k] = np.linalg.solve(Ad[k], g[k])
                 except np.linalg.LinAlgError:
                     failed[a[k]] = True
-        pn = pa + step
+        pn = pa.copy()
+        pn[:, :npar] += step
         pn[:, 4] = np.clip(pn[:, 4], 0.25, 3 * half)
         pn[:, 0:2] = np.clip(pn[:, 0:2], -half, half)
         mn, Jn = model_and_jac(pn)
@@ -266,7 +275,7 @@ def _gauss_fit(win, var_b, valid, u0, v0, half, s0, bkg0, gain, max_iter):
         active = a[~done]
     JW = J * w[:, None, :]
     A = JW @ np.transpose(J, (0, 2, 1))
-    cov = np.full((n, 5, 5), np.nan)
+    cov = np.full((n, npar, npar), np.nan)
     good = (np.linalg.cond(A) < 1e14) & ~failed
     if good.any():
         cov[good] = np.linalg.inv(A[good])

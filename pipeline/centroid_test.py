@@ -22,7 +22,7 @@ from ..scenes.model import Detector
 
 __all__ = ["flux_for_snr", "spot_field", "accuracy_cell", "ESTIMATORS"]
 
-ESTIMATORS = ("gaussian-fit", "windowed", "moments")
+ESTIMATORS = ("gaussian-fit", "gaussian-fit-known-sigma", "windowed", "moments")
 
 
 def flux_for_snr(snr: float, sigma_px: float, background_e: float, read_noise_e: float) -> float:
@@ -64,8 +64,8 @@ def accuracy_cell(sigma_px, snr, n_stars=256, *, background_e=100.0, read_noise_
     out = {}
     results = {}
     for name in estimators:
-        c = measure_centroids(img, u0, v0, rms=rms, background=bkg, method=name, psf_sigma_px=sigma_px,
-                              gain_e_per_adu=gain)
+        c = measure_centroids(img, u0, v0, rms=rms, background=bkg, method=name.replace("-known-sigma", ""),
+                              psf_sigma_px=sigma_px, gain_e_per_adu=gain, fit_sigma=not name.endswith("known-sigma"))
         results[name] = (c.u_px, c.v_px, c.sigma_u_px, c.sigma_v_px)
     for name, fn in (extra or {}).items():
         uu, vv = fn(img - bkg, u0, v0, sigma_px)
@@ -101,7 +101,8 @@ def phase_bias(sigma_px, method, *, n_phases=41, flux_e=1e6, background_e=100.0)
     bkg = np.full(img.shape, background_e)
     rms = np.full(img.shape, np.sqrt(background_e))
     c = measure_centroids(img, np.rint(u).astype(int), np.rint(v).astype(int), rms=rms, background=bkg,
-                          method=method, psf_sigma_px=sigma_px, gain_e_per_adu=1.0)
+                          method=method.replace("-known-sigma", ""), psf_sigma_px=sigma_px, gain_e_per_adu=1.0,
+                          fit_sigma=not method.endswith("known-sigma"))
     return phases, c.u_px - u
 
 

@@ -64,7 +64,8 @@ def cmd_measure(args) -> int:
     method = args.centroid or (scene.measure.centroid if scene else "gaussian-fit")
     thr = args.threshold_sigma or (scene.measure.detect_threshold_sigma if scene else 5.0)
     image = MeasuredImage(img.data, gain, sat, img.header)
-    det, cen = measure_image(image, psf_sigma_px=sigma, method=method, threshold_sigma=thr)
+    det, cen = measure_image(image, psf_sigma_px=sigma, method=method, threshold_sigma=thr,
+                             fit_sigma=scene is None or scene.optics.psf != "gaussian")
     ids = np.array([""] * len(cen.u_px), dtype=object)
     if scene is not None:
         from ..scenes.catalog import load_hipparcos

@@ -49,13 +49,13 @@ class StarMeasurement:
 
 
 def measure_image(image: MeasuredImage, *, psf_sigma_px: float, method: str = "gaussian-fit",
-                  threshold_sigma: float = 5.0) -> tuple[Detections, Centroids]:
-    """Detect and centroid the stars of an image."""
+                  threshold_sigma: float = 5.0, fit_sigma: bool = True) -> tuple[Detections, Centroids]:
+    """Detect and centroid the stars of an image (``fit_sigma`` False: the PSF width is known)."""
     det = detect_stars(image.data, psf_sigma_px=psf_sigma_px, threshold_sigma=threshold_sigma,
                        saturation_adu=image.saturation_adu)
     cen = measure_centroids(image.data, det.u_px, det.v_px, rms=det.rms, background=det.background,
                             method=method, psf_sigma_px=psf_sigma_px, gain_e_per_adu=image.gain_e_per_adu,
-                            saturation_adu=image.saturation_adu)
+                            saturation_adu=image.saturation_adu, fit_sigma=fit_sigma)
     return det, cen
 
 
@@ -196,8 +196,10 @@ def run_stellar(scene: Scene, stage: Path, *, catalog: Catalog | None = None, co
     sat = float(min(2**d.bits - 1, d.full_well_e / d.gain_e_per_adu + d.bias_adu))
     image = MeasuredImage(rendered.adu.astype(np.float64), d.gain_e_per_adu, sat, {})
     sigma_px = scene.optics.psf_sigma_um / scene.camera.pixel_pitch_um
+    # the scene's Gaussian PSF is known: holding its width brings low-SNR centroids to the bound
     det, cen = measure_image(image, psf_sigma_px=sigma_px, method=scene.measure.centroid,
-                             threshold_sigma=scene.measure.detect_threshold_sigma)
+                             threshold_sigma=scene.measure.detect_threshold_sigma,
+                             fit_sigma=scene.optics.psf != "gaussian")
     # identification: predictions from the nominal attitude (the scene's) and the forward model
     fs = rendered.field
     m = match_nearest(cen.u_px, cen.v_px, fs.u_px, fs.v_px, scene.measure.match_radius_px)
