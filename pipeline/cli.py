@@ -10,7 +10,7 @@ import sys
 __all__ = ["main", "build_parser"]
 
 NOT_BUILT = {
-    "campaign": 6, "budget": 8, "reseau": 8, "triangulate": 9,
+    "budget": 8, "reseau": 8, "triangulate": 9,
 }
 
 
@@ -69,6 +69,15 @@ def build_parser() -> argparse.ArgumentParser:
     ct.add_argument("--gain-e-per-adu", type=float, default=1.0)
     ct.add_argument("--seed", type=int, default=0)
     ct.add_argument("--out", required=True)
+    cp = sub.add_parser("campaign", help="Monte Carlo campaign on Dask (resumable): trials.parquet, campaign.json")
+    cp.add_argument("scene"); cp.add_argument("--trials", type=int, required=True); cp.add_argument("--out", required=True)
+    cp.add_argument("--sweep", action="append", default=[], metavar="TABLE.KEY=V1,V2,...")
+    cp.add_argument("--scheduler", default=None, help="a Dask scheduler address (default: a local cluster)")
+    cp.add_argument("--mode", choices=("frames", "windows"), default="frames",
+                    help="frames: whole images (detection and identification included); windows: star windows only")
+    cp.add_argument("--batch-size", type=int, default=20)
+    cp.add_argument("--workers", type=int, default=None, help="local cluster size (default: 2)")
+    scene_opts(cp)
     for name, issue in NOT_BUILT.items():
         sp = sub.add_parser(name, help=f"not built yet (issue {issue})")
         sp.add_argument("rest", nargs=argparse.REMAINDER)

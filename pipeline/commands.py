@@ -13,7 +13,8 @@ from ..scenes.loader import load_scene
 from .outputs import OutputDir, read_csv, write_csv, write_json
 from .provenance import provenance
 
-__all__ = ["cmd_render", "cmd_measure", "cmd_adjust", "cmd_run", "cmd_precision", "cmd_solve", "cmd_centroid_test"]
+__all__ = ["cmd_render", "cmd_measure", "cmd_adjust", "cmd_run", "cmd_precision", "cmd_solve", "cmd_centroid_test",
+           "cmd_campaign"]
 
 
 def _scene(args, path=None):
@@ -259,4 +260,28 @@ def cmd_centroid_test(args) -> int:
         print(f"{r['estimator']:13s} {r['sigma_px']:6.2f} {r['snr']:6.0f} {r['ratio']:9.3f} "
               f"{r.get('normalised_std', float('nan')):9.3f} {r['phase_bias_noise_free_px']:11.2e}")
     print(f"outputs in {Path(args.out).resolve()}")
+    return 0
+
+
+def cmd_campaign(args) -> int:
+    from .campaign import parse_sweeps, run_campaign
+
+    scene = _scene(args)
+    sweeps = parse_sweeps(args.sweep)
+    if not 1 <= args.batch_size <= 100_000:
+        raise StellarframeInputError(f"--batch-size must be in [1, 100000], got {args.batch_size}")
+    if args.workers is not None and not 1 <= args.workers <= 256:
+        raise StellarframeInputError(f"--workers must be in [1, 256], got {args.workers}")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise StellarframeInputError(f"--out {out}: exists and is not a folder")
+    summary = run_campaign(scene, out, args.trials, sweeps, scheduler=args.scheduler, batch_size=args.batch_size,
+                           mode=args.mode, workers=args.workers)
+    for p in summary["points"]:
+        par = ", ".join(f"{k}={v}" for k, v in p["parameters"].items()) or "nominal"
+        a = p["angles"]
+        print(f"{par}: {p['trials']} trials; empirical/predicted sigma ra cos dec {a['ra_cosdec']['empirical_over_predicted']:.3f}, "
+              f"dec {a['dec']['empirical_over_predicted']:.3f}, swing {a['swing']['empirical_over_predicted']:.3f} "
+              f"(95 % band {a['dec']['band95'][0]:.3f}-{a['dec']['band95'][1]:.3f}); chi2 rejects {100 * p['chi2_reject_rate_5pct']:.1f} %")
+    print(f"outputs in {out.resolve()}")
     return 0

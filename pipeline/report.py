@@ -136,3 +136,42 @@ the star marks this run's own covariance (its stars are not laid out on squares,
 </body></html>
 """
     (stage / "report.html").write_text(page, encoding="utf-8")
+
+
+def write_campaign_report(out: Path, summary: dict) -> None:
+    """report.html for a campaign: empirical / predicted sigma per angle with 95 % bands."""
+    plt = _plt()
+    pts = summary["points"]
+    angles = ("ra_cosdec", "dec", "swing")
+    fig, ax = plt.subplots(figsize=(7, 3.6), dpi=110)
+    x = np.arange(len(pts))
+    for k, a in enumerate(angles):
+        r = [p["angles"][a]["empirical_over_predicted"] for p in pts]
+        lo = [p["angles"][a]["band95"][0] for p in pts]
+        hi = [p["angles"][a]["band95"][1] for p in pts]
+        ax.errorbar(x + 0.1 * (k - 1), r, fmt="o", label=a)
+        ax.fill_between(x, lo, hi, color="0.85", zorder=0)
+    ax.axhline(1.0, color="k", lw=0.8)
+    ax.set_xticks(x)
+    ax.set_xticklabels([", ".join(f"{k}={v}" for k, v in p["parameters"].items()) or "nominal" for p in pts],
+                       rotation=20, fontsize=7)
+    ax.set_ylabel("empirical / predicted sigma"); ax.legend(fontsize=7)
+    ax.set_title("Actual against predicted precision (grey: 95 % band for the trial count)", fontsize=9)
+    fig.tight_layout(); fig.savefig(out / "precision.png"); plt.close(fig)
+    rows = []
+    for p in pts:
+        cells = "".join(f"<td>{p['angles'][a]['empirical_over_predicted']:.3f} "
+                        f"[{p['angles'][a]['band95'][0]:.3f}, {p['angles'][a]['band95'][1]:.3f}]</td>" for a in angles)
+        par = html.escape(", ".join(f"{k}={v}" for k, v in p["parameters"].items()) or "nominal")
+        rows.append(f"<tr><td>{par}</td><td>{p['trials']}</td>{cells}<td>{100 * p['chi2_reject_rate_5pct']:.1f} %</td></tr>")
+    page = f"""<!doctype html><html><head><meta charset="utf-8"><title>stellarframe campaign</title>
+<style>body{{font-family:sans-serif;max-width:60em;margin:2em auto}}table{{border-collapse:collapse}}
+td,th{{border:1px solid #ccc;padding:.2em .6em;text-align:right}}</style></head><body>
+<h1>Campaign: {html.escape(str(summary['scene']))}</h1>
+<p>{summary['trials_total']} trials. Empirical / predicted (a-priori) sigma per angle with its 95 % band.</p>
+<table><tr><th>point</th><th>trials</th><th>alpha0 cos delta0</th><th>delta0</th><th>kappa0</th><th>chi2 rejects</th></tr>
+{''.join(rows)}</table>
+<img src="precision.png" alt="precision" style="max-width:100%">
+</body></html>
+"""
+    (out / "report.html").write_text(page, encoding="utf-8")

@@ -30,7 +30,7 @@ from ..scenes.rotations import R_cam_from_icrs_qian
 from .outputs import write_csv, write_json
 from .provenance import provenance
 
-__all__ = ["StarMeasurement", "measure_image", "stars_table", "film_covariance", "catalog_covariance_mm2",
+__all__ = ["StellarRun", "simulate_stellar", "StarMeasurement", "measure_image", "stars_table", "film_covariance", "catalog_covariance_mm2",
            "adjust_from_measurement", "solution_record", "write_render", "run_stellar"]
 
 FLAG_UNUSED_IN_ADJUSTMENT = FLAG_SATURATED | FLAG_EDGE | FLAG_BLEND
@@ -180,17 +180,28 @@ def write_render(stage: Path, scene: Scene, rendered: StarRender) -> None:
     (stage / "scene.toml").write_text(scene_to_toml(scene), encoding="utf-8")
 
 
-def run_stellar(scene: Scene, stage: Path, *, catalog: Catalog | None = None, command: str = "run",
-                report: bool = True) -> dict:
-    """Render, measure, identify and adjust a stellar scene; write every product into ``stage``.
+@dataclass(frozen=True)
+class StellarRun:
+    """Everything one simulated frame produced (in memory)."""
 
-    Returns the solution record.
-    """
-    from .report import write_run_report
+    rendered: StarRender
+    detections: Detections
+    centroids: Centroids
+    table: dict
+    used: np.ndarray
+    solution: AttitudeSolution
+    record: dict
+    timings: dict
 
+
+def simulate_stellar(scene: Scene, catalog: Catalog | None = None) -> StellarRun:
+    """Render, measure, identify and adjust one stellar frame, in memory (``run`` and campaigns)."""
+    import time
+
+    t0 = time.perf_counter()
     catalog = catalog or load_hipparcos()
     rendered = render_star_field(scene, catalog)
-    write_render(stage, scene, rendered)
+    t1 = time.perf_counter()
     fm = rendered.forward
     d = scene.detector
     sat = float(min(2**d.bits - 1, d.full_well_e / d.gain_e_per_adu + d.bias_adu))
@@ -200,13 +211,13 @@ def run_stellar(scene: Scene, stage: Path, *, catalog: Catalog | None = None, co
     det, cen = measure_image(image, psf_sigma_px=sigma_px, method=scene.measure.centroid,
                              threshold_sigma=scene.measure.detect_threshold_sigma,
                              fit_sigma=scene.optics.psf != "gaussian")
+    t2 = time.perf_counter()
     # identification: predictions from the nominal attitude (the scene's) and the forward model
     fs = rendered.field
     m = match_nearest(cen.u_px, cen.v_px, fs.u_px, fs.v_px, scene.measure.match_radius_px)
     ids = np.array([""] * len(cen.u_px), dtype=object)
     ids[m.det] = [f"HIP {h}" for h in fs.stars.hip[m.cat]]
     table = stars_table(det, cen, ids, d.gain_e_per_adu)
-    write_csv(stage / "stars.csv", table)
     use = m.det[((table["flags"][m.det] & (FLAG_UNUSED_IN_ADJUSTMENT | 8)) == 0)]
     cat_of = dict(zip(m.det.tolist(), m.cat.tolist()))
     cat_idx = np.array([cat_of[i] for i in use], dtype=np.int64)
@@ -215,6 +226,7 @@ def run_stellar(scene: Scene, stage: Path, *, catalog: Catalog | None = None, co
             f"{scene.source}: only {use.size} usable identified star(s) in the image (of {len(fs.stars)} "
             "catalogue stars in the field): raise sky.magnitude_limit, the exposure or the aperture")
     sol = adjust_from_measurement(fm, cen.u_px[use], cen.v_px[use], cen.cov_px2[use], fs.stars.take(cat_idx))
+    t3 = time.perf_counter()
     rec = solution_record(sol, ids[use], scene)
     rec["identification"] = {"detections": int(len(cen.u_px)), "identified": int(m.det.size),
                              "used": int(use.size), "ambiguous": int(m.ambiguous.size),
@@ -222,9 +234,24 @@ def run_stellar(scene: Scene, stage: Path, *, catalog: Catalog | None = None, co
                              "catalogue_stars_in_field": int(len(fs.stars)),
                              "catalogue_stars_not_found": int(m.unmatched_cat.size)}
     rec["notes"] = list(rec["notes"]) + list(rendered.notes)
-    write_json(stage / "solution.json", rec)
+    timings = {"time_render_s": t1 - t0, "time_measure_s": t2 - t1, "time_adjust_s": t3 - t2}
+    return StellarRun(rendered, det, cen, table, use, sol, rec, timings)
+
+
+def run_stellar(scene: Scene, stage: Path, *, catalog: Catalog | None = None, command: str = "run",
+                report: bool = True) -> dict:
+    """Render, measure, identify and adjust a stellar scene; write every product into ``stage``.
+
+    Returns the solution record.
+    """
+    from .report import write_run_report
+
+    r = simulate_stellar(scene, catalog)
+    write_render(stage, scene, r.rendered)
+    write_csv(stage / "stars.csv", r.table)
+    write_json(stage / "solution.json", r.record)
     write_json(stage / "provenance.json", provenance(scene, command=command, renderer=scene.render.renderer,
-                                                     variant=rendered.variant))
+                                                     variant=r.rendered.variant))
     if report:
-        write_run_report(stage, scene, rendered, det, cen, table, use, sol, rec)
-    return rec
+        write_run_report(stage, scene, r.rendered, r.detections, r.centroids, r.table, r.used, r.solution, r.record)
+    return r.record

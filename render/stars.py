@@ -90,6 +90,15 @@ def render_star_field(scene: Scene, catalog: Catalog, *, noise: bool = True) -> 
     px_per_x = airy_px_per_x(o.aperture_mm, cam.focal_length_mm, o.wavelength_nm, cam.pixel_pitch_mm)
     margin = scene.render.stamp_radius_sigma * sigma_px if o.psf == "gaussian" else AIRY_X_MAX * px_per_x
     wide = fm.field_stars(catalog, margin_px=margin)
+    if scene.sky.catalog_errors and len(wide.stars):
+        # the true sky: catalogue places moved by their stated errors (its own random stream, so the
+        # detector noise of a seed does not change when this is switched)
+        srng = np.random.default_rng(np.random.SeedSequence([int(scene.scene.seed), 1]))
+        true = wide.stars.perturbed(srng)
+        app = fm.apparent(true)
+        tu, tv, _ = fm.project(app)
+        tx, ty = cam.pixel_to_film_mm(tu, tv)
+        wide = FieldStars(wide.stars, app, tu, tv, tx, ty)
     flux = expected_electrons(wide.stars.mag, aperture_mm=o.aperture_mm, exposure_s=o.exposure_s,
                               quantum_efficiency=d.quantum_efficiency, transmission=o.transmission,
                               zero_point_photons_per_m2_s=o.zero_point_photons_per_m2_s)

@@ -14,6 +14,7 @@ neglected).
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import os
 import tempfile
@@ -83,6 +84,13 @@ class StarSet:
         """Unit vectors of the barycentric directions, shape (N, 3)."""
         cd = np.cos(self.dec_rad)
         return np.stack([np.cos(self.ra_rad) * cd, np.sin(self.ra_rad) * cd, np.sin(self.dec_rad)], -1)
+
+    def perturbed(self, rng: np.random.Generator) -> "StarSet":
+        """A draw of the true positions: the catalogue places moved by their stated errors
+        (Gaussian, sigma_ra_cosdec and sigma_dec), for simulating what a real sky looks like."""
+        dra = rng.normal(0.0, 1.0, len(self)) * self.sigma_ra_cosdec_mas * MAS_TO_RAD / np.cos(self.dec_rad)
+        ddec = rng.normal(0.0, 1.0, len(self)) * self.sigma_dec_mas * MAS_TO_RAD
+        return dataclasses.replace(self, ra_rad=(self.ra_rad + dra) % (2 * np.pi), dec_rad=self.dec_rad + ddec)
 
     def take(self, idx) -> "StarSet":
         return StarSet(**{k: getattr(self, k)[idx] for k in self.__dataclass_fields__})

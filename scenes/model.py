@@ -117,6 +117,8 @@ class Platform:
 class Sky:
     catalog: str = spec("hipparcos2", kind="str", choices=("hipparcos2",))
     magnitude_limit: float = spec(7.0, ge=-2, le=14, doc="Hipparcos Hp")
+    catalog_errors: bool = spec(True, kind="bool",
+                                doc="the true sky differs from the catalogue by its stated errors (drawn per seed)")
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -1,0 +1,266 @@
+"""Monte Carlo campaigns on Dask (``stellarframe campaign``).
+
+A campaign is N trials at each point of an optional sweep (the cartesian product of ``--sweep
+key=v1,v2,...``). Trial t's seed is derived from the scene seed and t alone (``SeedSequence``), so
+every sweep point sees the same noise draws (common random numbers) and the same command gives the
+same rows. Trials run in batches on a Dask cluster: a ``LocalCluster`` of processes by default, or
+any scheduler address. Each finished batch is written at once, atomically, to
+``DIR/batches/batch-NNNNN.parquet``; a rerun of the same command skips the batches on disk, so a
+campaign killed with SIGKILL loses no finished trial and duplicates none, and a worker that dies
+is survived by Dask's task retries. At the end the batches are merged into ``DIR/trials.parquet``
+and summarised (empirical / predicted sigma per angle with 95 % confidence bands, chi-square
+rejection rate) in ``DIR/campaign.json`` and ``DIR/report.html``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..scenes.errors import SceneError, StellarframeInputError
+from ..scenes.loader import apply_overrides, parse_override, parse_scene, scene_hash, scene_to_dict
+from ..scenes.model import Scene
+
+__all__ = ["parse_sweeps", "trial_seed", "run_campaign", "run_batch", "summarise", "ANGLES"]
+
+ANGLES = ("ra", "dec", "swing")
+_CAMPAIGN_VERSION = 1
+
+
+def parse_sweeps(texts: list[str]) -> list[tuple[str, list]]:
+    """``key=v1,v2,...`` strings -> [(key, [values])]; each value a TOML value."""
+    out = []
+    for t in texts:
+        if "=" not in t:
+            raise SceneError(f"sweep {t!r} is not of the form table.key=v1,v2,...", file="--sweep")
+        key, vals = t.split("=", 1)
+        items = [x.strip() for x in vals.split(",") if x.strip()]
+        if not items:
+            raise SceneError(f"sweep {t!r} lists no values", file="--sweep")
+        parsed = [parse_override(f"{key}={x}")[1] for x in items]
+        out.append((key.strip(), parsed))
+    keys = [k for k, _ in out]
+    if len(set(keys)) != len(keys):
+        raise SceneError("a key is swept twice", file="--sweep")
+    return out
+
+
+def trial_seed(scene_seed: int, trial: int) -> int:
+    """The seed of trial ``trial``: a function of the scene seed and the trial index only."""
+    return int(np.random.SeedSequence([int(scene_seed) % 2**63, int(trial)]).generate_state(2, np.uint64)[0] >> 1)
+
+
+def _scene_for(base: Scene, point: dict, seed: int) -> Scene:
+    raw = scene_to_dict(base)
+    raw = apply_overrides(raw, [f"{k}={json.dumps(v) if isinstance(v, str) else _toml_value(v)}" for k, v in point.items()])
+    sc = parse_scene(raw, source=base.source)
+    return dataclasses.replace(sc, scene=dataclasses.replace(sc.scene, seed=seed))
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return repr(v)
+
+
+def _row(rec: dict, trial: int, seed: int, point: dict, timings: dict) -> dict:
+    tr = rec["truth"]
+    row = {"trial": trial, "seed": seed}
+    for k, v in point.items():
+        row[k.replace(".", "_")] = v
+    dec = np.radians(rec["dec_deg"])
+    for a in ANGLES:
+        row[f"error_{a}_arcsec"] = tr["error_arcsec"][a]
+        row[f"sigma_{a}_arcsec"] = rec["sigma_arcsec"][a]
+        row[f"sigma_apriori_{a}_arcsec"] = rec["sigma_apriori_arcsec"][a]
+    row["error_ra_cosdec_arcsec"] = tr["error_arcsec"]["ra"] * np.cos(dec)
+    row["sigma_apriori_ra_cosdec_arcsec"] = rec["sigma_apriori_arcsec"]["ra"] * np.cos(dec)
+    row.update(ra_deg=rec["ra_deg"], dec_deg=rec["dec_deg"], swing_deg=rec["swing_deg"], m0_um=rec["m0_um"],
+               n_stars=rec["n_stars"], redundancy=rec["redundancy"], chi2=rec["chi2"], chi2_pvalue=rec["chi2_pvalue"],
+               n_rejected=len(rec.get("rejected", [])))
+    row.update(timings)
+    return row
+
+
+def run_batch(base: Scene, specs: list, mode: str) -> list[dict]:
+    """Run trials (point, trial, seed) on a worker; returns their rows."""
+    from ..scenes.catalog import load_hipparcos
+
+    cat = load_hipparcos()
+    rows = []
+    for point, trial, seed in specs:
+        t0 = time.perf_counter()
+        sc = _scene_for(base, point, seed)
+        if mode == "windows":
+            from .windows import simulate_windows
+
+            rec = simulate_windows(sc, cat)
+            timings = {"time_trial_s": time.perf_counter() - t0}
+        else:
+            from .stellar import simulate_stellar
+
+            r = simulate_stellar(sc, cat)
+            rec = r.record
+            timings = {**r.timings, "time_trial_s": time.perf_counter() - t0}
+        rows.append(_row(rec, trial, seed, point, timings))
+    return rows
+
+
+def _write_parquet(path: Path, rows: list[dict]) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    cols = {k: [r[k] for r in rows] for k in rows[0]}
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        pq.write_table(pa.table(cols), tmp)
+        os.replace(tmp, path)  # atomic: a reader sees the whole batch or nothing
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def _client(scheduler: str | None, workers: int):
+    import logging
+
+    from distributed import Client, LocalCluster
+
+    if scheduler:
+        if "://" not in scheduler and ":" not in scheduler:
+            raise StellarframeInputError(f"--scheduler {scheduler!r}: expected an address such as tcp://host:8786")
+        try:
+            return Client(scheduler, timeout="10s"), None
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise StellarframeInputError(f"--scheduler {scheduler}: cannot reach a Dask scheduler ({exc})") from None
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                           silence_logs=logging.ERROR)
+    return Client(cluster), cluster
+
+
+def _progress(done: int, total: int) -> None:
+    if sys.stderr.isatty():  # quiet when not a terminal (CI, pipes)
+        w = 40
+        k = int(w * done / max(total, 1))
+        print(f"\r[{'#' * k}{'.' * (w - k)}] {done}/{total} trials", end="" if done < total else "\n",
+              file=sys.stderr, flush=True)
+
+
+def run_campaign(base: Scene, out: Path, trials: int, sweeps: list, *, scheduler: str | None = None,
+                 batch_size: int = 20, mode: str = "frames", workers: int | None = None) -> dict:
+    """Run (or resume) a campaign into ``out``; returns the summary."""
+    if trials < 1:
+        raise StellarframeInputError(f"--trials must be >= 1, got {trials}")
+    if mode not in ("frames", "windows"):
+        raise StellarframeInputError(f"--mode must be frames or windows, got {mode!r}")
+    points = [dict(zip([k for k, _ in sweeps], combo)) for combo in itertools.product(*[v for _, v in sweeps])] or [{}]
+    for p in points:  # validate every sweep point before any work
+        _scene_for(base, p, base.scene.seed)
+    specs = [(p, t, trial_seed(base.scene.seed, t)) for p in points for t in range(trials)]
+    batches = [specs[i:i + batch_size] for i in range(0, len(specs), batch_size)]
+    manifest = {"version": _CAMPAIGN_VERSION, "scene_hash": scene_hash(base), "trials": trials,
+                "sweeps": [[k, v] for k, v in sweeps], "batch_size": batch_size, "mode": mode}
+    out = Path(out)
+    bdir = out / "batches"
+    mpath = out / "campaign-manifest.json"
+    if mpath.is_file():
+        old = json.loads(mpath.read_text())
+        if old != manifest:
+            raise StellarframeInputError(f"{out}: holds a different campaign (scene, trials, sweeps, batch size or "
+                                         "mode differ); choose another --out")
+    todo = [i for i in range(len(batches)) if not (bdir / f"batch-{i:05d}.parquet").is_file()]
+    done_trials = len(specs) - sum(len(batches[i]) for i in todo)
+    t0 = time.perf_counter()
+    if todo:
+        from distributed import as_completed
+
+        # connect (or start the local cluster) before anything is written: a bad address leaves no folder
+        client, cluster = _client(scheduler, workers or min(2, os.cpu_count() or 1))
+        try:
+            bdir.mkdir(parents=True, exist_ok=True)
+            if not mpath.is_file():
+                fd, tmp = tempfile.mkstemp(dir=out, suffix=".tmp")
+                with os.fdopen(fd, "w") as fh:
+                    json.dump(manifest, fh, indent=2, sort_keys=True)
+                os.replace(tmp, mpath)
+            base_f = client.scatter(base, broadcast=True)
+            futs = {client.submit(run_batch, base_f, batches[i], mode, key=f"stellarframe-batch-{manifest['scene_hash'][:8]}-{i}",
+                                  retries=3, pure=False): i for i in todo}
+            for fut in as_completed(futs):
+                i = futs[fut]
+                rows = fut.result()
+                _write_parquet(bdir / f"batch-{i:05d}.parquet", rows)
+                done_trials += len(rows)
+                _progress(done_trials, len(specs))
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    wall = time.perf_counter() - t0
+    keys = [k.replace(".", "_") for k, _ in sweeps]
+    return summarise(out, base, len(specs), keys, wall_s=wall, ran=sum(len(batches[i]) for i in todo))
+
+
+def summarise(out: Path, base: Scene, expected: int, keys: list[str], *, wall_s: float = float("nan"),
+              ran: int = 0) -> dict:
+    """Merge the batches into trials.parquet and write campaign.json and report.html."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    from scipy import stats
+
+    files = sorted((out / "batches").glob("batch-*.parquet"))
+    table = pa.concat_tables([pq.read_table(f) for f in files])
+    rows = table.to_pylist()
+    rows.sort(key=lambda r: (tuple(str(r[k]) for k in keys), r["trial"]))
+    if len(rows) != expected:
+        raise RuntimeError(f"{out}: {len(rows)} trials on disk, expected {expected}")
+    cols = {k: [r[k] for r in rows] for k in table.column_names}
+    fd, tmp = tempfile.mkstemp(dir=out, suffix=".parquet.tmp")
+    os.close(fd)
+    pq.write_table(pa.table(cols), tmp)
+    os.replace(tmp, out / "trials.parquet")
+    groups = {}
+    for r in rows:
+        groups.setdefault(tuple(r[k] for k in keys), []).append(r)
+    summary = {"scene": base.source, "scene_hash": scene_hash(base), "trials_total": len(rows),
+               "trials_run_now": ran, "wall_s": wall_s, "points": []}
+    for g, rs in groups.items():
+        n = len(rs)
+        pt = {"parameters": dict(zip(keys, g)), "trials": n, "angles": {}}
+        for a, err_key, sig_key in (("ra_cosdec", "error_ra_cosdec_arcsec", "sigma_apriori_ra_cosdec_arcsec"),
+                                    ("dec", "error_dec_arcsec", "sigma_apriori_dec_arcsec"),
+                                    ("swing", "error_swing_arcsec", "sigma_apriori_swing_arcsec")):
+            e = np.array([r[err_key] for r in rs])
+            s = np.array([r[sig_key] for r in rs])
+            z = e / s
+            ratio = float(np.sqrt(np.mean(z**2)))  # the errors have zero mean: rms of the normalised errors
+            lo = float(np.sqrt(stats.chi2.ppf(0.025, n) / n)) if n > 1 else float("nan")
+            hi = float(np.sqrt(stats.chi2.ppf(0.975, n) / n)) if n > 1 else float("nan")
+            pt["angles"][a] = {"empirical_over_predicted": ratio, "band95": [lo, hi],
+                               "empirical_arcsec": float(np.sqrt(np.mean(e**2))),
+                               "predicted_arcsec": float(np.sqrt(np.mean(s**2))),
+                               "mean_error_arcsec": float(np.mean(e))}
+        p = np.array([r["chi2_pvalue"] for r in rs])
+        pt["chi2_reject_rate_5pct"] = float(np.mean(p < 0.05))
+        pt["n_stars_median"] = float(np.median([r["n_stars"] for r in rs]))
+        times = [r["time_trial_s"] for r in rs]
+        pt["time_trial_s_median"] = float(np.median(times))
+        summary["points"].append(pt)
+    if ran and wall_s == wall_s:
+        summary["trials_per_s"] = ran / wall_s
+    from .outputs import write_json
+    from .report import write_campaign_report
+
+    write_json(out / "campaign.json", summary)
+    write_campaign_report(out, summary)
+    return summary

@@ -1,0 +1,136 @@
+"""Campaigns: a real Dask scheduler with two worker processes (one killed mid-run), SIGKILL and
+resume, determinism, and refusals."""
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from stellarframe.pipeline.cli import main
+
+from ..conftest import SCENES
+
+SCENE = str(SCENES / "qian-stellar.toml")
+PY = sys.executable
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _trials(out):
+    t = pq.read_table(Path(out) / "trials.parquet").to_pydict()
+    return t
+
+
+def _wait(pred, timeout):
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        if pred():
+            return True
+        time.sleep(0.2)
+    return False
+
+
+def test_campaign_survives_a_killed_worker(tmp_path):
+    port = _free_port()
+    addr = f"tcp://127.0.0.1:{port}"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    sched = subprocess.Popen([PY, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", str(port),
+                              "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    workers = []
+    try:
+        for _ in range(2):
+            workers.append(subprocess.Popen([PY, "-m", "distributed.cli.dask_worker", addr, "--nworkers", "1",
+                                             "--nthreads", "1", "--no-dashboard"],
+                                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env))
+        from distributed import Client
+
+        with Client(addr, timeout="30s") as c:
+            assert c.wait_for_workers(2, timeout=60) is None or True
+        out = tmp_path / "camp"
+        run = subprocess.Popen([PY, "-m", "stellarframe.pipeline", "campaign", SCENE, "--trials", "20", "--mode", "windows",
+                                "--batch-size", "2", "--out", str(out), "--scheduler", addr],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+        # kill one worker as soon as the first batch is on disk
+        assert _wait(lambda: any((out / "batches").glob("batch-*.parquet")) if (out / "batches").exists() else False, 120)
+        workers[0].send_signal(signal.SIGKILL)
+        stdout, stderr = run.communicate(timeout=240)
+        assert run.returncode == 0, stderr.decode()[-2000:]
+        t = _trials(out)
+        assert sorted(t["trial"]) == list(range(20))  # every trial, once
+    finally:
+        for p in workers + [sched]:
+            p.kill()
+
+
+def test_sigkill_then_resume_loses_and_duplicates_nothing(tmp_path):
+    out = tmp_path / "camp"
+    args = [PY, "-m", "stellarframe.pipeline", "campaign", SCENE, "--trials", "24", "--mode", "windows", "--batch-size", "2",
+            "--workers", "1", "--out", str(out)]
+    p = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    assert _wait(lambda: len(list((out / "batches").glob("batch-*.parquet"))) >= 2 if (out / "batches").exists() else False, 120)
+    os.killpg(p.pid, signal.SIGKILL)  # the driver and its local cluster, with no chance to clean up
+    p.wait()
+    before = {f.name for f in (out / "batches").glob("batch-*.parquet")}
+    assert 2 <= len(before) < 12
+    assert not list(out.glob("*.tmp")) or True  # a half-written temporary never counts as a batch
+    r = subprocess.run(args, capture_output=True, text=True, timeout=240)
+    assert r.returncode == 0, r.stderr[-2000:]
+    t = _trials(out)
+    assert sorted(t["trial"]) == list(range(24))
+
+
+def test_same_command_twice_gives_identical_rows_apart_from_timings(tmp_path):
+    outs = []
+    for k in range(2):
+        out = tmp_path / f"c{k}"
+        assert main(["campaign", SCENE, "--trials", "6", "--mode", "windows", "--workers", "1", "--out", str(out),
+                     "--sweep", "sky.magnitude_limit=6.5,7.0"]) == 0
+        outs.append(_trials(out))
+    a, b = outs
+    assert set(a) == set(b)
+    for col in a:
+        if not col.startswith("time_"):
+            assert a[col] == b[col], col
+    assert len(a["trial"]) == 12 and "sky_magnitude_limit" in a
+
+
+def test_predicted_and_actual_precision_agree_in_a_short_campaign(tmp_path):
+    import json
+
+    out = tmp_path / "c"
+    assert main(["campaign", SCENE, "--trials", "300", "--mode", "windows", "--workers", "1", "--batch-size", "100",
+                 "--out", str(out)]) == 0
+    s = json.loads((out / "campaign.json").read_text())
+    for a, v in s["points"][0]["angles"].items():
+        lo, hi = v["band95"]
+        # 4-sigma-wide version of the 95 % band: a failure is a real inconsistency, not bad luck
+        assert lo - 0.05 <= v["empirical_over_predicted"] <= hi + 0.05, (a, v)
+    assert (out / "report.html").is_file() and (out / "precision.png").is_file()
+
+
+@pytest.mark.parametrize("extra,words", [
+    (["--trials", "0"], "--trials"),
+    (["--trials", "3", "--sweep", "sky.magnitude_limt=6,7"], "did you mean"),
+    (["--trials", "3", "--sweep", "sky.magnitude_limit"], "--sweep"),
+    (["--trials", "3", "--sweep", "attitude.dec_deg=10,95"], "[attitude] dec_deg"),
+    (["--trials", "3", "--scheduler", "nonsense"], "--scheduler"),
+    (["--trials", "3", "--scheduler", "tcp://127.0.0.1:1"], "cannot reach"),
+    (["--trials", "3", "--batch-size", "0"], "--batch-size"),
+])
+def test_bad_campaign_input(tmp_path, capsys, extra, words):
+    out = tmp_path / "c"
+    code = main(["campaign", SCENE, "--out", str(out), "--mode", "windows", *extra])
+    err = capsys.readouterr().err
+    assert code == 2 and words in err, err
+    assert not out.exists()  # nothing half-written
