@@ -1,0 +1,64 @@
+"""Campaign benchmarks (issue 6): throughput (trials/s) on 1 and 2 local Dask workers, the scaling
+efficiency and a projection for 100 workers; and predicted vs actual precision over >= 2000 trials
+for qian-stellar and gopss-stellar (windowed read-out) and a shorter full-frame campaign.
+
+    ./dev bench campaign [--trials 2000] [--frames-trials 60]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _campaign(scene, trials, mode, workers, batch, out):
+    t0 = time.perf_counter()
+    r = subprocess.run([sys.executable, "-m", "stellarframe.pipeline", "campaign", str(ROOT / "scenes" / scene),
+                        "--trials", str(trials), "--mode", mode, "--workers", str(workers), "--batch-size", str(batch),
+                        "--out", str(out)], capture_output=True, text=True)
+    if r.returncode:
+        raise SystemExit(r.stderr)
+    wall = time.perf_counter() - t0
+    return wall, json.loads((Path(out) / "campaign.json").read_text())
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--trials", type=int, default=2000)
+    ap.add_argument("--frames-trials", type=int, default=60)
+    a = ap.parse_args(argv)
+    with tempfile.TemporaryDirectory() as tmp:
+        print("Throughput (qian-stellar, analytic renderer; wall time of the whole command incl. cluster start)")
+        print(f"{'mode':8s} {'workers':>7s} {'trials':>6s} {'wall s':>8s} {'trials/s':>9s} {'in-worker s/trial':>18s}")
+        rates = {}
+        for mode, n in (("windows", 400), ("frames", 12)):
+            for w in (1, 2):
+                wall, s = _campaign("qian-stellar.toml", n, mode, w, max(1, n // (4 * w)), Path(tmp) / f"t-{mode}-{w}")
+                per = s["points"][0]["time_trial_s_median"]
+                rates[(mode, w)] = n / wall
+                print(f"{mode:8s} {w:7d} {n:6d} {wall:8.2f} {n / wall:9.2f} {per:18.4f}")
+            eff = rates[(mode, 2)] / (2 * rates[(mode, 1)])
+            print(f"{mode:8s} scaling 1 -> 2 workers: efficiency {eff:.2f}; 100 workers (at that efficiency, "
+                  f"cluster start excluded) ~ {100 * eff * 1 / per:.0f} trials/s")
+        print(f"\nPredicted vs actual (empirical / predicted a-priori sigma, 95 % band)")
+        for scene, mode, n in (("qian-stellar.toml", "windows", a.trials), ("gopss-stellar.toml", "windows", a.trials),
+                               ("qian-stellar.toml", "frames", a.frames_trials)):
+            if n <= 0:
+                continue
+            wall, s = _campaign(scene, n, mode, 2, max(1, n // 20), Path(tmp) / f"p-{scene}-{mode}")
+            p = s["points"][0]
+            ang = p["angles"]
+            print(f"{scene:20s} {mode:8s} {n:5d} trials  " + "  ".join(
+                f"{k} {v['empirical_over_predicted']:.3f} [{v['band95'][0]:.3f}, {v['band95'][1]:.3f}]" for k, v in ang.items())
+                + f"  chi2 rejects {100 * p['chi2_reject_rate_5pct']:.1f} %  ({wall:.0f} s)")
+
+
+if __name__ == "__main__":
+    main()
