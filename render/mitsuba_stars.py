@@ -57,6 +57,12 @@ def render_expected_mitsuba(scene: Scene, fm: ForwardModel, wide: FieldStars, fl
         variant = use_variant(scene.render.variant, scene.render.threads)
     except VariantError as exc:
         raise SceneError(str(exc), file=scene.source, table="render", key="variant") from None
+    if variant.startswith("scalar"):
+        # the sensor and integrator are vectorised Dr.Jit code; scalar variants would run them once per
+        # light path in Python (hours for one frame)
+        raise SceneError(f"the Mitsuba renderer needs a vectorised variant (llvm_ad_* or cuda_ad_*), got {variant}: "
+                         "install libLLVM >= 19 (apt-get install libllvm19) or use renderer = \"analytic\"",
+                         file=scene.source, table="render", key="variant")
     import mitsuba as mi
     from mitsuba import ScalarTransform4f as T
 
