@@ -232,8 +232,11 @@ def summarise(out: Path, base: Scene, expected: int, keys: list[str], *, wall_s:
     groups = {}
     for r in rows:
         groups.setdefault(tuple(r[k] for k in keys), []).append(r)
+    cam = base.camera
     summary = {"scene": base.source, "scene_hash": scene_hash(base), "trials_total": len(rows),
-               "trials_run_now": ran, "wall_s": wall_s, "points": []}
+               "trials_run_now": ran, "wall_s": wall_s, "points": [],
+               "camera": {"focal_length_mm": cam.focal_length_mm, "dec_deg": base.attitude.dec_deg,
+                          "half_field_mm": 0.5 * min(cam.width_px, cam.height_px) * cam.pixel_pitch_um * 1e-3}}
     for g, rs in groups.items():
         n = len(rs)
         pt = {"parameters": dict(zip(keys, g)), "trials": n, "angles": {}}
@@ -253,6 +256,7 @@ def summarise(out: Path, base: Scene, expected: int, keys: list[str], *, wall_s:
         p = np.array([r["chi2_pvalue"] for r in rs])
         pt["chi2_reject_rate_5pct"] = float(np.mean(p < 0.05))
         pt["n_stars_median"] = float(np.median([r["n_stars"] for r in rs]))
+        pt["m0_um_median"] = float(np.median([r["m0_um"] for r in rs]))
         times = [r["time_trial_s"] for r in rs]
         pt["time_trial_s_median"] = float(np.median(times))
         summary["points"].append(pt)

@@ -158,6 +158,34 @@ def write_campaign_report(out: Path, summary: dict) -> None:
     ax.set_ylabel("empirical / predicted sigma"); ax.legend(fontsize=7)
     ax.set_title("Actual against predicted precision (grey: 95 % band for the trial count)", fontsize=9)
     fig.tight_layout(); fig.savefig(out / "precision.png"); plt.close(fig)
+    fig3 = ""
+    swept = [p for p in pts if "sky_magnitude_limit" in p["parameters"]]
+    if len(swept) >= 2 and summary.get("camera"):
+        # Qian Fig. 3 with the simulated points: precision against the number of stars
+        cam = summary["camera"]
+        from ..adjust import precision as P
+
+        plt = _plt()
+        ns = np.arange(4, int(max(p["n_stars_median"] for p in swept) * 1.2) + 1)
+        m0 = np.median([p["m0_um_median"] for p in swept]) * 1e-3
+        f, d, dec = cam["focal_length_mm"], cam["half_field_mm"], np.radians(cam["dec_deg"])
+        k = 180 / np.pi * 3600
+        fig, ax = plt.subplots(1, 3, figsize=(11, 3.4), dpi=110)
+        for i, (name, key, akey) in enumerate((("M alpha0 cos delta0", "ra_cosdec", "ra"), ("M delta0", "dec", "dec"),
+                                               ("M kappa0", "swing", "swing"))):
+            scale = np.cos(dec) if key == "ra_cosdec" else 1.0
+            ax[i].plot(ns, [getattr(P.qian_eq8(n, f, d, m0, dec), akey) * k * scale for n in ns], "-", label="eq. (8)")
+            ax[i].plot(ns, [getattr(P.manual_eq7(n, f, 2 * d, m0), akey) * k * scale for n in ns], "--", label="eq. (7)")
+            ax[i].plot([p["n_stars_median"] for p in swept], [p["angles"][key]["empirical_arcsec"] for p in swept], "ko",
+                       label="simulated (empirical)")
+            ax[i].plot([p["n_stars_median"] for p in swept], [p["angles"][key]["predicted_arcsec"] for p in swept], "r+",
+                       ms=10, label="eq. (4) for the frames")
+            ax[i].set_xlabel("stars"); ax[i].set_ylabel(f"{name} (arcsec)"); ax[i].set_yscale("log")
+        ax[0].legend(fontsize=7)
+        fig.suptitle(f"Qian Fig. 3 with this campaign's points (f = {f:g} mm, d = {d:.2f} mm, m0 = {m0 * 1e3:.2f} um)",
+                     fontsize=9)
+        fig.tight_layout(); fig.savefig(out / "fig3.png"); plt.close(fig)
+        fig3 = '<h2>Precision against the number of stars (Qian Fig. 3)</h2><img src="fig3.png" alt="Fig. 3" style="max-width:100%">'
     rows = []
     for p in pts:
         cells = "".join(f"<td>{p['angles'][a]['empirical_over_predicted']:.3f} "
@@ -172,6 +200,7 @@ td,th{{border:1px solid #ccc;padding:.2em .6em;text-align:right}}</style></head>
 <table><tr><th>point</th><th>trials</th><th>alpha0 cos delta0</th><th>delta0</th><th>kappa0</th><th>chi2 rejects</th></tr>
 {''.join(rows)}</table>
 <img src="precision.png" alt="precision" style="max-width:100%">
+{fig3}
 </body></html>
 """
     (out / "report.html").write_text(page, encoding="utf-8")

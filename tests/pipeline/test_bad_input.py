@@ -139,3 +139,25 @@ def test_precision_bad_layout(capsys):
     code = main(["precision", "--stars", "6", "--layout", "grid", "--focal-length-mm", "100", "--half-field-mm", "10",
                  "--dec-deg", "10", "--m0-um", "5"])
     assert code == 2 and "square number" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("content,words", [
+    ("u_px,v_px\n1,2\n", "missing column"),
+    ("u_px,v_px,sigma_u_px,sigma_v_px,id\n1,2,0.1,0.1,HIP 1\n3,4\n", "line 3"),
+    ("u_px,v_px,sigma_u_px,sigma_v_px,id\n1,2,0.1,0.1,star one\n5,6,0.1,0.1,HIP 2\n", "HIP <number>"),
+    ("u_px,v_px,sigma_u_px,sigma_v_px,id\nx,2,0.1,0.1,HIP 1\n", "not a number"),
+    ("", "empty file"),
+])
+def test_adjust_refuses_bad_star_tables(tmp_path, capsys, content, words):
+    d = tmp_path / "m"
+    d.mkdir()
+    (d / "stars.csv").write_text(content)
+    code = main(["adjust", str(d), "--scene", str(SCENES / "qian-stellar.toml")])
+    err = capsys.readouterr().err
+    assert code == 2 and words in err and "stars.csv" in err, err
+    assert sorted(p.name for p in d.iterdir()) == ["stars.csv"]
+
+
+def test_adjust_needs_a_folder(tmp_path, capsys):
+    assert main(["adjust", str(tmp_path / "nope"), "--scene", str(SCENES / "qian-stellar.toml")]) == 2
+    assert "not a folder" in capsys.readouterr().err
