@@ -48,7 +48,7 @@ def _sensor_config(scene: Scene, fm: ForwardModel) -> SensorConfig:
 
 
 def render_expected_mitsuba(scene: Scene, fm: ForwardModel, wide: FieldStars, flux_e, *, spp: int | None = None,
-                            crop: tuple | None = None) -> tuple[np.ndarray, str]:
+                            crop: tuple | None = None, stars=None) -> tuple[np.ndarray, str]:
     """Expected star electrons per pixel (no sky, no noise), (H, W) float64, and the variant used.
 
     ``crop`` = (x0, y0, w, h) renders that pixel window only (tiles).
@@ -75,7 +75,7 @@ def render_expected_mitsuba(scene: Scene, fm: ForwardModel, wide: FieldStars, fl
     cid = register_sensor(cfg)
     r = DISTANCE * ANGULAR_RADIUS_PX / cam.f_px
     area = np.pi * r * r
-    p = natural_directions(wide.stars, fm.observer, scene) @ fm.R_cam_from_icrs.T
+    p = natural_directions(wide.stars if stars is None else stars, fm.observer, scene) @ fm.R_cam_from_icrs.T
     rfilter = {"type": "box"}  # the sensor samples the PSF; the box filter integrates over the pixel
     spp_ = int(spp or scene.render.spp)
     n = len(flux_e)

@@ -58,15 +58,19 @@ class StarRender:
     expected_e: np.ndarray | None = None
 
 
-def render_expected(scene: Scene, fm: ForwardModel, wide: FieldStars, flux_e) -> tuple[np.ndarray, str | None]:
-    """Noise-free expected electrons per pixel (stars + sky), (H, W), and the Mitsuba variant (or None)."""
+def render_expected(scene: Scene, fm: ForwardModel, wide: FieldStars, flux_e, true_stars=None
+                    ) -> tuple[np.ndarray, str | None]:
+    """Noise-free expected electrons per pixel (stars + sky), (H, W), and the Mitsuba variant (or None).
+
+    ``wide.u_px, v_px`` are where the analytic renderer puts the stars; ``true_stars`` (default
+    ``wide.stars``) are the places Mitsuba light-traces, which must be the same stars."""
     cam = fm.intrinsics
     o, d = scene.optics, scene.detector
     shape = (cam.height_px, cam.width_px)
     if scene.render.renderer == "mitsuba":
         from .mitsuba_stars import render_expected_mitsuba
 
-        stars_e, variant = render_expected_mitsuba(scene, fm, wide, flux_e)
+        stars_e, variant = render_expected_mitsuba(scene, fm, wide, flux_e, stars=true_stars)
         return stars_e + float(d.sky_e_per_px), variant
     expected = np.full(shape, float(d.sky_e_per_px))
     if o.psf == "gaussian":
@@ -90,6 +94,7 @@ def render_star_field(scene: Scene, catalog: Catalog, *, noise: bool = True) -> 
     px_per_x = airy_px_per_x(o.aperture_mm, cam.focal_length_mm, o.wavelength_nm, cam.pixel_pitch_mm)
     margin = scene.render.stamp_radius_sigma * sigma_px if o.psf == "gaussian" else AIRY_X_MAX * px_per_x
     wide = fm.field_stars(catalog, margin_px=margin)
+    true = wide.stars
     if scene.sky.catalog_errors and len(wide.stars):
         # the true sky: catalogue places moved by their stated errors (its own random stream, so the
         # detector noise of a seed does not change when this is switched)
@@ -106,7 +111,7 @@ def render_star_field(scene: Scene, catalog: Catalog, *, noise: bool = True) -> 
         # cos^4 of the angle between the sensor-side ray and the axis (the sensor applies the same)
         rays = cam.rays(wide.u_px, wide.v_px)
         flux = flux * rays[:, 2] ** 4
-    expected, variant = render_expected(scene, fm, wide, flux)
+    expected, variant = render_expected(scene, fm, wide, flux, true_stars=true)
     rng = np.random.default_rng(scene.scene.seed) if noise else None
     det = apply_detector(expected, d, rng, noise=noise)
     inside = cam.inside(wide.u_px, wide.v_px)

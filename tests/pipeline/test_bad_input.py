@@ -131,7 +131,7 @@ def test_bad_images_are_refused(tmp_path, capsys, kind):
 
 
 def test_unbuilt_commands_say_so(capsys):
-    assert main(["campaign", "x.toml", "--trials", "3"]) == 2
+    assert main(["budget", "x.toml", "--out", "o"]) == 2
     assert "not built yet" in capsys.readouterr().err
 
 

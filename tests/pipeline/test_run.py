@@ -50,15 +50,27 @@ def test_same_seed_gives_byte_identical_products(qian_runs):
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
 
 
-def test_a_different_seed_changes_the_noise_only(tmp_path, qian_runs):
+def test_a_different_seed_changes_the_noise_and_the_true_sky_only(tmp_path, qian_runs):
     from astropy.io import fits
+
+    from stellarframe.pipeline.outputs import read_csv
 
     out = tmp_path / "s2"
     assert main(["render", str(SCENES / "qian-stellar.toml"), "--out", str(out), "--seed", "7"]) == 0
     a = fits.getdata(qian_runs[0] / "image.fits").astype(float)
     b = fits.getdata(out / "image.fits").astype(float)
     assert not np.array_equal(a, b)
-    assert (qian_runs[0] / "truth.csv").read_bytes() == (out / "truth.csv").read_bytes()
+    # the true positions are the catalogue places moved by their errors (tens of mas: < 0.01 px here)
+    ta, tb = read_csv(qian_runs[0] / "truth.csv"), read_csv(out / "truth.csv")
+    assert ta["id"] == tb["id"] and ta["ra_deg"] == tb["ra_deg"]
+    du = np.array(ta["u_px"], float) - np.array(tb["u_px"], float)
+    assert 0 < np.max(np.abs(du)) < 0.01
+    # without catalogue errors only the noise changes
+    o1, o2 = tmp_path / "n1", tmp_path / "n2"
+    for o, seed in ((o1, "1"), (o2, "2")):
+        assert main(["render", str(SCENES / "qian-stellar.toml"), "--out", str(o), "--seed", seed,
+                     "--set", "sky.catalog_errors=false"]) == 0
+    assert (o1 / "truth.csv").read_bytes() == (o2 / "truth.csv").read_bytes()
 
 
 def test_fits_wcs_maps_every_truth_star(qian_runs):
