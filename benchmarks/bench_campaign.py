@@ -47,7 +47,7 @@ def main(argv=None):
             eff = rates[(mode, 2)] / (2 * rates[(mode, 1)])
             print(f"{mode:8s} scaling 1 -> 2 workers: efficiency {eff:.2f}; 100 workers (at that efficiency, "
                   f"cluster start excluded) ~ {100 * eff * 1 / per:.0f} trials/s")
-        print(f"\nPredicted vs actual (empirical / predicted a-priori sigma, 95 % band)")
+        print("\nPredicted vs actual (empirical / predicted a-priori sigma, 95 % band)")
         for scene, mode, n in (("qian-stellar.toml", "windows", a.trials), ("gopss-stellar.toml", "windows", a.trials),
                                ("qian-stellar.toml", "frames", a.frames_trials)):
             if n <= 0:

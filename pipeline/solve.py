@@ -17,7 +17,6 @@ boresight reported is the direction of the image centre.
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -67,9 +66,7 @@ def solve_image(path, fov_deg: float, *, epoch_utc: str = "2020-01-01T00:00:00",
     sl = np.nonzero(starlike)[0]
     lis = solve_lost_in_space(cen.u_px[sl], cen.v_px[sl], cen.flux[sl], W, H, fov_deg, db=db)
     lis_source = "stellarframe detections"
-    if lis is not None:
-        lis_idx = sl[lis.det_index]
-    else:
+    if lis is None:
         import tetra3rs
 
         ex = tetra3rs.extract_centroids(np.ascontiguousarray(img.data, np.float32), sigma_threshold=5.0,
@@ -81,9 +78,6 @@ def solve_image(path, fov_deg: float, *, epoch_utc: str = "2020-01-01T00:00:00",
             cf = np.array([c.brightness or 1.0 for c in cs])
             lis = solve_lost_in_space(cu, cv, cf, W, H, fov_deg, db=db)
             lis_source = "tetra3rs extractor"
-            if lis is not None:
-                m = match_nearest(cu[lis.det_index], cv[lis.det_index], cen.u_px, cen.v_px, 3.0)
-                lis_idx = m.cat
         if lis is None:
             raise DataError(f"{path}: no lost-in-space solution ({int(starlike.sum())} star-like detections); "
                             "check --fov-deg (horizontal field of view, degrees)")

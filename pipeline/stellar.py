@@ -26,26 +26,13 @@ from ..scenes.errors import StellarframeInputError
 from ..scenes.forward import ForwardModel
 from ..scenes.loader import scene_hash, scene_to_toml
 from ..scenes.model import Scene
-from ..scenes.rotations import R_cam_from_icrs_qian
 from .outputs import write_csv, write_json
 from .provenance import provenance
 
-__all__ = ["StellarRun", "simulate_stellar", "StarMeasurement", "measure_image", "stars_table", "film_covariance", "catalog_covariance_mm2",
+__all__ = ["StellarRun", "simulate_stellar", "measure_image", "stars_table", "film_covariance", "catalog_covariance_mm2",
            "adjust_from_measurement", "solution_record", "write_render", "run_stellar"]
 
 FLAG_UNUSED_IN_ADJUSTMENT = FLAG_SATURATED | FLAG_EDGE | FLAG_BLEND
-
-
-@dataclass(frozen=True)
-class StarMeasurement:
-    """Detections and their centroids, plus identification when a scene was given."""
-
-    detections: Detections
-    centroids: Centroids
-    ids: np.ndarray  # object array of "HIP n" or ""
-    cat_index: np.ndarray  # index into the predicted star list, -1 when unidentified
-    gain_e_per_adu: float | None
-    notes: list
 
 
 def measure_image(image: MeasuredImage, *, psf_sigma_px: float, method: str = "gaussian-fit",

@@ -22,7 +22,7 @@ from .aberration import AU_M, DAY_S, aberrate
 from .camera import Intrinsics
 from .catalog import MAS_TO_RAD, Catalog, StarSet
 from .model import Scene
-from .platform import (EARTH_EQUATORIAL_RADIUS_M, GM_EARTH_M3_S2, ObserverState, earth_state,
+from .platform import (EARTH_EQUATORIAL_RADIUS_M, ObserverState, earth_state,
                        kepler_state, site_state)
 from .refraction import refract_towards_zenith, refraction_constants
 from .rotations import R_cam_from_icrs_qian

@@ -14,7 +14,6 @@ from dataclasses import dataclass
 import erfa
 import numpy as np
 
-from .aberration import AU_M, DAY_S
 from .timescales import Epoch
 
 __all__ = ["ObserverState", "earth_state", "kepler_state", "site_state", "GM_EARTH_M3_S2",

@@ -1,6 +1,5 @@
 """Bad input: each case exits with code 2, names the file / table / key, and writes nothing."""
 
-from pathlib import Path
 
 import numpy as np
 import pytest
