@@ -82,7 +82,8 @@ def simulate_windows(scene: Scene, catalog: Catalog) -> dict:
     rng = np.random.default_rng(scene.scene.seed)
     adu = apply_detector(expected, d, rng).adu.astype(np.float64)
     bkg = np.full(shape, d.sky_e_per_px / d.gain_e_per_adu + d.bias_adu)
-    rms = np.full(shape, np.sqrt(d.sky_e_per_px + d.read_noise_e**2) / d.gain_e_per_adu)
+    # sky photon noise, read noise and the ADC's quantisation (1/12 ADU^2): what a measured rms holds
+    rms = np.full(shape, np.sqrt((d.sky_e_per_px + d.read_noise_e**2) / d.gain_e_per_adu**2 + 1.0 / 12.0))
     c = measure_centroids(adu, col * size + half, row * size + half, rms=rms, background=bkg, method="gaussian-fit",
                           psf_sigma_px=sigma, gain_e_per_adu=d.gain_e_per_adu, fit_sigma=False)
     ok = c.ok
