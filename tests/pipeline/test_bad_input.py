@@ -160,3 +160,20 @@ def test_adjust_refuses_bad_star_tables(tmp_path, capsys, content, words):
 def test_adjust_needs_a_folder(tmp_path, capsys):
     assert main(["adjust", str(tmp_path / "nope"), "--scene", str(SCENES / "qian-stellar.toml")]) == 2
     assert "not a folder" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("args,words", [
+    (["centroid-test", "--sigma-px", "0.5,x", "--out", "O"], "--sigma-px"),
+    (["centroid-test", "--snr", "0", "--out", "O"], "--snr"),
+    (["centroid-test", "--estimators", "gaussian-fit,psf-magic", "--out", "O"], "psf-magic"),
+    (["centroid-test", "--stars", "3", "--out", "O"], "--stars"),
+    (["solve", "MISSING.jpg", "--fov-deg", "10"], "MISSING.jpg"),
+    (["solve", "MISSING.jpg", "--fov-deg", "10", "--epoch-utc", "soon"], "--epoch-utc"),
+    (["measure", "MISSING.fits", "--out", "O", "--psf-sigma-px", "-1"], "--psf-sigma-px"),
+])
+def test_other_commands_refuse_bad_arguments(tmp_path, capsys, args, words):
+    args = [str(tmp_path / a) if a in ("O", "MISSING.jpg", "MISSING.fits") else a for a in args]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert words in err, err
+    assert not (tmp_path / "O").exists()
