@@ -15,7 +15,8 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["aberrate_xyz", "refract_xyz", "distort_xy", "tilt_coefficients"]
+__all__ = ["aberrate_xyz", "lorentz_aberrate_xyz", "refract_xyz", "distort_xy", "undistort_xy",
+           "tilt_coefficients"]
 
 # ERFA's guards in eraAtioq (the formula is used down to ~3 deg elevation)
 CELMIN = 1e-6
@@ -37,6 +38,29 @@ def aberrate_xyz(px, py, pz, v_c: tuple, w2, xp, bm1=None):
     qx = px * bm1 + w1 * vx + w2 * (vx - pdv * px)
     qy = py * bm1 + w1 * vy + w2 * (vy - pdv * py)
     qz = pz * bm1 + w1 * vz + w2 * (vz - pdv * pz)
+    n = xp.sqrt(qx * qx + qy * qy + qz * qz)
+    return qx / n, qy / n, qz / n
+
+
+def lorentz_aberrate_xyz(px, py, pz, beta: tuple, xp):
+    """Exact special-relativistic aberration of unit source directions for an observer moving at
+    ``beta`` (units of c) in the frame where the directions are given.
+
+    ``n' = (n / gamma + beta + gamma / (gamma + 1) (n . beta) beta) / (1 + n . beta)``: the Lorentz
+    boost of the photon's momentum. Unlike :func:`aberrate_xyz` (ERFA's eraAb, second order) it has
+    an exact inverse, the same call with ``-beta``, which the terrain sensor uses to map pixels
+    back to rays (no gravitational term: the terrain is seen from 300 km).
+    """
+    bx, by, bz = beta
+    b2 = float(bx * bx + by * by + bz * bz)
+    gamma = 1.0 / math.sqrt(1.0 - b2)
+    g = gamma / (gamma + 1.0)
+    nb = px * bx + py * by + pz * bz
+    den = 1.0 / (1.0 + nb)
+    qx = (px / gamma + bx + g * nb * bx) * den
+    qy = (py / gamma + by + g * nb * by) * den
+    qz = (pz / gamma + bz + g * nb * bz) * den
+    # the boost preserves the unit norm analytically; renormalise away the rounding
     n = xp.sqrt(qx * qx + qy * qy + qz * qz)
     return qx / n, qy / n, qz / n
 
@@ -96,3 +120,21 @@ def distort_xy(x, y, coeffs: tuple, tilt: tuple | None = None):
         yt = (t[3] * xd + t[4] * yd + t[5]) / w
         xd, yd = xt, yt
     return xd, yd
+
+
+def undistort_xy(xd, yd, coeffs: tuple, iterations: int = 12):
+    """Invert :func:`distort_xy` by fixed-point iteration (OpenCV's ``undistortPoints`` scheme, no
+    tilt): x = (xd - tangential(x)) / radial(x). Converges for the mild distortion of a mapping
+    lens (a few um); the star renderer's Newton inverse (distortion.py) handles strong models."""
+    k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4, tx, ty = coeffs
+    x, y = xd, yd
+    for _ in range(iterations):
+        r2 = x * x + y * y
+        r4 = r2 * r2
+        r6 = r4 * r2
+        icdist = (1.0 + k4 * r2 + k5 * r4 + k6 * r6) / (1.0 + k1 * r2 + k2 * r4 + k3 * r6)
+        dx = 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x) + s1 * r2 + s2 * r4
+        dy = p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y + s3 * r2 + s4 * r4
+        x = (xd - dx) * icdist
+        y = (yd - dy) * icdist
+    return x, y

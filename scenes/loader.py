@@ -120,6 +120,42 @@ def _build(cls, raw: Any, *, file: str, table: str):
     return cls(**kwargs)
 
 
+def _validate_terrain(scene: Scene) -> None:
+    """Checks of a terrain scene that span keys (DEM and texture files are checked when read)."""
+    file, cam, f = scene.source, scene.camera, scene.film
+    if scene.platform.kind != "orbit":
+        raise SceneError('a terrain camera flies: set platform.kind = "orbit" (GOPSS eqs. 3.1-3.2)',
+                         file=file, table="platform", key="kind")
+    w_mm = cam.width_px * cam.pixel_pitch_um * 1e-3
+    h_mm = cam.height_px * cam.pixel_pitch_um * 1e-3
+    if f.reseau:
+        if f.reseau_pitch_mm > min(w_mm, h_mm):
+            raise SceneError(f"the reseau pitch {f.reseau_pitch_mm} mm exceeds the format "
+                             f"({w_mm:.1f} x {h_mm:.1f} mm); expected at most {min(w_mm, h_mm):.1f} mm",
+                             file=file, table="film", key="reseau_pitch_mm")
+        if 2 * f.reseau_arm_mm >= f.reseau_pitch_mm:
+            raise SceneError(f"crosses of arm {f.reseau_arm_mm} mm overlap at a pitch of {f.reseau_pitch_mm} mm; "
+                             "expected reseau_arm_mm < reseau_pitch_mm / 2", file=file, table="film",
+                             key="reseau_arm_mm")
+        if f.reseau_line_um * 1e-3 >= f.reseau_arm_mm:
+            raise SceneError("the cross lines are wider than the arms are long", file=file, table="film",
+                             key="reseau_line_um")
+    win = scene.render.window_px
+    if win is not None:
+        u0, v0, ww, wh = win
+        if any(v != int(v) for v in win) or ww < 1 or wh < 1 or u0 < 0 or v0 < 0 \
+                or u0 + ww > cam.width_px or v0 + wh > cam.height_px:
+            raise SceneError(f"window {list(win)} is not inside the {cam.width_px} x {cam.height_px} px frame; "
+                             "expected whole pixels [u0, v0, width, height] with u0 + width <= width_px and "
+                             "v0 + height <= height_px", file=file, table="render", key="window_px")
+    if scene.render.renderer != "mitsuba":
+        raise SceneError('terrain frames are rendered by Mitsuba: set render.renderer = "mitsuba"', file=file,
+                         table="render", key="renderer")
+    if scene.camera.distortion.tau_x or scene.camera.distortion.tau_y:
+        raise SceneError("sensor tilt is not modelled for frame cameras (film lies in the focal plane)",
+                         file=file, table="camera.distortion", key="tau_x")
+
+
 def validate_scene(scene: Scene) -> None:
     """Checks that span keys or tables (the per-key checks ran in :func:`parse_scene`)."""
     file = scene.source
@@ -142,10 +178,17 @@ def validate_scene(scene: Scene) -> None:
     if p.velocity_km_s is not None and math.hypot(*p.velocity_km_s) >= 299_792.458:
         raise SceneError("the platform speed must be below the speed of light", file=file,
                          table="platform", key="velocity_km_s")
+    terrain = scene.scene.kind == "terrain"
+    if terrain:
+        _validate_terrain(scene)
     if scene.effects.refraction:
-        if p.kind != "ground":
+        if terrain:
+            if scene.atmosphere.model != "standard":
+                raise SceneError('photogrammetric refraction needs an atmosphere: set atmosphere.model = "standard"',
+                                 file=file, table="effects", key="refraction")
+        elif p.kind != "ground":
             raise SceneError('refraction of starlight needs a camera on the ground (platform.kind = "ground"); '
-                             "the terrain camera's photogrammetric refraction arrives with terrain scenes",
+                             'a camera in orbit sees refraction only in terrain scenes (scene.kind = "terrain")',
                              file=file, table="effects", key="refraction")
         if scene.atmosphere.model != "standard":
             raise SceneError('refraction needs an atmosphere: set atmosphere.model = "standard"',

@@ -12,7 +12,7 @@ from typing import Any
 
 __all__ = [
     "REQUIRED", "spec", "SceneInfo", "Distortion", "Camera", "Attitude", "Platform", "Sky", "Optics",
-    "Detector", "Atmosphere", "Film", "Effects", "RenderSettings", "MeasureSettings", "Scene",
+    "Detector", "Atmosphere", "Film", "Terrain", "Effects", "RenderSettings", "MeasureSettings", "Scene",
     "TABLES", "SUBTABLES",
 ]
 
@@ -94,6 +94,9 @@ class Attitude:
     omega_deg: float = spec(0.0, gt=-180, le=180, doc="terrain, GOPSS eq. 3.7")
     phi_deg: float = spec(0.0, gt=-90, lt=90, doc="terrain, GOPSS eq. 3.7")
     kappa_deg: float = spec(0.0, gt=-360, lt=360, doc="terrain, GOPSS eq. 3.7")
+    azimuth_deg: float | None = spec(optional=True, ge=-360, le=360,
+                                     doc="terrain: GOPSS eq. 3.8's A0 (local x axis azimuth from North to East); "
+                                         "absent: the ground-track azimuth for an orbit, else 90 (film x East, y North)")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -158,13 +161,58 @@ class Atmosphere:
 
 @dataclass(frozen=True, kw_only=True)
 class Film:
+    """Film, reseau and scanner of a terrain (frame) camera (DESIGN.md "Physics"; GOPSS 3.2.1)."""
+
+    reseau: bool = spec(True, kind="bool", doc="a reseau register glass in the focal plane (terrain scenes)")
     reseau_pitch_mm: float = spec(10.0, gt=0, le=1000)
-    reseau_arm_mm: float = spec(0.5, gt=0, le=100)
+    reseau_arm_mm: float = spec(0.5, gt=0, le=100, doc="length of each arm from the cross centre")
     reseau_line_um: float = spec(20.0, gt=0, le=1000)
-    shrinkage_ppm: float = spec(500.0, ge=-1e5, le=1e5)
-    random_distortion_um: float = spec(1.5, ge=0, le=1e4)
+    reseau_opacity: float = spec(0.9, gt=0, le=1, doc="fraction of the light a cross line stops")
+    reseau_error_um: float = spec(2.5, ge=0, le=1000, doc="manufacturing error of each cross, rms per axis")
+    reseau_calibration_um: float = spec(0.0, ge=0, le=1000,
+                                        doc="error of the calibrated cross coordinates, rms per axis")
+    shrinkage_ppm: float = spec(500.0, ge=-1e5, le=1e5, doc="permanent processing shrinkage (0.05 %)")
+    copy_shrinkage_ppm: float = spec(200.0, ge=-1e5, le=1e5, doc="shrinkage of the copy (0.02 %)")
+    shrinkage_anisotropy_ppm: float = spec(0.0, ge=-1e5, le=1e5, doc="extra shrinkage along film x")
+    thermal_delta_f: float = spec(0.0, ge=-200, le=200, doc="temperature at scanning minus at exposure, degF")
+    thermal_ppm_per_f: float = spec(15.0, ge=0, le=1000, doc="thermal expansion coefficient")
+    humidity_delta_pct: float = spec(0.0, ge=-100, le=100, doc="relative humidity at scanning minus at exposure, %")
+    humidity_ppm_per_pct: float = spec(35.0, ge=0, le=1000, doc="hygroscopic expansion coefficient")
+    random_distortion_um: float = spec(1.5, ge=0, le=1e4, doc="irregular film distortion, rms per axis")
     random_correlation_mm: float = spec(20.0, gt=0, le=1e4)
-    unflatness_um: float = spec(0.0, ge=0, le=1e4)
+    unflatness_um: float = spec(0.0, ge=0, le=1e4, doc="rms departure dz of the film from the focal plane")
+    unflatness_correlation_mm: float = spec(50.0, gt=0, le=1e4)
+    image_motion_um: tuple = spec((0.0, 0.0), kind="floats", length=2,
+                                  doc="residual image motion over the exposure (FMC error), film (x, y)")
+    scanner_error_um: float = spec(0.5, ge=0, le=1e4, doc="comparator geometric error, rms per axis")
+    scanner_correlation_mm: float = spec(100.0, gt=0, le=1e5)
+    scanner_rotation_deg: float = spec(0.0, ge=-10, le=10, doc="film rotation on the scanner stage")
+    medium: str = spec("film", kind="str", choices=("film", "digital"),
+                       doc="film: grain noise on the scanned transmission; digital: the detector table's noise")
+    rms_granularity: float = spec(9.0, ge=0, le=1000,
+                                  doc="diffuse RMS granularity x 1000 at a 48 um aperture (Kodak's convention)")
+    white_e: float = spec(20000.0, gt=0, le=1e9, doc="digital: electrons for albedo 1 under a zenith sun")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Terrain:
+    """The ground of a terrain scene: DEM, albedo, sun and landmarks (issue 7)."""
+
+    dem: str = spec("fractal", kind="str", doc='"fractal" or a .npy / GeoTIFF (EPSG:4326) file of heights in m')
+    dem_extent_deg: tuple | None = spec(optional=True, kind="floats", length=4,
+                                        doc="[lat_min, lat_max, lon_min, lon_max] of a .npy DEM (row 0 = north)")
+    dem_spacing_m: float = spec(250.0, gt=0, le=1e5, doc="fractal DEM grid spacing")
+    relief_rms_m: float = spec(300.0, ge=0, le=5000, doc="fractal DEM rms height")
+    mean_height_m: float = spec(500.0, ge=-500, le=9000)
+    albedo: str = spec("fractal", kind="str", doc='"fractal", or a .npy / image file covering the DEM extent')
+    albedo_spacing_m: float = spec(60.0, gt=0, le=1e5, doc="fractal albedo texel size")
+    sun_elevation_deg: float | None = spec(optional=True, gt=0, le=90, doc="absent: from the epoch and place (ERFA)")
+    sun_azimuth_deg: float | None = spec(optional=True, ge=-360, le=360)
+    landmarks: int = spec(20, kind="int", ge=0, le=100_000, doc="ground control targets")
+    landmark_size_m: float = spec(150.0, gt=0, le=1e4, doc="side of the white square")
+    landmark_albedo: float = spec(0.95, ge=0, le=1)
+    surround_albedo: float = spec(0.02, ge=0, le=1, doc="black square of 3x the side under each target")
+    flat: bool = spec(False, kind="bool", doc="uniform albedo 0.5 and a smooth ellipsoid (calibration frames)")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -186,6 +234,9 @@ class RenderSettings:
                         doc="Mitsuba sampler (it only places photons on the tiny emitter disks; the PSF uses a lattice)")
     threads: int = spec(0, kind="int", ge=0, le=4096, doc="0: all cores")
     stamp_radius_sigma: float = spec(6.0, ge=3, le=50, doc="PSF splat half-width in sigmas")
+    tile_px: int = spec(1024, kind="int", ge=16, le=65536, doc="terrain: tile (and Zarr chunk) side")
+    window_px: tuple | None = spec(optional=True, kind="floats", length=4,
+                                   doc="terrain: render only [u0, v0, width, height] of the scanned frame")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -199,8 +250,8 @@ class MeasureSettings:
 #: table name -> dataclass, in file order.
 TABLES = {
     "scene": SceneInfo, "camera": Camera, "attitude": Attitude, "platform": Platform, "sky": Sky,
-    "optics": Optics, "detector": Detector, "atmosphere": Atmosphere, "film": Film, "effects": Effects,
-    "render": RenderSettings, "measure": MeasureSettings,
+    "optics": Optics, "detector": Detector, "atmosphere": Atmosphere, "film": Film, "terrain": Terrain,
+    "effects": Effects, "render": RenderSettings, "measure": MeasureSettings,
 }
 #: (table, key) -> dataclass of nested sub-tables.
 SUBTABLES = {("camera", "distortion"): Distortion}
@@ -220,6 +271,7 @@ class Scene:
     detector: Detector = field(default_factory=Detector)
     atmosphere: Atmosphere = field(default_factory=Atmosphere)
     film: Film = field(default_factory=Film)
+    terrain: Terrain = field(default_factory=Terrain)
     effects: Effects = field(default_factory=Effects)
     render: RenderSettings = field(default_factory=RenderSettings)
     measure: MeasureSettings = field(default_factory=MeasureSettings)

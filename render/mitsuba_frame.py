@@ -1,0 +1,309 @@
+"""Terrain frames in Mitsuba 3: a frame-camera sensor that runs the forward model backwards.
+
+The sensor (``stellarframe_frame``) maps each film sample to a world ray:
+
+    Mitsuba film sample -> scan pixel (u, v) (OpenCV convention: minus 0.5, plus the tile offset)
+      -> plate (x, y) mm: scanner and film deformation inverted exactly on a pixel grid (NumPy,
+         :meth:`FrameCamera.plate_from_pixel`) and interpolated bilinearly (error < 1e-6 um for
+         fields that vary over millimetres)
+      -> reseau transmission at (x, y) (the register glass lies in the focal plane)
+      -> (x, y) minus the image motion at the sample's exposure time (``sample1``, unused in mono)
+      -> :meth:`FrameCamera.ray_from_plate` in Dr.Jit float64: undistortion, camera -> local,
+         inverse Lorentz aberration, refraction (ray trace table) -> a ray from the top of the relief
+
+so that the rendered ground, landmarks and reseau and their ``truth.csv`` rows share one model.
+The scene is a heightfield mesh of the DEM crop the tile sees (WGS84 ellipsoid + height, in the
+local frame), a ``bitmap`` albedo of the matching texture crop, square landmark targets, and the
+Sun as a ``directional`` emitter of irradiance pi, so a pixel's value is albedo x cos(incidence) x
+reseau transmission (1 = a white Lambertian surface under a zenith Sun). The ``direct`` integrator
+with one emitter sample has no Monte Carlo noise on the lighting (the Sun is a delta light); the
+samples integrate over the pixel (box filter) and the exposure.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..scenes.errors import SceneError
+from ..scenes.frame_geometry import ecef_from_geodetic
+from ..scenes.terrain_frame import TARGET_LIFT_M, TerrainFrame  # noqa: F401
+from .variant import VariantError, use_variant
+
+__all__ = ["GRID_PX", "render_tile"]
+
+#: spacing of the pixel grid on which scanner and film are inverted
+GRID_PX = 8
+_CONFIGS: dict = {}
+_IDS = itertools.count()
+_REGISTERED: set = set()
+
+
+class _DrJitXP64:
+    """The array functions of :mod:`stellarframe.scenes` kernels, for Dr.Jit Float64 arrays."""
+
+    def __init__(self):
+        import drjit as dr
+        import mitsuba as mi
+
+        self.dr, self.mi = dr, mi
+        self.sqrt, self.maximum, self.minimum = dr.sqrt, dr.maximum, dr.minimum
+        self.arctan2, self.arcsin = dr.atan2, dr.asin
+        self.cos, self.sin, self.abs, self.round = dr.cos, dr.sin, dr.abs, dr.round
+        self.where = dr.select
+
+    def interp_table(self, table_arr, x):
+        dr, mi = self.dr, self.mi
+        n = table_arr.size if hasattr(table_arr, "size") else len(table_arr)
+        tab = _cached_f64(table_arr)
+        i = dr.clip(dr.floor(x), 0, n - 2)
+        f = x - i
+        ii = mi.UInt32(i)
+        a = dr.gather(mi.Float64, tab, ii)
+        b = dr.gather(mi.Float64, tab, ii + 1)
+        return a + (b - a) * f
+
+
+_F64: dict = {}
+
+
+def _cached_f64(arr: np.ndarray):
+    import mitsuba as mi
+
+    key = id(arr)
+    if key not in _F64:
+        _F64[key] = (arr, mi.Float64(np.ascontiguousarray(arr, dtype=np.float64)))
+    return _F64[key][1]
+
+
+@dataclass
+class _TileConfig:
+    frame: TerrainFrame
+    u0: int
+    v0: int
+    width: int
+    height: int
+    grid_u0: float
+    grid_v0: float
+    grid_nx: int
+    grid_ny: int
+    plate_x: np.ndarray  # (ny * nx,) mm
+    plate_y: np.ndarray
+    vignetting: bool
+
+
+def _register() -> None:
+    import drjit as dr
+    import mitsuba as mi
+
+    if mi.variant() in _REGISTERED:
+        return
+    xp = _DrJitXP64()
+
+    class FrameSensor(mi.Sensor):
+        def __init__(self, props):
+            mi.Sensor.__init__(self, props)
+            self.cfg: _TileConfig = _CONFIGS[props.get("config_id")]
+            self.m_needs_sample_3 = False
+            c = self.cfg
+            self.px = mi.Float64(c.plate_x)
+            self.py = mi.Float64(c.plate_y)
+            r = c.frame.camera.reseau
+            if r is not None:
+                self.rx = mi.Float64(np.ascontiguousarray(r.true_mm[:, 0]))
+                self.ry = mi.Float64(np.ascontiguousarray(r.true_mm[:, 1]))
+
+        def _gather_reseau(self, idx):
+            ii = mi.UInt32(idx)
+            return dr.gather(mi.Float64, self.rx, ii), dr.gather(mi.Float64, self.ry, ii)
+
+        def _plate(self, u, v):
+            c = self.cfg
+            gx = (u - c.grid_u0) / GRID_PX
+            gy = (v - c.grid_v0) / GRID_PX
+            ix = dr.clip(dr.floor(gx), 0, c.grid_nx - 2)
+            iy = dr.clip(dr.floor(gy), 0, c.grid_ny - 2)
+            fx, fy = gx - ix, gy - iy
+            i00 = mi.UInt32(iy * c.grid_nx + ix)
+            i01, i10 = i00 + 1, i00 + c.grid_nx
+            i11 = i10 + 1
+            out = []
+            for arr in (self.px, self.py):
+                a = dr.gather(mi.Float64, arr, i00)
+                b = dr.gather(mi.Float64, arr, i01)
+                cc = dr.gather(mi.Float64, arr, i10)
+                d = dr.gather(mi.Float64, arr, i11)
+                top = a + (b - a) * fx
+                bot = cc + (d - cc) * fx
+                out.append(top + (bot - top) * fy)
+            return out
+
+        def sample_ray(self, time, sample1, sample2, sample3, active=True):
+            c = self.cfg
+            cam = c.frame.camera
+            # Mitsuba film samples span the tile; its pixel centres are at i + 0.5, OpenCV's at i
+            u = mi.Float64(sample2.x) * c.width + (c.u0 - 0.5)
+            v = mi.Float64(sample2.y) * c.height + (c.v0 - 0.5)
+            x, y = self._plate(u, v)
+            trans = cam.reseau_transmission(x, y, xp, self._gather_reseau if cam.reseau is not None else None)
+            t = mi.Float64(sample1)
+            (ox, oy, oz), (dx, dy, dz) = cam.ray_from_plate(x, y, t, xp)
+            ray = mi.Ray3f(mi.Point3f(mi.Float(ox), mi.Float(oy), mi.Float(oz)),
+                           mi.Vector3f(mi.Float(dx), mi.Float(dy), mi.Float(dz)))
+            ray.time = time
+            w = mi.Float(trans)
+            if c.vignetting:
+                xn = (x - cam.x0_mm) / cam.f_mm
+                yn = (y - cam.y0_mm) / cam.f_mm
+                c2 = 1.0 / (1.0 + xn * xn + yn * yn)
+                w = w * mi.Float(c2 * c2)
+            return ray, mi.Spectrum(w)
+
+        def sample_ray_differential(self, time, sample1, sample2, sample3, active=True):
+            ray, w = self.sample_ray(time, sample1, sample2, sample3, active)
+            return mi.RayDifferential3f(ray), w
+
+        def bbox(self):
+            return mi.ScalarBoundingBox3f()
+
+        def to_string(self):
+            return "StellarframeFrameSensor"
+
+    mi.register_sensor("stellarframe_frame", lambda props: FrameSensor(props))
+    _REGISTERED.add(mi.variant())
+
+
+def _grid(frame: TerrainFrame, u0, v0, w, h):
+    gu0, gv0 = u0 - 0.5 - GRID_PX, v0 - 0.5 - GRID_PX
+    nx = int(math.ceil((w + 2 * GRID_PX) / GRID_PX)) + 1
+    ny = int(math.ceil((h + 2 * GRID_PX) / GRID_PX)) + 1
+    gu = gu0 + GRID_PX * np.arange(nx)
+    gv = gv0 + GRID_PX * np.arange(ny)
+    U, V = np.meshgrid(gu, gv)
+    x, y = frame.camera.plate_from_pixel(U.ravel(), V.ravel())
+    return gu0, gv0, nx, ny, x, y
+
+
+def _mesh(frame: TerrainFrame, fp: tuple):
+    """The DEM crop over footprint ``fp`` as a Mitsuba mesh with albedo texture coordinates."""
+    import mitsuba as mi
+
+    src, g = frame.source, frame.camera.geom
+    dem, alb = src.dem, src.albedo
+    lat_min, lat_max, lon_min, lon_max = fp
+    r0f, c0f = dem.index_of(lat_max, lon_min)
+    r1f, c1f = dem.index_of(lat_min, lon_max)
+    r0, r1 = int(math.floor(r0f)) - 1, int(math.ceil(r1f)) + 2
+    c0, c1 = int(math.floor(c0f)) - 1, int(math.ceil(c1f)) + 2
+    if hasattr(dem, "data") and dem.data is not None:
+        if r0 < 0 or c0 < 0 or r1 > dem.n_rows or c1 > dem.n_cols:
+            raise SceneError("the DEM does not cover the ground this tile sees (its shadow margin included)",
+                             file=frame.scene.source, table="terrain", key="dem")
+    hgt = dem.crop(r0, r1, c0, c1)
+    rows = np.arange(r0, r1)
+    cols = np.arange(c0, c1)
+    lat, lon = dem.latlon(rows, cols)
+    LAT, LON = np.meshgrid(np.radians(lat), np.radians(lon), indexing="ij")
+    ecef = ecef_from_geodetic(LAT, LON, hgt)
+    local = g.local_from_ecef(ecef.reshape(-1, 3))
+    nr, nc = hgt.shape
+    idx = np.arange(nr * nc).reshape(nr, nc)
+    a, b = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel()
+    c, d = idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
+    faces = np.concatenate([np.stack([a, c, b], 1), np.stack([b, c, d], 1)]).astype(np.uint32)
+    # albedo crop covering the DEM crop (+1 texel each side for bilinear filtering)
+    ar0f, ac0f = alb.index_of(lat[0], lon[0])
+    ar1f, ac1f = alb.index_of(lat[-1], lon[-1])
+    ar0, ar1 = int(math.floor(ar0f)) - 1, int(math.ceil(ar1f)) + 2
+    ac0, ac1 = int(math.floor(ac0f)) - 1, int(math.ceil(ac1f)) + 2
+    if hasattr(alb, "data") and alb.data is not None:
+        ar0, ac0 = max(ar0, 0), max(ac0, 0)
+        ar1, ac1 = min(ar1, alb.n_rows), min(ac1, alb.n_cols)
+    tex = alb.crop(ar0, ar1, ac0, ac1).astype(np.float32)
+    th, tw = tex.shape
+    fr, fc = alb.index_of(LAT.ravel() * 0 + np.repeat(lat, nc), np.tile(lon, nr))
+    # Mitsuba's bitmap puts texel (i, j) centre at uv = ((j + 0.5) / W, (i + 0.5) / H), row 0 at v = 0
+    uv = np.stack([(fc - ac0 + 0.5) / tw, (fr - ar0 + 0.5) / th], axis=1)
+    bsdf = mi.load_dict({"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": {
+        "type": "bitmap", "bitmap": mi.Bitmap(tex), "raw": True, "filter_type": "bilinear", "wrap_mode": "clamp"}}})
+    props = mi.Properties()
+    props["bsdf"] = bsdf
+    mesh = mi.Mesh("terrain", nr * nc, faces.shape[0], props, has_vertex_normals=False, has_vertex_texcoords=True)
+    params = mi.traverse(mesh)
+    params["vertex_positions"] = mi.Float(local.astype(np.float32).ravel())
+    params["faces"] = mi.UInt32(faces.ravel())
+    params["vertex_texcoords"] = mi.Float(uv.astype(np.float32).ravel())
+    params.update()
+    return mesh, tex
+
+
+def _target(center, e1, e2, half, albedo):
+    from mitsuba import ScalarTransform4f as T
+
+    m = np.eye(4)
+    m[:3, 0] = e1 * half
+    m[:3, 1] = e2 * half
+    m[:3, 2] = np.cross(e1, e2)
+    m[:3, 3] = center
+    return {"type": "rectangle", "to_world": T(m.tolist()),
+            "bsdf": {"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": {"type": "uniform",
+                                                                                      "value": float(albedo)}}}}
+
+
+def render_tile(frame: TerrainFrame, window: tuple, *, spp: int | None = None, seed: int = 0) -> tuple[np.ndarray, str]:
+    """Noise-free relative exposure of a pixel window (u0, v0, w, h), (h, w) float32, and the variant."""
+    scene = frame.scene
+    try:
+        variant = use_variant(scene.render.variant, scene.render.threads)
+    except VariantError as exc:
+        raise SceneError(str(exc), file=scene.source, table="render", key="variant") from None
+    if variant.startswith("scalar"):
+        raise SceneError(f"terrain frames need a vectorised variant (llvm_ad_* or cuda_ad_*), got {variant}: "
+                         "install libLLVM >= 19 (apt-get install libllvm19)", file=scene.source, table="render",
+                         key="variant")
+    import mitsuba as mi
+    from mitsuba import ScalarTransform4f as T  # noqa: F401 (scene dict types)
+
+    _register()
+    u0, v0, w, h = (int(x) for x in window)
+    gu0, gv0, nx, ny, px, py = _grid(frame, u0, v0, w, h)
+    cid = f"tile{next(_IDS)}"
+    _CONFIGS[cid] = _TileConfig(frame, u0, v0, w, h, gu0, gv0, nx, ny, px, py,
+                                scene.optics.vignetting == "cos4")
+    fp = frame.footprint_deg((u0, v0, w, h), margin_m=2.0 * scene.terrain.dem_spacing_m)
+    mesh, tex = _mesh(frame, fp)
+    g = frame.camera.geom
+    d = {
+        "type": "scene",
+        "integrator": {"type": "direct", "emitter_samples": 1, "bsdf_samples": 0},
+        "sensor": {"type": "stellarframe_frame", "config_id": cid,
+                   "film": {"type": "hdrfilm", "width": w, "height": h, "pixel_format": "luminance",
+                            "component_format": "float32", "rfilter": {"type": "box"}, "sample_border": False},
+                   "sampler": {"type": scene.render.sampler, "sample_count": int(spp or scene.render.spp)}},
+        "sun": {"type": "directional", "direction": (-g.sun_local).tolist(), "irradiance": {"type": "uniform",
+                                                                                          "value": math.pi}},
+        "terrain": mesh,
+    }
+    lm = frame.landmarks
+    lat_min, lat_max, lon_min, lon_max = fp
+    t = scene.terrain
+    for i in range(len(lm.ids)):
+        if not (lat_min <= lm.lat_deg[i] <= lat_max and lon_min <= lm.lon_deg[i] <= lon_max):
+            continue  # each tile loads only the landmarks it may see
+        up = np.cross(lm.east_local[i], lm.north_local[i])
+        c = lm.local_m[i]
+        d[f"gcp{i}"] = _target(c, lm.east_local[i], lm.north_local[i], 0.5 * lm.size_m, t.landmark_albedo)
+        d[f"gcp{i}_surround"] = _target(c - 0.5 * TARGET_GAP_M * up, lm.east_local[i], lm.north_local[i],
+                                        1.5 * lm.size_m, t.surround_albedo)
+    mscene = mi.load_dict(d)
+    img = mi.render(mscene, spp=int(spp or scene.render.spp), seed=int(seed % 2**31))
+    out = img.numpy().astype(np.float32).reshape(h, w)
+    _CONFIGS.pop(cid, None)
+    return out, variant
+
+
+#: the black surround lies this far below its white target (TARGET_LIFT_M above the ground)
+TARGET_GAP_M = 0.2

@@ -1,0 +1,222 @@
+"""The analytic forward model of a terrain frame: ground point <-> plate <-> film <-> scan pixel.
+
+The chain, in the order light and film meet it (truth direction):
+
+    ground point (local frame)
+      -> photogrammetric refraction (ray trace, :mod:`.atmosphere`) -> apparent direction at the camera
+      -> velocity aberration, exact Lorentz boost by the Earth-fixed velocity (:mod:`.kernels`)
+      -> camera frame (GOPSS eq. 3.7-3.11, :mod:`.frame_geometry`) -> OpenCV lens distortion
+      -> plate (focal plane, mm; the reseau crosses are here) [+ image motion during the exposure]
+      -> film deformation (:mod:`.film`) -> scanner -> scan pixel (u, v)
+
+The Mitsuba sensor runs it backwards per sample (:meth:`FrameCamera.ray_from_plate` is written once
+for NumPy and Dr.Jit) after inverting film and scanner on a pixel grid (:meth:`plate_from_pixel`),
+so every rendered object and its ``truth.csv`` row come from the same formulas.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .atmosphere import RefractionTable, ray_at_top
+from .film import FilmModel, ReseauLayout, Scanner, reseau_layout
+from .frame_geometry import FrameGeometry, frame_geometry
+from .kernels import distort_xy, lorentz_aberrate_xyz, undistort_xy
+from .model import Scene
+
+__all__ = ["FrameCamera"]
+
+
+class FrameCamera:
+    """One terrain frame's forward model.
+
+    Parameters
+    ----------
+    scene : Scene
+        A terrain scene.
+    h_top_m : float
+        Height of the top of the relief (m above the sphere of the atmosphere): rays are handed to
+        the renderer there and continue straight below it.
+    """
+
+    def __init__(self, scene: Scene, h_top_m: float, geometry: FrameGeometry | None = None):
+        self.scene = scene
+        self.geom = geometry or frame_geometry(scene)
+        cam, eff = scene.camera, scene.effects
+        self.f_mm = cam.focal_length_mm
+        self.x0_mm, self.y0_mm = cam.principal_point_mm
+        self.coeffs = (tuple(float(c) for c in cam.distortion.coefficients()) if eff.distortion
+                       else (0.0,) * 14)
+        if any(self.coeffs[12:]):
+            raise ValueError("sensor tilt (tau_x, tau_y) is not modelled for frame cameras")
+        self.aberration = eff.aberration
+        self.film = FilmModel.from_scene(scene)
+        self.scanner = Scanner.from_scene(scene)
+        self.motion_mm = tuple(m * 1e-3 for m in scene.film.image_motion_um)
+        self.reseau: ReseauLayout | None = reseau_layout(scene) if scene.film.reseau else None
+        g = self.geom
+        self.cam_geo = g.camera_local_m - g.earth_centre_local_m
+        self.up = self.cam_geo / np.linalg.norm(self.cam_geo)
+        self.h_top_m = float(h_top_m)
+        self.r_top_m = g.r_surface_m + self.h_top_m
+        self.table: RefractionTable | None = None
+        if eff.refraction:
+            a = scene.atmosphere
+            self.table = RefractionTable.build(g.r_surface_m, float(np.linalg.norm(self.cam_geo)), self.h_top_m,
+                                               alpha_max_rad=self.alpha_max_rad(), pressure_hpa=a.pressure_hpa,
+                                               temperature_c=a.temperature_c,
+                                               wavelength_nm=scene.optics.wavelength_nm)
+
+    # ---- geometry helpers -------------------------------------------------------------------
+    def alpha_max_rad(self) -> float:
+        """A nadir angle beyond any ray of the format (half-diagonal + any tilt + 5 deg)."""
+        cam = self.scene.camera
+        half_diag = 0.5 * math.hypot(cam.width_px, cam.height_px) * cam.pixel_pitch_um * 1e-3
+        a = math.atan(half_diag / self.f_mm)
+        axis = self.geom.R_cam_from_local.T @ np.array([0.0, 0.0, 1.0])
+        tilt = math.acos(max(-1.0, min(1.0, -float(axis @ self.up))))
+        horizon = math.asin(self.r_top_m / float(np.linalg.norm(self.cam_geo)))
+        amax = min(a + tilt + math.radians(5.0), horizon - 1e-3)
+        if a + tilt >= horizon:
+            raise ValueError("the format sees beyond the horizon")
+        return amax
+
+    # ---- truth direction --------------------------------------------------------------------
+    def _psi_total(self, alpha, r_p):
+        """Central angle from the camera to where the ray at nadir angle alpha reaches radius r_p."""
+        rc = float(np.linalg.norm(self.cam_geo))
+        n_top = 1.0 if self.table is None else self.table.n_top
+        sa = np.sin(alpha)
+        zt = np.arcsin(rc * sa / (n_top * self.r_top_m))
+        psi = np.arcsin(rc * sa / self.r_top_m) - alpha
+        if self.table is not None:
+            psi = psi + self.table.interp(alpha)
+        return psi + np.arcsin(self.r_top_m * np.sin(zt) / r_p) - zt
+
+    def apparent_from_ground(self, p_local: np.ndarray) -> np.ndarray:
+        """Unit directions (n, 3), local axes, in which the camera sees ground points (n, 3) before
+        aberration (refraction only; straight lines in a vacuum)."""
+        p = np.atleast_2d(np.asarray(p_local, float))
+        pg = p - self.geom.earth_centre_local_m
+        rp = np.linalg.norm(pg, axis=1)
+        if np.any(rp > self.r_top_m + 1e-6):
+            raise ValueError("a ground point lies above the top of the relief (h_top_m)")
+        up = self.up
+        pu = pg / rp[:, None]
+        cpsi = pu @ up
+        tang = pu - cpsi[:, None] * up
+        spsi = np.linalg.norm(tang, axis=1)
+        tang = tang / np.maximum(spsi, 1e-300)[:, None]
+        psi_p = np.arctan2(spsi, cpsi)
+        # vacuum start: the straight line from the camera
+        dv = p - self.geom.camera_local_m
+        dv /= np.linalg.norm(dv, axis=1)[:, None]
+        alpha = np.arccos(np.clip(-(dv @ up), -1, 1))
+        for _ in range(8):  # Newton with a central-difference slope (psi_total is smooth)
+            h = 1e-7
+            f = self._psi_total(alpha, rp) - psi_p
+            df = (self._psi_total(alpha + h, rp) - self._psi_total(alpha - h, rp)) / (2 * h)
+            step = f / df
+            alpha = alpha - step
+            if np.max(np.abs(step)) < 1e-15:
+                break
+        return -np.cos(alpha)[:, None] * up + np.sin(alpha)[:, None] * tang
+
+    def plate_from_direction(self, d_local: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Plate coordinates (mm) of apparent (pre-aberration) directions (n, 3)."""
+        d = np.atleast_2d(np.asarray(d_local, float))
+        dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]
+        if self.aberration:
+            dx, dy, dz = lorentz_aberrate_xyz(dx, dy, dz, tuple(self.geom.beta), np)
+        R = self.geom.R_cam_from_local
+        X = R[0, 0] * dx + R[0, 1] * dy + R[0, 2] * dz
+        Y = R[1, 0] * dx + R[1, 1] * dy + R[1, 2] * dz
+        Z = R[2, 0] * dx + R[2, 1] * dy + R[2, 2] * dz
+        if np.any(Z <= 0):
+            raise ValueError("a point is behind the camera")
+        xd, yd = distort_xy(X / Z, Y / Z, self.coeffs)
+        return self.x0_mm + self.f_mm * xd, self.y0_mm - self.f_mm * yd
+
+    def plate_from_ground(self, p_local: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Plate coordinates (mm) of ground points (n, 3) at mid-exposure."""
+        return self.plate_from_direction(self.apparent_from_ground(p_local))
+
+    def film_from_plate(self, x_mm, y_mm):
+        return self.film.apply(x_mm, y_mm)
+
+    def pixel_from_plate(self, x_mm, y_mm):
+        return self.scanner.apply(*self.film.apply(x_mm, y_mm))
+
+    def plate_from_pixel(self, u_px, v_px, iterations: int = 8):
+        """Invert film and scanner (Newton with the linear part's Jacobian); mm."""
+        u = np.asarray(u_px, float)
+        v = np.asarray(v_px, float)
+        s = self.scanner
+        c, sn = math.cos(s.rotation_rad), math.sin(s.rotation_rad)
+        # pixel = c + A plate for the linear part: A = diag(1, -1) / pitch R(theta) diag(sx, sy)
+        A = np.diag([1.0, -1.0]) / s.pitch_mm @ np.array([[c, -sn], [sn, c]]) @ np.diag(
+            [self.film.scale_x, self.film.scale_y])
+        Ai = np.linalg.inv(A)
+        x = Ai[0, 0] * (u - s.cu) + Ai[0, 1] * (v - s.cv)
+        y = Ai[1, 0] * (u - s.cu) + Ai[1, 1] * (v - s.cv)
+        for _ in range(iterations):
+            pu, pv = self.pixel_from_plate(x, y)
+            du, dv = u - pu, v - pv
+            x = x + Ai[0, 0] * du + Ai[0, 1] * dv
+            y = y + Ai[1, 0] * du + Ai[1, 1] * dv
+        return x, y
+
+    # ---- render direction (NumPy or Dr.Jit) ---------------------------------------------------
+    def ray_from_plate(self, x_mm, y_mm, t, xp=np):
+        """Rays (origin, direction), local axes, that light the plate point (x_mm, y_mm) at exposure
+        fraction t in [0, 1): the origin lies at the top of the relief (or at the camera when the
+        refraction is off, the same straight line). Components as 3-tuples of ``xp`` arrays."""
+        mx, my = self.motion_mm
+        # the image moves by m (t - 1/2) over the exposure: the terrain that lands on x at t was
+        # at x - m (t - 1/2) in the mid-exposure (truth) geometry
+        xs = x_mm - mx * (t - 0.5)
+        ys = y_mm - my * (t - 0.5)
+        xd = (xs - self.x0_mm) / self.f_mm
+        yd = -(ys - self.y0_mm) / self.f_mm
+        xn, yn = undistort_xy(xd, yd, self.coeffs)
+        inv = 1.0 / xp.sqrt(xn * xn + yn * yn + 1.0)
+        X, Y, Z = xn * inv, yn * inv, inv
+        R = self.geom.R_cam_from_local
+        dx = float(R[0, 0]) * X + float(R[1, 0]) * Y + float(R[2, 0]) * Z
+        dy = float(R[0, 1]) * X + float(R[1, 1]) * Y + float(R[2, 1]) * Z
+        dz = float(R[0, 2]) * X + float(R[1, 2]) * Y + float(R[2, 2]) * Z
+        if self.aberration:
+            dx, dy, dz = lorentz_aberrate_xyz(dx, dy, dz, tuple(-float(b) for b in self.geom.beta), xp)
+        cam = tuple(float(c) for c in self.cam_geo)
+        up = tuple(float(c) for c in self.up)
+        point, direction = ray_at_top(cam, up, (dx, dy, dz), self.table, self.r_top_m, xp)
+        e = self.geom.earth_centre_local_m
+        origin = (point[0] + float(e[0]), point[1] + float(e[1]), point[2] + float(e[2]))
+        return origin, direction
+
+    def reseau_transmission(self, x_mm, y_mm, xp=np, gather=None):
+        """Transmission (1 or 1 - opacity) of the reseau at plate points (NumPy or Dr.Jit).
+
+        ``gather(table, index)`` reads the true cross positions in Dr.Jit; NumPy indexes directly.
+        """
+        r = self.reseau
+        f = self.scene.film
+        if r is None:
+            return 1.0 + 0.0 * x_mm
+        col = xp.round(x_mm / r.pitch_mm + (r.n_cols - 1) / 2.0)
+        row = xp.round((r.n_rows - 1) / 2.0 - y_mm / r.pitch_mm)
+        valid = (col >= 0) & (col <= r.n_cols - 1) & (row >= 0) & (row <= r.n_rows - 1)
+        col_c = xp.clip(col, 0, r.n_cols - 1) if xp is np else xp.minimum(xp.maximum(col, 0), r.n_cols - 1)
+        row_c = xp.clip(row, 0, r.n_rows - 1) if xp is np else xp.minimum(xp.maximum(row, 0), r.n_rows - 1)
+        if gather is None:
+            idx = (row_c * r.n_cols + col_c).astype(int)
+            nx, ny = r.true_mm[idx, 0], r.true_mm[idx, 1]
+        else:
+            nx, ny = gather(row_c * r.n_cols + col_c)
+        qx = xp.abs(x_mm - nx)
+        qy = xp.abs(y_mm - ny)
+        arm, half = f.reseau_arm_mm, 0.5 * f.reseau_line_um * 1e-3
+        inside = valid & (((qx <= arm) & (qy <= half)) | ((qy <= arm) & (qx <= half)))
+        return xp.where(inside, 1.0 - f.reseau_opacity, 1.0)

@@ -1,0 +1,179 @@
+"""Where a terrain (frame) camera is and how it points: GOPSS eqs. (3.1)-(3.11) in a local frame.
+
+- The camera's geocentric state comes from the Keplerian orbit of GOPSS eqs. (3.1)-(3.2)
+  (:func:`~.platform.kepler_state`, GCRS axes) and is rotated to the Earth-fixed ITRS with ERFA's
+  ``c2t06a`` (polar motion neglected; UT1 ~ UTC).
+- The local system O_j of GOPSS eq. (3.8) is built from the camera's geocentric latitude and
+  longitude (eqs. 3.4-3.6) and the azimuth A0: local x points along azimuth A0, y 90 degrees to
+  its left, z up along the geocentric radial. Its origin is where that radial meets the WGS84
+  ellipsoid, so every coordinate in the scene stays below ~300 km (float32 keeps 2 cm there;
+  Earth-centred coordinates would lose ~0.5 m, DESIGN.md).
+- The camera orientation R_j = R(kappa) R(phi) R(omega) of GOPSS eq. (3.7); photo coordinates
+  (x - x0, y - y0, -f) ~ R_j O_j (X - X0) (eq. 3.9), so the canonical (OpenCV) camera frame is
+  ``R_cam_from_local = diag(1, -1, -1) R_j`` (DESIGN.md "Conventions").
+- The velocity that aberrates the terrain image is the camera's velocity relative to the
+  Earth-fixed frame, ``v_itrs = C2T v_gcrs - omega_E x r_itrs``: in that frame the ground and the
+  atmosphere are at rest, so there is no light-time term (GOPSS 3.2.4's "relative vehicle velocity").
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import erfa
+import numpy as np
+
+from .errors import SceneError
+from .model import Scene
+from .platform import EARTH_EQUATORIAL_RADIUS_M, earth_state, kepler_state
+from .timescales import parse_epoch_utc
+
+__all__ = ["FrameGeometry", "frame_geometry", "gopss_R", "gopss_O", "WGS84_B_M", "OMEGA_EARTH_RAD_S",
+           "ecef_from_geodetic", "geodetic_from_ecef"]
+
+WGS84_F = 1.0 / 298.257223563
+WGS84_B_M = EARTH_EQUATORIAL_RADIUS_M * (1.0 - WGS84_F)
+#: Earth's nominal rotation rate (IERS Conventions 2010, Table 1.1), rad/s.
+OMEGA_EARTH_RAD_S = 7.292115e-5
+C_M_S = 299_792_458.0
+
+
+def gopss_R(omega: float, phi: float, kappa: float) -> np.ndarray:
+    """R_j of GOPSS eq. (3.7) (radians)."""
+    ck, sk = math.cos(kappa), math.sin(kappa)
+    cp, sp = math.cos(phi), math.sin(phi)
+    co, so = math.cos(omega), math.sin(omega)
+    Rk = np.array([[ck, sk, 0], [-sk, ck, 0], [0, 0, 1.0]])
+    Rp = np.array([[cp, 0, -sp], [0, 1.0, 0], [sp, 0, cp]])
+    Ro = np.array([[1.0, 0, 0], [0, co, so], [0, -so, co]])
+    return Rk @ Rp @ Ro
+
+
+def gopss_O(A0: float, phi0: float, lambda0: float) -> np.ndarray:
+    """O_j of GOPSS eq. (3.8): Earth-fixed -> local (x along azimuth A0, z up); radians."""
+    ca, sa = math.cos(A0), math.sin(A0)
+    cf, sf = math.cos(phi0), math.sin(phi0)
+    cl, sl = math.cos(lambda0), math.sin(lambda0)
+    RA = np.array([[ca, -sa, 0], [sa, ca, 0], [0, 0, 1.0]])
+    Rf = np.array([[sf, 0, cf], [0, 1.0, 0], [-cf, 0, sf]])
+    Rl = np.array([[-cl, -sl, 0], [sl, -cl, 0], [0, 0, 1.0]])
+    return RA @ Rf @ Rl
+
+
+def ecef_from_geodetic(lat_rad, lon_rad, h_m) -> np.ndarray:
+    """WGS84 geodetic -> ITRS (..., 3), m (ERFA ``gd2gc``)."""
+    return np.asarray(erfa.gd2gc(1, np.asarray(lon_rad, float), np.asarray(lat_rad, float),
+                                 np.asarray(h_m, float)))
+
+
+def geodetic_from_ecef(xyz) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """ITRS (..., 3) m -> WGS84 (lat rad, lon rad, h m) (ERFA ``gc2gd``)."""
+    lon, lat, h = erfa.gc2gd(1, np.asarray(xyz, float))
+    return lat, lon, h
+
+
+@dataclass(frozen=True)
+class FrameGeometry:
+    """The exterior orientation of one terrain frame, in its local system.
+
+    Attributes
+    ----------
+    origin_ecef_m : ndarray (3,)
+        ITRS position of the local origin (on the ellipsoid below the camera).
+    R_local_from_ecef : ndarray (3, 3)
+        GOPSS's O_j.
+    camera_local_m, earth_centre_local_m : ndarray (3,)
+        Camera and geocentre in the local system, m.
+    velocity_local_m_s : ndarray (3,)
+        Earth-fixed velocity of the camera, local axes.
+    R_cam_from_local : ndarray (3, 3)
+        diag(1, -1, -1) R_j.
+    sun_local : ndarray (3,)
+        Unit vector towards the Sun, local axes.
+    azimuth_rad, lat0_rad, lon0_rad : float
+        A0 and the camera's geocentric latitude and longitude (GOPSS eqs. 3.4-3.6).
+    """
+
+    origin_ecef_m: np.ndarray
+    R_local_from_ecef: np.ndarray
+    camera_local_m: np.ndarray
+    earth_centre_local_m: np.ndarray
+    velocity_local_m_s: np.ndarray
+    R_cam_from_local: np.ndarray
+    sun_local: np.ndarray
+    azimuth_rad: float
+    lat0_rad: float
+    lon0_rad: float
+
+    @property
+    def r_surface_m(self) -> float:
+        """Geocentric radius of the local origin (the sphere of the layered atmosphere)."""
+        return float(np.linalg.norm(self.earth_centre_local_m))
+
+    @property
+    def beta(self) -> np.ndarray:
+        """Earth-fixed camera velocity over c, local axes."""
+        return self.velocity_local_m_s / C_M_S
+
+    def local_from_ecef(self, xyz) -> np.ndarray:
+        return (np.asarray(xyz, float) - self.origin_ecef_m) @ self.R_local_from_ecef.T
+
+    def ecef_from_local(self, xyz) -> np.ndarray:
+        return np.asarray(xyz, float) @ self.R_local_from_ecef + self.origin_ecef_m
+
+    def local_from_enu(self, enu) -> np.ndarray:
+        """(east, north, up) components at the nadir -> local axes."""
+        a = self.azimuth_rad
+        e, n, u = np.asarray(enu, float).T
+        return np.stack([math.cos(a) * n + math.sin(a) * e, math.sin(a) * n - math.cos(a) * e, u], axis=-1)
+
+
+def frame_geometry(scene: Scene) -> FrameGeometry:
+    """The :class:`FrameGeometry` of a terrain scene (its platform must be an orbit)."""
+    p, file = scene.platform, scene.source
+    if p.kind != "orbit":
+        raise SceneError('a terrain camera needs platform.kind = "orbit" (GOPSS eqs. 3.1-3.2)', file=file,
+                         table="platform", key="kind")
+    epoch = parse_epoch_utc(scene.scene.epoch_utc)
+    a_m = (EARTH_EQUATORIAL_RADIUS_M + p.altitude_km * 1e3) if p.altitude_km is not None else p.a_km * 1e3
+    r_gcrs, v_gcrs = kepler_state(a_m, p.e, math.radians(p.i_deg), math.radians(p.raan_deg),
+                                  math.radians(p.argp_deg), math.radians(p.true_anomaly_deg))
+    c2t = erfa.c2t06a(epoch.tt1, epoch.tt2, epoch.utc1, epoch.utc2, 0.0, 0.0)
+    r = c2t @ r_gcrs
+    omega = np.array([0.0, 0.0, OMEGA_EARTH_RAD_S])
+    v = c2t @ v_gcrs - np.cross(omega, r)
+    lam0 = math.atan2(r[1], r[0])
+    phi0 = math.atan2(r[2], math.hypot(r[0], r[1]))
+    # East and North at the geocentric nadir, for A0 and the Sun
+    east = np.array([-math.sin(lam0), math.cos(lam0), 0.0])
+    north = np.array([-math.sin(phi0) * math.cos(lam0), -math.sin(phi0) * math.sin(lam0), math.cos(phi0)])
+    up = r / np.linalg.norm(r)
+    if scene.attitude.azimuth_deg is not None:
+        A0 = math.radians(scene.attitude.azimuth_deg)
+    else:
+        A0 = math.atan2(float(v @ east), float(v @ north))  # the ground-track azimuth
+    O = gopss_O(A0, phi0, lam0)
+    # the geocentric radial meets the ellipsoid at r = 1 / sqrt((x^2 + y^2) / a^2 + z^2 / b^2)
+    a, b = EARTH_EQUATORIAL_RADIUS_M, WGS84_B_M
+    rho = 1.0 / math.sqrt((up[0] ** 2 + up[1] ** 2) / a**2 + up[2] ** 2 / b**2)
+    origin = rho * up
+    att = scene.attitude
+    Rj = gopss_R(math.radians(att.omega_deg), math.radians(att.phi_deg), math.radians(att.kappa_deg))
+    R_cam = np.diag([1.0, -1.0, -1.0]) @ Rj
+    t = scene.terrain
+    if t.sun_elevation_deg is not None:
+        el = math.radians(t.sun_elevation_deg)
+        az = math.radians(t.sun_azimuth_deg if t.sun_azimuth_deg is not None else 180.0)
+        sun_ecef = math.cos(el) * (math.sin(az) * east + math.cos(az) * north) + math.sin(el) * up
+    else:
+        pvh, _ = earth_state(epoch)
+        sun_ecef = c2t @ (-pvh[0] / np.linalg.norm(pvh[0]))
+        if float(sun_ecef @ up) < math.sin(math.radians(5.0)):
+            el = math.degrees(math.asin(float(sun_ecef @ up)))
+            raise SceneError(f"the Sun is {el:.1f} deg above the horizon at the nadir at this epoch (at least 5 "
+                             "needed); pick another epoch or set terrain.sun_elevation_deg", file=file,
+                             table="terrain", key="sun_elevation_deg")
+    return FrameGeometry(origin_ecef_m=origin, R_local_from_ecef=O, camera_local_m=O @ (r - origin),
+                         earth_centre_local_m=O @ (-origin), velocity_local_m_s=O @ v, R_cam_from_local=R_cam,
+                         sun_local=O @ sun_ecef, azimuth_rad=A0, lat0_rad=phi0, lon0_rad=lam0)
