@@ -27,6 +27,10 @@ def cmd_render(args) -> int:
     from .stellar import write_render
 
     scene = _scene(args)
+    if scene.scene.kind == "terrain":
+        return _render_terrain(args, scene)
+    if args.scheduler is not None or args.workers != 1:
+        raise StellarframeInputError("--scheduler and --workers apply to tiled terrain renders only")
     out = OutputDir(args.out)
     rendered = render_star_field(scene, load_hipparcos())
     with out as stage:
@@ -36,6 +40,20 @@ def cmd_render(args) -> int:
     for n in rendered.notes:
         print(f"note: {n}", file=sys.stderr)
     print(f"rendered {len(rendered.truth['id'])} stars into {Path(args.out).resolve()}")
+    return 0
+
+
+def _render_terrain(args, scene) -> int:
+    from .terrain import render_terrain
+
+    if args.workers < 1:
+        raise StellarframeInputError(f"--workers must be >= 1, got {args.workers}")
+    res = render_terrain(scene, Path(args.out), scheduler=args.scheduler, workers=args.workers)
+    u0, v0, w, h = res["window_px"]
+    mpx = w * h / 1e6
+    print(f"rendered {w} x {h} px ({res['tiles']} tiles, {res['rendered']} this run"
+          f"{', resumed' if res['resumed'] else ''}) in {res['wall_s']:.1f} s ({mpx / max(res['wall_s'], 1e-9):.2f} Mpx/s) "
+          f"into {Path(args.out).resolve()}")
     return 0
 
 
@@ -139,6 +157,10 @@ def cmd_run(args) -> int:
     from .stellar import run_stellar
 
     scene = _scene(args)
+    if scene.scene.kind == "terrain":
+        raise StellarframeInputError(
+            f"{scene.source}: `run` measures and adjusts star fields; for a terrain scene use `stellarframe render` "
+            "(reseau measurement and the terrain adjustment are issues 8 and 9, not built yet)")
     out = OutputDir(args.out)
     with out as stage:
         rec = run_stellar(scene, stage)

@@ -7,13 +7,13 @@ The sensor (``stellarframe_frame``) maps each film sample to a world ray:
          :meth:`FrameCamera.plate_from_pixel`) and interpolated bilinearly (error < 1e-6 um for
          fields that vary over millimetres)
       -> reseau transmission at (x, y) (the register glass lies in the focal plane)
-      -> (x, y) minus the image motion at the sample's exposure time (``sample1``, unused in mono)
+      -> (x, y) minus the image motion at the sample's exposure time (the shutter spans [0, 1))
       -> :meth:`FrameCamera.ray_from_plate` in Dr.Jit float64: undistortion, camera -> local,
          inverse Lorentz aberration, refraction (ray trace table) -> a ray from the top of the relief
 
 so that the rendered ground, landmarks and reseau and their ``truth.csv`` rows share one model.
 The scene is a heightfield mesh of the DEM crop the tile sees (WGS84 ellipsoid + height, in the
-local frame), a ``bitmap`` albedo of the matching texture crop, square landmark targets, and the
+local frame), a ``bitmap`` albedo of the matching texture crop, disk landmark targets (white on a black disk of 3x the diameter), and the
 Sun as a ``directional`` emitter of irradiance pi, so a pixel's value is albedo x cos(incidence) x
 reseau transmission (1 = a white Lambertian surface under a zenith Sun). The ``direct`` integrator
 with one emitter sample has no Monte Carlo noise on the lighting (the Sun is a delta light); the
@@ -148,8 +148,21 @@ def _register() -> None:
             u = mi.Float64(sample2.x) * c.width + (c.u0 - 0.5)
             v = mi.Float64(sample2.y) * c.height + (c.v0 - 0.5)
             x, y = self._plate(u, v)
-            trans = cam.reseau_transmission(x, y, xp, self._gather_reseau if cam.reseau is not None else None)
-            t = mi.Float64(sample1)
+            if cam.reseau is not None:
+                # the reseau's exact coverage of this sample's pixel (see FrameCamera.reseau_transmission)
+                iu, iv = dr.floor(u + 0.5), dr.floor(v + 0.5)
+                xl, yl = self._plate(iu - 0.5, iv)
+                xr, yr = self._plate(iu + 0.5, iv)
+                xt, yt = self._plate(iu, iv - 0.5)
+                xb, yb = self._plate(iu, iv + 0.5)
+                hx = 0.5 * dr.sqrt(dr.square(xr - xl) + dr.square(yr - yl))
+                hy = 0.5 * dr.sqrt(dr.square(xb - xt) + dr.square(yb - yt))
+                trans = cam.reseau_transmission(0.5 * (xl + xr), 0.5 * (yt + yb), hx, hy, xp, self._gather_reseau)
+            else:
+                trans = mi.Float64(1.0)
+            # the exposure time: the shutter is open over [0, 1) (Mitsuba draws it only when the
+            # shutter time is positive; ``sample1`` is the wavelength sample, 0 in mono variants)
+            t = mi.Float64(time)
             (ox, oy, oz), (dx, dy, dz) = cam.ray_from_plate(x, y, t, xp)
             ray = mi.Ray3f(mi.Point3f(mi.Float(ox), mi.Float(oy), mi.Float(oz)),
                            mi.Vector3f(mi.Float(dx), mi.Float(dy), mi.Float(dz)))
@@ -240,20 +253,21 @@ def _mesh(frame: TerrainFrame, fp: tuple):
     return mesh, tex
 
 
-def _target(center, e1, e2, half, albedo):
+def _target(center, e1, e2, radius, albedo):
+    """A flat disk target (Mitsuba's unit ``disk``: radius 1 in its xy-plane) facing up."""
     from mitsuba import ScalarTransform4f as T
 
     m = np.eye(4)
-    m[:3, 0] = e1 * half
-    m[:3, 1] = e2 * half
+    m[:3, 0] = e1 * radius
+    m[:3, 1] = e2 * radius
     m[:3, 2] = np.cross(e1, e2)
     m[:3, 3] = center
-    return {"type": "rectangle", "to_world": T(m.tolist()),
+    return {"type": "disk", "to_world": T(m.tolist()),
             "bsdf": {"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": {"type": "uniform",
                                                                                       "value": float(albedo)}}}}
 
 
-def render_tile(frame: TerrainFrame, window: tuple, *, spp: int | None = None, seed: int = 0) -> tuple[np.ndarray, str]:
+def render_tile(frame: TerrainFrame, window: tuple, *, spp: int | None = None, seed: int = 0, sampler: str | None = None) -> tuple[np.ndarray, str]:
     """Noise-free relative exposure of a pixel window (u0, v0, w, h), (h, w) float32, and the variant."""
     scene = frame.scene
     try:
@@ -279,10 +293,10 @@ def render_tile(frame: TerrainFrame, window: tuple, *, spp: int | None = None, s
     d = {
         "type": "scene",
         "integrator": {"type": "direct", "emitter_samples": 1, "bsdf_samples": 0},
-        "sensor": {"type": "stellarframe_frame", "config_id": cid,
+        "sensor": {"type": "stellarframe_frame", "config_id": cid, "shutter_open": 0.0, "shutter_close": 1.0,
                    "film": {"type": "hdrfilm", "width": w, "height": h, "pixel_format": "luminance",
                             "component_format": "float32", "rfilter": {"type": "box"}, "sample_border": False},
-                   "sampler": {"type": scene.render.sampler, "sample_count": int(spp or scene.render.spp)}},
+                   "sampler": {"type": sampler or scene.render.sampler, "sample_count": int(spp or scene.render.spp)}},
         "sun": {"type": "directional", "direction": (-g.sun_local).tolist(), "irradiance": {"type": "uniform",
                                                                                           "value": math.pi}},
         "terrain": mesh,

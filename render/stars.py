@@ -85,7 +85,7 @@ def render_expected(scene: Scene, fm: ForwardModel, wide: FieldStars, flux_e, tr
 def render_star_field(scene: Scene, catalog: Catalog, *, noise: bool = True) -> StarRender:
     """Render a stellar scene (analytic or Mitsuba, per ``scene.render.renderer``) through the detector."""
     if scene.scene.kind != "stellar":
-        raise SceneError('terrain scenes need the terrain renderer (issue 7), not built yet',
+        raise SceneError('a terrain scene is rendered by `stellarframe render` (pipeline/terrain.py), not as a star field',
                          file=scene.source, table="scene", key="kind")
     fm = ForwardModel(scene)
     cam = fm.intrinsics

@@ -57,7 +57,9 @@ class FrameCamera:
         self.motion_mm = tuple(m * 1e-3 for m in scene.film.image_motion_um)
         self.reseau: ReseauLayout | None = reseau_layout(scene) if scene.film.reseau else None
         g = self.geom
-        self.cam_geo = g.camera_local_m - g.earth_centre_local_m
+        # ray-trace coordinates: relative to the centre of the atmosphere's sphere (frame_geometry)
+        self.centre = g.sphere_centre_local_m
+        self.cam_geo = g.camera_local_m - self.centre
         self.up = self.cam_geo / np.linalg.norm(self.cam_geo)
         self.h_top_m = float(h_top_m)
         self.r_top_m = g.r_surface_m + self.h_top_m
@@ -99,7 +101,7 @@ class FrameCamera:
         """Unit directions (n, 3), local axes, in which the camera sees ground points (n, 3) before
         aberration (refraction only; straight lines in a vacuum)."""
         p = np.atleast_2d(np.asarray(p_local, float))
-        pg = p - self.geom.earth_centre_local_m
+        pg = p - self.centre
         rp = np.linalg.norm(pg, axis=1)
         if np.any(rp > self.r_top_m + 1e-6):
             raise ValueError("a ground point lies above the top of the relief (h_top_m)")
@@ -192,31 +194,39 @@ class FrameCamera:
         cam = tuple(float(c) for c in self.cam_geo)
         up = tuple(float(c) for c in self.up)
         point, direction = ray_at_top(cam, up, (dx, dy, dz), self.table, self.r_top_m, xp)
-        e = self.geom.earth_centre_local_m
+        e = self.centre
         origin = (point[0] + float(e[0]), point[1] + float(e[1]), point[2] + float(e[2]))
         return origin, direction
 
-    def reseau_transmission(self, x_mm, y_mm, xp=np, gather=None):
-        """Transmission (1 or 1 - opacity) of the reseau at plate points (NumPy or Dr.Jit).
+    def reseau_transmission(self, xc_mm, yc_mm, hx_mm, hy_mm, xp=np, gather=None):
+        """Mean transmission of the reseau over pixel footprints (NumPy or Dr.Jit).
 
-        ``gather(table, index)`` reads the true cross positions in Dr.Jit; NumPy indexes directly.
+        A pixel's footprint on the plate is taken as the box of half-sizes (hx, hy) mm centred at
+        (xc, yc) (the scanner and film maps are a scale and a rotation of < 1e-3 rad over a pixel);
+        the cross is two rectangles, so the covered fraction is exact: the rendered crosses carry no
+        sampling noise, and their centroids (noise-free) are their true positions. ``gather(index)``
+        reads the true cross positions in Dr.Jit; NumPy indexes directly.
         """
         r = self.reseau
         f = self.scene.film
         if r is None:
-            return 1.0 + 0.0 * x_mm
-        col = xp.round(x_mm / r.pitch_mm + (r.n_cols - 1) / 2.0)
-        row = xp.round((r.n_rows - 1) / 2.0 - y_mm / r.pitch_mm)
+            return 1.0 + 0.0 * xc_mm
+        col = xp.round(xc_mm / r.pitch_mm + (r.n_cols - 1) / 2.0)
+        row = xp.round((r.n_rows - 1) / 2.0 - yc_mm / r.pitch_mm)
         valid = (col >= 0) & (col <= r.n_cols - 1) & (row >= 0) & (row <= r.n_rows - 1)
-        col_c = xp.clip(col, 0, r.n_cols - 1) if xp is np else xp.minimum(xp.maximum(col, 0), r.n_cols - 1)
-        row_c = xp.clip(row, 0, r.n_rows - 1) if xp is np else xp.minimum(xp.maximum(row, 0), r.n_rows - 1)
+        col_c = xp.minimum(xp.maximum(col, 0), r.n_cols - 1)
+        row_c = xp.minimum(xp.maximum(row, 0), r.n_rows - 1)
         if gather is None:
             idx = (row_c * r.n_cols + col_c).astype(int)
             nx, ny = r.true_mm[idx, 0], r.true_mm[idx, 1]
         else:
             nx, ny = gather(row_c * r.n_cols + col_c)
-        qx = xp.abs(x_mm - nx)
-        qy = xp.abs(y_mm - ny)
+        ax, ay = xc_mm - nx, yc_mm - ny  # pixel centre relative to the cross centre
+
+        def ov(a, h, half):  # length of [a - h, a + h] within [-half, half]
+            return xp.maximum(xp.minimum(a + h, half) - xp.maximum(a - h, -half), 0.0)
+
         arm, half = f.reseau_arm_mm, 0.5 * f.reseau_line_um * 1e-3
-        inside = valid & (((qx <= arm) & (qy <= half)) | ((qy <= arm) & (qx <= half)))
-        return xp.where(inside, 1.0 - f.reseau_opacity, 1.0)
+        covered = (ov(ax, hx_mm, arm) * ov(ay, hy_mm, half) + ov(ax, hx_mm, half) * ov(ay, hy_mm, arm)
+                   - ov(ax, hx_mm, half) * ov(ay, hy_mm, half)) / (4.0 * hx_mm * hy_mm)
+        return xp.where(valid, 1.0 - f.reseau_opacity * covered, 1.0)

@@ -93,6 +93,11 @@ class FrameGeometry:
         Unit vector towards the Sun, local axes.
     azimuth_rad, lat0_rad, lon0_rad : float
         A0 and the camera's geocentric latitude and longitude (GOPSS eqs. 3.4-3.6).
+    sphere_centre_local_m, r_surface_m :
+        The sphere that osculates the ellipsoid at the origin (Gaussian mean radius sqrt(M N), centre
+        on the geodetic normal): the layered atmosphere is concentric with it, so "height" in the
+        refraction model departs from the ellipsoidal height by < 15 m within 300 km (a geocentric
+        sphere would be off by ~700 m across a 2-degree footprint).
     """
 
     origin_ecef_m: np.ndarray
@@ -105,11 +110,8 @@ class FrameGeometry:
     azimuth_rad: float
     lat0_rad: float
     lon0_rad: float
-
-    @property
-    def r_surface_m(self) -> float:
-        """Geocentric radius of the local origin (the sphere of the layered atmosphere)."""
-        return float(np.linalg.norm(self.earth_centre_local_m))
+    sphere_centre_local_m: np.ndarray
+    r_surface_m: float
 
     @property
     def beta(self) -> np.ndarray:
@@ -174,6 +176,14 @@ def frame_geometry(scene: Scene) -> FrameGeometry:
             raise SceneError(f"the Sun is {el:.1f} deg above the horizon at the nadir at this epoch (at least 5 "
                              "needed); pick another epoch or set terrain.sun_elevation_deg", file=file,
                              table="terrain", key="sun_elevation_deg")
-    return FrameGeometry(origin_ecef_m=origin, R_local_from_ecef=O, camera_local_m=O @ (r - origin),
+    lat_g, lon_g, _ = geodetic_from_ecef(origin)
+    e2 = WGS84_F * (2 - WGS84_F)
+    w = 1.0 - e2 * math.sin(float(lat_g)) ** 2
+    N = a / math.sqrt(w)
+    M = a * (1 - e2) / w**1.5
+    R = math.sqrt(M * N)
+    n_geod = np.array([math.cos(lat_g) * math.cos(lon_g), math.cos(lat_g) * math.sin(lon_g), math.sin(lat_g)])
+    centre = origin - R * n_geod
+    return FrameGeometry(origin_ecef_m=origin, sphere_centre_local_m=O @ (centre - origin), r_surface_m=R, R_local_from_ecef=O, camera_local_m=O @ (r - origin),
                          earth_centre_local_m=O @ (-origin), velocity_local_m_s=O @ v, R_cam_from_local=R_cam,
                          sun_local=O @ sun_ecef, azimuth_rad=A0, lat0_rad=phi0, lon0_rad=lam0)

@@ -209,9 +209,9 @@ class Terrain:
     sun_elevation_deg: float | None = spec(optional=True, gt=0, le=90, doc="absent: from the epoch and place (ERFA)")
     sun_azimuth_deg: float | None = spec(optional=True, ge=-360, le=360)
     landmarks: int = spec(20, kind="int", ge=0, le=100_000, doc="ground control targets")
-    landmark_size_m: float = spec(150.0, gt=0, le=1e4, doc="side of the white square")
+    landmark_size_m: float = spec(150.0, gt=0, le=1e4, doc="diameter of the white disk")
     landmark_albedo: float = spec(0.95, ge=0, le=1)
-    surround_albedo: float = spec(0.02, ge=0, le=1, doc="black square of 3x the side under each target")
+    surround_albedo: float = spec(0.02, ge=0, le=1, doc="black disk of 3x the diameter under each target")
     flat: bool = spec(False, kind="bool", doc="uniform albedo 0.5 and a smooth ellipsoid (calibration frames)")
 
 

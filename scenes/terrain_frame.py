@@ -86,7 +86,7 @@ def height_bounds(scene: Scene) -> tuple[float, float]:
 def _ground(cam: FrameCamera, u, v, h_m: float, t: float = 0.5) -> np.ndarray:
     x, y = cam.plate_from_pixel(np.ravel(u), np.ravel(v))
     o, d = cam.ray_from_plate(x, y, t)
-    e = cam.geom.earth_centre_local_m
+    e = cam.centre
     og = np.stack(o, axis=-1) - e
     return straight_to_radius(og, np.stack(d, axis=-1), cam.geom.r_surface_m + h_m) + e
 
@@ -104,7 +104,7 @@ def _footprint(cam: FrameCamera, h_lo: float, h_hi: float, window: tuple, margin
     bu = np.concatenate([us, us, np.full(n, us[0]), np.full(n, us[-1])])
     bv = np.concatenate([np.full(n, vs[0]), np.full(n, vs[-1]), vs, vs])
     x, y = cam.plate_from_pixel(bu, bv)
-    e = cam.geom.earth_centre_local_m
+    e = cam.centre
     pts = []
     for t in (0.0, 0.5, 1.0):  # the image motion sweeps the window over the ground
         o, d = cam.ray_from_plate(x, y, t)
@@ -137,7 +137,7 @@ def _landmarks(scene: Scene, frame_pixels, cam: FrameCamera, src: TerrainSource)
     lat_r, lon_r, _ = geodetic_from_ecef(cam.geom.ecef_from_local(ground))
     lat, lon = np.degrees(lat_r), np.degrees(lon_r)
     dem = src.dem
-    half = 1.6 * t.landmark_size_m  # the black surround's half-diagonal, with room
+    half = 1.6 * t.landmark_size_m  # beyond the black surround's radius (1.5 diameters), with room
     h = np.empty(n)
     for i in range(n):
         dr = half / (dem.dlat_deg * 111_132.954)

@@ -1,0 +1,95 @@
+"""Tiles of a terrain frame: the tile grid, one tile's finished pixels, and the worker-side task.
+
+A tile is a chunk of the output Zarr array (``tile_px`` square, the last row and column of tiles
+cut to the frame), so each finished tile is written as whole chunks and never shares a chunk with
+another: tiles can run in any order on any worker. Its noise comes from its own random stream
+(scene seed, tile row, tile column): a frame is the same whether it was rendered in one process or
+on many, in one run or resumed.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ..scenes.film import stream
+from ..scenes.model import Scene
+from ..scenes.terrain_frame import TerrainFrame, terrain_frame
+from .detector import apply_detector
+
+__all__ = ["tile_grid", "finish_tile", "render_tile_into", "grain_sigma", "frame_for"]
+
+_FRAMES: dict = {}
+
+
+def frame_for(scene: Scene, key: str) -> TerrainFrame:
+    """The process's cached :class:`TerrainFrame` of a scene (keyed by its hash)."""
+    if key not in _FRAMES:
+        _FRAMES.clear()
+        _FRAMES[key] = terrain_frame(scene)
+    return _FRAMES[key]
+
+
+def tile_grid(scene: Scene) -> tuple[tuple, list[tuple]]:
+    """(window (u0, v0, w, h), tiles [(row, col, (u0, v0, w, h)) ...]) of a terrain scene."""
+    cam, r = scene.camera, scene.render
+    win = tuple(int(x) for x in r.window_px) if r.window_px is not None else (0, 0, cam.width_px, cam.height_px)
+    u0, v0, w, h = win
+    t = r.tile_px
+    tiles = []
+    for i in range(math.ceil(h / t)):
+        for j in range(math.ceil(w / t)):
+            tiles.append((i, j, (u0 + j * t, v0 + i * t, min(t, w - j * t), min(t, h - i * t))))
+    return win, tiles
+
+
+def grain_sigma(scene: Scene) -> float:
+    """Relative rms of film grain per scan pixel: ln(10) * sigma_D(48 um) * 48 um / pitch (Selwyn's
+    law, granularity ~ 1 / sqrt(area)), sigma_D = rms_granularity / 1000 (Kodak's diffuse RMS
+    granularity at density 1)."""
+    return math.log(10.0) * scene.film.rms_granularity * 1e-3 * 48.0 / scene.camera.pixel_pitch_um
+
+
+def finish_tile(scene: Scene, exposure: np.ndarray, row: int, col: int, *, noise: bool = True) -> np.ndarray:
+    """Film grain (float32 relative exposure) or detector noise (ADU) on one tile's exposure."""
+    rng = stream(scene, "noise", row, col)
+    if scene.film.medium == "digital":
+        return apply_detector(exposure * scene.film.white_e, scene.detector, rng, noise=noise).adu
+    if not noise or scene.film.rms_granularity == 0:
+        return exposure.astype(np.float32)
+    s = grain_sigma(scene)
+    return (exposure * (1.0 + s * rng.standard_normal(exposure.shape))).astype(np.float32)
+
+
+def render_tile_into(scene: Scene, key: str, row: int, col: int, window: tuple, frame_window: tuple,
+                     store: str, done_dir: str) -> dict:
+    """Render one tile, write it into the Zarr array at ``store`` and mark it done; returns timings.
+
+    Runs on a Dask worker (or in-process). The marker is written after the pixels (atomically, by
+    rename), so a tile killed midway has no marker and is rendered again on resume.
+    """
+    import time
+
+    import zarr
+
+    from .mitsuba_frame import render_tile
+
+    t0 = time.perf_counter()
+    frame = frame_for(scene, key)
+    t1 = time.perf_counter()
+    exposure, variant = render_tile(frame, window, seed=int(stream(scene, "noise", row, col, 1).integers(2**31)))
+    t2 = time.perf_counter()
+    pixels = finish_tile(scene, exposure, row, col)
+    arr = zarr.open_array(store, mode="r+")
+    u0, v0, w, h = window
+    fu, fv = frame_window[0], frame_window[1]
+    arr[v0 - fv:v0 - fv + h, u0 - fu:u0 - fu + w] = pixels
+    marker = Path(done_dir) / f"{row}_{col}"
+    tmp = marker.with_suffix(".tmp")
+    tmp.write_text(variant)
+    os.replace(tmp, marker)
+    return {"row": row, "col": col, "time_setup_s": t1 - t0, "time_render_s": t2 - t1,
+            "time_write_s": time.perf_counter() - t2, "variant": variant}
