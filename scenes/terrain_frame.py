@@ -91,6 +91,14 @@ def _ground(cam: FrameCamera, u, v, h_m: float, t: float = 0.5) -> np.ndarray:
     return straight_to_radius(og, np.stack(d, axis=-1), cam.geom.r_surface_m + h_m) + e
 
 
+def _nominal(cam: FrameCamera) -> FrameCamera:
+    from dataclasses import replace
+
+    sc = cam.scene
+    off = replace(sc.effects, refraction=False, aberration=False, distortion=False, film_deformation=False)
+    return FrameCamera(replace(sc, effects=off), cam.h_top_m, cam.geom)
+
+
 def _shadow_margin_m(cam: FrameCamera, h_lo: float, h_hi: float) -> float:
     sun_up = float(cam.geom.sun_local[2])
     return (h_hi - h_lo) / max(math.tan(math.asin(min(max(sun_up, 1e-3), 1.0))), 1e-3)
@@ -133,7 +141,9 @@ def _landmarks(scene: Scene, frame_pixels, cam: FrameCamera, src: TerrainSource)
     ci, cj = cells // k, cells % k
     u = 0.08 * W + (cj + rng.uniform(0.25, 0.75, n)) * 0.84 * W / k
     v = 0.08 * H + (ci + rng.uniform(0.25, 0.75, n)) * 0.84 * H / rows
-    ground = _ground(cam, u, v, t.mean_height_m)
+    # placed with the nominal camera (no refraction, aberration, distortion or film): the targets
+    # stay on the same ground whichever effects a scene turns on
+    ground = _ground(_nominal(cam), u, v, t.mean_height_m)
     lat_r, lon_r, _ = geodetic_from_ecef(cam.geom.ecef_from_local(ground))
     lat, lon = np.degrees(lat_r), np.degrees(lon_r)
     dem = src.dem
