@@ -46,9 +46,12 @@ def cmd_render(args) -> int:
 def _render_terrain(args, scene) -> int:
     from .terrain import render_terrain
 
-    if args.workers < 1:
-        raise StellarframeInputError(f"--workers must be >= 1, got {args.workers}")
-    res = render_terrain(scene, Path(args.out), scheduler=args.scheduler, workers=args.workers)
+    if args.workers < 0:
+        raise StellarframeInputError(f"--workers must be >= 0 (0: in this process, no Dask), got {args.workers}")
+    if args.workers == 0 and args.scheduler is not None:
+        raise StellarframeInputError("--workers 0 renders in this process; it cannot go with --scheduler")
+    res = render_terrain(scene, Path(args.out), scheduler=args.scheduler, workers=max(args.workers, 1),
+                         in_process=args.workers == 0)
     u0, v0, w, h = res["window_px"]
     mpx = w * h / 1e6
     print(f"rendered {w} x {h} px ({res['tiles']} tiles, {res['rendered']} this run"
