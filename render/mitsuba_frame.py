@@ -35,8 +35,9 @@ from .variant import VariantError, use_variant
 
 __all__ = ["GRID_PX", "render_tile"]
 
-#: spacing of the pixel grid on which scanner and film are inverted
-GRID_PX = 8
+#: spacing of the pixel grid on which scanner and film are inverted: bilinear interpolation of
+#: fields that vary over >= 20 mm errs by < 1e-3 um at 16 px of 100 um (tested at 5 um too)
+GRID_PX = 16
 _CONFIGS: dict = {}
 _IDS = itertools.count()
 _REGISTERED: set = set()
@@ -267,8 +268,16 @@ def _target(center, e1, e2, radius, albedo):
                                                                                       "value": float(albedo)}}}}
 
 
-def render_tile(frame: TerrainFrame, window: tuple, *, spp: int | None = None, seed: int = 0, sampler: str | None = None) -> tuple[np.ndarray, str]:
-    """Noise-free relative exposure of a pixel window (u0, v0, w, h), (h, w) float32, and the variant."""
+def render_tile(frame: TerrainFrame, window: tuple, *, spp: int | None = None, seed: int = 0,
+                sampler: str | None = None, timings: dict | None = None) -> tuple[np.ndarray, str]:
+    """Noise-free relative exposure of a pixel window (u0, v0, w, h), (h, w) float32, and the variant.
+
+    ``timings``, when given, receives ``setup_s`` (grid inversion, DEM/texture crop, mesh, scene)
+    and ``render_s`` (Mitsuba's render).
+    """
+    import time
+
+    t_start = time.perf_counter()
     scene = frame.scene
     try:
         variant = use_variant(scene.render.variant, scene.render.threads)
@@ -313,8 +322,11 @@ def render_tile(frame: TerrainFrame, window: tuple, *, spp: int | None = None, s
         d[f"gcp{i}_surround"] = _target(c - 0.5 * TARGET_GAP_M * up, lm.east_local[i], lm.north_local[i],
                                         1.5 * lm.size_m, t.surround_albedo)
     mscene = mi.load_dict(d)
+    t_setup = time.perf_counter()
     img = mi.render(mscene, spp=int(spp or scene.render.spp), seed=int(seed % 2**31))
     out = img.numpy().astype(np.float32).reshape(h, w)
+    if timings is not None:
+        timings.update(setup_s=t_setup - t_start, render_s=time.perf_counter() - t_setup)
     _CONFIGS.pop(cid, None)
     return out, variant
 

@@ -151,8 +151,9 @@ class FrameCamera:
     def pixel_from_plate(self, x_mm, y_mm):
         return self.scanner.apply(*self.film.apply(x_mm, y_mm))
 
-    def plate_from_pixel(self, u_px, v_px, iterations: int = 8):
-        """Invert film and scanner (Newton with the linear part's Jacobian); mm."""
+    def plate_from_pixel(self, u_px, v_px, iterations: int = 6, tol_px: float = 1e-9):
+        """Invert film and scanner (Newton with the linear part's Jacobian: the nonlinear part's
+        gradient is ~1e-4, so each step gains 4 digits); mm."""
         u = np.asarray(u_px, float)
         v = np.asarray(v_px, float)
         s = self.scanner
@@ -168,6 +169,8 @@ class FrameCamera:
             du, dv = u - pu, v - pv
             x = x + Ai[0, 0] * du + Ai[0, 1] * dv
             y = y + Ai[1, 0] * du + Ai[1, 1] * dv
+            if np.max(np.abs(du), initial=0.0) < tol_px and np.max(np.abs(dv), initial=0.0) < tol_px:
+                break
         return x, y
 
     # ---- render direction (NumPy or Dr.Jit) ---------------------------------------------------

@@ -59,11 +59,16 @@ def value_noise(rows: np.ndarray, cols: np.ndarray, *, base_cells: float, octave
         ir, ic = np.floor(fr).astype(np.int64), np.floor(fc).astype(np.int64)
         tr, tc = fr - ir, fc - ic
         sr, sc = tr * tr * (3 - 2 * tr), tc * tc * (3 - 2 * tc)
-        R0, C0 = ir[:, None], ic[None, :]
-        v00 = _hash_uniform(R0, C0, o, seed)
-        v01 = _hash_uniform(R0, C0 + 1, o, seed)
-        v10 = _hash_uniform(R0 + 1, C0, o, seed)
-        v11 = _hash_uniform(R0 + 1, C0 + 1, o, seed)
+        # hash each lattice node once, then gather (coarse octaves have far fewer nodes than the grid)
+        r0, c0 = int(ir.min()), int(ic.min())
+        lr = np.arange(r0, int(ir.max()) + 2, dtype=np.int64)
+        lc = np.arange(c0, int(ic.max()) + 2, dtype=np.int64)
+        lat = _hash_uniform(lr[:, None], lc[None, :], o, seed)
+        jr, jc = ir - r0, ic - c0
+        v00 = lat[np.ix_(jr, jc)]
+        v01 = lat[np.ix_(jr, jc + 1)]
+        v10 = lat[np.ix_(jr + 1, jc)]
+        v11 = lat[np.ix_(jr + 1, jc + 1)]
         a = v00 + (v01 - v00) * sc[None, :]
         b = v10 + (v11 - v10) * sc[None, :]
         amp = persistence**o

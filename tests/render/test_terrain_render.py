@@ -136,3 +136,10 @@ def test_four_tiles_equal_the_one_piece_render():
 
     (dx, dy), _ = cv2.phaseCorrelate(one, mosaic)
     assert np.hypot(dx, dy) < 0.01
+
+
+def test_full_format_scene_renders_any_window():
+    """The 4.2 Gpx cluster scene renders a window on its own (each tile loads only its ground)."""
+    fr = terrain_frame(load_scene(SCENES / "gopss-terrain-full.toml"))
+    img, _ = render_tile(fr, (45_000, 20_000, 64, 64), spp=2)
+    assert img.shape == (64, 64) and np.all(np.isfinite(img)) and 0.01 < img.mean() < 1.0
