@@ -147,17 +147,21 @@ def _read_array(path: Path, *, file: str, key: str) -> tuple[np.ndarray, tuple |
 
             with tifffile.TiffFile(path) as tf:
                 page = tf.pages[0]
+                # read the tag values while the file is open
                 scale = page.tags.get("ModelPixelScaleTag")
+                scale = None if scale is None else tuple(scale.value)
                 tie = page.tags.get("ModelTiepointTag")
+                tie = None if tie is None else tuple(tie.value)
                 nodata = page.tags.get("GDAL_NODATA")
+                nodata = None if nodata is None else nodata.value
                 arr = page.asarray()
             arr = np.asarray(arr, dtype=np.float64)
             if nodata is not None:
-                arr[arr == float(str(nodata.value).strip("\x00"))] = np.nan
+                arr[arr == float(str(nodata).strip("\x00"))] = np.nan
             extent = None
             if scale is not None and tie is not None:
-                sx, sy = scale.value[0], scale.value[1]
-                lon_w, lat_n = tie.value[3], tie.value[4]
+                sx, sy = scale[0], scale[1]
+                lon_w, lat_n = tie[3], tie[4]
                 # PixelIsArea corners -> node centres
                 extent = (lat_n - sy * (arr.shape[0] - 0.5), lat_n - 0.5 * sy, lon_w + 0.5 * sx,
                           lon_w + sx * (arr.shape[1] - 0.5))

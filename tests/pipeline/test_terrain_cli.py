@@ -166,3 +166,32 @@ def test_render_refuses_bad_tile_arguments(tmp_path, capsys):
     assert main(["render", str(SCENE), "--out", str(tmp_path / "o"), "--scheduler", "nohost"]) == 2
     assert "--scheduler" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_geotiff_dem_and_digital_back(tmp_path):
+    """A GeoTIFF DEM (EPSG:4326 tie point + pixel scale) is read with its georeference, and a
+    digital back gives ADU through the detector model."""
+    import tifffile
+
+    lat_n, lon_w, step = 43.0, 46.0, 0.02
+    dem = 400.0 + 50.0 * np.sin(np.arange(351)[:, None] / 9.0) * np.cos(np.arange(301)[None, :] / 7.0)
+    # PixelIsArea: the tie point is the north-west corner of pixel (0, 0)
+    tifffile.imwrite(tmp_path / "dem.tif", dem.astype(np.float32), extratags=[
+        (33550, "d", 3, (step, step, 0.0)), (33922, "d", 6, (0.0, 0.0, 0.0, lon_w - step / 2, lat_n + step / 2, 0.0))])
+    scene = tmp_path / "s.toml"
+    scene.write_text(_edit(BASE, "[terrain]\n", '[terrain]\ndem = "dem.tif"\n'))
+    out = tmp_path / "o"
+    assert main(["render", str(scene), "--out", str(out), "--workers", "0", "--set", "render.window_px=[2000, 1000, 64, 64]",
+                 "--set", 'film.medium="digital"', "--set", "render.spp=1"]) == 0
+    img = _frame(out)
+    assert img.dtype == np.uint16 and img.shape == (64, 64)
+    from stellarframe.scenes.loader import load_scene
+    from stellarframe.scenes.terrain_frame import terrain_frame
+
+    fr = terrain_frame(load_scene(scene))
+    d = fr.source.dem
+    assert d.lat_north_deg == pytest.approx(lat_n) and d.lon_west_deg == pytest.approx(lon_w)
+    assert np.array_equal(d.crop(10, 12, 20, 23), dem[10:12, 20:23].astype(np.float32).astype(float))
+    truth = read_csv(out / "truth.csv")
+    h = [float(x) for x, k in zip(truth["h_m"], truth["kind"]) if k == "landmark"]
+    assert 350.0 < min(h) and max(h) < 460.0  # on this DEM (plus the 1 m lift), not the fractal one
