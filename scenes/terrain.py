@@ -8,7 +8,7 @@ holds the whole terrain (issue 7: "each tile loads only the terrain it sees").
   for heights, 0.5 for albedo) whose lattice values come from a hash of (octave, lattice index,
   seed): any crop evaluates to exactly the numbers of the whole grid, in any order, on any worker.
 - A file: ``.npy`` (with ``terrain.dem_extent_deg``) or a GeoTIFF in EPSG:4326 (its tie point and
-  pixel scale give the extent), memory-mapped when the layout allows. Holes (NaN, or GDAL's nodata)
+  pixel scale give the extent; a .npy is memory-mapped, a GeoTIFF read whole). Holes (NaN, or GDAL's nodata)
   are refused with the file named: a DEM with holes has no ground to render there.
 - Albedo from a file (``.npy`` or any image imageio reads, one channel or RGB averaged) spans the
   DEM's extent; its aspect ratio must match the DEM's (a texture of the wrong shape is an error).

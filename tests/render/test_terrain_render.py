@@ -101,6 +101,7 @@ def test_rendered_velocity_aberration_at_5_um_scanning():
     pitch_um = 5.0
     measured_um = np.subtract(shifts[0], shifts[1]) * pitch_um
     truth_um = np.subtract(predicted[0], predicted[1]) * pitch_um
+    print(f"aberration shift: rendered {measured_um} um, truth {truth_um} um")
     assert np.hypot(*(measured_um - truth_um)) < LANDMARK_TOL_PX * pitch_um
     assert 8.0 < np.hypot(*truth_um) < 10.5
 
