@@ -63,8 +63,17 @@ def check_image(data: np.ndarray, name: str) -> np.ndarray:
 
 
 def read_image(path: str | Path) -> MeasuredImage:
-    """Read an image file (FITS, TIFF, PNG, JPEG) as a :class:`MeasuredImage`."""
+    """Read an image (FITS, TIFF, PNG, JPEG, or a Zarr array such as frame.zarr) as a :class:`MeasuredImage`."""
     p = Path(path)
+    if p.is_dir() and (p.suffix.lower() == ".zarr" or (p / "zarr.json").exists()):
+        # a terrain frame (frame.zarr, one 2-D array)
+        try:
+            import zarr
+
+            data = zarr.open_array(str(p), mode="r")[:]
+        except Exception as exc:  # zarr raises several types on a corrupt store
+            raise DataError(f"{p}: not a readable Zarr array ({exc.__class__.__name__}: {exc})") from None
+        return MeasuredImage(check_image(np.asarray(data), str(p)), None, None, {})
     if not p.is_file():
         raise DataError(f"{p}: image file not found")
     suffix = p.suffix.lower()

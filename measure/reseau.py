@@ -155,6 +155,21 @@ class ReseauResult:
     summary: dict = field(default_factory=dict)
 
 
+def _cubic_fit(cols, rows, u, v, ok) -> np.ndarray:
+    """Robust (two-pass) cubic polynomial surfaces u(col, row), v(col, row); predictions at all nodes."""
+    c = (cols - cols.mean()) / max(np.ptp(cols), 1)
+    r = (rows - rows.mean()) / max(np.ptp(rows), 1)
+    X = np.stack([c**i * r**j for i in range(4) for j in range(4 - i)], axis=1)
+    sel = ok.copy()
+    for _ in range(2):
+        coef, *_ = np.linalg.lstsq(X[sel], np.c_[u[sel], v[sel]], rcond=None)
+        pred = X @ coef
+        e = np.hypot(u - pred[:, 0], v - pred[:, 1])
+        thr = 5.0 * 1.4826 * float(np.nanmedian(e[sel])) + 1e-6
+        sel = ok & (e < thr)
+    return pred
+
+
 def _affine_fit(ij: np.ndarray, uv: np.ndarray) -> np.ndarray:
     X = np.c_[ij, np.ones(len(ij))]
     A, *_ = np.linalg.lstsq(X, uv, rcond=None)
@@ -326,7 +341,10 @@ def measure_reseau(image: np.ndarray, rows: int, cols: int, pitch_px: float, *, 
     if ok.sum() >= 6:
         A_abs = _affine_fit(np.c_[cols_all[ok], rows_all[ok]], np.c_[u[ok], v[ok]])
         pred = (A_abs @ np.c_[cols_all, rows_all, np.ones(n)].T).T
-        res = np.hypot(u - pred[:, 0], v - pred[:, 1])
+        # lens and film distortion bend the lattice smoothly: judge outliers against a cubic
+        # surface through the marks (an affine would flag the corners of a distorted frame)
+        smooth = _cubic_fit(cols_all, rows_all, u, v, ok) if ok.sum() >= 30 else pred
+        res = np.hypot(u - smooth[:, 0], v - smooth[:, 1])
         # film and lens distortion bend the lattice by up to a few px: the robust scatter of the
         # residuals (not the marks' sigmas) sets the outlier bound
         mad = float(np.median(np.abs(res[ok] - np.median(res[ok])))) * 1.4826

@@ -10,7 +10,7 @@ import sys
 __all__ = ["main", "build_parser"]
 
 NOT_BUILT = {
-    "budget": 8, "reseau": 8, "triangulate": 9,
+    "budget": 8, "triangulate": 9,
 }
 
 
@@ -80,6 +80,14 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument("--batch-size", type=int, default=20)
     cp.add_argument("--workers", type=int, default=None, help="local cluster size (default: 2)")
     scene_opts(cp)
+    rs = sub.add_parser("reseau", help="find and measure the reseau crosses of a scan: reseau.csv, reseau.json")
+    rs.add_argument("image", help="a scan (TIFF, PNG, FITS) or a rendered frame.zarr")
+    rs.add_argument("--rows", type=int, required=True, help="cross rows (along v)")
+    rs.add_argument("--cols", type=int, required=True, help="cross columns (along u)")
+    rs.add_argument("--pitch-px", type=float, required=True, help="approximate cross spacing, px")
+    rs.add_argument("--arm-px", type=float, default=None, help="arm length from the centre (default: estimated)")
+    rs.add_argument("--line-px", type=float, default=None, help="line width (default: estimated)")
+    rs.add_argument("--out", default=None, help="folder for reseau.csv and reseau.json (default: print only)")
     for name, issue in NOT_BUILT.items():
         sp = sub.add_parser(name, help=f"not built yet (issue {issue})")
         sp.add_argument("rest", nargs=argparse.REMAINDER)

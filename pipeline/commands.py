@@ -13,7 +13,7 @@ from ..scenes.loader import load_scene
 from .outputs import OutputDir, read_csv, write_csv, write_json
 from .provenance import provenance
 
-__all__ = ["cmd_render", "cmd_measure", "cmd_adjust", "cmd_run", "cmd_precision", "cmd_solve", "cmd_centroid_test",
+__all__ = ["cmd_render", "cmd_reseau", "cmd_measure", "cmd_adjust", "cmd_run", "cmd_precision", "cmd_solve", "cmd_centroid_test",
            "cmd_campaign"]
 
 
@@ -57,6 +57,31 @@ def _render_terrain(args, scene) -> int:
     print(f"rendered {w} x {h} px ({res['tiles']} tiles, {res['rendered']} this run"
           f"{', resumed' if res['resumed'] else ''}) in {res['wall_s']:.1f} s ({mpx / max(res['wall_s'], 1e-9):.2f} Mpx/s) "
           f"into {Path(args.out).resolve()}")
+    return 0
+
+
+def cmd_reseau(args) -> int:
+    from ..measure.image_io import read_image
+    from ..measure.reseau import measure_reseau
+
+    out = OutputDir(args.out) if args.out else None
+    img = read_image(args.image)
+    res = measure_reseau(img.data, args.rows, args.cols, args.pitch_px, arm_px=args.arm_px, line_px=args.line_px,
+                         name=str(args.image))
+    s = res.summary
+    print(f"{args.image}: {s['marks_found']} of {s['marks_in_image']} crosses in the image measured "
+          f"({s['outliers']} outliers, {s['missing']} not found); pitch {s['pitch_px']:.3f} px, rotation "
+          f"{s['rotation_deg']:+.4f} deg, affine residual {s['affine_residual_rms_px']:.3f} px rms, "
+          f"median sigma {s['median_sigma_px']:.3f} px, labelling {s['labelling']}")
+    if out is not None:
+        with out as stage:
+            write_csv(stage / "reseau.csv", {"row": res.rows, "col": res.cols, "u_px": res.u_px, "v_px": res.v_px,
+                                             "sigma_px": res.sigma_px, "flag": res.flag})
+            write_json(stage / "reseau.json", {**s, "image": str(args.image),
+                                               "flags": {"0": "measured", "1": "outlier to the lattice",
+                                                         "2": "not found", "4": "at the image border"}})
+            write_json(stage / "provenance.json", provenance(None, command="reseau",
+                                                             inputs={"image": str(args.image)}))
     return 0
 
 
