@@ -10,7 +10,7 @@ import sys
 __all__ = ["main", "build_parser"]
 
 NOT_BUILT = {
-    "budget": 8, "triangulate": 9,
+    "triangulate": 9,
 }
 
 
@@ -80,6 +80,15 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument("--batch-size", type=int, default=20)
     cp.add_argument("--workers", type=int, default=None, help="local cluster size (default: 2)")
     scene_opts(cp)
+    bg = sub.add_parser("budget", help="GOPSS Table 3-3 by simulation: budget.json, spacing.json, report.html")
+    bg.add_argument("scene"); bg.add_argument("--out", required=True)
+    bg.add_argument("--trials", type=int, default=20, help="Monte Carlo trials per source (default 20)")
+    bg.add_argument("--mensuration-trials", type=int, default=3, help="trials with rendered targets (default 3)")
+    bg.add_argument("--calibration-points", type=int, default=200)
+    bg.add_argument("--calibration-sigma-um", type=float, default=1.0)
+    bg.add_argument("--comparator-sigma-um", type=float, default=0.2)
+    bg.add_argument("--no-spacing", action="store_true", help="skip the reseau spacing study")
+    scene_opts(bg)
     rs = sub.add_parser("reseau", help="find and measure the reseau crosses of a scan: reseau.csv, reseau.json")
     rs.add_argument("image", help="a scan (TIFF, PNG, FITS) or a rendered frame.zarr")
     rs.add_argument("--rows", type=int, required=True, help="cross rows (along v)")

@@ -13,7 +13,7 @@ from ..scenes.loader import load_scene
 from .outputs import OutputDir, read_csv, write_csv, write_json
 from .provenance import provenance
 
-__all__ = ["cmd_render", "cmd_reseau", "cmd_measure", "cmd_adjust", "cmd_run", "cmd_precision", "cmd_solve", "cmd_centroid_test",
+__all__ = ["cmd_render", "cmd_budget", "cmd_reseau", "cmd_measure", "cmd_adjust", "cmd_run", "cmd_precision", "cmd_solve", "cmd_centroid_test",
            "cmd_campaign"]
 
 
@@ -57,6 +57,45 @@ def _render_terrain(args, scene) -> int:
     print(f"rendered {w} x {h} px ({res['tiles']} tiles, {res['rendered']} this run"
           f"{', resumed' if res['resumed'] else ''}) in {res['wall_s']:.1f} s ({mpx / max(res['wall_s'], 1e-9):.2f} Mpx/s) "
           f"into {Path(args.out).resolve()}")
+    return 0
+
+
+def cmd_budget(args) -> int:
+    import tempfile
+
+    from .budget import run_budget, spacing_study
+    from .campaign import _progress
+    from .report import write_budget_report
+
+    scene = _scene(args)
+    for name, v, lo in (("--trials", args.trials, 2), ("--mensuration-trials", args.mensuration_trials, 1),
+                        ("--calibration-points", args.calibration_points, 10)):
+        if v < lo:
+            raise StellarframeInputError(f"{name} must be >= {lo}, got {v}")
+    for name, v in (("--calibration-sigma-um", args.calibration_sigma_um), ("--comparator-sigma-um", args.comparator_sigma_um)):
+        if not v >= 0:
+            raise StellarframeInputError(f"{name} must be >= 0, got {v}")
+    out = OutputDir(args.out)
+    with out as stage, tempfile.TemporaryDirectory(dir=stage) as work:
+        b = run_budget(scene, Path(work), trials=args.trials, mensuration_trials=min(args.mensuration_trials, args.trials),
+                       calibration_points=args.calibration_points, calibration_sigma_um=args.calibration_sigma_um,
+                       comparator_sigma_um=args.comparator_sigma_um, progress=_progress)
+        sp = None if args.no_spacing else spacing_study(scene, b["reseau_mark_sigma_um"])
+        write_json(stage / "budget.json", b)
+        if sp is not None:
+            write_json(stage / "spacing.json", sp)
+        write_budget_report(stage, b, sp)
+        write_json(stage / "provenance.json", provenance(scene, command="budget", renderer="mitsuba"))
+    for k, s in b["sources"].items():
+        before = "" if s["residual_before_um"] is None else f"{s['residual_before_um']:8.3f} ->"
+        tab = "" if s.get("table_3_3_um") is None else f"  (Table 3-3: {s['table_3_3_um']})"
+        print(f"{k:24s} {before:>11s} {s['residual_after_um']:7.3f} +- {s['uncertainty_after_um'] or 0:.3f} um{tab}"
+              f"{'  EXCEEDS' if s.get('exceeds_table_3_3') else ''}")
+    print(f"total RSS {b['total_rss_um']:.3f} um (Table 3-3: {b['table_3_3_total_um']}); with mensuration "
+          f"{b['total_with_mensuration_um']:.3f} um (spec {b['spec_um']}: {'met' if b['meets_spec'] else 'NOT met'})")
+    if sp is not None:
+        print(f"reseau spacing: knee at {sp['knee_pitch_mm']:g} mm for a {sp['knee_for_correlation_mm']:g} mm film field")
+    print(f"outputs in {Path(args.out).resolve()}")
     return 0
 
 

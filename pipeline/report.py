@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["write_run_report"]
+__all__ = ["write_run_report", "write_campaign_report", "write_budget_report"]
 
 
 def _plt():
@@ -203,4 +203,65 @@ td,th{{border:1px solid #ccc;padding:.2em .6em;text-align:right}}</style></head>
 {fig3}
 </body></html>
 """
+    (out / "report.html").write_text(page, encoding="utf-8")
+
+
+def write_budget_report(out: Path, budget: dict, spacing: dict | None) -> None:
+    """report.html for ``stellarframe budget``: the Table 3-3 comparison (table and bar chart) and the
+    reseau spacing study (residual against pitch per correlation length, with its knee)."""
+    plt = _plt()
+    src = budget["sources"]
+    names = list(src)
+    fig, ax = plt.subplots(figsize=(7.5, 3.8), dpi=110)
+    x = np.arange(len(names))
+    before = [src[k]["residual_before_um"] or 0.0 for k in names]
+    after = [src[k]["residual_after_um"] for k in names]
+    after_u = [2 * (src[k]["uncertainty_after_um"] or 0.0) for k in names]
+    ax.bar(x - 0.2, before, 0.4, color="0.8", label="before correction")
+    ax.bar(x + 0.2, after, 0.4, yerr=after_u, color="tab:blue", capsize=3, label="after correction (2 sigma MC)")
+    tab = [src[k].get("table_3_3_um") for k in names]
+    ax.plot([i + 0.2 for i, t in enumerate(tab) if t is not None], [t for t in tab if t is not None], "r_", ms=18,
+            mew=2, label="GOPSS Table 3-3")
+    ax.set_yscale("symlog", linthresh=0.1)
+    ax.set_xticks(x)
+    ax.set_xticklabels([n.replace("_", "\n") for n in names], fontsize=7)
+    ax.set_ylabel("residual, um rms per coordinate")
+    ax.legend(fontsize=7)
+    ax.set_title(f"Error budget by simulation ({budget['trials']} trials): total {budget['total_rss_um']:.2f} um "
+                 f"(Table 3-3: {budget['table_3_3_total_um']}); with mensuration {budget['total_with_mensuration_um']:.2f} "
+                 f"um (spec {budget['spec_um']})", fontsize=8)
+    fig.tight_layout(); fig.savefig(out / "budget.png"); plt.close(fig)
+    def _num(v):
+        return "" if v is None else f"{v:.3f}"
+
+    rows = "".join(
+        f"<tr><td>{html.escape(k)}</td><td>{_num(s['residual_before_um'])}</td>"
+        f"<td>{s['residual_after_um']:.3f} &plusmn; {(s['uncertainty_after_um'] or 0):.3f}</td>"
+        f"<td>{'' if s.get('table_3_3_um') is None else s['table_3_3_um']}</td>"
+        f"<td>{'<b>exceeds</b>' if s.get('exceeds_table_3_3') else ''}</td></tr>" for k, s in src.items())
+    sp_html = ""
+    if spacing:
+        fig, ax = plt.subplots(figsize=(6, 3.6), dpi=110)
+        for L, res in spacing["residual_um"].items():
+            ax.errorbar(spacing["pitches_mm"], res, yerr=[2 * u for u in spacing["uncertainty_um"][L]], marker="o",
+                        label=f"correlation {float(L):g} mm")
+        ax.axhspan(1.0, 2.0, color="0.9", zorder=0, label="GOPSS: 1-2 um at 1 cm")
+        ax.axvline(spacing["knee_pitch_mm"], color="k", ls=":", lw=1, label=f"knee {spacing['knee_pitch_mm']:g} mm")
+        ax.set_xlabel("reseau pitch, mm"); ax.set_ylabel("residual film distortion, um")
+        ax.set_xscale("log"); ax.set_xticks(spacing["pitches_mm"]); ax.set_xticklabels([f"{p:g}" for p in spacing["pitches_mm"]])
+        ax.legend(fontsize=7); ax.set_title(f"Reseau spacing study ({spacing['method']} correction)", fontsize=9)
+        fig.tight_layout(); fig.savefig(out / "spacing.png"); plt.close(fig)
+        sp_html = "<h2>Reseau spacing</h2><img src='spacing.png'>"
+    page = f"""<!doctype html><html><head><meta charset="utf-8"><title>stellarframe budget</title>
+<style>body{{font-family:sans-serif;max-width:60em;margin:auto}}td,th{{padding:2px 8px;text-align:right}}</style></head><body>
+<h1>Error budget: {html.escape(str(budget['scene']))}</h1>
+<p>Each source alone, measured and corrected by the operational model; residuals in um rms per coordinate over the
+frame, Monte Carlo mean &plusmn; its standard error ({budget['trials']} trials). Reseau marks carry the sigma measured
+on a rendered frame ({budget['reseau_mark_sigma_um']:.2f} um); film correction: {html.escape(budget['film_correction'])}.</p>
+<table><tr><th>source</th><th>before</th><th>after</th><th>Table 3-3</th><th></th></tr>{rows}
+<tr><th>total (RSS of Table 3-3 sources)</th><td></td><td>{budget['total_rss_um']:.3f}</td><td>{budget['table_3_3_total_um']}</td><td></td></tr>
+<tr><th>with mensuration</th><td></td><td>{budget['total_with_mensuration_um']:.3f}</td><td>spec {budget['spec_um']}</td>
+<td>{'meets' if budget['meets_spec'] else '<b>fails</b>'}</td></tr></table>
+<img src="budget.png">{sp_html}
+</body></html>"""
     (out / "report.html").write_text(page, encoding="utf-8")
