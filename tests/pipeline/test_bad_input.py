@@ -130,7 +130,7 @@ def test_bad_images_are_refused(tmp_path, capsys, kind):
 
 
 def test_unbuilt_commands_say_so(capsys):
-    assert main(["budget", "x.toml", "--out", "o"]) == 2
+    assert main(["triangulate", "x.toml", "--out", "o"]) == 2
     assert "not built yet" in capsys.readouterr().err
 
 
