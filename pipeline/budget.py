@@ -328,8 +328,8 @@ def spacing_study(scene: Scene, sigma_mark_um: float, *, pitches_mm=(5.0, 10.0, 
                   correlations_mm=(10.0, 20.0, 40.0, 80.0), trials: int = 8) -> dict:
     """Residual film distortion after the reseau correction against reseau pitch and the film field's
     correlation length (GOPSS 3.6: 1-2 um at 1 cm), without the marks' calibration error (it adds in
-    quadrature at any pitch). The knee: the pitch after which the residual's growth per mm of pitch
-    increases most (largest second difference), on the scene's correlation length."""
+    quadrature at any pitch). The knee, on the scene's correlation length: the sparsest reseau whose
+    residual stays within 10 % of the densest one's."""
     method = "bilinear" if scene.measure.reseau_correction == "local" else "poly10"
     out = {"pitches_mm": list(pitches_mm), "correlations_mm": list(correlations_mm), "residual_um": {},
            "uncertainty_um": {}, "method": method}
@@ -351,12 +351,12 @@ def spacing_study(scene: Scene, sigma_mark_um: float, *, pitches_mm=(5.0, 10.0, 
             unc.append(float(np.std(vals, ddof=1) / math.sqrt(trials)))
         out["residual_um"][str(L)] = res
         out["uncertainty_um"][str(L)] = unc
-    # the knee of the default correlation's curve: the pitch after which the residual grows fastest
+    # the knee of the scene's correlation length's curve: the sparsest reseau whose residual stays
+    # within 10 % of the densest one's (beyond it, the interpolation error takes over)
     L0 = scene.film.random_correlation_mm
     key = str(min(correlations_mm, key=lambda c: abs(c - L0)))
     r = np.array(out["residual_um"][key])
-    slopes = np.diff(r) / np.diff(np.array(pitches_mm))
-    k = int(np.argmax(np.diff(slopes))) + 1 if len(slopes) > 1 else 0
+    k = int(np.max(np.where(r <= 1.1 * r[0])[0]))
     out["knee_pitch_mm"] = float(pitches_mm[k])
     out["knee_for_correlation_mm"] = float(key)
     return out
