@@ -9,9 +9,7 @@ import sys
 
 __all__ = ["main", "build_parser"]
 
-NOT_BUILT = {
-    "triangulate": 9,
-}
+NOT_BUILT: dict = {}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -89,6 +87,10 @@ def build_parser() -> argparse.ArgumentParser:
     bg.add_argument("--comparator-sigma-um", type=float, default=0.2)
     bg.add_argument("--no-spacing", action="store_true", help="skip the reseau spacing study")
     scene_opts(bg)
+    tg = sub.add_parser("triangulate", help="GOPSS combined adjustment of terrain frames: solution.json, landmarks.csv")
+    tg.add_argument("scene"); tg.add_argument("--out", required=True)
+    tg.add_argument("--trials", type=int, default=None, help="Monte Carlo trials (default: adjustment.trials)")
+    scene_opts(tg)
     rs = sub.add_parser("reseau", help="find and measure the reseau crosses of a scan: reseau.csv, reseau.json")
     rs.add_argument("image", help="a scan (TIFF, PNG, FITS) or a rendered frame.zarr")
     rs.add_argument("--rows", type=int, required=True, help="cross rows (along v)")

@@ -13,7 +13,7 @@ from ..scenes.loader import load_scene
 from .outputs import OutputDir, read_csv, write_csv, write_json
 from .provenance import provenance
 
-__all__ = ["cmd_render", "cmd_budget", "cmd_reseau", "cmd_measure", "cmd_adjust", "cmd_run", "cmd_precision", "cmd_solve", "cmd_centroid_test",
+__all__ = ["cmd_render", "cmd_triangulate", "cmd_budget", "cmd_reseau", "cmd_measure", "cmd_adjust", "cmd_run", "cmd_precision", "cmd_solve", "cmd_centroid_test",
            "cmd_campaign"]
 
 
@@ -57,6 +57,38 @@ def _render_terrain(args, scene) -> int:
     print(f"rendered {w} x {h} px ({res['tiles']} tiles, {res['rendered']} this run"
           f"{', resumed' if res['resumed'] else ''}) in {res['wall_s']:.1f} s ({mpx / max(res['wall_s'], 1e-9):.2f} Mpx/s) "
           f"into {Path(args.out).resolve()}")
+    return 0
+
+
+def cmd_triangulate(args) -> int:
+    from .triangulate import monte_carlo, run_triangulation, solution_record
+
+    scene = _scene(args)
+    trials = scene.adjustment.trials if args.trials is None else args.trials
+    if trials < 0 or trials == 1:
+        raise StellarframeInputError(f"--trials must be 0 or >= 2, got {trials}")
+    out = OutputDir(args.out)
+    design, sol, cols, summary = run_triangulation(scene)
+    mc = monte_carlo(scene, trials) if trials else None
+    with out as stage:
+        write_json(stage / "solution.json", solution_record(design, sol, summary, mc))
+        write_csv(stage / "landmarks.csv", cols)
+        if mc is not None:
+            write_json(stage / "montecarlo.json", mc)
+        write_json(stage / "provenance.json", provenance(scene, command="triangulate"))
+    s = summary
+    print(f"{scene.scene.name}: {s['case']}, {s['frames']} frames, {s['landmarks']} landmarks, {s['control_points']} "
+          f"control; s0^2 {s['sigma0_sq']:.3f} (redundancy {s['redundancy']}, chi2 p {s['chi2_pvalue']:.3f}), "
+          f"{s['iterations']} iterations, {s['time_solve_s'] * 1e3:.1f} ms")
+    ls = s["landmark_sigma_m"]
+    if ls["along"] is not None:
+        print(f"landmark sigma (rms): along-track {ls['along']:.2f} m ({ls['along'] / 0.3048:.1f} ft), cross-track "
+              f"{ls['cross']:.2f} m ({ls['cross'] / 0.3048:.1f} ft), up {ls['up']:.2f} m")
+    if mc is not None:
+        print(f"Monte Carlo {trials} trials: empirical/predicted variance, camera/orbit parameters "
+              f"{mc['ratio_global_min']:.3f}-{mc['ratio_global_max']:.3f}, points {mc['ratio_points_min']:.3f}-"
+              f"{mc['ratio_points_max']:.3f}; chi-square rejection {100 * mc['chi2_rejection_rate']:.1f} % (alpha 5 %)")
+    print(f"outputs in {Path(args.out).resolve()}")
     return 0
 
 

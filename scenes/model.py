@@ -12,7 +12,7 @@ from typing import Any
 
 __all__ = [
     "REQUIRED", "spec", "SceneInfo", "Distortion", "Camera", "Attitude", "Platform", "Sky", "Optics",
-    "Detector", "Atmosphere", "Film", "Terrain", "Effects", "RenderSettings", "MeasureSettings", "Scene",
+    "Detector", "Atmosphere", "Film", "Terrain", "Adjustment", "Effects", "RenderSettings", "MeasureSettings", "Scene",
     "TABLES", "SUBTABLES",
 ]
 
@@ -216,6 +216,34 @@ class Terrain:
 
 
 @dataclass(frozen=True, kw_only=True)
+class Adjustment:
+    """A terrain-camera adjustment to simulate and solve (`stellarframe triangulate`, GOPSS 3.3-3.4)."""
+
+    case: str = spec("three-photo", kind="str", choices=("resection", "three-photo", "strip"),
+                     doc="GOPSS 3.4: space resection, the three-photo model, a strip")
+    frames: int | None = spec(optional=True, kind="int", ge=1, le=50, doc="default: 1 / 3 / 9 by case")
+    overlap: float = spec(0.6, gt=0.5, lt=0.95, doc="forward overlap of adjacent frames")
+    landmarks: int = spec(5, kind="int", ge=1, le=10_000, doc="unknown ground points per model")
+    control: str = spec("none", kind="str", choices=("none", "ends", "first", "all"),
+                        doc="control points: none, in the end models (bridge), the first (extension), all")
+    control_points: int = spec(6, kind="int", ge=0, le=10_000, doc="control points per controlled model")
+    relief_m: float = spec(300.0, ge=0, le=5000, doc="rms height of the points about terrain.mean_height_m")
+    sigma_image_um: float = spec(4.0, gt=0, le=1000, doc="photo coordinates (GOPSS: 4 um)")
+    sigma_control_m: float = spec(1.0, gt=0, le=1e5)
+    sigma_focal_um: float = spec(5.0, gt=0, le=1e5, doc="calibrated focal length")
+    sigma_principal_point_um: float = spec(5.0, gt=0, le=1e5, doc="calibrated principal point, per axis")
+    stellar_cameras: int = spec(2, kind="int", ge=1, le=4)
+    sigma_stellar_arcsec: float = spec(2.0, gt=0, le=3600, doc="each stellar camera's attitude, per axis")
+    sigma_relative_arcsec: float = spec(2.0, gt=0, le=3600, doc="calibrated relative orientation, per axis")
+    orbit: bool = spec(True, kind="bool", doc="stations on one Keplerian arc (else free positions)")
+    sigma_orbit_position_m: float = spec(20.0, gt=0, le=1e6, doc="ephemeris position, per axis")
+    sigma_orbit_velocity_m_s: float = spec(0.02, gt=0, le=1e4, doc="ephemeris velocity, per axis")
+    altimeter: bool = spec(False, kind="bool", doc="a radar altimeter's nadir distance per frame (GOPSS 3.3.4)")
+    sigma_altimeter_m: float = spec(5.0, gt=0, le=1e5)
+    trials: int = spec(0, kind="int", ge=0, le=1_000_000, doc="Monte Carlo trials of image and constraint noise")
+
+
+@dataclass(frozen=True, kw_only=True)
 class Effects:
     aberration: bool = spec(True, kind="bool")
     refraction: bool = spec(False, kind="bool")
@@ -251,7 +279,7 @@ class MeasureSettings:
 TABLES = {
     "scene": SceneInfo, "camera": Camera, "attitude": Attitude, "platform": Platform, "sky": Sky,
     "optics": Optics, "detector": Detector, "atmosphere": Atmosphere, "film": Film, "terrain": Terrain,
-    "effects": Effects, "render": RenderSettings, "measure": MeasureSettings,
+    "adjustment": Adjustment, "effects": Effects, "render": RenderSettings, "measure": MeasureSettings,
 }
 #: (table, key) -> dataclass of nested sub-tables.
 SUBTABLES = {("camera", "distortion"): Distortion}
@@ -272,6 +300,7 @@ class Scene:
     atmosphere: Atmosphere = field(default_factory=Atmosphere)
     film: Film = field(default_factory=Film)
     terrain: Terrain = field(default_factory=Terrain)
+    adjustment: Adjustment = field(default_factory=Adjustment)
     effects: Effects = field(default_factory=Effects)
     render: RenderSettings = field(default_factory=RenderSettings)
     measure: MeasureSettings = field(default_factory=MeasureSettings)

@@ -1,0 +1,288 @@
+"""Terrain-frame photogrammetry on the combined adjustment: GOPSS 3.3-3.4.
+
+Observation model (GOPSS eq. 3.10-3.12): photo coordinates ``x = x0 - f U/W``, ``y = y0 - f V/W``
+with ``(U, V, W) = R_j O_j (X_i - X0_j)`` (eq. 3.7-3.9), conditions ``F = l - proj = 0`` (A = I).
+All coordinates live in one local frame L (the middle frame's O_j, origin on the ellipsoid), so
+each frame's own O_j is ``O_j R_L'``.
+
+Global parameters (``x1``): the camera constants (x0, y0, f) constrained to the calibration; the
+stations, either as the six Keplerian elements of one arc (GOPSS eq. 3.1-3.2,
+:mod:`.orbit`) constrained to the ephemeris, or as free positions per frame with an ephemeris
+prior; the orientation (omega, phi, kappa) per frame constrained by the stellar cameras. Points:
+the ground points (3 each), control points constrained to their survey.
+
+Stellar attitude (GOPSS: "values of rotations are determined from stellar cameras"): each frame has
+two stellar cameras, each giving the terrain camera's attitude through a calibrated relative
+orientation. Camera s's estimate errs by its stellar attitude error (independent per frame) plus its
+relative-orientation calibration error (the same in every frame); the two are averaged, so the prior
+on all frames' rotations is one joint Gaussian whose frame-to-frame covariance is the calibration
+part, mapped from small rotations to (omega, phi, kappa) by the Jacobian of eq. (3.7).
+
+Auxiliary data (GOPSS eq. 3.66-3.74): a radar altimeter's nadir distance per frame, a condition on
+the station alone (distance to the osculating sphere minus the terrain height at nadir).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..scenes.errors import StellarframeInputError
+from ..scenes.frame_geometry import gopss_R
+from .gauss_helmert import ConditionBlock, Prior, Solution, solve
+
+__all__ = ["FrameDesign", "Observations", "build_and_solve", "assemble", "simulate_observations", "angles_jacobian_rotvec"]
+
+ARCSEC = math.pi / 180 / 3600
+_I1, _I2 = np.eye(1), np.eye(2)
+#: central-difference steps of the orbit elements (a m, ex, ey, i, raan, u0 rad)
+_ORBIT_STEPS = (1e-2, 1e-9, 1e-9, 1e-10, 1e-10, 1e-10)
+
+
+@dataclass
+class FrameDesign:
+    """Truth and a-priori knowledge of an adjustment problem (all in the local frame L, metres)."""
+
+    f_mm: float
+    pp_mm: tuple
+    O_frames: np.ndarray              # (nf, 3, 3): each frame's O_j in L axes
+    angles_true: np.ndarray           # (nf, 3) omega, phi, kappa, rad
+    dt_s: np.ndarray                  # (nf,) exposure times from the reference epoch
+    stations_true: np.ndarray         # (nf, 3) L
+    points_true: np.ndarray           # (n, 3) L
+    point_ids: list
+    control: np.ndarray               # (n,) bool
+    visible: list                     # [(frame, point)]
+    sigma_image_mm: float
+    sigma_pp_mm: float
+    sigma_f_mm: float
+    sigma_control_m: float
+    angle_cov: np.ndarray             # (3 nf, 3 nf) prior covariance of all rotations
+    orbit: object | None = None       # OrbitArc when the stations lie on one arc
+    elements_true: np.ndarray | None = None
+    elements_cov: np.ndarray | None = None
+    station_cov: np.ndarray | None = None  # (3, 3) per-frame ephemeris prior without an orbit
+    altimeter_sigma_m: float | None = None
+    sphere_centre: np.ndarray | None = None
+    sphere_radius_m: float = 0.0
+    nadir_height_m: np.ndarray | None = None
+    format_mm: tuple = (457.2, 228.6)
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def n_frames(self):
+        return len(self.dt_s)
+
+    def layout(self):
+        """Slices of x1: interior (3), stations (6 or 3 nf), angles (3 nf)."""
+        nf = self.n_frames
+        n_st = 6 if self.orbit is not None else 3 * nf
+        return slice(0, 3), slice(3, 3 + n_st), slice(3 + n_st, 3 + n_st + 3 * nf)
+
+
+@dataclass
+class Observations:
+    photo_mm: np.ndarray          # (n_obs, 2) per visible (frame, point)
+    interior_prior: np.ndarray    # (3,)
+    station_prior: np.ndarray     # (6,) elements or (nf, 3) positions
+    angle_prior: np.ndarray       # (nf, 3)
+    control_prior: np.ndarray     # (n, 3) (rows of control points used)
+    altimeter_m: np.ndarray | None = None
+
+
+def _stations(design: FrameDesign, x1):
+    _, st, _ = design.layout()
+    if design.orbit is not None:
+        return design.orbit.stations_local(x1[st], design.dt_s)
+    return x1[st].reshape(-1, 3)
+
+
+def _project(design: FrameDesign, x1, frames, pts):
+    """Photo coordinates (n, 2) of points pts (n, 3) in frames (n,) for parameters x1."""
+    ii, st, an = design.layout()
+    x0, y0, f = x1[ii]
+    S = _stations(design, x1)
+    ang = x1[an].reshape(-1, 3)
+    out = np.empty((len(frames), 2))
+    for j in np.unique(frames):
+        sel = frames == j
+        M = gopss_R(*ang[j]) @ design.O_frames[j]
+        UVW = (pts[sel] - S[j]) @ M.T
+        out[sel, 0] = x0 - f * UVW[:, 0] / UVW[:, 2]
+        out[sel, 1] = y0 - f * UVW[:, 1] / UVW[:, 2]
+    return out
+
+
+def _altitude(design: FrameDesign, x1):
+    S = _stations(design, x1)
+    return np.linalg.norm(S - design.sphere_centre, axis=1) - design.sphere_radius_m - design.nadir_height_m
+
+
+def simulate_observations(design: FrameDesign, rng: np.random.Generator) -> Observations:
+    """Image observations and constraints: the truth plus their stated noise."""
+    fr = np.array([v[0] for v in design.visible])
+    pt = np.array([v[1] for v in design.visible])
+    x1 = _truth_x1(design)
+    photo = _project(design, x1, fr, design.points_true[pt]) + rng.normal(0, design.sigma_image_mm, (len(fr), 2))
+    ip = np.array([design.pp_mm[0], design.pp_mm[1], design.f_mm]) + rng.normal(0, 1, 3) * [design.sigma_pp_mm,
+                                                                                         design.sigma_pp_mm, design.sigma_f_mm]
+    if design.orbit is not None:
+        sp = rng.multivariate_normal(design.elements_true, design.elements_cov)
+    else:
+        sp = design.stations_true + rng.multivariate_normal(np.zeros(3), design.station_cov, design.n_frames)
+    ap = design.angles_true + rng.multivariate_normal(np.zeros(3 * design.n_frames), design.angle_cov).reshape(-1, 3)
+    cp = design.points_true + rng.normal(0, design.sigma_control_m, design.points_true.shape)
+    alt = None
+    if design.altimeter_sigma_m:
+        alt = _altitude(design, x1) + rng.normal(0, design.altimeter_sigma_m, design.n_frames)
+    return Observations(photo, ip, sp, ap, cp, alt)
+
+
+def _truth_x1(design: FrameDesign):
+    st = design.elements_true if design.orbit is not None else design.stations_true.ravel()
+    return np.concatenate([[design.pp_mm[0], design.pp_mm[1], design.f_mm], st, design.angles_true.ravel()])
+
+
+def angles_jacobian_rotvec(angles) -> np.ndarray:
+    """d(omega, phi, kappa) / d(small rotation vector theta) for R_j <- R_j exp([theta]x)^T ... i.e.
+    the rotation applied on the object side; numeric, 3 x 3."""
+    from ..scenes.rotations import rotvec_matrix
+
+    R0 = gopss_R(*angles)
+    J = np.zeros((3, 3))
+    for k in range(3):
+        th = np.zeros(3)
+        th[k] = 1e-7
+        Rp = R0 @ rotvec_matrix(th)
+        J[:, k] = (_angles_of(Rp, angles) - np.asarray(angles)) / 1e-7
+    return J
+
+
+def _angles_of(R, near):
+    """(omega, phi, kappa) of R_j = R(kappa) R(phi) R(omega) (eq. 3.7), near a guess."""
+    phi = math.asin(max(-1.0, min(1.0, R[2, 0])))
+    omega = math.atan2(-R[2, 1], R[2, 2])
+    kappa = math.atan2(-R[1, 0], R[0, 0])
+    out = np.array([omega, phi, kappa])
+    return near + (out - near + math.pi) % (2 * math.pi) - math.pi
+
+
+def build_and_solve(design: FrameDesign, obs: Observations, *, dense: bool = False, covariance: bool = True) -> Solution:
+    """The combined adjustment of one simulated (or real) set of observations."""
+    parts = assemble(design, obs)
+    return solve(parts["blocks"], parts["priors"], parts["x0"], parts["X0"], dense=dense, covariance=covariance,
+                 **parts["options"])
+
+
+def assemble(design: FrameDesign, obs: Observations) -> dict:
+    """The condition blocks, priors, starting values and solver options of one adjustment (a dict
+    with ``blocks``, ``priors``, ``x0``, ``X0``, ``options``): :func:`build_and_solve` solves it; tests
+    change its priors."""
+    fr = np.array([v[0] for v in design.visible])
+    pt = np.array([v[1] for v in design.visible])
+    if len(fr) == 0:
+        raise StellarframeInputError("no image observations")
+    n_pts = len(design.points_true)
+    ii, st, an = design.layout()
+    x0 = np.concatenate([obs.interior_prior, np.ravel(obs.station_prior), np.ravel(obs.angle_prior)])
+    # initial ground points: control at their survey, others by intersecting their first two rays
+    X0 = np.array(obs.control_prior, float).copy()
+    X0[~design.control] = _intersect(design, x0, fr, pt, obs.photo_mm, n_pts)[~design.control]
+    n1 = x0.size
+    n_obs = len(fr)
+
+    def alt_grad(x1):
+        a0 = _altitude(design, x1)
+        G = np.zeros((design.n_frames, n1))
+        for k in range(st.start, st.stop):
+            h = 1e-2 if design.orbit is None else _ORBIT_STEPS[k - st.start]
+            xp_, xm_ = x1.copy(), x1.copy()
+            xp_[k] += h
+            xm_[k] -= h
+            G[:, k] = -(_altitude(design, xp_) - _altitude(design, xm_)) / (2 * h)
+        return a0, G
+
+    def linearise(l_hats, x1, X):
+        P = X[pt]
+        base = _project(design, x1, fr, P)
+        B1 = np.zeros((n_obs, 2, n1))
+        for k in range(n1):
+            if ii.start <= k < ii.stop:
+                h = 1e-6
+            elif st.start <= k < st.stop:
+                h = _ORBIT_STEPS[k - st.start] if design.orbit is not None else 1e-2
+            else:
+                h = 1e-8
+            xp, xm = x1.copy(), x1.copy()
+            xp[k] += h
+            xm[k] -= h
+            B1[:, :, k] = -(_project(design, xp, fr, P) - _project(design, xm, fr, P)) / (2 * h)
+        B2 = np.zeros((n_obs, 2, 3))
+        for c in range(3):
+            d = np.zeros(3)
+            d[c] = 1e-2
+            B2[:, :, c] = -(_project(design, x1, fr, P + d) - _project(design, x1, fr, P - d)) / 2e-2
+        out = [(l_hats[k] - base[k], _I2, B1[k], B2[k]) for k in range(n_obs)]
+        if obs.altimeter_m is not None:
+            a0, G = alt_grad(x1)
+            out += [(np.atleast_1d(l_hats[n_obs + j] - a0[j]), _I1, G[j:j + 1], None) for j in range(design.n_frames)]
+        return out
+
+    cov_img = np.eye(2) * design.sigma_image_mm**2
+    blocks = [ConditionBlock(obs.photo_mm[k], cov_img, None, point=int(pt[k]),
+                             name=f"{design.point_ids[pt[k]]} in frame {fr[k]}") for k in range(n_obs)]
+    if obs.altimeter_m is not None:
+        blocks += [ConditionBlock(np.atleast_1d(obs.altimeter_m[j]), np.eye(1) * design.altimeter_sigma_m**2, None,
+                                  None, name=f"altimeter frame {j}") for j in range(design.n_frames)]
+    priors = [Prior(obs.interior_prior, np.diag([design.sigma_pp_mm**2, design.sigma_pp_mm**2, design.sigma_f_mm**2]),
+                    np.arange(ii.start, ii.stop), name="camera calibration")]
+    if design.orbit is not None:
+        priors.append(Prior(np.asarray(obs.station_prior, float), design.elements_cov, np.arange(st.start, st.stop),
+                            name="orbit elements"))
+    else:
+        for j in range(design.n_frames):
+            priors.append(Prior(np.asarray(obs.station_prior)[j], design.station_cov, np.arange(st.start + 3 * j, st.start + 3 * j + 3),
+                                name=f"ephemeris frame {j}"))
+    priors.append(Prior(np.ravel(obs.angle_prior), design.angle_cov, np.arange(an.start, an.stop), name="stellar attitude"))
+    for i in np.where(design.control)[0]:
+        priors.append(Prior(obs.control_prior[i], np.eye(3) * design.sigma_control_m**2, point=int(i),
+                            name=f"control {design.point_ids[i]}"))
+    # convergence: corrections below 1e-3 of these sizes (about 1/10 of a sigma: 0.1 um, 1 m, 0.6 m,
+    # 0.02 arcsec), and 0.1 mm for ground points; the numeric Jacobians leave a floor ~1e-4 of them
+    scale = np.ones(n1)
+    scale[ii] = 1e-4
+    if design.orbit is not None:
+        scale[st] = [1.0, 1e-7, 1e-7, 1e-7, 1e-7, 1e-7]
+    else:
+        scale[st] = 1.0
+    scale[an] = 1e-7
+    return {"blocks": blocks, "priors": priors, "x0": x0, "X0": X0,
+            "options": {"scale": scale, "linearise": linearise, "tol": 1e-3, "tol_points": 1e-4}}
+
+
+def _intersect(design, x1, fr, pt, photo, n_pts):
+    """Initial ground points: least-squares intersection of each point's rays."""
+    ii, st, an = design.layout()
+    x0, y0, f = x1[ii]
+    S = _stations(design, x1)
+    ang = x1[an].reshape(-1, 3)
+    out = np.zeros((n_pts, 3))
+    for p in range(n_pts):
+        A = np.zeros((3, 3))
+        b = np.zeros(3)
+        sel = np.where(pt == p)[0]
+        for k in sel:
+            j = fr[k]
+            M = gopss_R(*ang[j]) @ design.O_frames[j]
+            d = M.T @ np.array([photo[k, 0] - x0, photo[k, 1] - y0, -f])
+            d /= np.linalg.norm(d)
+            P = np.eye(3) - np.outer(d, d)
+            A += P
+            b += P @ S[j]
+        if len(sel) < 2:
+            out[p] = S[fr[sel[0]]] + 0.0 if len(sel) else 0.0
+            continue
+        out[p] = np.linalg.solve(A, b)
+    return out

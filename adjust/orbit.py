@@ -1,0 +1,85 @@
+"""Camera stations on a Keplerian arc (GOPSS eqs. 3.1-3.2) as adjustable, constrained parameters.
+
+Elements ``(a_m, ex, ey, i_rad, raan_rad, u0_rad)`` with ``ex = e cos(omega)``, ``ey = e sin(omega)``
+and ``u0 = omega + M0`` (the mean argument of latitude at the reference time): GOPSS's a, e, I,
+Omega, omega and tau (``M0 = -n tau``) in the non-singular form, because a near-circular orbit
+determines omega and M0 only through their sum (with the classical set the adjustment's normal
+equations are near-singular and Gauss-Newton wanders along that direction). ``position_itrs(el, t)`` propagates two-body motion, rotates GCRS -> ITRS with the Earth
+rotation angle at each time (the precession-nutation of the reference epoch is held over the few
+seconds of a strip) and so gives the stations in the Earth-fixed frame of the ground points.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..scenes.platform import GM_EARTH_M3_S2
+
+__all__ = ["kepler_positions", "OrbitArc", "elements_from_state"]
+
+OMEGA_EARTH_RAD_S = 7.292115e-5
+
+
+def _solve_kepler(M, e):
+    E = M + e * np.sin(M)
+    for _ in range(30):
+        dE = (E - e * np.sin(E) - M) / (1 - e * np.cos(E))
+        E = E - dE
+        if np.max(np.abs(dE)) < 1e-15:
+            break
+    return E
+
+
+def kepler_positions(el, dt_s) -> np.ndarray:
+    """GCRS positions (n, 3), m, at times dt_s (n,) after the reference epoch (GOPSS eq. 3.1-3.2)."""
+    a, ex, ey, inc, raan, u0 = el
+    e = math.hypot(ex, ey)
+    argp = math.atan2(ey, ex)
+    M0 = u0 - argp
+    n = math.sqrt(GM_EARTH_M3_S2 / a**3)
+    E = _solve_kepler(M0 + n * np.asarray(dt_s, float), e)
+    cO, sO, cI, sI, cw, sw = math.cos(raan), math.sin(raan), math.cos(inc), math.sin(inc), math.cos(argp), math.sin(argp)
+    left = np.array([[cO, -cI * sO], [sO, cI * cO], [0.0, sI]])
+    mid = np.array([[cw, -sw], [sw, cw]])
+    AB = a * left @ mid @ np.diag([1.0, math.sqrt(1 - e * e)])
+    return (AB @ np.stack([np.cos(E) - e, np.sin(E)])).T
+
+
+def elements_from_state(r, v) -> np.ndarray:
+    """(a, ex, ey, i, raan, u0) of a GCRS state (m, m/s)."""
+    r, v = np.asarray(r, float), np.asarray(v, float)
+    mu = GM_EARTH_M3_S2
+    h = np.cross(r, v)
+    nvec = np.cross([0, 0, 1.0], h)
+    evec = np.cross(v, h) / mu - r / np.linalg.norm(r)
+    e = np.linalg.norm(evec)
+    a = 1.0 / (2 / np.linalg.norm(r) - v @ v / mu)
+    inc = math.acos(h[2] / np.linalg.norm(h))
+    raan = math.atan2(nvec[1], nvec[0])
+    argp = math.atan2(np.cross(nvec, evec) @ h / np.linalg.norm(h), nvec @ evec)
+    nu = math.atan2(np.cross(evec, r) @ h / np.linalg.norm(h), evec @ r)
+    E = 2 * math.atan2(math.sqrt(1 - e) * math.sin(nu / 2), math.sqrt(1 + e) * math.cos(nu / 2))
+    M = E - e * math.sin(E)
+    return np.array([a, e * math.cos(argp), e * math.sin(argp), inc, raan, argp + M])
+
+
+class OrbitArc:
+    """GCRS -> ITRS -> a local frame, for station positions of an element set."""
+
+    def __init__(self, c2t_ref: np.ndarray, R_local_from_itrs: np.ndarray, origin_itrs: np.ndarray):
+        self.c2t = np.asarray(c2t_ref, float)
+        self.R = np.asarray(R_local_from_itrs, float)
+        self.o = np.asarray(origin_itrs, float)
+
+    def stations_local(self, el, dt_s) -> np.ndarray:
+        p = kepler_positions(el, dt_s)
+        th = OMEGA_EARTH_RAD_S * np.asarray(dt_s, float)
+        c, s = np.cos(th), np.sin(th)
+        q = p @ self.c2t.T
+        # the Earth turns by theta during dt: ITRS(t) = R3(theta) ITRS(t_ref)
+        x = c * q[:, 0] + s * q[:, 1]
+        y = -s * q[:, 0] + c * q[:, 1]
+        itrs = np.stack([x, y, q[:, 2]], axis=1)
+        return (itrs - self.o) @ self.R.T
