@@ -192,7 +192,6 @@ def measured_mark_sigma_px(scene: Scene, work: Path) -> tuple[float, dict]:
     """Render the scene's reseau frame (flat ground, film grain) and measure it: the marks' sigma."""
     from ..measure.image_io import read_image
     from ..measure.reseau import measure_reseau
-    from ..render.tiles import frame_for  # noqa: F401 (the renderer)
     from .terrain import render_terrain
 
     sc = dataclasses.replace(scene, terrain=dataclasses.replace(scene.terrain, flat=True),
@@ -201,8 +200,6 @@ def measured_mark_sigma_px(scene: Scene, work: Path) -> tuple[float, dict]:
     render_terrain(sc, out, in_process=True)
     r = sc.film
     cam = sc.camera
-    n_cols = int(math.floor(cam.width_px * cam.pixel_pitch_um * 1e-3 / r.reseau_pitch_mm + 1e-9)) + 1
-    n_rows = int(math.floor(cam.height_px * cam.pixel_pitch_um * 1e-3 / r.reseau_pitch_mm + 1e-9)) + 1
     fr = terrain_frame(sc)
     n_rows, n_cols = fr.camera.reseau.n_rows, fr.camera.reseau.n_cols
     res = measure_reseau(read_image(out / "frame.zarr").data, n_rows, n_cols,

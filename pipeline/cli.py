@@ -9,7 +9,6 @@ import sys
 
 __all__ = ["main", "build_parser"]
 
-NOT_BUILT: dict = {}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -99,9 +98,6 @@ def build_parser() -> argparse.ArgumentParser:
     rs.add_argument("--arm-px", type=float, default=None, help="arm length from the centre (default: estimated)")
     rs.add_argument("--line-px", type=float, default=None, help="line width (default: estimated)")
     rs.add_argument("--out", default=None, help="folder for reseau.csv and reseau.json (default: print only)")
-    for name, issue in NOT_BUILT.items():
-        sp = sub.add_parser(name, help=f"not built yet (issue {issue})")
-        sp.add_argument("rest", nargs=argparse.REMAINDER)
     return p
 
 
@@ -110,10 +106,6 @@ def main(argv: list[str] | None = None) -> int:
 
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.command in NOT_BUILT:
-        print(f"stellarframe: error: '{args.command}' is not built yet (issue {NOT_BUILT[args.command]})",
-              file=sys.stderr)
-        return 2
     from . import commands
 
     try:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from stellarframe.measure.systematic import (aberration_correction_mm, apply_comparator, calibrate_distortion,
                                              distort_plate, fit_comparator, undistort_plate)

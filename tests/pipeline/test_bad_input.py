@@ -129,11 +129,6 @@ def test_bad_images_are_refused(tmp_path, capsys, kind):
     assert not out.exists()
 
 
-def test_unbuilt_commands_say_so(capsys):
-    assert main(["triangulate", "x.toml", "--out", "o"]) == 2
-    assert "not built yet" in capsys.readouterr().err
-
-
 def test_precision_bad_layout(capsys):
     code = main(["precision", "--stars", "6", "--layout", "grid", "--focal-length-mm", "100", "--half-field-mm", "10",
                  "--dec-deg", "10", "--m0-um", "5"])
