@@ -12,6 +12,7 @@ from ..scenes.errors import DataError, StellarframeInputError
 from ..scenes.loader import load_scene
 from .outputs import OutputDir, read_csv, write_csv, write_json
 from .provenance import provenance
+from ..render.detector import saturation_adu
 
 __all__ = ["cmd_render", "cmd_triangulate", "cmd_budget", "cmd_reseau", "cmd_measure", "cmd_adjust", "cmd_run", "cmd_precision", "cmd_solve", "cmd_centroid_test",
            "cmd_campaign"]
@@ -172,7 +173,7 @@ def cmd_measure(args) -> int:
     if scene is not None:
         d = scene.detector
         gain = gain or d.gain_e_per_adu
-        sat = sat or float(min(2**d.bits - 1, d.full_well_e / d.gain_e_per_adu + d.bias_adu))
+        sat = sat or saturation_adu(d)
         if img.data.shape != (scene.camera.height_px, scene.camera.width_px):
             raise StellarframeInputError(
                 f"{args.image}: image is {img.data.shape[1]} x {img.data.shape[0]} px but the scene's camera is "

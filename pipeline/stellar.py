@@ -14,6 +14,7 @@ import numpy as np
 
 from ..adjust.attitude import ARCSEC_PER_RAD, AttitudeSolution, solve_attitude
 from ..measure.centroid import Centroids, measure_centroids
+from ..render.detector import saturation_adu
 from ..measure.detect import FLAG_BLEND, FLAG_EDGE, FLAG_SATURATED, Detections, detect_stars
 from ..measure.identify import match_nearest
 from ..measure.image_io import MeasuredImage
@@ -154,7 +155,7 @@ def write_render(stage: Path, scene: Scene, rendered: StarRender) -> None:
         "BUNIT": ("adu", "pixel unit"), "EXPTIME": (o.exposure_s, "[s] exposure"),
         "GAIN": (d.gain_e_per_adu, "[e-/adu]"), "RDNOISE": (d.read_noise_e, "[e-] read noise"),
         "BIASADU": (d.bias_adu, "[adu] bias"), "SKYE": (d.sky_e_per_px, "[e-/px] sky"),
-        "SATURATE": (float(min(2**d.bits - 1, d.full_well_e / d.gain_e_per_adu + d.bias_adu)), "[adu]"),
+        "SATURATE": (saturation_adu(d), "[adu]"),
         "PSFSIGMA": (o.psf_sigma_um / scene.camera.pixel_pitch_um, "[px] PSF sigma"),
         "DATE-OBS": (scene.scene.epoch_utc, "UTC"), "SCENE": (scene.scene.name, "scene name"),
         "SCENEHSH": (scene_hash(scene)[:64], ""),
@@ -191,7 +192,7 @@ def simulate_stellar(scene: Scene, catalog: Catalog | None = None) -> StellarRun
     t1 = time.perf_counter()
     fm = rendered.forward
     d = scene.detector
-    sat = float(min(2**d.bits - 1, d.full_well_e / d.gain_e_per_adu + d.bias_adu))
+    sat = saturation_adu(d)
     image = MeasuredImage(rendered.adu.astype(np.float64), d.gain_e_per_adu, sat, {})
     sigma_px = scene.optics.psf_sigma_um / scene.camera.pixel_pitch_um
     # the scene's Gaussian PSF is known: holding its width brings low-SNR centroids to the bound

@@ -14,13 +14,29 @@ import numpy as np
 
 from ..scenes.model import Detector
 
-__all__ = ["apply_detector", "DetectorResult", "adu_dtype"]
+__all__ = ["saturation_adu", "apply_detector", "DetectorResult", "adu_dtype"]
 
 
 @dataclass(frozen=True)
 class DetectorResult:
     adu: np.ndarray          # (H, W) integer image
     saturated: np.ndarray    # (H, W) bool: full well or ADC ceiling reached
+
+
+def saturation_adu(det: Detector) -> float:
+    """The level (ADU) at and above which a pixel may be saturated, for the ``SATURATE`` card and the
+    measure stage's flags.
+
+    The well clips the charge at ``full_well_e`` *before* the read noise is added (as on a CCD: the
+    read-out amplifier sees the full well), so a saturated pixel reads ``full_well / gain + bias``
+    give or take the read noise; the ADC tops out at ``2^bits - 1``. The threshold sits 5 read-noise
+    sigmas below the well's level: a threshold *at* it misses about half of the saturated pixels, and
+    a star whose few saturated pixels all read low passes as unsaturated with a clipped, biased core
+    (found in the gopss-stellar campaign: one such star in ~1 trial of 8 raised dec's
+    empirical/predicted precision ratio to 1.08).
+    """
+    well = det.full_well_e / det.gain_e_per_adu + det.bias_adu - 5.0 * det.read_noise_e / det.gain_e_per_adu
+    return float(min(2**det.bits - 1, well))
 
 
 def adu_dtype(bits: int):
