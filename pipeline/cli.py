@@ -76,6 +76,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="frames: whole images (detection and identification included); windows: star windows only")
     cp.add_argument("--batch-size", type=int, default=20)
     cp.add_argument("--workers", type=int, default=None, help="local cluster size (default: 2)")
+    cp.add_argument("--budget", default=None, metavar="DIR",
+                    help="a `stellarframe budget` output folder: its chart joins the campaign report")
     scene_opts(cp)
     bg = sub.add_parser("budget", help="GOPSS Table 3-3 by simulation: budget.json, spacing.json, report.html")
     bg.add_argument("scene"); bg.add_argument("--out", required=True)

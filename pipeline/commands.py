@@ -397,8 +397,21 @@ def cmd_campaign(args) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise StellarframeInputError(f"--out {out}: exists and is not a folder")
+    budget = None
+    if args.budget is not None:
+        bj = Path(args.budget) / "budget.json"
+        try:
+            budget = json.loads(bj.read_text())
+            budget["sources"], budget["total_rss_um"]  # noqa: B018 (the keys the report needs)
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise StellarframeInputError(f"--budget {args.budget}: no readable budget.json from `stellarframe budget` "
+                                         f"({exc.__class__.__name__})") from None
     summary = run_campaign(scene, out, args.trials, sweeps, scheduler=args.scheduler, batch_size=args.batch_size,
                            mode=args.mode, workers=args.workers)
+    if budget is not None:
+        from .report import write_campaign_report
+
+        write_campaign_report(out, summary, budget)
     for p in summary["points"]:
         par = ", ".join(f"{k}={v}" for k, v in p["parameters"].items()) or "nominal"
         a = p["angles"]

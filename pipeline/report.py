@@ -138,8 +138,10 @@ the star marks this run's own covariance (its stars are not laid out on squares,
     (stage / "report.html").write_text(page, encoding="utf-8")
 
 
-def write_campaign_report(out: Path, summary: dict) -> None:
-    """report.html for a campaign: empirical / predicted sigma per angle with 95 % bands."""
+def write_campaign_report(out: Path, summary: dict, budget: dict | None = None) -> None:
+    """report.html for a campaign: empirical / predicted sigma per angle with 95 % bands, Qian's
+    Fig. 3 for a magnitude-limit sweep, and the error budget chart when ``budget`` (a budget.json
+    from ``stellarframe budget``) is given."""
     plt = _plt()
     pts = summary["points"]
     angles = ("ra_cosdec", "dec", "swing")
@@ -201,14 +203,14 @@ td,th{{border:1px solid #ccc;padding:.2em .6em;text-align:right}}</style></head>
 {''.join(rows)}</table>
 <img src="precision.png" alt="precision" style="max-width:100%">
 {fig3}
+{_budget_section(out, budget)}
 </body></html>
 """
     (out / "report.html").write_text(page, encoding="utf-8")
 
 
-def write_budget_report(out: Path, budget: dict, spacing: dict | None) -> None:
-    """report.html for ``stellarframe budget``: the Table 3-3 comparison (table and bar chart) and the
-    reseau spacing study (residual against pitch per correlation length, with its knee)."""
+def budget_chart(path: Path, budget: dict) -> None:
+    """The error budget's bar chart: before / after correction per source, Table 3-3 marks."""
     plt = _plt()
     src = budget["sources"]
     names = list(src)
@@ -230,7 +232,15 @@ def write_budget_report(out: Path, budget: dict, spacing: dict | None) -> None:
     ax.set_title(f"Error budget by simulation ({budget['trials']} trials): total {budget['total_rss_um']:.2f} um "
                  f"(Table 3-3: {budget['table_3_3_total_um']}); with mensuration {budget['total_with_mensuration_um']:.2f} "
                  f"um (spec {budget['spec_um']})", fontsize=8)
-    fig.tight_layout(); fig.savefig(out / "budget.png"); plt.close(fig)
+    fig.tight_layout(); fig.savefig(path); plt.close(fig)
+
+
+def write_budget_report(out: Path, budget: dict, spacing: dict | None) -> None:
+    """report.html for ``stellarframe budget``: the Table 3-3 comparison (table and bar chart) and the
+    reseau spacing study (residual against pitch per correlation length, with its knee)."""
+    plt = _plt()
+    src = budget["sources"]
+    budget_chart(out / "budget.png", budget)
     def _num(v):
         return "" if v is None else f"{v:.3f}"
 
@@ -265,3 +275,16 @@ on a rendered frame ({budget['reseau_mark_sigma_um']:.2f} um); film correction: 
 <img src="budget.png">{sp_html}
 </body></html>"""
     (out / "report.html").write_text(page, encoding="utf-8")
+
+
+def _budget_section(out: Path, budget: dict | None) -> str:
+    if not budget:
+        return ""
+    budget_chart(out / "budget.png", budget)
+    rows = "".join(f"<tr><td>{html.escape(k)}</td><td>{v['residual_after_um']:.3f} &plusmn; "
+                   f"{(v['uncertainty_after_um'] or 0):.3f}</td><td>{v.get('table_3_3_um', '')}</td></tr>"
+                   for k, v in budget["sources"].items())
+    return (f"<h2>Error budget ({html.escape(str(budget.get('scene', '')))})</h2><table><tr><th>source</th>"
+            f"<th>after correction, um</th><th>Table 3-3</th></tr>{rows}<tr><th>total</th><td>"
+            f"{budget['total_rss_um']:.3f}</td><td>{budget['table_3_3_total_um']}</td></tr></table>"
+            "<img src='budget.png' alt='budget' style='max-width:100%'>")

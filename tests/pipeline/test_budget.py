@@ -38,6 +38,13 @@ def test_budget_command(tmp_path, capsys):
     assert b["meets_spec"] == (b["total_with_mensuration_um"] <= 4.0)
     assert (out / "report.html").exists() and (out / "budget.png").exists()
     assert "total RSS" in capsys.readouterr().out
+    # a campaign's report carries the budget chart when given the budget folder (issue 6)
+    camp = tmp_path / "camp"
+    assert main(["campaign", str(SCENES / "qian-stellar.toml"), "--trials", "4", "--mode", "windows", "--out", str(camp),
+                 "--workers", "1", "--budget", str(out)]) == 0
+    assert (camp / "budget.png").exists() and "Error budget" in (camp / "report.html").read_text()
+    assert main(["campaign", str(SCENES / "qian-stellar.toml"), "--trials", "4", "--out", str(tmp_path / "c2"),
+                 "--budget", str(tmp_path / "nothing")]) == 2
 
 
 def test_spacing_study_grows_with_pitch():
