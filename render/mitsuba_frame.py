@@ -31,7 +31,7 @@ import numpy as np
 from ..scenes.errors import SceneError
 from ..scenes.frame_geometry import ecef_from_geodetic
 from ..scenes.terrain_frame import TARGET_LIFT_M, TerrainFrame  # noqa: F401
-from .variant import VariantError, use_variant
+from .variant import use_vector_variant
 
 __all__ = ["GRID_PX", "render_tile"]
 
@@ -279,16 +279,8 @@ def render_tile(frame: TerrainFrame, window: tuple, *, spp: int | None = None, s
 
     t_start = time.perf_counter()
     scene = frame.scene
-    try:
-        variant = use_variant(scene.render.variant, scene.render.threads)
-    except VariantError as exc:
-        raise SceneError(str(exc), file=scene.source, table="render", key="variant") from None
-    if variant.startswith("scalar"):
-        raise SceneError(f"terrain frames need a vectorised variant (llvm_ad_* or cuda_ad_*), got {variant}: "
-                         "install libLLVM >= 19 (apt-get install libllvm19)", file=scene.source, table="render",
-                         key="variant")
+    variant = use_vector_variant(scene)
     import mitsuba as mi
-    from mitsuba import ScalarTransform4f as T  # noqa: F401 (scene dict types)
 
     _register()
     u0, v0, w, h = (int(x) for x in window)

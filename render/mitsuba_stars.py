@@ -18,12 +18,11 @@ from __future__ import annotations
 import numpy as np
 
 from ..scenes.forward import FieldStars, ForwardModel, natural_directions, sensor_effects
-from ..scenes.errors import SceneError
 from ..scenes.model import Scene
 from .mitsuba_integrator import register_integrator
 from .mitsuba_sensor import SensorConfig, register_sensor
 from .psf import airy_px_per_x
-from .variant import VariantError, use_variant
+from .variant import use_vector_variant
 
 __all__ = ["render_expected_mitsuba", "DISTANCE", "ANGULAR_RADIUS_PX"]
 
@@ -53,16 +52,7 @@ def render_expected_mitsuba(scene: Scene, fm: ForwardModel, wide: FieldStars, fl
 
     ``crop`` = (x0, y0, w, h) renders that pixel window only (tiles).
     """
-    try:
-        variant = use_variant(scene.render.variant, scene.render.threads)
-    except VariantError as exc:
-        raise SceneError(str(exc), file=scene.source, table="render", key="variant") from None
-    if variant.startswith("scalar"):
-        # the sensor and integrator are vectorised Dr.Jit code; scalar variants would run them once per
-        # light path in Python (hours for one frame)
-        raise SceneError(f"the Mitsuba renderer needs a vectorised variant (llvm_ad_* or cuda_ad_*), got {variant}: "
-                         "install libLLVM >= 19 (apt-get install libllvm19) or use renderer = \"analytic\"",
-                         file=scene.source, table="render", key="variant")
+    variant = use_vector_variant(scene, ' or use renderer = "analytic"')
     import mitsuba as mi
     from mitsuba import ScalarTransform4f as T
 

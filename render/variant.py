@@ -15,7 +15,7 @@ import re
 import shutil
 import sys
 
-__all__ = ["find_libllvm", "choose_variant", "use_variant", "VariantError"]
+__all__ = ["find_libllvm", "choose_variant", "use_variant", "use_vector_variant", "VariantError"]
 
 _CHOSEN: dict = {}
 
@@ -90,4 +90,21 @@ def use_variant(requested: str = "auto", threads: int = 0) -> str:
     if threads > 0 and variant.startswith("llvm"):
         dr.set_thread_count(threads)
     _CHOSEN[key] = variant
+    return variant
+
+
+def use_vector_variant(scene, hint: str = "") -> str:
+    """:func:`use_variant` for the scene's ``[render]`` settings, refusing scalar variants: the
+    stellarframe sensors and integrator are vectorised Dr.Jit code, which a scalar variant would run
+    once per light path in Python (hours for one frame). Errors name the scene's render.variant."""
+    from ..scenes.errors import SceneError
+
+    try:
+        variant = use_variant(scene.render.variant, scene.render.threads)
+    except VariantError as exc:
+        raise SceneError(str(exc), file=scene.source, table="render", key="variant") from None
+    if variant.startswith("scalar"):
+        raise SceneError(f"the Mitsuba renderer needs a vectorised variant (llvm_ad_* or cuda_ad_*), got {variant}: "
+                         f"install libLLVM >= 19 (apt-get install libllvm19){hint}", file=scene.source,
+                         table="render", key="variant")
     return variant
