@@ -146,8 +146,8 @@ def _truth_x1(design: FrameDesign):
 
 
 def angles_jacobian_rotvec(angles) -> np.ndarray:
-    """d(omega, phi, kappa) / d(small rotation vector theta) for R_j <- R_j exp([theta]x)^T ... i.e.
-    the rotation applied on the object side; numeric, 3 x 3."""
+    """d(omega, phi, kappa) / d(theta) for a small rotation theta applied on the object side,
+    R_j <- R_j exp([theta]x) (eq. 3.7); forward difference, 3 x 3."""
     from ..scenes.rotations import rotvec_matrix
 
     R0 = gopss_R(*angles)
@@ -282,7 +282,9 @@ def _intersect(design, x1, fr, pt, photo, n_pts):
             A += P
             b += P @ S[j]
         if len(sel) < 2:
-            out[p] = S[fr[sel[0]]] + 0.0 if len(sel) else 0.0
+            # one ray or none: no intersection; the solver reports the point as undetermined
+            # unless a constraint holds it
+            out[p] = S[fr[sel[0]]] if len(sel) else 0.0
             continue
         out[p] = np.linalg.solve(A, b)
     return out

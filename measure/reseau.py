@@ -18,8 +18,9 @@
    Nodes without a lattice-building mark are searched for near their predicted position
    (lattice-guided search): a correlation maximum with at least three dark arms and a significant
    fitted depth.
-5. Outliers: marks whose refined position departs from the final affine lattice by more than
-   max(5 robust sigma, 0.5 px... bounded by a quarter pitch) are flagged.
+5. Outliers: marks whose refined position departs from a robust cubic surface through the marks
+   (lens and film bend the lattice) by more than 5 robust sigma plus 3 mark sigmas (at least 0.5 px,
+   at most a quarter pitch) are flagged; the affine lattice is then refitted on the rest.
 
 Flags (``reseau.csv``): 0 measured, 1 outlier to the lattice, 2 not found (no candidate, or the
 fit failed), 4 too close to the image border to measure.
