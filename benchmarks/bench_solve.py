@@ -31,7 +31,7 @@ def main(argv=None):
     from stellarframe.measure.lost_in_space import solver_database
     from stellarframe.pipeline.solve import solve_image
 
-    d = Path(os.environ.get("STELLARFRAME_SHARED", ROOT.parent / "shared")) / "data" / "real" / "starfields"
+    d = ROOT / "tests" / "data" / "real" / "starfields"
     rows = list(csv.DictReader(open(d / "solutions.csv")))
     db = solver_database()
     print(f"{'image':26s} {'tetra3rs sep':>12s} {'ms':>7s} | {'stellarframe sep':>16s} {'sigma':>6s} {'stars':>5s} {'ms':>7s}")

@@ -1,16 +1,16 @@
-"""Shared fixtures: paths to the bundled scenes and the real data beside the checkout."""
+"""Shared fixtures: paths to the bundled scenes and the real data carried in ``tests/data/real``."""
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENES = ROOT / "scenes"
-# ../shared beside the checkout (DESIGN.md); CI copies it there too
-SHARED = Path(os.environ.get("STELLARFRAME_SHARED", ROOT.parent / "shared"))
+# The real images the tests use live in the repository (licence notes in its README.md), so that a
+# clone with nothing beside it passes the suite.
+REAL_DATA = ROOT / "tests" / "data" / "real"
 
 
 @pytest.fixture(scope="session")
@@ -21,7 +21,8 @@ def catalog():
 
 
 def real_data(*parts) -> Path:
-    p = SHARED.joinpath("data", "real", *parts)
+    """Path of a file or folder of the bundled real data; a missing one is an error, not a skip."""
+    p = REAL_DATA.joinpath(*parts)
     if not p.exists():
-        pytest.skip(f"real data not found at {p} (set STELLARFRAME_SHARED)")
+        raise FileNotFoundError(f"bundled real data missing: {p}")
     return p

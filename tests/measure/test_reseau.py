@@ -10,9 +10,9 @@ from stellarframe.measure.reseau import measure_reseau
 from stellarframe.pipeline.cli import main
 from stellarframe.pipeline.outputs import read_csv
 
-from ..conftest import SCENES, SHARED
+from ..conftest import SCENES, real_data
 
-KH9 = SHARED / "data" / "real" / "kh9-reseau"
+KH9 = real_data("kh9-reseau")
 #: issue 8: noise-free mark position error (rms)
 NOISE_FREE_RMS_PX = 0.05
 #: issue 8: fraction of the visible crosses found

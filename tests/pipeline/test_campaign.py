@@ -55,7 +55,8 @@ def test_campaign_survives_a_killed_worker(tmp_path):
         from distributed import Client
 
         with Client(addr, timeout="30s") as c:
-            assert c.wait_for_workers(2, timeout=60) is None or True
+            c.wait_for_workers(2, timeout=60)  # raises TimeoutError when they do not come up
+            assert len(c.scheduler_info()["workers"]) == 2
         out = tmp_path / "camp"
         run = subprocess.Popen([PY, "-m", "stellarframe.pipeline", "campaign", SCENE, "--trials", "20", "--mode", "windows",
                                 "--batch-size", "2", "--out", str(out), "--scheduler", addr],
@@ -82,7 +83,12 @@ def test_sigkill_then_resume_loses_and_duplicates_nothing(tmp_path):
     p.wait()
     before = {f.name for f in (out / "batches").glob("batch-*.parquet")}
     assert 2 <= len(before) < 12
-    assert not list(out.glob("*.tmp")) or True  # a half-written temporary never counts as a batch
+    # a batch is written to a dot-named temporary and renamed: whatever the kill interrupted, every file
+    # that carries a batch's name is a whole, readable Parquet table
+    import pyarrow.parquet as pq
+
+    for f in (out / "batches").glob("batch-*.parquet"):
+        assert pq.read_table(f).num_rows > 0, f.name
     r = subprocess.run(args, capture_output=True, text=True, timeout=240)
     assert r.returncode == 0, r.stderr[-2000:]
     t = _trials(out)
