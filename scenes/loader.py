@@ -18,7 +18,7 @@ from typing import Any
 import tomli_w
 
 from .errors import SceneError
-from .model import REQUIRED, SUBTABLES, TABLES, Scene
+from .model import REQUIRED, SCENE_KINDS, SUBTABLES, TABLE_SCENES, TABLES, Scene
 from .model import REQUIRED_TABLES
 from .timescales import parse_epoch_utc
 
@@ -202,8 +202,42 @@ def validate_scene(scene: Scene) -> None:
                          file=file, table="camera", key="focal_length_mm")
 
 
-def parse_scene(raw: dict, *, source: str = "<memory>") -> Scene:
-    """Validate a scene given as a nested dict (parsed TOML)."""
+def _check_scene_kind(raw: dict, *, source: str, origins: dict | None = None) -> None:
+    """Refuse tables and keys that belong to the other scene kind (``spec(scenes=...)``).
+
+    ``origins`` maps ``(table, key)`` to where a value came from when not from the file
+    (``--set``), so that the message blames the right source.
+    """
+    info = raw.get("scene", {})
+    kind = info.get("kind", "stellar") if isinstance(info, dict) else "stellar"
+    if kind not in SCENE_KINDS:
+        return  # the per-key check of scene.kind names the problem
+    origins = origins or {}
+    for table, body in raw.items():
+        cls = TABLES.get(table)
+        if cls is None:
+            continue
+        owners = TABLE_SCENES.get(table, SCENE_KINDS)
+        if kind not in owners:
+            src = next((o for (t, _), o in origins.items() if t == table), source)
+            raise SceneError(f"a {kind} scene has no [{table}] table (it belongs to {' and '.join(owners)} scenes)",
+                             file=src, table=table)
+        if not isinstance(body, dict):
+            continue
+        for f in dataclasses.fields(cls):
+            owners = f.metadata.get("scenes", SCENE_KINDS) if f.metadata else SCENE_KINDS
+            if f.name in body and kind not in owners:
+                raise SceneError(f"a {kind} scene has no key {table}.{f.name} (it belongs to "
+                                 f"{' and '.join(owners)} scenes)", file=origins.get((table, f.name), source),
+                                 table=table, key=f.name)
+
+
+def parse_scene(raw: dict, *, source: str = "<memory>", origins: dict | None = None) -> Scene:
+    """Validate a scene given as a nested dict (parsed TOML).
+
+    ``origins`` maps ``(table, key)`` to the source of values that did not come from ``source``
+    (``--set``, ``--seed``), for the messages.
+    """
     for table in raw:
         if table not in TABLES:
             raise SceneError(f"unknown table{_did_you_mean(table, TABLES)}; allowed tables: "
@@ -211,6 +245,7 @@ def parse_scene(raw: dict, *, source: str = "<memory>") -> Scene:
     for table in REQUIRED_TABLES:
         if table not in raw:
             raise SceneError("missing table", file=source, table=table)
+    _check_scene_kind(raw, source=source, origins=origins)
     kwargs = {t: _build(cls, raw[t], file=source, table=t) for t, cls in TABLES.items() if t in raw}
     scene = Scene(**kwargs, source=source)
     validate_scene(scene)
@@ -296,22 +331,27 @@ def load_scene(path: str | Path, overrides: list[str] | None = None, seed: int |
     except tomllib.TOMLDecodeError as exc:
         raise SceneError(f"not valid TOML: {exc}", file=str(p)) from None
     raw = apply_overrides(raw, list(overrides or []))
+    origins = {tuple(parse_override(o)[0][:2]): "--set" for o in overrides or []}
     if seed is not None:
         if seed < 0:
             raise SceneError("--seed must be >= 0", file="--seed")
         raw.setdefault("scene", {})["seed"] = seed
-    return parse_scene(raw, source=str(p))
+        origins[("scene", "seed")] = "--seed"
+    return parse_scene(raw, source=str(p), origins=origins)
 
 
 def scene_to_dict(scene: Scene) -> dict:
     """The resolved scene as a TOML-ready dict (defaults filled in, absent optionals dropped)."""
     out: dict[str, Any] = {}
+    kind = scene.scene.kind
     for table in TABLES:
+        if kind not in TABLE_SCENES.get(table, SCENE_KINDS):
+            continue  # the other kind's tables: not part of this scene
         obj = getattr(scene, table)
         d = {}
         for f in dataclasses.fields(obj):
             v = getattr(obj, f.name)
-            if v is None:
+            if v is None or kind not in f.metadata.get("scenes", SCENE_KINDS):
                 continue
             if dataclasses.is_dataclass(v):
                 v = {g.name: getattr(v, g.name) for g in dataclasses.fields(v)}

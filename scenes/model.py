@@ -8,13 +8,20 @@ reads it, so the schema, the defaults and the checks are written once, here. Cha
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
+from types import MappingProxyType
 from typing import Any
 
 __all__ = [
     "REQUIRED", "spec", "SceneInfo", "Distortion", "Camera", "Attitude", "Platform", "Sky", "Optics",
     "Detector", "Atmosphere", "Film", "Terrain", "Adjustment", "Effects", "RenderSettings", "MeasureSettings", "Scene",
-    "TABLES", "SUBTABLES",
+    "TABLES", "SUBTABLES", "TABLE_SCENES", "SCENE_KINDS",
 ]
+
+
+#: The two scene kinds (``scene.kind``): a star field, or a terrain (frame) camera with its reseau.
+SCENE_KINDS = ("stellar", "terrain")
+STELLAR = ("stellar",)
+TERRAIN = ("terrain",)
 
 
 class _Required:
@@ -26,14 +33,16 @@ REQUIRED: Any = _Required()
 
 
 def spec(default: Any = REQUIRED, *, kind: str = "float", gt=None, ge=None, lt=None, le=None,
-         choices: tuple | None = None, length: int | None = None, optional: bool = False, doc: str = ""):
+         choices: tuple | None = None, length: int | None = None, optional: bool = False, doc: str = "",
+         scenes: tuple[str, ...] = SCENE_KINDS):
     """A validated scene field.
 
     ``kind`` is one of ``float``, ``int``, ``bool``, ``str``, ``floats`` (a list of ``length``
-    floats). ``optional`` fields default to None (absent from the file).
+    floats). ``optional`` fields default to None (absent from the file). ``scenes`` names the scene
+    kinds (``scene.kind``) the key belongs to: a key of the other kind is refused, not ignored.
     """
     meta = dict(kind=kind, gt=gt, ge=ge, lt=lt, le=le, choices=choices, length=length,
-                optional=optional, doc=doc)
+                optional=optional, doc=doc, scenes=scenes)
     if optional:
         return field(default=None, metadata=meta)
     if default is REQUIRED:
@@ -88,13 +97,13 @@ class Camera:
 
 @dataclass(frozen=True, kw_only=True)
 class Attitude:
-    ra_deg: float = spec(0.0, ge=0, lt=360, doc="Qian's alpha0")
-    dec_deg: float = spec(0.0, ge=-90, le=90, doc="Qian's delta0")
-    swing_deg: float = spec(0.0, gt=-360, lt=360, doc="Qian's kappa0")
-    omega_deg: float = spec(0.0, gt=-180, le=180, doc="terrain, GOPSS eq. 3.7")
-    phi_deg: float = spec(0.0, gt=-90, lt=90, doc="terrain, GOPSS eq. 3.7")
-    kappa_deg: float = spec(0.0, gt=-360, lt=360, doc="terrain, GOPSS eq. 3.7")
-    azimuth_deg: float | None = spec(optional=True, ge=-360, le=360,
+    ra_deg: float = spec(0.0, ge=0, lt=360, doc="Qian's alpha0", scenes=STELLAR)
+    dec_deg: float = spec(0.0, ge=-90, le=90, doc="Qian's delta0", scenes=STELLAR)
+    swing_deg: float = spec(0.0, gt=-360, lt=360, doc="Qian's kappa0", scenes=STELLAR)
+    omega_deg: float = spec(0.0, gt=-180, le=180, doc="terrain, GOPSS eq. 3.7", scenes=TERRAIN)
+    phi_deg: float = spec(0.0, gt=-90, lt=90, doc="terrain, GOPSS eq. 3.7", scenes=TERRAIN)
+    kappa_deg: float = spec(0.0, gt=-360, lt=360, doc="terrain, GOPSS eq. 3.7", scenes=TERRAIN)
+    azimuth_deg: float | None = spec(optional=True, ge=-360, le=360, scenes=TERRAIN,
                                      doc="terrain: GOPSS eq. 3.8's A0 (local x axis azimuth from North to East); "
                                          "absent: the ground-track azimuth for an orbit, else 90 (film x East, y North)")
 
@@ -128,8 +137,8 @@ class Sky:
 class Optics:
     aperture_mm: float = spec(50.0, gt=0, le=1e4)
     exposure_s: float = spec(0.1, gt=0, le=1e5)
-    psf: str = spec("gaussian", kind="str", choices=("gaussian", "airy"))
-    psf_sigma_um: float = spec(10.0, gt=0, le=1e4)
+    psf: str = spec("gaussian", kind="str", choices=("gaussian", "airy"), scenes=STELLAR)
+    psf_sigma_um: float = spec(10.0, gt=0, le=1e4, scenes=STELLAR)
     wavelength_nm: float = spec(550.0, ge=200, le=3000)
     transmission: float = spec(1.0, gt=0, le=1)
     zero_point_photons_per_m2_s: float = spec(8.4e9, gt=0, doc="mag-0 photon flux, see photometry.py")
@@ -261,28 +270,31 @@ class RenderSettings:
     sampler: str = spec("independent", kind="str", choices=("independent", "ldsampler", "stratified"),
                         doc="Mitsuba sampler (it only places photons on the tiny emitter disks; the PSF uses a lattice)")
     threads: int = spec(0, kind="int", ge=0, le=4096, doc="0: all cores")
-    stamp_radius_sigma: float = spec(6.0, ge=3, le=50, doc="PSF splat half-width in sigmas")
-    tile_px: int = spec(1024, kind="int", ge=16, le=65536, doc="terrain: tile (and Zarr chunk) side")
-    window_px: tuple | None = spec(optional=True, kind="floats", length=4,
+    stamp_radius_sigma: float = spec(6.0, ge=3, le=50, doc="PSF splat half-width in sigmas", scenes=STELLAR)
+    tile_px: int = spec(1024, kind="int", ge=16, le=65536, doc="terrain: tile (and Zarr chunk) side",
+                        scenes=TERRAIN)
+    window_px: tuple | None = spec(optional=True, kind="floats", length=4, scenes=TERRAIN,
                                    doc="terrain: render only [u0, v0, width, height] of the scanned frame")
 
 
 @dataclass(frozen=True, kw_only=True)
 class MeasureSettings:
-    centroid: str = spec("gaussian-fit", kind="str", choices=("gaussian-fit", "windowed", "moments"))
-    detect_threshold_sigma: float = spec(5.0, gt=0, le=1e4)
-    match_radius_px: float = spec(3.0, gt=0, le=1e4, doc="identification radius around predictions")
-    reseau_correction: str = spec("local", kind="str", choices=("local", "polynomial"))
+    centroid: str = spec("gaussian-fit", kind="str", choices=("gaussian-fit", "windowed", "moments"), scenes=STELLAR)
+    detect_threshold_sigma: float = spec(5.0, gt=0, le=1e4, scenes=STELLAR)
+    match_radius_px: float = spec(3.0, gt=0, le=1e4, doc="identification radius around predictions", scenes=STELLAR)
+    reseau_correction: str = spec("local", kind="str", choices=("local", "polynomial"), scenes=TERRAIN)
 
 
 #: table name -> dataclass, in file order.
-TABLES = {
+TABLES = MappingProxyType({
     "scene": SceneInfo, "camera": Camera, "attitude": Attitude, "platform": Platform, "sky": Sky,
     "optics": Optics, "detector": Detector, "atmosphere": Atmosphere, "film": Film, "terrain": Terrain,
     "adjustment": Adjustment, "effects": Effects, "render": RenderSettings, "measure": MeasureSettings,
-}
+})
+#: Tables that belong to one scene kind only (the others belong to both; their keys may still be of one kind).
+TABLE_SCENES = MappingProxyType({"sky": STELLAR, "film": TERRAIN, "terrain": TERRAIN, "adjustment": TERRAIN})
 #: (table, key) -> dataclass of nested sub-tables.
-SUBTABLES = {("camera", "distortion"): Distortion}
+SUBTABLES = MappingProxyType({("camera", "distortion"): Distortion})
 REQUIRED_TABLES = ("scene", "camera", "attitude")
 
 

@@ -51,8 +51,8 @@ SCENE_CASES = [
      ["[platform] latitude_deg", "ground"]),
     ("list of the wrong length", lambda t: _edit(t, "principal_point_mm = [0.0, 0.0]", "principal_point_mm = [0.0]"), [],
      ["[camera] principal_point_mm", "2 numbers"]),
-    ("terrain scene off an orbit", lambda t: _edit(t, 'kind = "stellar"', 'kind = "terrain"'), [],
-     ["[platform] kind", "orbit"]),
+    ("stellar scene relabelled terrain", lambda t: _edit(t, 'kind = "stellar"', 'kind = "terrain"'), [],
+     ["[attitude] ra_deg", "terrain scene has no key"]),
     ("Airy PSF without an aperture", lambda t: _edit(t, "aperture_mm = 40.0", "aperture_mm = 0.0"), [],
      ["[optics] aperture_mm", "> 0"]),
     ("unknown vignetting", lambda t: _edit(t, 'psf = "gaussian"', 'psf = "gaussian"\nvignetting = "cos3"'), [],
@@ -64,6 +64,15 @@ SCENE_CASES = [
     ("override out of range", None, ["--set", "attitude.dec_deg=-91"], ["[attitude] dec_deg", ">= -90"]),
     ("override wrong type", None, ["--set", "camera.focal_length_mm=long"], ["[camera] focal_length_mm", "a number"]),
     ("negative seed", None, ["--seed", "-3"], ["--seed", ">= 0"]),
+    # one schema per scene kind: the other kind's keys are refused, never silently ignored
+    ("terrain attitude key on a stellar scene", None, ["--set", "attitude.omega_deg=10"],
+     ["--set", "[attitude] omega_deg", "stellar scene", "terrain"]),
+    ("terrain table on a stellar scene", lambda t: t + "\n[film]\nshrinkage_ppm = 100.0\n", [],
+     ["[film]", "stellar scene has no [film] table"]),
+    ("terrain render key on a stellar scene", None, ["--set", "render.window_px=[0, 0, 16, 16]"],
+     ["--set", "[render] window_px", "stellar scene"]),
+    ("terrain-only key in a stellar file", lambda t: _edit(t, "dec_deg = 25.0", "dec_deg = 25.0\nkappa_deg = 3.0"), [],
+     ["[attitude] kappa_deg", "stellar scene", "terrain"]),
 ]
 
 

@@ -127,6 +127,11 @@ BAD = [
     ("sun below the horizon", lambda d: _edit(BASE, 'epoch_utc = "2026-06-21T10:00:00"', 'epoch_utc = "2026-12-21T10:00:00"'),
      ["[terrain] sun_elevation_deg", "horizon"]),
     ("missing DEM file", lambda d: _edit(BASE, "[terrain]\n", '[terrain]\ndem = "nowhere.tif"\n'), ["[terrain] dem", "does not exist"]),
+    # one schema per scene kind: stellar-only tables and keys are refused, never silently ignored
+    ("stellar table on a terrain scene", lambda d: BASE.replace("[terrain]\n", "[sky]\nmagnitude_limit = 6.0\n\n[terrain]\n", 1),
+     ["[sky]", "terrain scene has no [sky] table"]),
+    ("stellar attitude key on a terrain scene", lambda d: _edit(BASE, "[attitude]\n", "[attitude]\nra_deg = 10.0\n"),
+     ["[attitude] ra_deg", "terrain scene", "stellar"]),
 ]
 
 
