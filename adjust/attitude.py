@@ -27,8 +27,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import stats
 
-from ..scenes.errors import StellarframeInputError
-from ..scenes.rotations import FLIP_XY, attitude_from_R_cam_from_icrs, rotvec_matrix
+from stellarframe.scenes.errors import StellarframeInputError
+from stellarframe.scenes.rotations import FLIP_XY, attitude_from_R_cam_from_icrs, rotvec_matrix
 
 __all__ = ["AttitudeSolution", "solve_attitude", "euler_jacobian", "design_rotvec", "AttitudeError",
            "ARCSEC_PER_RAD", "W_CRITICAL_0001"]

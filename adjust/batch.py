@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..scenes.rotations import FLIP_XY
+from stellarframe.scenes.rotations import FLIP_XY
 from .attitude import design_rotvec, euler_jacobian
 
 __all__ = ["BatchSolution", "solve_attitude_batch", "rotvec_matrices", "euler_from_R"]

@@ -29,8 +29,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..scenes.errors import StellarframeInputError
-from ..scenes.frame_geometry import gopss_R
+from stellarframe.scenes.errors import StellarframeInputError
+from stellarframe.scenes.frame_geometry import gopss_R
 from .gauss_helmert import ConditionBlock, Prior, Solution, solve
 
 __all__ = ["FrameDesign", "Observations", "build_and_solve", "assemble", "simulate_observations", "angles_jacobian_rotvec"]
@@ -148,7 +148,7 @@ def _truth_x1(design: FrameDesign):
 def angles_jacobian_rotvec(angles) -> np.ndarray:
     """d(omega, phi, kappa) / d(theta) for a small rotation theta applied on the object side,
     R_j <- R_j exp([theta]x) (eq. 3.7); forward difference, 3 x 3."""
-    from ..scenes.rotations import rotvec_matrix
+    from stellarframe.scenes.rotations import rotvec_matrix
 
     R0 = gopss_R(*angles)
     J = np.zeros((3, 3))
@@ -243,7 +243,8 @@ def assemble(design: FrameDesign, obs: Observations) -> dict:
                             name="orbit elements"))
     else:
         for j in range(design.n_frames):
-            priors.append(Prior(np.asarray(obs.station_prior)[j], design.station_cov, np.arange(st.start + 3 * j, st.start + 3 * j + 3),
+            priors.append(Prior(np.asarray(obs.station_prior)[j], design.station_cov,
+                                np.arange(st.start + 3 * j, st.start + 3 * j + 3),
                                 name=f"ephemeris frame {j}"))
     priors.append(Prior(np.ravel(obs.angle_prior), design.angle_cov, np.arange(an.start, an.stop), name="stellar attitude"))
     for i in np.where(design.control)[0]:

@@ -34,7 +34,7 @@ from typing import Callable
 import numpy as np
 from scipy import stats
 
-from ..scenes.errors import StellarframeInputError
+from stellarframe.scenes.errors import StellarframeInputError
 
 __all__ = ["ConditionBlock", "Prior", "Solution", "solve", "normal_step", "check_covariance"]
 

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import stats
 
-from ..scenes.rotations import R_cam_from_icrs_qian
+from stellarframe.scenes.rotations import R_cam_from_icrs_qian
 from .batch import solve_attitude_batch
 
 __all__ = ["ConsistencyResult", "consistency"]

@@ -4,7 +4,8 @@ Elements ``(a_m, ex, ey, i_rad, raan_rad, u0_rad)`` with ``ex = e cos(omega)``, 
 and ``u0 = omega + M0`` (the mean argument of latitude at the reference time): GOPSS's a, e, I,
 Omega, omega and tau (``M0 = -n tau``) in the non-singular form, because a near-circular orbit
 determines omega and M0 only through their sum (with the classical set the adjustment's normal
-equations are near-singular and Gauss-Newton wanders along that direction). ``position_itrs(el, t)`` propagates two-body motion, rotates GCRS -> ITRS with the Earth
+equations are near-singular and Gauss-Newton wanders along that direction).
+``position_itrs(el, t)`` propagates two-body motion, rotates GCRS -> ITRS with the Earth
 rotation angle at each time (the precession-nutation of the reference epoch is held over the few
 seconds of a strip) and so gives the stations in the Earth-fixed frame of the ground points.
 """
@@ -15,7 +16,7 @@ import math
 
 import numpy as np
 
-from ..scenes.platform import GM_EARTH_M3_S2
+from stellarframe.scenes.platform import GM_EARTH_M3_S2
 
 __all__ = ["kepler_positions", "OrbitArc", "elements_from_state"]
 

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import optimize, stats
 
-from ..scenes.rotations import attitude_from_R_cam_from_icrs, rotvec_matrix
+from stellarframe.scenes.rotations import attitude_from_R_cam_from_icrs, rotvec_matrix
 from .attitude import AttitudeError, euler_jacobian
 
 __all__ = ["PlateSolution", "solve_plate", "project_plate"]

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..scenes.rotations import R_cam_from_icrs_qian
+from stellarframe.scenes.rotations import R_cam_from_icrs_qian
 from .attitude import _design, euler_jacobian
 
 __all__ = ["Precision", "classical", "qian_eq5", "qian_eq6", "qian_eq8", "qian_eq9", "manual_eq7",

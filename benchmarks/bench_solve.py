@@ -13,7 +13,6 @@ length and radial distortion).
 from __future__ import annotations
 
 import csv
-import os
 import statistics
 import time
 from pathlib import Path

@@ -180,7 +180,8 @@ def _windowed(win, bkg, var_b, valid, u0, v0, half, s0, gain, max_iter):
         if np.max(np.hypot(ddu, ddv)) < 2e-5:
             break
     var = np.where(np.isfinite(var_b), var_b, 0.0) + (np.maximum(I, 0) / gain if gain else 0.0)
-    w = np.exp(-0.5 * ((off[None, None, :] - du[:, None, None]) ** 2 + (off[None, :, None] - dv[:, None, None]) ** 2) / s0**2) * valid
+    r2 = (off[None, None, :] - du[:, None, None]) ** 2 + (off[None, :, None] - dv[:, None, None]) ** 2
+    w = np.exp(-0.5 * r2 / s0**2) * valid
     S = (w * I).sum(axis=(1, 2))
     Ss = np.where(S > 0, S, np.nan)
     cu = 4 * (w**2 * var * (off[None, None, :] - du[:, None, None]) ** 2).sum(axis=(1, 2)) / Ss**2

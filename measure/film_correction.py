@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..scenes.errors import StellarframeInputError
+from stellarframe.scenes.errors import StellarframeInputError
 
 __all__ = ["ReseauMarks", "marks_from_measurement", "read_calibration", "correct_points", "METHODS", "Corrected"]
 

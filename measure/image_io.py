@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..scenes.errors import DataError
+from stellarframe.scenes.errors import DataError
 
 __all__ = ["MeasuredImage", "read_image", "check_image"]
 

@@ -23,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..scenes.catalog import Catalog, cache_dir, load_hipparcos
-from ..scenes.timescales import parse_epoch_utc
+from stellarframe.scenes.catalog import Catalog, cache_dir, load_hipparcos
+from stellarframe.scenes.timescales import parse_epoch_utc
 
 __all__ = ["LostInSpace", "solver_database", "solve_lost_in_space", "DB_MAX_FOV_DEG", "DB_MIN_FOV_DEG"]
 
@@ -72,7 +72,8 @@ def solver_database(epoch_year: float = 2026.0, catalog: Catalog | None = None):
     """The tetra3rs database (5-30 deg fields), generated once (~5 s) and cached on disk."""
     import tetra3rs
 
-    key = hashlib.sha256(f"{_DB_VERSION}|{tetra3rs.__version__}|{epoch_year}|{DB_MIN_FOV_DEG}|{DB_MAX_FOV_DEG}".encode()).hexdigest()[:16]
+    text = f"{_DB_VERSION}|{tetra3rs.__version__}|{epoch_year}|{DB_MIN_FOV_DEG}|{DB_MAX_FOV_DEG}"
+    key = hashlib.sha256(text.encode()).hexdigest()[:16]
     if key in _DB:
         return _DB[key]
     path = cache_dir() / f"tetra3rs-hip2-{key}.bin"

@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import least_squares
 
-from ..scenes.errors import StellarframeInputError
+from stellarframe.scenes.errors import StellarframeInputError
 
 __all__ = ["ReseauResult", "measure_reseau", "cross_model", "fit_cross", "FLAG_OUTLIER", "FLAG_MISSING",
            "FLAG_EDGE"]

@@ -36,14 +36,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ..measure.film_correction import ReseauMarks, correct_points
-from ..measure.refraction_correction import schmid_refraction_rad
-from ..measure.systematic import (aberration_correction_mm, apply_comparator, calibrate_distortion,
+from stellarframe.measure.film_correction import ReseauMarks, correct_points
+from stellarframe.measure.refraction_correction import schmid_refraction_rad
+from stellarframe.measure.systematic import (aberration_correction_mm, apply_comparator, calibrate_distortion,
                                   fit_comparator, target_centroid, undistort_plate)
-from ..scenes.errors import StellarframeInputError
-from ..scenes.frame_camera import FrameCamera
-from ..scenes.model import Scene
-from ..scenes.terrain_frame import terrain_frame
+from stellarframe.scenes.errors import StellarframeInputError
+from stellarframe.scenes.frame_camera import FrameCamera
+from stellarframe.scenes.model import Scene
+from stellarframe.scenes.terrain_frame import terrain_frame
 
 __all__ = ["TABLE_3_3_UM", "SPEC_UM", "run_budget", "spacing_study"]
 
@@ -114,7 +114,7 @@ def _ray_source(scene: Scene, seed: int, effect: str) -> tuple[float, float]:
     x, y = _grid(sc)
     o, d = nom.ray_from_plate(x, y, 0.5)
     e = nom.centre
-    from ..scenes.atmosphere import straight_to_radius
+    from stellarframe.scenes.atmosphere import straight_to_radius
 
     pts = straight_to_radius(np.stack(o, -1) - e, np.stack(d, -1), nom.geom.r_surface_m + scene.terrain.mean_height_m) + e
     mx, my = cam.plate_from_ground(pts)
@@ -149,7 +149,7 @@ def _calibration(scene: Scene, rng, n_points: int, sigma_um: float) -> tuple[flo
     cam = scene.camera
     coeffs = np.array(cam.distortion.coefficients(), float)
     f = cam.focal_length_mm
-    from ..measure.systematic import distort_plate
+    from stellarframe.measure.systematic import distort_plate
 
     x, y = _grid(scene)
     mx, my = distort_plate(x, y, coeffs, f, cam.principal_point_mm)
@@ -190,8 +190,8 @@ def _comparator(scene: Scene, seed: int, rng, sigma_um: float) -> tuple[float, f
 
 def measured_mark_sigma_px(scene: Scene, work: Path) -> tuple[float, dict]:
     """Render the scene's reseau frame (flat ground, film grain) and measure it: the marks' sigma."""
-    from ..measure.image_io import read_image
-    from ..measure.reseau import measure_reseau
+    from stellarframe.measure.image_io import read_image
+    from stellarframe.measure.reseau import measure_reseau
     from .terrain import render_terrain
 
     sc = dataclasses.replace(scene, terrain=dataclasses.replace(scene.terrain, flat=True),
@@ -214,8 +214,8 @@ def measured_mark_sigma_px(scene: Scene, work: Path) -> tuple[float, dict]:
 
 def mensuration_um(scene: Scene, seed: int, n_targets: int) -> float:
     """Render landmark windows (film grain on, every effect on) and centroid them against the truth."""
-    from ..render.mitsuba_frame import render_tile
-    from ..render.tiles import finish_tile
+    from stellarframe.render.mitsuba_frame import render_tile
+    from stellarframe.render.tiles import finish_tile
     from .terrain import terrain_truth
 
     sc = dataclasses.replace(scene, scene=dataclasses.replace(scene.scene, seed=seed),
@@ -290,7 +290,8 @@ def run_budget(scene: Scene, work: Path, *, trials: int = 20, mensuration_trials
         n = len(a)
         rec = {"residual_before_um": float(np.nanmean(a[:, 0])) if not np.all(np.isnan(a[:, 0])) else None,
                "residual_after_um": float(np.mean(a[:, 1])),
-               "uncertainty_before_um": float(np.nanstd(a[:, 0], ddof=1) / math.sqrt(n)) if n > 1 and not np.all(np.isnan(a[:, 0])) else None,
+               "uncertainty_before_um": (float(np.nanstd(a[:, 0], ddof=1) / math.sqrt(n))
+                                         if n > 1 and not np.all(np.isnan(a[:, 0])) else None),
                "uncertainty_after_um": float(np.std(a[:, 1], ddof=1) / math.sqrt(n)) if n > 1 else None,
                "trials": n}
         if k in TABLE_3_3_UM:

@@ -25,9 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..scenes.errors import SceneError, StellarframeInputError
-from ..scenes.loader import apply_overrides, parse_override, parse_scene, scene_hash, scene_to_dict
-from ..scenes.model import Scene
+from stellarframe.scenes.errors import SceneError, StellarframeInputError
+from stellarframe.scenes.loader import apply_overrides, parse_override, parse_scene, scene_hash, scene_to_dict
+from stellarframe.scenes.model import Scene
 
 __all__ = ["parse_sweeps", "trial_seed", "run_campaign", "run_batch", "summarise", "ANGLES"]
 
@@ -94,7 +94,7 @@ def _row(rec: dict, trial: int, seed: int, point: dict, timings: dict) -> dict:
 
 def run_batch(base: Scene, specs: list, mode: str) -> list[dict]:
     """Run trials (point, trial, seed) on a worker; returns their rows."""
-    from ..scenes.catalog import load_hipparcos
+    from stellarframe.scenes.catalog import load_hipparcos
 
     cat = load_hipparcos()
     rows = []

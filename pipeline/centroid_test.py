@@ -13,12 +13,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..measure.background import background_maps
-from ..measure.centroid import measure_centroids
-from ..measure.crlb import crlb_centroid
-from ..render.detector import apply_detector
-from ..render.psf import splat_gaussian
-from ..scenes.model import Detector
+from stellarframe.measure.background import background_maps
+from stellarframe.measure.centroid import measure_centroids
+from stellarframe.measure.crlb import crlb_centroid
+from stellarframe.render.detector import apply_detector
+from stellarframe.render.psf import splat_gaussian
+from stellarframe.scenes.model import Detector
 
 __all__ = ["flux_for_snr", "spot_field", "accuracy_cell", "ESTIMATORS"]
 

@@ -18,7 +18,7 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="stellarframe", description="Simulate and measure stellar and terrain camera images.")
-    from .. import __version__
+    from stellarframe import __version__
 
     p.add_argument("--version", action="version", version=f"stellarframe {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -31,7 +31,8 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("render", help="render a scene: image.fits, truth.csv, scene.toml, provenance.json")
     r.add_argument("scene"); r.add_argument("--out", required=True); scene_opts(r)
     r.add_argument("--scheduler", default=None, help="terrain tiles: a Dask scheduler address (default: a local cluster)")
-    r.add_argument("--workers", type=int, default=1, help="terrain tiles: local Dask workers (default 1; 0: in this process, no Dask)")
+    r.add_argument("--workers", type=int, default=1,
+                   help="terrain tiles: local Dask workers (default 1; 0: in this process, no Dask)")
     m = sub.add_parser("measure", help="detect and centroid the stars of an image: stars.csv")
     m.add_argument("image"); m.add_argument("--scene", default=None); m.add_argument("--out", required=True)
     m.add_argument("--psf-sigma-px", type=float, default=None, help="expected PSF sigma (default: FITS PSFSIGMA or 1.0)")
@@ -104,7 +105,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from ..scenes.errors import StellarframeInputError
+    from stellarframe.scenes.errors import StellarframeInputError
 
     parser = build_parser()
     args = parser.parse_args(argv)

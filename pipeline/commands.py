@@ -8,13 +8,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ..scenes.errors import DataError, StellarframeInputError
-from ..scenes.loader import load_scene
+from stellarframe.scenes.errors import DataError, StellarframeInputError
+from stellarframe.scenes.loader import load_scene
 from .outputs import OutputDir, read_csv, write_csv, write_json
 from .provenance import provenance
-from ..render.detector import saturation_adu
+from stellarframe.render.detector import saturation_adu
 
-__all__ = ["cmd_render", "cmd_triangulate", "cmd_budget", "cmd_reseau", "cmd_measure", "cmd_adjust", "cmd_run", "cmd_precision", "cmd_solve", "cmd_centroid_test",
+__all__ = ["cmd_render", "cmd_triangulate", "cmd_budget", "cmd_reseau", "cmd_measure", "cmd_adjust", "cmd_run",
+           "cmd_precision", "cmd_solve", "cmd_centroid_test",
            "cmd_campaign"]
 
 
@@ -23,8 +24,8 @@ def _scene(args, path=None):
 
 
 def cmd_render(args) -> int:
-    from ..render.stars import render_star_field
-    from ..scenes.catalog import load_hipparcos
+    from stellarframe.render.stars import render_star_field
+    from stellarframe.scenes.catalog import load_hipparcos
     from .stellar import write_render
 
     scene = _scene(args)
@@ -133,8 +134,8 @@ def cmd_budget(args) -> int:
 
 
 def cmd_reseau(args) -> int:
-    from ..measure.image_io import read_image
-    from ..measure.reseau import measure_reseau
+    from stellarframe.measure.image_io import read_image
+    from stellarframe.measure.reseau import measure_reseau
 
     out = OutputDir(args.out) if args.out else None
     img = read_image(args.image)
@@ -158,8 +159,8 @@ def cmd_reseau(args) -> int:
 
 
 def cmd_measure(args) -> int:
-    from ..measure.identify import match_nearest
-    from ..measure.image_io import MeasuredImage, read_image
+    from stellarframe.measure.identify import match_nearest
+    from stellarframe.measure.image_io import MeasuredImage, read_image
     from .stellar import measure_image, stars_table
 
     scene = _scene(args, args.scene) if args.scene else None
@@ -187,8 +188,8 @@ def cmd_measure(args) -> int:
                              fit_sigma=scene is None or scene.optics.psf != "gaussian")
     ids = np.array([""] * len(cen.u_px), dtype=object)
     if scene is not None:
-        from ..scenes.catalog import load_hipparcos
-        from ..scenes.forward import ForwardModel
+        from stellarframe.scenes.catalog import load_hipparcos
+        from stellarframe.scenes.forward import ForwardModel
 
         fs = ForwardModel(scene).field_stars(load_hipparcos())
         m = match_nearest(cen.u_px, cen.v_px, fs.u_px, fs.v_px, scene.measure.match_radius_px)
@@ -209,8 +210,8 @@ def _floats(col: list[str], name: str, path: Path) -> np.ndarray:
 
 
 def cmd_adjust(args) -> int:
-    from ..scenes.catalog import load_hipparcos
-    from ..scenes.forward import ForwardModel
+    from stellarframe.scenes.catalog import load_hipparcos
+    from stellarframe.scenes.forward import ForwardModel
     from .stellar import FLAG_UNUSED_IN_ADJUSTMENT, adjust_from_measurement, solution_record
 
     d = Path(args.dir)
@@ -273,7 +274,7 @@ def cmd_run(args) -> int:
 
 
 def cmd_precision(args) -> int:
-    from ..adjust import precision as P
+    from stellarframe.adjust import precision as P
 
     n, f, d, m0 = args.stars, args.focal_length_mm, args.half_field_mm, args.m0_um * 1e-3
     for name, val in (("--stars", n), ("--focal-length-mm", f), ("--half-field-mm", d), ("--m0-um", args.m0_um)):
@@ -322,7 +323,7 @@ def cmd_precision(args) -> int:
 
 
 def cmd_solve(args) -> int:
-    from ..scenes.timescales import parse_epoch_utc
+    from stellarframe.scenes.timescales import parse_epoch_utc
     from .solve import solve_image
 
     if not args.psf_sigma_px > 0:
@@ -358,7 +359,7 @@ def _float_list(text: str, name: str, lo: float, hi: float) -> list[float]:
 
 
 def cmd_centroid_test(args) -> int:
-    from ..measure.centroid import measure_centroids  # noqa: F401  (fail early if measure is broken)
+    from stellarframe.measure.centroid import measure_centroids  # noqa: F401  (fail early if measure is broken)
     from .centroid_test import ESTIMATORS, run_centroid_test
 
     sigmas = _float_list(args.sigma_px, "--sigma-px", 0.2, 10.0)
@@ -415,8 +416,10 @@ def cmd_campaign(args) -> int:
     for p in summary["points"]:
         par = ", ".join(f"{k}={v}" for k, v in p["parameters"].items()) or "nominal"
         a = p["angles"]
-        print(f"{par}: {p['trials']} trials; empirical/predicted sigma ra cos dec {a['ra_cosdec']['empirical_over_predicted']:.3f}, "
+        print(f"{par}: {p['trials']} trials; empirical/predicted sigma "
+              f"ra cos dec {a['ra_cosdec']['empirical_over_predicted']:.3f}, "
               f"dec {a['dec']['empirical_over_predicted']:.3f}, swing {a['swing']['empirical_over_predicted']:.3f} "
-              f"(95 % band {a['dec']['band95'][0]:.3f}-{a['dec']['band95'][1]:.3f}); chi2 rejects {100 * p['chi2_reject_rate_5pct']:.1f} %")
+              f"(95 % band {a['dec']['band95'][0]:.3f}-{a['dec']['band95'][1]:.3f}); "
+              f"chi2 rejects {100 * p['chi2_reject_rate_5pct']:.1f} %")
     print(f"outputs in {out.resolve()}")
     return 0

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..scenes.errors import StellarframeInputError
+from stellarframe.scenes.errors import StellarframeInputError
 
 __all__ = ["OutputDir", "write_csv", "write_json", "read_csv", "to_jsonable"]
 

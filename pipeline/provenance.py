@@ -6,9 +6,9 @@ import platform
 import sys
 from importlib import metadata
 
-from .. import __version__
-from ..scenes.loader import scene_hash
-from ..scenes.model import Scene
+from stellarframe import __version__
+from stellarframe.scenes.loader import scene_hash
+from stellarframe.scenes.model import Scene
 
 __all__ = ["package_versions", "provenance"]
 

@@ -63,7 +63,7 @@ def fig3_plot(path: Path, f_mm: float, d_mm: float, delta0_rad: float, m0_um: fl
     Eq. (4) is evaluated on square grids (corners at +-d), eq. (8) for its concentric squares
     (exact there) and eq. (7) with L = 2d. ``run_point`` = (n, {"ra":, "dec":, "swing":}) marks a run.
     """
-    from ..adjust import precision as P
+    from stellarframe.adjust import precision as P
 
     plt = _plt()
     m0 = m0_um * 1e-3
@@ -165,7 +165,7 @@ def write_campaign_report(out: Path, summary: dict, budget: dict | None = None) 
     if len(swept) >= 2 and summary.get("camera"):
         # Qian Fig. 3 with the simulated points: precision against the number of stars
         cam = summary["camera"]
-        from ..adjust import precision as P
+        from stellarframe.adjust import precision as P
 
         plt = _plt()
         ns = np.arange(4, int(max(p["n_stars_median"] for p in swept) * 1.2) + 1)
@@ -187,7 +187,8 @@ def write_campaign_report(out: Path, summary: dict, budget: dict | None = None) 
         fig.suptitle(f"Qian Fig. 3 with this campaign's points (f = {f:g} mm, d = {d:.2f} mm, m0 = {m0 * 1e3:.2f} um)",
                      fontsize=9)
         fig.tight_layout(); fig.savefig(out / "fig3.png"); plt.close(fig)
-        fig3 = '<h2>Precision against the number of stars (Qian Fig. 3)</h2><img src="fig3.png" alt="Fig. 3" style="max-width:100%">'
+        fig3 = ('<h2>Precision against the number of stars (Qian Fig. 3)</h2>'
+                '<img src="fig3.png" alt="Fig. 3" style="max-width:100%">')
     rows = []
     for p in pts:
         cells = "".join(f"<td>{p['angles'][a]['empirical_over_predicted']:.3f} "
@@ -269,7 +270,8 @@ def write_budget_report(out: Path, budget: dict, spacing: dict | None) -> None:
 frame, Monte Carlo mean &plusmn; its standard error ({budget['trials']} trials). Reseau marks carry the sigma measured
 on a rendered frame ({budget['reseau_mark_sigma_um']:.2f} um); film correction: {html.escape(budget['film_correction'])}.</p>
 <table><tr><th>source</th><th>before</th><th>after</th><th>Table 3-3</th><th></th></tr>{rows}
-<tr><th>total (RSS of Table 3-3 sources)</th><td></td><td>{budget['total_rss_um']:.3f}</td><td>{budget['table_3_3_total_um']}</td><td></td></tr>
+<tr><th>total (RSS of Table 3-3 sources)</th><td></td><td>{budget['total_rss_um']:.3f}</td>
+<td>{budget['table_3_3_total_um']}</td><td></td></tr>
 <tr><th>with mensuration</th><td></td><td>{budget['total_with_mensuration_um']:.3f}</td><td>spec {budget['spec_um']}</td>
 <td>{'meets' if budget['meets_spec'] else '<b>fails</b>'}</td></tr></table>
 <img src="budget.png">{sp_html}

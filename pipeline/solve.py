@@ -20,16 +20,16 @@ import time
 
 import numpy as np
 
-from ..adjust.plate import project_plate, solve_plate
-from ..measure.centroid import measure_centroids
-from ..measure.detect import FLAG_EDGE, detect_stars
-from ..measure.identify import match_nearest
-from ..measure.image_io import read_image
-from ..measure.lost_in_space import solve_lost_in_space, solver_database
-from ..scenes.catalog import load_hipparcos
-from ..scenes.errors import DataError
-from ..scenes.rotations import unit_to_radec
-from ..scenes.timescales import parse_epoch_utc
+from stellarframe.adjust.plate import project_plate, solve_plate
+from stellarframe.measure.centroid import measure_centroids
+from stellarframe.measure.detect import FLAG_EDGE, detect_stars
+from stellarframe.measure.identify import match_nearest
+from stellarframe.measure.image_io import read_image
+from stellarframe.measure.lost_in_space import solve_lost_in_space, solver_database
+from stellarframe.scenes.catalog import load_hipparcos
+from stellarframe.scenes.errors import DataError
+from stellarframe.scenes.rotations import unit_to_radec
+from stellarframe.scenes.timescales import parse_epoch_utc
 
 __all__ = ["solve_image", "roll_deg"]
 

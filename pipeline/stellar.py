@@ -12,21 +12,21 @@ from pathlib import Path
 
 import numpy as np
 
-from ..adjust.attitude import ARCSEC_PER_RAD, AttitudeSolution, solve_attitude
-from ..measure.centroid import Centroids, measure_centroids
-from ..render.detector import saturation_adu
-from ..measure.detect import FLAG_BLEND, FLAG_EDGE, FLAG_SATURATED, Detections, detect_stars
-from ..measure.identify import match_nearest
-from ..measure.image_io import MeasuredImage
-from ..render.fits_io import write_fits
-from ..render.stars import StarRender, render_star_field
-from ..render.wcs import fit_tan_sip
-from ..scenes.catalog import MAS_TO_RAD, Catalog, StarSet, load_hipparcos
-from ..scenes.distortion import distort
-from ..scenes.errors import StellarframeInputError
-from ..scenes.forward import ForwardModel
-from ..scenes.loader import scene_hash, scene_to_toml
-from ..scenes.model import Scene
+from stellarframe.adjust.attitude import ARCSEC_PER_RAD, AttitudeSolution, solve_attitude
+from stellarframe.measure.centroid import Centroids, measure_centroids
+from stellarframe.render.detector import saturation_adu
+from stellarframe.measure.detect import FLAG_BLEND, FLAG_EDGE, FLAG_SATURATED, Detections, detect_stars
+from stellarframe.measure.identify import match_nearest
+from stellarframe.measure.image_io import MeasuredImage
+from stellarframe.render.fits_io import write_fits
+from stellarframe.render.stars import StarRender, render_star_field
+from stellarframe.render.wcs import fit_tan_sip
+from stellarframe.scenes.catalog import MAS_TO_RAD, Catalog, StarSet, load_hipparcos
+from stellarframe.scenes.distortion import distort
+from stellarframe.scenes.errors import StellarframeInputError
+from stellarframe.scenes.forward import ForwardModel
+from stellarframe.scenes.loader import scene_hash, scene_to_toml
+from stellarframe.scenes.model import Scene
 from .outputs import write_csv, write_json
 from .provenance import provenance
 

@@ -23,9 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..render.tiles import frame_for, render_tile_into, tile_grid
-from ..scenes.loader import scene_hash, scene_to_toml
-from ..scenes.model import Scene
+from stellarframe.render.tiles import frame_for, render_tile_into, tile_grid
+from stellarframe.scenes.loader import scene_hash, scene_to_toml
+from stellarframe.scenes.model import Scene
 from .outputs import OutputDir, write_csv, write_json
 from .provenance import provenance
 

@@ -18,13 +18,13 @@ import time
 import erfa
 import numpy as np
 
-from ..adjust.frame_adjustment import FrameDesign, angles_jacobian_rotvec, build_and_solve, simulate_observations
-from ..adjust.orbit import OrbitArc, elements_from_state, kepler_positions
-from ..scenes.errors import SceneError
-from ..scenes.frame_geometry import frame_geometry, gopss_O, gopss_R
-from ..scenes.model import Scene
-from ..scenes.platform import EARTH_EQUATORIAL_RADIUS_M, kepler_state
-from ..scenes.timescales import parse_epoch_utc
+from stellarframe.adjust.frame_adjustment import FrameDesign, angles_jacobian_rotvec, build_and_solve, simulate_observations
+from stellarframe.adjust.orbit import OrbitArc, elements_from_state, kepler_positions
+from stellarframe.scenes.errors import SceneError
+from stellarframe.scenes.frame_geometry import frame_geometry, gopss_O, gopss_R
+from stellarframe.scenes.model import Scene
+from stellarframe.scenes.platform import EARTH_EQUATORIAL_RADIUS_M, kepler_state
+from stellarframe.scenes.timescales import parse_epoch_utc
 
 __all__ = ["design_from_scene", "run_triangulation", "monte_carlo", "solution_record"]
 
@@ -199,7 +199,8 @@ def run_triangulation(scene: Scene, *, seed: int | None = None):
     g = design.meta["geometry"]
     ecef = g.ecef_from_local(sol.points)
     ecef_true = g.ecef_from_local(design.points_true)
-    cols = {"id": np.array(design.point_ids, dtype=object), "kind": np.where(design.control, "control", "landmark").astype(object),
+    cols = {"id": np.array(design.point_ids, dtype=object),
+            "kind": np.where(design.control, "control", "landmark").astype(object),
             "x_m": ecef[:, 0], "y_m": ecef[:, 1], "z_m": ecef[:, 2],
             "sigma_along_m": np.sqrt(cov_acu[:, 0, 0]), "sigma_cross_m": np.sqrt(cov_acu[:, 1, 1]),
             "sigma_up_m": np.sqrt(cov_acu[:, 2, 2]),
@@ -292,6 +293,6 @@ def solution_record(design: FrameDesign, sol, summary: dict, mc: dict | None) ->
 
 
 def _stations_of(design, x):
-    from ..adjust.frame_adjustment import _stations
+    from stellarframe.adjust.frame_adjustment import _stations
 
     return _stations(design, x)

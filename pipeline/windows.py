@@ -13,14 +13,14 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..measure.centroid import measure_centroids
-from ..render.detector import apply_detector
-from ..render.psf import splat_gaussian
-from ..scenes.catalog import Catalog
-from ..scenes.errors import SceneError, StellarframeInputError
-from ..scenes.forward import ForwardModel
-from ..scenes.model import Scene
-from ..scenes.photometry import expected_electrons
+from stellarframe.measure.centroid import measure_centroids
+from stellarframe.render.detector import apply_detector
+from stellarframe.render.psf import splat_gaussian
+from stellarframe.scenes.catalog import Catalog
+from stellarframe.scenes.errors import SceneError, StellarframeInputError
+from stellarframe.scenes.forward import ForwardModel
+from stellarframe.scenes.model import Scene
+from stellarframe.scenes.photometry import expected_electrons
 from .stellar import adjust_from_measurement, solution_record
 
 __all__ = ["simulate_windows"]
@@ -30,7 +30,7 @@ _CACHE: dict = {}
 
 def _geometry(scene: Scene, catalog: Catalog):
     """Forward model, selected stars and their fluxes: the same for every trial of a scene."""
-    from ..scenes.loader import scene_hash
+    from stellarframe.scenes.loader import scene_hash
 
     import dataclasses
 

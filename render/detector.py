@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..scenes.model import Detector
+from stellarframe.scenes.model import Detector
 
 __all__ = ["saturation_adu", "apply_detector", "DetectorResult", "adu_dtype"]
 

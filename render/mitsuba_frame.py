@@ -13,7 +13,8 @@ The sensor (``stellarframe_frame``) maps each film sample to a world ray:
 
 so that the rendered ground, landmarks and reseau and their ``truth.csv`` rows share one model.
 The scene is a heightfield mesh of the DEM crop the tile sees (WGS84 ellipsoid + height, in the
-local frame), a ``bitmap`` albedo of the matching texture crop, disk landmark targets (white on a black disk of 3x the diameter), and the
+local frame), a ``bitmap`` albedo of the matching texture crop, disk landmark targets (white on a black disk of 3x the diameter),
+and the
 Sun as a ``directional`` emitter of irradiance pi, so a pixel's value is albedo x cos(incidence) x
 reseau transmission (1 = a white Lambertian surface under a zenith Sun). The ``direct`` integrator
 with one emitter sample has no Monte Carlo noise on the lighting (the Sun is a delta light); the
@@ -28,9 +29,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..scenes.errors import SceneError
-from ..scenes.frame_geometry import ecef_from_geodetic
-from ..scenes.terrain_frame import TARGET_LIFT_M, TerrainFrame  # noqa: F401
+from stellarframe.scenes.errors import SceneError
+from stellarframe.scenes.frame_geometry import ecef_from_geodetic
+from stellarframe.scenes.terrain_frame import TARGET_LIFT_M, TerrainFrame  # noqa: F401
 from .variant import use_vector_variant
 
 __all__ = ["GRID_PX", "render_tile"]

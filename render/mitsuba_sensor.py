@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..scenes import kernels
+from stellarframe.scenes import kernels
 
 __all__ = ["SensorConfig", "register_sensor", "DRJIT_XP", "AIRY_X_MAX", "airy_radius_table"]
 

@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..scenes.forward import FieldStars, ForwardModel, natural_directions, sensor_effects
-from ..scenes.model import Scene
+from stellarframe.scenes.forward import FieldStars, ForwardModel, natural_directions, sensor_effects
+from stellarframe.scenes.model import Scene
 from .mitsuba_integrator import register_integrator
 from .mitsuba_sensor import SensorConfig, register_sensor
 from .psf import airy_px_per_x

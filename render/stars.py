@@ -15,11 +15,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..scenes.catalog import Catalog
-from ..scenes.errors import SceneError
-from ..scenes.forward import FieldStars, ForwardModel
-from ..scenes.model import Scene
-from ..scenes.photometry import expected_electrons
+from stellarframe.scenes.catalog import Catalog
+from stellarframe.scenes.errors import SceneError
+from stellarframe.scenes.forward import FieldStars, ForwardModel
+from stellarframe.scenes.model import Scene
+from stellarframe.scenes.photometry import expected_electrons
 from .detector import apply_detector
 from .mitsuba_sensor import AIRY_X_MAX
 from .psf import airy_px_per_x, splat_airy, splat_gaussian

@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..scenes.film import stream
-from ..scenes.model import Scene
-from ..scenes.terrain_frame import TerrainFrame, terrain_frame
+from stellarframe.scenes.film import stream
+from stellarframe.scenes.model import Scene
+from stellarframe.scenes.terrain_frame import TerrainFrame, terrain_frame
 from .detector import apply_detector
 
 __all__ = ["tile_grid", "finish_tile", "render_tile_into", "grain_sigma", "frame_for"]

@@ -97,7 +97,7 @@ def use_vector_variant(scene, hint: str = "") -> str:
     """:func:`use_variant` for the scene's ``[render]`` settings, refusing scalar variants: the
     stellarframe sensors and integrator are vectorised Dr.Jit code, which a scalar variant would run
     once per light path in Python (hours for one frame). Errors name the scene's render.variant."""
-    from ..scenes.errors import SceneError
+    from stellarframe.scenes.errors import SceneError
 
     try:
         variant = use_variant(scene.render.variant, scene.render.threads)

@@ -15,9 +15,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..scenes.catalog import StarSet
-from ..scenes.forward import ForwardModel
-from ..scenes.rotations import radec_to_unit, unit_to_radec
+from stellarframe.scenes.catalog import StarSet
+from stellarframe.scenes.forward import ForwardModel
+from stellarframe.scenes.rotations import radec_to_unit, unit_to_radec
 
 __all__ = ["fit_tan_sip", "WCS_TOLERANCE_PX"]
 

@@ -184,6 +184,7 @@ def frame_geometry(scene: Scene) -> FrameGeometry:
     R = math.sqrt(M * N)
     n_geod = np.array([math.cos(lat_g) * math.cos(lon_g), math.cos(lat_g) * math.sin(lon_g), math.sin(lat_g)])
     centre = origin - R * n_geod
-    return FrameGeometry(origin_ecef_m=origin, sphere_centre_local_m=O @ (centre - origin), r_surface_m=R, R_local_from_ecef=O, camera_local_m=O @ (r - origin),
+    return FrameGeometry(origin_ecef_m=origin, sphere_centre_local_m=O @ (centre - origin), r_surface_m=R,
+                         R_local_from_ecef=O, camera_local_m=O @ (r - origin),
                          earth_centre_local_m=O @ (-origin), velocity_local_m_s=O @ v, R_cam_from_local=R_cam,
                          sun_local=O @ sun_ecef, azimuth_rad=A0, lat0_rad=phi0, lon0_rad=lam0)

@@ -35,8 +35,10 @@ def _rel(a, b):
     return float(np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-300))
 
 
-@pytest.mark.parametrize("name,over", [("gopss-three-photo", []), ("gopss-strip", ["adjustment.frames=4", "adjustment.landmarks=4"]),
-                                       ("gopss-strip", ["adjustment.frames=4", "adjustment.orbit=false", "adjustment.altimeter=true"])])
+@pytest.mark.parametrize("name,over", [
+    ("gopss-three-photo", []),
+    ("gopss-strip", ["adjustment.frames=4", "adjustment.landmarks=4"]),
+    ("gopss-strip", ["adjustment.frames=4", "adjustment.orbit=false", "adjustment.altimeter=true"])])
 def test_partitioned_equals_dense(name, over):
     """At the same linearisation, the Schur-complement solution (GOPSS eq. 3.58-3.65) and the full
     normal equations give the same corrections and covariances."""

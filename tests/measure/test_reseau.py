@@ -104,7 +104,8 @@ def test_reseau_command_and_its_refusals(frames, tmp_path, capsys):
     blank = tmp_path / "blank.png"
     import cv2
 
-    cv2.imwrite(str(blank), np.full((600, 800), 200, np.uint8) + np.random.default_rng(1).integers(0, 20, (600, 800)).astype(np.uint8))
+    noise = np.random.default_rng(1).integers(0, 20, (600, 800)).astype(np.uint8)
+    cv2.imwrite(str(blank), np.full((600, 800), 200, np.uint8) + noise)
     cases = [
         ([str(blank), "--rows", "5", "--cols", "7", "--pitch-px", "100"], "no reseau"),
         ([str(frames["grain"] / "frame.zarr"), "--rows", "23", "--cols", "60", "--pitch-px", "100"], "more than the"),

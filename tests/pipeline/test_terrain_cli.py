@@ -102,15 +102,18 @@ BAD = [
     ("DEM with NaN", lambda d: _edit(BASE, "[terrain]\n", f'[terrain]\ndem = "{_npy(d / "dem.npy", _holey())}"\n'
                                      "dem_extent_deg = [36.0, 43.0, 46.0, 52.0]\n"),
      ["[terrain] dem", "holes", "row"]),
-    ("DEM too small for the frame", lambda d: _edit(BASE, "[terrain]\n", f'[terrain]\ndem = "{_npy(d / "dem.npy", np.zeros((50, 40)))}"\n'
+    ("DEM too small for the frame",
+     lambda d: _edit(BASE, "[terrain]\n", f'[terrain]\ndem = "{_npy(d / "dem.npy", np.zeros((50, 40)))}"\n'
                                                   "dem_extent_deg = [39.0, 40.0, 48.0, 49.0]\n"),
      ["[terrain] dem", "covers"]),
-    ("DEM without a georeference", lambda d: _edit(BASE, "[terrain]\n", f'[terrain]\ndem = "{_npy(d / "dem.npy", np.zeros((50, 40)))}"\n'),
+    ("DEM without a georeference",
+     lambda d: _edit(BASE, "[terrain]\n", f'[terrain]\ndem = "{_npy(d / "dem.npy", np.zeros((50, 40)))}"\n'),
      ["[terrain] dem_extent_deg"]),
     ("corrupt DEM file", lambda d: (d / "dem.npy").write_bytes(b"not numpy") and _edit(
         BASE, "[terrain]\n", '[terrain]\ndem = "dem.npy"\ndem_extent_deg = [36.0, 43.0, 46.0, 52.0]\n'),
      ["[terrain] dem", "cannot read"]),
-    ("texture of the wrong shape", lambda d: _edit(BASE, "[terrain]\n", f'[terrain]\ndem = "{_npy(d / "dem.npy", np.zeros((141, 121)))}"\n'
+    ("texture of the wrong shape",
+     lambda d: _edit(BASE, "[terrain]\n", f'[terrain]\ndem = "{_npy(d / "dem.npy", np.zeros((141, 121)))}"\n'
                                                  f'albedo = "{_npy(d / "alb.npy", np.full((100, 400), 0.3))}"\n'
                                                  "dem_extent_deg = [36.0, 43.0, 46.0, 52.0]\n"),
      ["[terrain] albedo", "does not match"]),
@@ -126,7 +129,8 @@ BAD = [
      ["[render] renderer", "mitsuba"]),
     ("sun below the horizon", lambda d: _edit(BASE, 'epoch_utc = "2026-06-21T10:00:00"', 'epoch_utc = "2026-12-21T10:00:00"'),
      ["[terrain] sun_elevation_deg", "horizon"]),
-    ("missing DEM file", lambda d: _edit(BASE, "[terrain]\n", '[terrain]\ndem = "nowhere.tif"\n'), ["[terrain] dem", "does not exist"]),
+    ("missing DEM file", lambda d: _edit(BASE, "[terrain]\n", '[terrain]\ndem = "nowhere.tif"\n'),
+     ["[terrain] dem", "does not exist"]),
     # one schema per scene kind: stellar-only tables and keys are refused, never silently ignored
     ("stellar table on a terrain scene", lambda d: BASE.replace("[terrain]\n", "[sky]\nmagnitude_limit = 6.0\n\n[terrain]\n", 1),
      ["[sky]", "terrain scene has no [sky] table"]),

@@ -1,0 +1,7 @@
+"""``python -m stellarframe`` is the ``stellarframe`` command."""
+
+import sys
+
+from stellarframe.pipeline.cli import main
+
+sys.exit(main())
