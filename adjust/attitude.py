@@ -150,9 +150,6 @@ def design_rotvec(X, f_mm) -> np.ndarray:
     return A
 
 
-# kept for the precision formulas, which build the design from unit vectors
-_design = design_rotvec
-
 
 def _project(R, s, f_mm):
     X = s @ R.T

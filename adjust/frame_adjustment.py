@@ -92,7 +92,7 @@ class Observations:
     altimeter_m: np.ndarray | None = None
 
 
-def _stations(design: FrameDesign, x1):
+def station_positions(design: FrameDesign, x1):
     _, st, _ = design.layout()
     if design.orbit is not None:
         return design.orbit.stations_local(x1[st], design.dt_s)
@@ -103,7 +103,7 @@ def _project(design: FrameDesign, x1, frames, pts):
     """Photo coordinates (n, 2) of points pts (n, 3) in frames (n,) for parameters x1."""
     ii, st, an = design.layout()
     x0, y0, f = x1[ii]
-    S = _stations(design, x1)
+    S = station_positions(design, x1)
     ang = x1[an].reshape(-1, 3)
     out = np.empty((len(frames), 2))
     for j in np.unique(frames):
@@ -116,7 +116,7 @@ def _project(design: FrameDesign, x1, frames, pts):
 
 
 def _altitude(design: FrameDesign, x1):
-    S = _stations(design, x1)
+    S = station_positions(design, x1)
     return np.linalg.norm(S - design.sphere_centre, axis=1) - design.sphere_radius_m - design.nadir_height_m
 
 
@@ -267,7 +267,7 @@ def _intersect(design, x1, fr, pt, photo, n_pts):
     """Initial ground points: least-squares intersection of each point's rays."""
     ii, st, an = design.layout()
     x0, y0, f = x1[ii]
-    S = _stations(design, x1)
+    S = station_positions(design, x1)
     ang = x1[an].reshape(-1, 3)
     out = np.zeros((n_pts, 3))
     for p in range(n_pts):

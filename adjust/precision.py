@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from stellarframe.scenes.rotations import R_cam_from_icrs_qian
-from .attitude import _design, euler_jacobian
+from .attitude import design_rotvec, euler_jacobian
 
 __all__ = ["Precision", "classical", "qian_eq5", "qian_eq6", "qian_eq8", "qian_eq9", "manual_eq7",
            "liebe", "quest", "layout_grid", "layout_squares"]
@@ -71,7 +71,7 @@ def classical(xy, f: float, m0: float, alpha0: float, delta0: float, kappa0: flo
     R = R_cam_from_icrs_qian(alpha0, delta0, kappa0)
     X = np.concatenate([xy / f, np.ones((len(xy), 1))], 1)
     X /= np.linalg.norm(X, axis=1, keepdims=True)
-    B = _design(X, f).reshape(-1, 3)  # d(x, y)/d(rotation vector)
+    B = design_rotvec(X, f).reshape(-1, 3)  # d(x, y)/d(rotation vector)
     Q_rv = np.linalg.inv(B.T @ B)
     J = euler_jacobian(R)
     Q = J @ Q_rv @ J.T

@@ -89,11 +89,12 @@ def _reseau_marks(cam: FrameCamera, sigma_mark_px: float, rng) -> ReseauMarks:
                        np.full(n, cam.scene.film.reseau_calibration_um * 1e-3))
 
 
-def _film_like(scene: Scene, seed: int, sigma_mark_px: float, method: str, rng, **film) -> tuple[float, float]:
-    """A film-side source: measured through film + scanner, corrected by the reseau."""
+def _film_like(scene: Scene, geom, seed: int, sigma_mark_px: float, method: str, rng, **film) -> tuple[float, float]:
+    """A film-side source: measured through film + scanner, corrected by the reseau (``geom``: the
+    frame's :class:`FrameGeometry`, the same for every film draw)."""
     sc = _with(scene, seed, film_deformation=True)
     sc = dataclasses.replace(sc, film=dataclasses.replace(sc.film, **film))
-    cam = FrameCamera(sc, 100.0, _GEOM[0])
+    cam = FrameCamera(sc, 100.0, geom)
     x, y = _grid(sc)
     u, v = cam.pixel_from_plate(x, y)
     bx, by = _nominal_plate(cam, u, v)
@@ -102,12 +103,9 @@ def _film_like(scene: Scene, seed: int, sigma_mark_px: float, method: str, rng, 
     return _rms_um(bx - x, by - y), _rms_um(c.x_mm - x, c.y_mm - y)
 
 
-_GEOM: list = [None]
-
-
-def _ray_source(scene: Scene, seed: int, effect: str) -> tuple[float, float]:
-    """Refraction or aberration: image points of ground on the nominal rays, with the effect on."""
-    fr = _FRAME[0]
+def _ray_source(scene: Scene, fr, seed: int, effect: str) -> tuple[float, float]:
+    """Refraction or aberration: image points of ground on the nominal rays, with the effect on
+    (``fr``: the scene's :class:`TerrainFrame`)."""
     sc = _with(scene, seed, **{effect: True})
     cam = FrameCamera(sc, fr.camera.h_top_m, fr.camera.geom)
     nom = FrameCamera(_with(scene, seed), fr.camera.h_top_m, fr.camera.geom)
@@ -142,9 +140,6 @@ def _ray_source(scene: Scene, seed: int, effect: str) -> tuple[float, float]:
     return _rms_um(mx - x, my - y), _rms_um(cx - x, cy - y)
 
 
-_FRAME: list = [None]
-
-
 def _calibration(scene: Scene, rng, n_points: int, sigma_um: float) -> tuple[float, float]:
     cam = scene.camera
     coeffs = np.array(cam.distortion.coefficients(), float)
@@ -165,12 +160,12 @@ def _calibration(scene: Scene, rng, n_points: int, sigma_um: float) -> tuple[flo
     return _rms_um(mx - x, my - y), _rms_um(ux - x, uy - y)
 
 
-def _comparator(scene: Scene, seed: int, rng, sigma_um: float) -> tuple[float, float]:
+def _comparator(scene: Scene, geom, seed: int, rng, sigma_um: float) -> tuple[float, float]:
     sc = _with(scene, seed, film_deformation=True)
     sc = dataclasses.replace(sc, film=dataclasses.replace(
         sc.film, shrinkage_ppm=0.0, copy_shrinkage_ppm=0.0, shrinkage_anisotropy_ppm=0.0, thermal_delta_f=0.0,
         humidity_delta_pct=0.0, random_distortion_um=0.0, unflatness_um=0.0))
-    cam = FrameCamera(sc, 100.0, _GEOM[0])
+    cam = FrameCamera(sc, 100.0, geom)
     x, y = _grid(sc)
     u, v = cam.scanner.apply(x, y)
     bx, by = _nominal_plate(cam, u, v)
@@ -259,7 +254,7 @@ def run_budget(scene: Scene, work: Path, *, trials: int = 20, mensuration_trials
         raise StellarframeInputError(f"--trials must be >= 2 for a Monte Carlo uncertainty, got {trials}")
     t0 = time.perf_counter()
     fr = terrain_frame(scene)
-    _FRAME[0], _GEOM[0] = fr, fr.camera.geom
+    geom = fr.camera.geom
     sigma_mark_px, mark_info = measured_mark_sigma_px(scene, work)
     method = "bilinear" if scene.measure.reseau_correction == "local" else "poly10"
     f = scene.film
@@ -267,16 +262,16 @@ def run_budget(scene: Scene, work: Path, *, trials: int = 20, mensuration_trials
     for t in range(trials):
         seed = int(np.random.SeedSequence([scene.scene.seed, 88, t]).generate_state(1)[0])
         rng = np.random.default_rng(seed)
-        per["film_distortion"].append(_film_like(scene, seed, sigma_mark_px, method, rng, unflatness_um=0.0,
+        per["film_distortion"].append(_film_like(scene, geom, seed, sigma_mark_px, method, rng, unflatness_um=0.0,
                                                  scanner_error_um=0.0, scanner_rotation_deg=0.0,
                                                  image_motion_um=(0.0, 0.0)))
-        per["refraction"].append(_ray_source(scene, seed, "refraction"))
+        per["refraction"].append(_ray_source(scene, fr, seed, "refraction"))
         per["camera_calibration"].append(_calibration(scene, rng, calibration_points, calibration_sigma_um))
-        per["aberration"].append(_ray_source(scene, seed, "aberration"))
-        per["comparator_calibration"].append(_comparator(scene, seed, rng, comparator_sigma_um))
+        per["aberration"].append(_ray_source(scene, fr, seed, "aberration"))
+        per["comparator_calibration"].append(_comparator(scene, geom, seed, rng, comparator_sigma_um))
         # the reseau correction's own errors (mark noise, calibration) are booked under film distortion
         per["camera_mechanisms"].append(_film_like(
-            scene, seed, 0.0, method, rng, shrinkage_ppm=0.0, copy_shrinkage_ppm=0.0,
+            scene, geom, seed, 0.0, method, rng, shrinkage_ppm=0.0, copy_shrinkage_ppm=0.0,
             shrinkage_anisotropy_ppm=0.0, thermal_delta_f=0.0, humidity_delta_pct=0.0, random_distortion_um=0.0,
             scanner_error_um=0.0, scanner_rotation_deg=0.0, reseau_error_um=0.0, reseau_calibration_um=0.0))
         if t < mensuration_trials:
@@ -329,6 +324,7 @@ def spacing_study(scene: Scene, sigma_mark_um: float, *, pitches_mm=(5.0, 10.0, 
     quadrature at any pitch). The knee, on the scene's correlation length: the sparsest reseau whose
     residual stays within 10 % of the densest one's."""
     method = "bilinear" if scene.measure.reseau_correction == "local" else "poly10"
+    geom = terrain_frame(scene).camera.geom  # the film draws change, the orbit and attitude do not
     out = {"pitches_mm": list(pitches_mm), "correlations_mm": list(correlations_mm), "residual_um": {},
            "uncertainty_um": {}, "method": method}
     for L in correlations_mm:
@@ -343,7 +339,7 @@ def spacing_study(scene: Scene, sigma_mark_um: float, *, pitches_mm=(5.0, 10.0, 
             for t in range(trials):
                 seed = int(np.random.SeedSequence([scene.scene.seed, 89, t, int(p * 10), int(L * 10)]).generate_state(1)[0])
                 rng = np.random.default_rng(seed)
-                vals.append(_film_like(sc, seed, sigma_mark_um / scene.camera.pixel_pitch_um, method, rng,
+                vals.append(_film_like(sc, geom, seed, sigma_mark_um / scene.camera.pixel_pitch_um, method, rng,
                                        unflatness_um=0.0, scanner_error_um=0.0, scanner_rotation_deg=0.0)[1])
             res.append(float(np.mean(vals)))
             unc.append(float(np.std(vals, ddof=1) / math.sqrt(trials)))

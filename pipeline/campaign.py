@@ -18,7 +18,6 @@ import dataclasses
 import itertools
 import json
 import os
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -28,6 +27,8 @@ import numpy as np
 from stellarframe.scenes.errors import SceneError, StellarframeInputError
 from stellarframe.scenes.loader import apply_overrides, parse_override, parse_scene, scene_hash, scene_to_dict
 from stellarframe.scenes.model import Scene
+
+from .scheduling import dask_client, progress_bar
 
 __all__ = ["parse_sweeps", "trial_seed", "run_campaign", "run_batch", "summarise", "ANGLES"]
 
@@ -131,32 +132,6 @@ def _write_parquet(path: Path, rows: list[dict]) -> None:
             os.unlink(tmp)
 
 
-def _client(scheduler: str | None, workers: int):
-    import logging
-
-    from distributed import Client, LocalCluster
-
-    if scheduler:
-        if "://" not in scheduler and ":" not in scheduler:
-            raise StellarframeInputError(f"--scheduler {scheduler!r}: expected an address such as tcp://host:8786")
-        try:
-            return Client(scheduler, timeout="10s"), None
-        except (OSError, TimeoutError, ValueError) as exc:
-            raise StellarframeInputError(f"--scheduler {scheduler}: cannot reach a Dask scheduler ({exc})") from None
-    # dashboard on a free port: a fixed 8787 collides with any other cluster on the machine
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
-                           silence_logs=logging.ERROR)
-    return Client(cluster), cluster
-
-
-def _progress(done: int, total: int) -> None:
-    if sys.stderr.isatty():  # quiet when not a terminal (CI, pipes)
-        w = 40
-        k = int(w * done / max(total, 1))
-        print(f"\r[{'#' * k}{'.' * (w - k)}] {done}/{total} trials", end="" if done < total else "\n",
-              file=sys.stderr, flush=True)
-
-
 def run_campaign(base: Scene, out: Path, trials: int, sweeps: list, *, scheduler: str | None = None,
                  batch_size: int = 20, mode: str = "frames", workers: int | None = None) -> dict:
     """Run (or resume) a campaign into ``out``; returns the summary."""
@@ -186,7 +161,7 @@ def run_campaign(base: Scene, out: Path, trials: int, sweeps: list, *, scheduler
         from distributed import as_completed
 
         # connect (or start the local cluster) before anything is written: a bad address leaves no folder
-        client, cluster = _client(scheduler, workers or min(2, os.cpu_count() or 1))
+        client, cluster = dask_client(scheduler, workers or min(2, os.cpu_count() or 1))
         try:
             bdir.mkdir(parents=True, exist_ok=True)
             if not mpath.is_file():
@@ -202,7 +177,7 @@ def run_campaign(base: Scene, out: Path, trials: int, sweeps: list, *, scheduler
                 rows = fut.result()
                 _write_parquet(bdir / f"batch-{i:05d}.parquet", rows)
                 done_trials += len(rows)
-                _progress(done_trials, len(specs))
+                progress_bar(done_trials, len(specs))
         finally:
             client.close()
             if cluster is not None:

@@ -109,7 +109,7 @@ def phase_bias(sigma_px, method, *, n_phases=41, flux_e=1e6, background_e=100.0)
 def run_centroid_test(stage, sigmas, snrs, estimators, n_stars, background_e, read_noise_e, gain, seed):
     """Write accuracy.csv, accuracy.json and centroid_test.png into ``stage``; returns the rows."""
     from .outputs import write_csv, write_json
-    from .report import _plt
+    from .report import pyplot
 
     rows = []
     curves = {}
@@ -127,7 +127,7 @@ def run_centroid_test(stage, sigmas, snrs, estimators, n_stars, background_e, re
     write_json(stage / "accuracy.json", {"settings": {"background_e": background_e, "read_noise_e": read_noise_e,
                                                       "gain_e_per_adu": gain, "stars_per_cell": n_stars, "seed": seed},
                                          "rows": rows})
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(1, 2, figsize=(11, 4), dpi=110)
     for s in sigmas:
         for m in estimators:

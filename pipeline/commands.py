@@ -98,7 +98,7 @@ def cmd_budget(args) -> int:
     import tempfile
 
     from .budget import run_budget, spacing_study
-    from .campaign import _progress
+    from .scheduling import progress_bar
     from .report import write_budget_report
 
     scene = _scene(args)
@@ -113,7 +113,7 @@ def cmd_budget(args) -> int:
     with out as stage, tempfile.TemporaryDirectory(dir=stage) as work:
         b = run_budget(scene, Path(work), trials=args.trials, mensuration_trials=min(args.mensuration_trials, args.trials),
                        calibration_points=args.calibration_points, calibration_sigma_um=args.calibration_sigma_um,
-                       comparator_sigma_um=args.comparator_sigma_um, progress=_progress)
+                       comparator_sigma_um=args.comparator_sigma_um, progress=progress_bar)
         sp = None if args.no_spacing else spacing_study(scene, b["reseau_mark_sigma_um"])
         write_json(stage / "budget.json", b)
         if sp is not None:

@@ -10,7 +10,7 @@ import numpy as np
 __all__ = ["write_run_report", "write_campaign_report", "write_budget_report"]
 
 
-def _plt():
+def pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
@@ -20,7 +20,7 @@ def _plt():
 
 
 def _field_plot(path: Path, adu, det, cen, use, sol, scale_px_per_um: float):
-    plt = _plt()
+    plt = pyplot()
     H, W = adu.shape
     step = max(1, int(np.ceil(max(H, W) / 1024)))
     # block maximum, not decimation: a star of a few pixels must survive the thumbnail
@@ -46,7 +46,7 @@ def _field_plot(path: Path, adu, det, cen, use, sol, scale_px_per_um: float):
 
 
 def _residual_hist(path: Path, sol, cov_scale_um):
-    plt = _plt()
+    plt = pyplot()
     r = sol.residuals_um
     fig, ax = plt.subplots(figsize=(6, 3.5), dpi=110)
     z = (r / cov_scale_um[:, None]).ravel()
@@ -65,7 +65,7 @@ def fig3_plot(path: Path, f_mm: float, d_mm: float, delta0_rad: float, m0_um: fl
     """
     from stellarframe.adjust import precision as P
 
-    plt = _plt()
+    plt = pyplot()
     m0 = m0_um * 1e-3
     k = 180 / np.pi * 3600
     n_max = max(40, int(run_point[0] * 1.2) if run_point is not None else 40)
@@ -142,7 +142,7 @@ def write_campaign_report(out: Path, summary: dict, budget: dict | None = None) 
     """report.html for a campaign: empirical / predicted sigma per angle with 95 % bands, Qian's
     Fig. 3 for a magnitude-limit sweep, and the error budget chart when ``budget`` (a budget.json
     from ``stellarframe budget``) is given."""
-    plt = _plt()
+    plt = pyplot()
     pts = summary["points"]
     angles = ("ra_cosdec", "dec", "swing")
     fig, ax = plt.subplots(figsize=(7, 3.6), dpi=110)
@@ -167,7 +167,7 @@ def write_campaign_report(out: Path, summary: dict, budget: dict | None = None) 
         cam = summary["camera"]
         from stellarframe.adjust import precision as P
 
-        plt = _plt()
+        plt = pyplot()
         ns = np.arange(4, int(max(p["n_stars_median"] for p in swept) * 1.2) + 1)
         m0 = np.median([p["m0_um_median"] for p in swept]) * 1e-3
         f, d, dec = cam["focal_length_mm"], cam["half_field_mm"], np.radians(cam["dec_deg"])
@@ -212,7 +212,7 @@ td,th{{border:1px solid #ccc;padding:.2em .6em;text-align:right}}</style></head>
 
 def budget_chart(path: Path, budget: dict) -> None:
     """The error budget's bar chart: before / after correction per source, Table 3-3 marks."""
-    plt = _plt()
+    plt = pyplot()
     src = budget["sources"]
     names = list(src)
     fig, ax = plt.subplots(figsize=(7.5, 3.8), dpi=110)
@@ -239,7 +239,7 @@ def budget_chart(path: Path, budget: dict) -> None:
 def write_budget_report(out: Path, budget: dict, spacing: dict | None) -> None:
     """report.html for ``stellarframe budget``: the Table 3-3 comparison (table and bar chart) and the
     reseau spacing study (residual against pitch per correlation length, with its knee)."""
-    plt = _plt()
+    plt = pyplot()
     src = budget["sources"]
     budget_chart(out / "budget.png", budget)
     def _num(v):

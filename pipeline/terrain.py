@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import sys
 import time
 from pathlib import Path
 
@@ -28,16 +27,9 @@ from stellarframe.scenes.loader import scene_hash, scene_to_toml
 from stellarframe.scenes.model import Scene
 from .outputs import OutputDir, write_csv, write_json
 from .provenance import provenance
+from .scheduling import dask_client, progress_bar
 
 __all__ = ["render_terrain", "terrain_truth", "reseau_calibration_table"]
-
-
-def _progress(done: int, total: int, what: str = "tiles") -> None:
-    if sys.stderr.isatty():  # quiet when not a terminal (CI, pipes)
-        w = 40
-        k = int(w * done / max(total, 1))
-        print(f"\r[{'#' * k}{'.' * (w - k)}] {done}/{total} {what}", end="" if done < total else "\n",
-              file=sys.stderr, flush=True)
 
 
 def terrain_truth(frame) -> dict:
@@ -77,12 +69,6 @@ def reseau_calibration_table(frame) -> dict:
             "sigma_um": np.full(len(r.rows), frame.scene.film.reseau_calibration_um)}
 
 
-def _client(scheduler: str | None, workers: int):
-    from .campaign import _client as campaign_client
-
-    return campaign_client(scheduler, workers)
-
-
 def render_terrain(scene: Scene, out: Path, *, scheduler: str | None = None, workers: int = 1,
                    in_process: bool = False) -> dict:
     """Render a terrain scene into ``out`` (see the module docstring); returns a summary."""
@@ -114,21 +100,21 @@ def render_terrain(scene: Scene, out: Path, *, scheduler: str | None = None, wor
     todo = [(i, j, win) for (i, j, win) in tiles if not (done_dir / f"{i}_{j}").exists()]
     t0 = time.perf_counter()
     timings = []
-    _progress(len(tiles) - len(todo), len(tiles))
+    progress_bar(len(tiles) - len(todo), len(tiles), "tiles")
     if todo and (in_process or (workers <= 1 and scheduler is None and len(todo) == 1)):
         for k, (i, j, win) in enumerate(todo):
             timings.append(render_tile_into(scene, key, i, j, win, window, str(store), str(done_dir)))
-            _progress(len(tiles) - len(todo) + k + 1, len(tiles))
+            progress_bar(len(tiles) - len(todo) + k + 1, len(tiles), "tiles")
     elif todo:
         from distributed import as_completed
 
-        client, cluster = _client(scheduler, workers)
+        client, cluster = dask_client(scheduler, workers)
         try:
             futs = [client.submit(render_tile_into, scene, key, i, j, win, window, str(store), str(done_dir),
                                   key=f"tile-{key[:12]}-{i}-{j}", retries=2, pure=False) for (i, j, win) in todo]
             for k, fut in enumerate(as_completed(futs)):
                 timings.append(fut.result())
-                _progress(len(tiles) - len(todo) + k + 1, len(tiles))
+                progress_bar(len(tiles) - len(todo) + k + 1, len(tiles), "tiles")
         finally:
             client.close()
             if cluster is not None:

@@ -293,6 +293,6 @@ def solution_record(design: FrameDesign, sol, summary: dict, mc: dict | None) ->
 
 
 def _stations_of(design, x):
-    from stellarframe.adjust.frame_adjustment import _stations
+    from stellarframe.adjust.frame_adjustment import station_positions
 
-    return _stations(design, x)
+    return station_positions(design, x)

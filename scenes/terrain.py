@@ -135,7 +135,7 @@ class TerrainSource:
     h_max_m: float
 
 
-def _read_array(path: Path, *, file: str, key: str) -> tuple[np.ndarray, tuple | None]:
+def read_array(path: Path, *, file: str, key: str) -> tuple[np.ndarray, tuple | None]:
     """(array, extent or None) of a .npy, GeoTIFF or image file."""
     if not path.exists():
         raise SceneError(f"file {path} does not exist", file=file, table="terrain", key=key)
@@ -205,7 +205,7 @@ def terrain_source(scene: Scene, footprint_deg: tuple[float, float, float, float
         h_min, h_max = dem.lo, dem.hi
     else:
         path = base / t.dem if not Path(t.dem).is_absolute() else Path(t.dem)
-        arr, extent = _read_array(path, file=file, key="dem")
+        arr, extent = read_array(path, file=file, key="dem")
         if arr.ndim != 2 or min(arr.shape) < 2:
             raise SceneError(f"{path}: a DEM must be a 2-D array of heights, got shape {arr.shape}", file=file,
                              table="terrain", key="dem")
@@ -239,7 +239,7 @@ def terrain_source(scene: Scene, footprint_deg: tuple[float, float, float, float
                               seed=alb.seed, lo=0.03, hi=0.6)
     else:
         path = base / t.albedo if not Path(t.albedo).is_absolute() else Path(t.albedo)
-        arr, _ = _read_array(path, file=file, key="albedo")
+        arr, _ = read_array(path, file=file, key="albedo")
         if arr.ndim != 2 or min(arr.shape) < 2:
             raise SceneError(f"{path}: an albedo texture must be a 2-D image (one channel or RGB), got shape "
                              f"{arr.shape}", file=file, table="terrain", key="albedo")

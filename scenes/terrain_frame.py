@@ -69,11 +69,11 @@ def height_bounds(scene: Scene) -> tuple[float, float]:
     if t.dem == "fractal":
         return t.mean_height_m - 4.5 * t.relief_rms_m, t.mean_height_m + 4.5 * t.relief_rms_m
     # a file DEM: its own extrema (the footprint check comes later, in terrain_source)
-    from .terrain import _read_array  # local: file reading is terrain.py's business
+    from .terrain import read_array  # local: file reading is terrain.py's business
     from pathlib import Path
 
     base = Path(scene.source).parent if not scene.source.startswith("<") else Path(".")
-    arr, _ = _read_array(base / t.dem if not Path(t.dem).is_absolute() else Path(t.dem), file=scene.source, key="dem")
+    arr, _ = read_array(base / t.dem if not Path(t.dem).is_absolute() else Path(t.dem), file=scene.source, key="dem")
     arr = np.asarray(arr, float)
     if not np.isfinite(arr).all():
         bad = np.argwhere(~np.isfinite(arr))[0]
