@@ -76,7 +76,8 @@ def _synthetic_wide(scene):
     return fm, FieldStars(s, d, u, v, z, z), flux
 
 
-def _ours_once(renderer, spp, seed, state={}):
+def _ours_once(renderer, spp, seed, state):
+    """One render; ``state`` (a dict owned by the caller) keeps the scene and field between calls."""
     from stellarframe.render.detector import apply_detector
     from stellarframe.render.stars import render_expected
 
@@ -95,8 +96,10 @@ def _worker(args):
     import resource
 
     name, repeat = args
-    fn = {"galsim": lambda s: _galsim_once(s), "analytic": lambda s: _ours_once("analytic", 1, s),
-          "mitsuba spp 1": lambda s: _ours_once("mitsuba", 1, s), "mitsuba spp 4": lambda s: _ours_once("mitsuba", 4, s)}[name]
+    state: dict = {}
+    fn = {"galsim": lambda s: _galsim_once(s), "analytic": lambda s: _ours_once("analytic", 1, s, state),
+          "mitsuba spp 1": lambda s: _ours_once("mitsuba", 1, s, state),
+          "mitsuba spp 4": lambda s: _ours_once("mitsuba", 4, s, state)}[name]
     t0 = time.perf_counter()
     fn(0)  # warm-up: imports, JIT compilation (Dr.Jit caches kernels in ~/.drjit)
     first = time.perf_counter() - t0
@@ -105,7 +108,7 @@ def _worker(args):
         t0 = time.perf_counter()
         fn(k + 1)
         ts.append(time.perf_counter() - t0)
-    variant = _ours_once.__defaults__[0].get("variant")
+    variant = state.get("variant")
     return {"name": name, "median_s": statistics.median(ts), "first_s": first, "runs": ts,
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, "variant": variant}
 

@@ -45,7 +45,7 @@ def main(argv=None):
         t_t = (time.perf_counter() - t0) * 1e3
         sep_t = float(np.degrees(erfa.seps(np.radians(res.ra_deg), np.radians(res.dec_deg), *ref)) * 3600) if res else np.inf
         t0 = time.perf_counter()
-        rec, _ = solve_image(d / r["file"], float(r["fov_h_deg"]))
+        rec, _ = solve_image(d / r["file"], float(r["fov_h_deg"]), db=db)
         t_s = (time.perf_counter() - t0) * 1e3
         sep_s = float(np.degrees(erfa.seps(np.radians(rec["ra_deg"]), np.radians(rec["dec_deg"]), *ref)) * 3600)
         ok_t += sep_t <= 30

@@ -31,7 +31,6 @@ __all__ = ["LostInSpace", "solver_database", "solve_lost_in_space", "DB_MAX_FOV_
 DB_MAX_FOV_DEG = 30.0
 DB_MIN_FOV_DEG = 5.0
 _DB_VERSION = "1"
-_DB = {}
 
 
 @dataclass(frozen=True)
@@ -69,13 +68,15 @@ def _write_catalog_bin(cat: Catalog, path: Path, epoch_year: float = 2016.0) -> 
 
 
 def solver_database(epoch_year: float = 2026.0, catalog: Catalog | None = None):
-    """The tetra3rs database (5-30 deg fields), generated once (~5 s) and cached on disk."""
+    """The tetra3rs database (5-30 deg fields), generated once (~5 s) and cached on disk.
+
+    Loaded from the disk cache at each call: a caller that solves many images loads it once and hands
+    it to :func:`solve_lost_in_space` (``db=``).
+    """
     import tetra3rs
 
     text = f"{_DB_VERSION}|{tetra3rs.__version__}|{epoch_year}|{DB_MIN_FOV_DEG}|{DB_MAX_FOV_DEG}"
     key = hashlib.sha256(text.encode()).hexdigest()[:16]
-    if key in _DB:
-        return _DB[key]
     path = cache_dir() / f"tetra3rs-hip2-{key}.bin"
     db = None
     if path.is_file():
@@ -95,7 +96,6 @@ def solver_database(epoch_year: float = 2026.0, catalog: Catalog | None = None):
             out = Path(tmp) / "db.bin"
             db.save_to_file(str(out))
             os.replace(out, path)
-    _DB[key] = db
     return db
 
 

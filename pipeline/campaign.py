@@ -98,6 +98,7 @@ def run_batch(base: Scene, specs: list, mode: str) -> list[dict]:
     from stellarframe.scenes.catalog import load_hipparcos
 
     cat = load_hipparcos()
+    memo: dict = {}  # the windowed mode's per-scene geometry, shared by this batch's trials
     rows = []
     for point, trial, seed in specs:
         t0 = time.perf_counter()
@@ -105,7 +106,7 @@ def run_batch(base: Scene, specs: list, mode: str) -> list[dict]:
         if mode == "windows":
             from .windows import simulate_windows
 
-            rec = simulate_windows(sc, cat)
+            rec = simulate_windows(sc, cat, memo)
             timings = {"time_trial_s": time.perf_counter() - t0}
         else:
             from .stellar import simulate_stellar

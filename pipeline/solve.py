@@ -48,8 +48,10 @@ def roll_deg(R, f_px, k1, k2, cx, cy) -> float:
 
 
 def solve_image(path, fov_deg: float, *, epoch_utc: str = "2020-01-01T00:00:00", psf_sigma_px: float = 1.5,
-                threshold_sigma: float = 5.0, mag_limit: float = 8.5, fit_k1: bool = True):
-    """Solve an image; returns (solution record, stars table, timings)."""
+                threshold_sigma: float = 5.0, mag_limit: float = 8.5, fit_k1: bool = True, db=None):
+    """Solve an image; returns (solution record, stars table). ``db``: the lost-in-space database
+    (:func:`~stellarframe.measure.lost_in_space.solver_database`), loaded here when not given; hand one
+    in when solving many images."""
     if not 1.0 <= fov_deg <= 60.0:
         raise DataError(f"--fov-deg {fov_deg}: expected the horizontal field of view in degrees (1-60)")
     t0 = time.perf_counter()
@@ -61,7 +63,7 @@ def solve_image(path, fov_deg: float, *, epoch_utc: str = "2020-01-01T00:00:00",
                             psf_sigma_px=psf_sigma_px, saturation_adu=img.saturation_adu)
     starlike = cen.ok & (cen.sigma_psf_px > 0.3) & (cen.sigma_psf_px < 4.0) & ((det.flags & FLAG_EDGE) == 0)
     t_measure = time.perf_counter() - t0
-    db = solver_database()
+    db = db or solver_database()
     t1 = time.perf_counter()
     sl = np.nonzero(starlike)[0]
     lis = solve_lost_in_space(cen.u_px[sl], cen.v_px[sl], cen.flux[sl], W, H, fov_deg, db=db)

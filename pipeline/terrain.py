@@ -78,7 +78,8 @@ def render_terrain(scene: Scene, out: Path, *, scheduler: str | None = None, wor
     target = OutputDir(out)  # checks the target before any work
     key = scene_hash(scene)
     partial = out.parent / f".{out.name}.partial-{key[:16]}"
-    frame = frame_for(scene, key)  # validates files and geometry before anything is written
+    frames: dict = {}  # this process's frame, reused by the tiles rendered in-process
+    frame = frame_for(scene, key, frames)  # validates files and geometry before anything is written
     window, tiles = tile_grid(scene)
     u0, v0, w, h = window
     store = partial / "frame.zarr"
@@ -103,7 +104,7 @@ def render_terrain(scene: Scene, out: Path, *, scheduler: str | None = None, wor
     progress_bar(len(tiles) - len(todo), len(tiles), "tiles")
     if todo and (in_process or (workers <= 1 and scheduler is None and len(todo) == 1)):
         for k, (i, j, win) in enumerate(todo):
-            timings.append(render_tile_into(scene, key, i, j, win, window, str(store), str(done_dir)))
+            timings.append(render_tile_into(scene, key, i, j, win, window, str(store), str(done_dir), frames))
             progress_bar(len(tiles) - len(todo) + k + 1, len(tiles), "tiles")
     elif todo:
         from distributed import as_completed

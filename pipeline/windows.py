@@ -25,18 +25,17 @@ from .stellar import adjust_from_measurement, solution_record
 
 __all__ = ["simulate_windows"]
 
-_CACHE: dict = {}
 
-
-def _geometry(scene: Scene, catalog: Catalog):
-    """Forward model, selected stars and their fluxes: the same for every trial of a scene."""
+def _geometry(scene: Scene, catalog: Catalog, memo: dict):
+    """Forward model, selected stars and their fluxes: the same for every trial of a scene (kept in
+    ``memo``, a dict owned by the caller, keyed by the scene without its seed)."""
     from stellarframe.scenes.loader import scene_hash
 
     import dataclasses
 
     key = scene_hash(dataclasses.replace(scene, scene=dataclasses.replace(scene.scene, seed=0)))
-    if key in _CACHE:
-        return _CACHE[key]
+    if key in memo:
+        return memo[key]
     fm = ForwardModel(scene)
     cam = fm.intrinsics
     o, d = scene.optics, scene.detector
@@ -53,16 +52,19 @@ def _geometry(scene: Scene, catalog: Catalog):
     ok = (nn > 2 * half + 2) & cam.inside(fs.u_px, fs.v_px, half + 1) & (peak < 0.8 * d.full_well_e)
     idx = np.nonzero(ok)[0]
     out = (fm, fs.stars.take(idx), fs.u_px[idx], fs.v_px[idx], flux[idx], sigma, half)
-    _CACHE[key] = out
+    memo[key] = out
     return out
 
 
-def simulate_windows(scene: Scene, catalog: Catalog) -> dict:
-    """One trial in windowed mode; returns the solution record (with truth and errors)."""
+def simulate_windows(scene: Scene, catalog: Catalog, memo: dict | None = None) -> dict:
+    """One trial in windowed mode; returns the solution record (with truth and errors).
+
+    ``memo``: a dict the caller keeps across trials of one scene (the field's geometry is computed once).
+    """
     if scene.optics.psf != "gaussian" or scene.render.renderer != "analytic":
         raise SceneError('windowed campaigns use the analytic renderer with a Gaussian PSF',
                          file=scene.source, table="render", key="renderer")
-    fm, stars, u, v, flux, sigma, half = _geometry(scene, catalog)
+    fm, stars, u, v, flux, sigma, half = _geometry(scene, catalog, {} if memo is None else memo)
     n = len(u)
     if n < 2:
         raise StellarframeInputError(f"{scene.source}: {n} isolated star(s) in the field; a windowed trial needs 2")

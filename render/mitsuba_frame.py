@@ -23,7 +23,6 @@ samples integrate over the pixel (box filter) and the exposure.
 
 from __future__ import annotations
 
-import itertools
 import math
 from dataclasses import dataclass
 
@@ -32,6 +31,8 @@ import numpy as np
 from stellarframe.scenes.errors import SceneError
 from stellarframe.scenes.frame_geometry import ecef_from_geodetic
 from stellarframe.scenes.terrain_frame import TARGET_LIFT_M, TerrainFrame  # noqa: F401
+from .drjit_arrays import DrJitArrays
+from .mitsuba_plugins import PluginRegistry
 from .variant import use_vector_variant
 
 __all__ = ["GRID_PX", "render_tile"]
@@ -39,50 +40,12 @@ __all__ = ["GRID_PX", "render_tile"]
 #: spacing of the pixel grid on which scanner and film are inverted: bilinear interpolation of
 #: fields that vary over >= 20 mm errs by < 1e-3 um at 16 px of 100 um (tested at 5 um too)
 GRID_PX = 16
-_CONFIGS: dict = {}
-_IDS = itertools.count()
-_REGISTERED: set = set()
 
 
-class _DrJitXP64:
-    """The array functions of :mod:`stellarframe.scenes` kernels, for Dr.Jit Float64 arrays."""
+@dataclass(frozen=True, eq=False)
+class TileConfig:
+    """What the frame sensor needs for one tile: the frame model, the window and the inverted pixel grid."""
 
-    def __init__(self):
-        import drjit as dr
-        import mitsuba as mi
-
-        self.dr, self.mi = dr, mi
-        self.sqrt, self.maximum, self.minimum = dr.sqrt, dr.maximum, dr.minimum
-        self.arctan2, self.arcsin = dr.atan2, dr.asin
-        self.cos, self.sin, self.abs, self.round = dr.cos, dr.sin, dr.abs, dr.round
-        self.where = dr.select
-
-    def interp_table(self, table_arr, x):
-        dr, mi = self.dr, self.mi
-        n = table_arr.size if hasattr(table_arr, "size") else len(table_arr)
-        tab = _cached_f64(table_arr)
-        i = dr.clip(dr.floor(x), 0, n - 2)
-        f = x - i
-        ii = mi.UInt32(i)
-        a = dr.gather(mi.Float64, tab, ii)
-        b = dr.gather(mi.Float64, tab, ii + 1)
-        return a + (b - a) * f
-
-
-_F64: dict = {}
-
-
-def _cached_f64(arr: np.ndarray):
-    import mitsuba as mi
-
-    key = id(arr)
-    if key not in _F64:
-        _F64[key] = (arr, mi.Float64(np.ascontiguousarray(arr, dtype=np.float64)))
-    return _F64[key][1]
-
-
-@dataclass
-class _TileConfig:
     frame: TerrainFrame
     u0: int
     v0: int
@@ -97,18 +60,17 @@ class _TileConfig:
     vignetting: bool
 
 
-def _register() -> None:
+def frame_sensor_class() -> type:
+    """The frame sensor's class for the current variant (constructor ``(props, cfg)``, cfg a
+    :class:`TileConfig`); register it through :class:`~stellarframe.render.mitsuba_plugins.PluginRegistry`."""
     import drjit as dr
     import mitsuba as mi
 
-    if mi.variant() in _REGISTERED:
-        return
-    xp = _DrJitXP64()
-
     class FrameSensor(mi.Sensor):
-        def __init__(self, props):
+        def __init__(self, props, cfg: TileConfig):
             mi.Sensor.__init__(self, props)
-            self.cfg: _TileConfig = _CONFIGS[props.get("config_id")]
+            self.cfg = cfg
+            self.xp = DrJitArrays()
             self.m_needs_sample_3 = False
             c = self.cfg
             self.px = mi.Float64(c.plate_x)
@@ -159,13 +121,13 @@ def _register() -> None:
                 xb, yb = self._plate(iu, iv + 0.5)
                 hx = 0.5 * dr.sqrt(dr.square(xr - xl) + dr.square(yr - yl))
                 hy = 0.5 * dr.sqrt(dr.square(xb - xt) + dr.square(yb - yt))
-                trans = cam.reseau_transmission(0.5 * (xl + xr), 0.5 * (yt + yb), hx, hy, xp, self._gather_reseau)
+                trans = cam.reseau_transmission(0.5 * (xl + xr), 0.5 * (yt + yb), hx, hy, self.xp, self._gather_reseau)
             else:
                 trans = mi.Float64(1.0)
             # the exposure time: the shutter is open over [0, 1) (Mitsuba draws it only when the
             # shutter time is positive; ``sample1`` is the wavelength sample, 0 in mono variants)
             t = mi.Float64(time)
-            (ox, oy, oz), (dx, dy, dz) = cam.ray_from_plate(x, y, t, xp)
+            (ox, oy, oz), (dx, dy, dz) = cam.ray_from_plate(x, y, t, self.xp)
             ray = mi.Ray3f(mi.Point3f(mi.Float(ox), mi.Float(oy), mi.Float(oz)),
                            mi.Vector3f(mi.Float(dx), mi.Float(dy), mi.Float(dz)))
             ray.time = time
@@ -187,8 +149,7 @@ def _register() -> None:
         def to_string(self):
             return "StellarframeFrameSensor"
 
-    mi.register_sensor("stellarframe_frame", lambda props: FrameSensor(props))
-    _REGISTERED.add(mi.variant())
+    return FrameSensor
 
 
 def _grid(frame: TerrainFrame, u0, v0, w, h):
@@ -283,19 +244,16 @@ def render_tile(frame: TerrainFrame, window: tuple, *, spp: int | None = None, s
     variant = use_vector_variant(scene)
     import mitsuba as mi
 
-    _register()
     u0, v0, w, h = (int(x) for x in window)
     gu0, gv0, nx, ny, px, py = _grid(frame, u0, v0, w, h)
-    cid = f"tile{next(_IDS)}"
-    _CONFIGS[cid] = _TileConfig(frame, u0, v0, w, h, gu0, gv0, nx, ny, px, py,
-                                scene.optics.vignetting == "cos4")
+    tile_cfg = TileConfig(frame, u0, v0, w, h, gu0, gv0, nx, ny, px, py, scene.optics.vignetting == "cos4")
     fp = frame.footprint_deg((u0, v0, w, h), margin_m=2.0 * scene.terrain.dem_spacing_m)
     mesh, tex = _mesh(frame, fp)
     g = frame.camera.geom
     d = {
         "type": "scene",
         "integrator": {"type": "direct", "emitter_samples": 1, "bsdf_samples": 0},
-        "sensor": {"type": "stellarframe_frame", "config_id": cid, "shutter_open": 0.0, "shutter_close": 1.0,
+        "sensor": {"shutter_open": 0.0, "shutter_close": 1.0,
                    "film": {"type": "hdrfilm", "width": w, "height": h, "pixel_format": "luminance",
                             "component_format": "float32", "rfilter": {"type": "box"}, "sample_border": False},
                    "sampler": {"type": sampler or scene.render.sampler, "sample_count": int(spp or scene.render.spp)}},
@@ -314,13 +272,14 @@ def render_tile(frame: TerrainFrame, window: tuple, *, spp: int | None = None, s
         d[f"gcp{i}"] = _target(c, lm.east_local[i], lm.north_local[i], 0.5 * lm.size_m, t.landmark_albedo)
         d[f"gcp{i}_surround"] = _target(c - 0.5 * TARGET_GAP_M * up, lm.east_local[i], lm.north_local[i],
                                         1.5 * lm.size_m, t.surround_albedo)
-    mscene = mi.load_dict(d)
+    with PluginRegistry() as plugins:
+        d["sensor"]["type"] = plugins.add("sensor", frame_sensor_class, tile_cfg)
+        mscene = mi.load_dict(d)
     t_setup = time.perf_counter()
     img = mi.render(mscene, spp=int(spp or scene.render.spp), seed=int(seed % 2**31))
     out = img.numpy().astype(np.float32).reshape(h, w)
     if timings is not None:
         timings.update(setup_s=t_setup - t_start, render_s=time.perf_counter() - t_setup)
-    _CONFIGS.pop(cid, None)
     return out, variant
 
 

@@ -22,38 +22,41 @@ times its area gives flux per unit path, divided here by the star's path count).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
-__all__ = ["register_integrator", "R2_A1", "R2_A2"]
+__all__ = ["StellarLightConfig", "integrator_class", "R2_A1", "R2_A2"]
 
 _PLASTIC = 1.324717957244746025960908854
 R2_A1 = 1.0 / _PLASTIC
 R2_A2 = 1.0 / _PLASTIC**2
-_REGISTERED: set = set()
-_STATE: dict = {}
 
 
-def register_integrator(shifts_u32: np.ndarray, star_flux: np.ndarray) -> str:
-    """Register (once per variant) and configure the integrator; returns a config id.
+@dataclass(frozen=True, eq=False)
+class StellarLightConfig:
+    """``shifts_u32`` (n, 2): each star's Cranley-Patterson shift in 32-bit fixed point;
+    ``star_flux_e`` (n,): each star's electrons, in the order of the scene's emitters."""
 
-    ``shifts_u32`` (n, 2): each star's Cranley-Patterson shift in 32-bit fixed point; ``star_flux``
-    (n,): each star's electrons, in the order of the scene's emitters.
-    """
+    shifts_u32: np.ndarray
+    star_flux_e: np.ndarray
+
+
+def integrator_class() -> type:
+    """The ``stellarlight`` integrator's class for the current variant (constructor ``(props, cfg)``,
+    cfg a :class:`StellarLightConfig`); register it through
+    :class:`~stellarframe.render.mitsuba_plugins.PluginRegistry`."""
     import drjit as dr
     import mitsuba as mi
-
-    cid = f"sl{len(_STATE)}"
-    _STATE[cid] = (np.asarray(shifts_u32, np.uint32), np.asarray(star_flux, np.float64))
-    if mi.variant() in _REGISTERED:
-        return cid
 
     a1 = int(round(R2_A1 * 2**32)) & 0xFFFFFFFF
     a2 = int(round(R2_A2 * 2**32)) & 0xFFFFFFFF
 
     class StellarLight(mi.AdjointIntegrator):
-        def __init__(self, props):
+        def __init__(self, props, cfg: StellarLightConfig):
             mi.AdjointIntegrator.__init__(self, props)
-            shifts, flux = _STATE[props.get("config_id")]
+            shifts = np.asarray(cfg.shifts_u32, np.uint32)
+            flux = np.asarray(cfg.star_flux_e, np.float64)
             self.shift_u = mi.UInt32(shifts[:, 0])
             self.shift_v = mi.UInt32(shifts[:, 1])
             self.flux = mi.Float(flux.astype(np.float32))
@@ -89,6 +92,4 @@ def register_integrator(shifts_u32: np.ndarray, star_flux: np.ndarray) -> str:
         def to_string(self):
             return "StellarLight"
 
-    mi.register_integrator("stellarlight", lambda props: StellarLight(props))
-    _REGISTERED.add(mi.variant())
-    return cid
+    return StellarLight

@@ -26,7 +26,6 @@ vignetting is on) makes a star's splats add up to its electrons (see :mod:`.mits
 
 from __future__ import annotations
 
-import itertools
 import math
 from dataclasses import dataclass
 
@@ -34,31 +33,13 @@ import numpy as np
 
 from stellarframe.scenes import kernels
 
-__all__ = ["SensorConfig", "register_sensor", "DRJIT_XP", "AIRY_X_MAX", "airy_radius_table"]
+from .drjit_arrays import DrJitArrays
+
+__all__ = ["SensorConfig", "sensor_class", "AIRY_X_MAX", "airy_radius_table"]
 
 #: The Airy pattern is truncated at x = pi D r / (lambda f) = 60 (99.5 % of the energy) and
 #: renormalised, in both renderers.
 AIRY_X_MAX = 60.0
-_CONFIGS: dict = {}
-_IDS = itertools.count()
-_REGISTERED: set = set()
-
-
-class _DrJitXP:
-    """The few array functions the kernels need, mapped to Dr.Jit."""
-
-    def __init__(self):
-        import drjit as dr
-
-        self.sqrt = dr.sqrt
-        self.maximum = dr.maximum
-        self.arctan2 = dr.atan2
-        self.cos = dr.cos
-        self.sin = dr.sin
-        self.where = dr.select
-
-
-DRJIT_XP = None
 
 
 @dataclass(frozen=True)
@@ -91,23 +72,20 @@ def airy_radius_table(n: int = 4096) -> np.ndarray:
     return np.interp(np.linspace(0, 1, n), ee, x)
 
 
-def register_sensor(cfg: SensorConfig) -> str:
-    """Register the sensor class for the current variant; returns the config id for the scene."""
-    global DRJIT_XP
+def sensor_class() -> type:
+    """The stellarframe star sensor's class for the current Mitsuba variant.
+
+    Register it through :class:`~stellarframe.render.mitsuba_plugins.PluginRegistry` with its
+    :class:`SensorConfig`; its constructor takes ``(props, cfg)``.
+    """
     import drjit as dr
     import mitsuba as mi
 
-    if DRJIT_XP is None:
-        DRJIT_XP = _DrJitXP()
-    cid = f"cfg{next(_IDS)}"
-    _CONFIGS[cid] = cfg
-    if mi.variant() in _REGISTERED:
-        return cid
-
     class StellarframeSensor(mi.Sensor):
-        def __init__(self, props):
+        def __init__(self, props, cfg: SensorConfig):
             mi.Sensor.__init__(self, props)
-            self.cfg: SensorConfig = _CONFIGS[props.get("config_id")]
+            self.cfg = cfg
+            self.xp = DrJitArrays()
             self.m_needs_sample_3 = False
             film = self.film()
             self.crop_offset = [float(c) for c in film.crop_offset()]
@@ -122,9 +100,9 @@ def register_sensor(cfg: SensorConfig) -> str:
         def _to_normalised(self, dx, dy, dz):
             c = self.cfg
             if c.velocity_c is not None:
-                dx, dy, dz = kernels.aberrate_xyz(dx, dy, dz, c.velocity_c, c.w2, DRJIT_XP)
+                dx, dy, dz = kernels.aberrate_xyz(dx, dy, dz, c.velocity_c, c.w2, self.xp)
             if c.zenith is not None:
-                dx, dy, dz = kernels.refract_xyz(dx, dy, dz, c.zenith, c.refa, c.refb, DRJIT_XP)
+                dx, dy, dz = kernels.refract_xyz(dx, dy, dz, c.zenith, c.refa, c.refb, self.xp)
             inv_z = dr.rcp(dz)
             xd, yd = kernels.distort_xy(dx * inv_z, dy * inv_z, c.dist, self.tilt)
             return xd, yd, dz
@@ -195,7 +173,7 @@ def register_sensor(cfg: SensorConfig) -> str:
             d = dr.normalize(mi.Vector3f(x, y, 1.0))
             if c.velocity_c is not None:
                 vx, vy, vz = c.velocity_c
-                dx, dy, dz = kernels.aberrate_xyz(d.x, d.y, d.z, (-vx, -vy, -vz), c.w2, DRJIT_XP)
+                dx, dy, dz = kernels.aberrate_xyz(d.x, d.y, d.z, (-vx, -vy, -vz), c.w2, self.xp)
                 d = mi.Vector3f(dx, dy, dz)
             ray = mi.Ray3f(mi.Point3f(0.0), d)
             ray.time = time
@@ -211,6 +189,4 @@ def register_sensor(cfg: SensorConfig) -> str:
         def to_string(self):
             return "StellarframeSensor"
 
-    mi.register_sensor("stellarframe", lambda props: StellarframeSensor(props))
-    _REGISTERED.add(mi.variant())
-    return cid
+    return StellarframeSensor

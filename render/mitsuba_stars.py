@@ -19,19 +19,21 @@ import numpy as np
 
 from stellarframe.scenes.forward import FieldStars, ForwardModel, natural_directions, sensor_effects
 from stellarframe.scenes.model import Scene
-from .mitsuba_integrator import register_integrator
-from .mitsuba_sensor import SensorConfig, register_sensor
+from .mitsuba_integrator import StellarLightConfig, integrator_class
+from .mitsuba_plugins import PluginRegistry
+from .mitsuba_sensor import SensorConfig, sensor_class
 from .psf import airy_px_per_x
 from .variant import use_vector_variant
 
-__all__ = ["render_expected_mitsuba", "DISTANCE", "ANGULAR_RADIUS_PX"]
+__all__ = ["render_expected_mitsuba", "sensor_config", "DISTANCE", "ANGULAR_RADIUS_PX"]
 
 DISTANCE = 1000.0
 #: the emitter disk's radius in pixels of angle (a point source for any PSF of >= 0.3 px)
 ANGULAR_RADIUS_PX = 0.01
 
 
-def _sensor_config(scene: Scene, fm: ForwardModel) -> SensorConfig:
+def sensor_config(scene: Scene, fm: ForwardModel) -> SensorConfig:
+    """The star sensor's configuration for a scene: intrinsics, effects, PSF, in the nominal camera frame."""
     cam = fm.intrinsics
     R = fm.R_cam_from_icrs
     fx = sensor_effects(scene, fm.observer)
@@ -61,39 +63,36 @@ def render_expected_mitsuba(scene: Scene, fm: ForwardModel, wide: FieldStars, fl
     x0, y0, cw, ch = crop if crop is not None else (0, 0, W, H)
     if len(wide.stars) == 0:
         return np.zeros((ch, cw)), variant
-    cfg = _sensor_config(scene, fm)
-    cid = register_sensor(cfg)
     r = DISTANCE * ANGULAR_RADIUS_PX / cam.f_px
     area = np.pi * r * r
     p = natural_directions(wide.stars if stars is None else stars, fm.observer, scene) @ fm.R_cam_from_icrs.T
     rfilter = {"type": "box"}  # the sensor samples the PSF; the box filter integrates over the pixel
     spp_ = int(spp or scene.render.spp)
-    n = len(flux_e)
-    shifts = np.random.default_rng(scene.scene.seed).integers(0, 2**32, size=(n, 2), dtype=np.uint64).astype(np.uint32)
-    icid = register_integrator(shifts, np.asarray(flux_e, float))
-    d = {
-        "type": "scene",
-        "integrator": {"type": "stellarlight", "config_id": icid},
-        "sensor": {"type": "stellarframe", "config_id": cid,
-                   "film": {"type": "hdrfilm", "width": W, "height": H, "crop_offset_x": int(x0),
-                            "crop_offset_y": int(y0), "crop_width": int(cw), "crop_height": int(ch),
-                            "pixel_format": "luminance", "component_format": "float32",
-                            "rfilter": rfilter, "sample_border": True},
-                   "sampler": {"type": scene.render.sampler, "sample_count": int(spp or scene.render.spp)}},
-    }
     flux = np.asarray(flux_e, float)
-    for i, (pi, fi) in enumerate(zip(p, flux)):
-        # on the plane Z = D (exact in float32), so X/Z carries only half an ulp of rounding
-        pos = pi / pi[2] * DISTANCE
-        up = [0.0, 1.0, 0.0] if abs(pi[1]) < 0.9 else [1.0, 0.0, 0.0]
-        d[f"star{i}"] = {
-            "type": "disk",
-            # the disk's normal (+z) must face the camera at the origin: light leaves its front
-            "to_world": T().look_at(origin=pos.tolist(), target=[0.0, 0.0, 0.0], up=up) @ T().scale(r),
-            "emitter": {"type": "area", "radiance": {"type": "uniform", "value": float(fi * DISTANCE**2 / area)}},
+    shifts = np.random.default_rng(scene.scene.seed).integers(0, 2**32, size=(len(flux), 2),
+                                                              dtype=np.uint64).astype(np.uint32)
+    with PluginRegistry() as plugins:
+        d = {
+            "type": "scene",
+            "integrator": {"type": plugins.add("integrator", integrator_class, StellarLightConfig(shifts, flux))},
+            "sensor": {"type": plugins.add("sensor", sensor_class, sensor_config(scene, fm)),
+                       "film": {"type": "hdrfilm", "width": W, "height": H, "crop_offset_x": int(x0),
+                                "crop_offset_y": int(y0), "crop_width": int(cw), "crop_height": int(ch),
+                                "pixel_format": "luminance", "component_format": "float32",
+                                "rfilter": rfilter, "sample_border": True},
+                       "sampler": {"type": scene.render.sampler, "sample_count": spp_}},
         }
-    mscene = mi.load_dict(d)
-    img = mi.render(mscene, spp=spp_, seed=int(scene.scene.seed % 2**31))
-    # TensorXf.numpy() is a zero-copy view; np.array(img) would walk the tensor element by element
-    out = img.numpy().astype(np.float64).reshape(ch, cw)
-    return out, variant
+        for i, (pi, fi) in enumerate(zip(p, flux)):
+            # on the plane Z = D (exact in float32), so X/Z carries only half an ulp of rounding
+            pos = pi / pi[2] * DISTANCE
+            up = [0.0, 1.0, 0.0] if abs(pi[1]) < 0.9 else [1.0, 0.0, 0.0]
+            d[f"star{i}"] = {
+                "type": "disk",
+                # the disk's normal (+z) must face the camera at the origin: light leaves its front
+                "to_world": T().look_at(origin=pos.tolist(), target=[0.0, 0.0, 0.0], up=up) @ T().scale(r),
+                "emitter": {"type": "area", "radiance": {"type": "uniform", "value": float(fi * DISTANCE**2 / area)}},
+            }
+        mscene = mi.load_dict(d)
+        img = mi.render(mscene, spp=spp_, seed=int(scene.scene.seed % 2**31))
+        # TensorXf.numpy() is a zero-copy view; np.array(img) would walk the tensor element by element
+        return img.numpy().astype(np.float64).reshape(ch, cw), variant

@@ -20,17 +20,32 @@ from stellarframe.scenes.model import Scene
 from stellarframe.scenes.terrain_frame import TerrainFrame, terrain_frame
 from .detector import apply_detector
 
-__all__ = ["tile_grid", "finish_tile", "render_tile_into", "grain_sigma", "frame_for"]
+__all__ = ["tile_grid", "finish_tile", "render_tile_into", "grain_sigma", "frame_for", "worker_frames"]
 
-_FRAMES: dict = {}
+def worker_frames() -> dict:
+    """The frame cache of the Dask worker this runs on (an attribute of the worker, one frame at a time),
+    or a new empty dict outside a worker."""
+    try:
+        from distributed import get_worker
+
+        worker = get_worker()
+    except (ImportError, ValueError):
+        return {}
+    frames = getattr(worker, "stellarframe_frames", None)
+    if frames is None:
+        frames = {}
+        worker.stellarframe_frames = frames
+    return frames
 
 
-def frame_for(scene: Scene, key: str) -> TerrainFrame:
-    """The process's cached :class:`TerrainFrame` of a scene (keyed by its hash)."""
-    if key not in _FRAMES:
-        _FRAMES.clear()
-        _FRAMES[key] = terrain_frame(scene)
-    return _FRAMES[key]
+def frame_for(scene: Scene, key: str, frames: dict | None = None) -> TerrainFrame:
+    """The :class:`TerrainFrame` of a scene, from ``frames`` (a dict the caller keeps, keyed by the scene's
+    hash, holding one frame) when it is there; the worker's cache when ``frames`` is None."""
+    frames = worker_frames() if frames is None else frames
+    if key not in frames:
+        frames.clear()
+        frames[key] = terrain_frame(scene)
+    return frames[key]
 
 
 def tile_grid(scene: Scene) -> tuple[tuple, list[tuple]]:
@@ -65,7 +80,7 @@ def finish_tile(scene: Scene, exposure: np.ndarray, row: int, col: int, *, noise
 
 
 def render_tile_into(scene: Scene, key: str, row: int, col: int, window: tuple, frame_window: tuple,
-                     store: str, done_dir: str) -> dict:
+                     store: str, done_dir: str, frames: dict | None = None) -> dict:
     """Render one tile, write it into the Zarr array at ``store`` and mark it done; returns timings.
 
     Runs on a Dask worker (or in-process). The marker is written after the pixels (atomically, by
@@ -78,7 +93,7 @@ def render_tile_into(scene: Scene, key: str, row: int, col: int, window: tuple, 
     from .mitsuba_frame import render_tile
 
     t0 = time.perf_counter()
-    frame = frame_for(scene, key)
+    frame = frame_for(scene, key, frames)
     t1 = time.perf_counter()
     exposure, variant = render_tile(frame, window, seed=int(stream(scene, "noise", row, col, 1).integers(2**31)))
     t2 = time.perf_counter()

@@ -17,7 +17,6 @@ import sys
 
 __all__ = ["find_libllvm", "choose_variant", "use_variant", "use_vector_variant", "VariantError"]
 
-_CHOSEN: dict = {}
 
 
 class VariantError(ValueError):
@@ -74,10 +73,19 @@ def choose_variant(requested: str = "auto") -> str:
 
 
 def use_variant(requested: str = "auto", threads: int = 0) -> str:
-    """Choose, export libLLVM, set the variant and Dr.Jit's thread count; returns the variant."""
-    key = (requested, threads)
-    if key in _CHOSEN:
-        return _CHOSEN[key]
+    """Choose, export libLLVM, set the variant and Dr.Jit's thread count; returns the variant.
+
+    Mitsuba's current variant is the only state: once a vectorised variant is set, "auto" keeps it
+    (no second probe of the GPU or of libLLVM).
+    """
+    mi_loaded = sys.modules.get("mitsuba")
+    current = mi_loaded.variant() if mi_loaded is not None else None
+    if current is not None and (requested == current or (requested == "auto" and not current.startswith("scalar"))):
+        if threads > 0 and current.startswith("llvm"):
+            import drjit as dr
+
+            dr.set_thread_count(threads)
+        return current
     lib = find_libllvm()
     if lib and "DRJIT_LIBLLVM_PATH" not in os.environ:
         os.environ["DRJIT_LIBLLVM_PATH"] = lib
@@ -89,7 +97,6 @@ def use_variant(requested: str = "auto", threads: int = 0) -> str:
         mi.set_variant(variant)
     if threads > 0 and variant.startswith("llvm"):
         dr.set_thread_count(threads)
-    _CHOSEN[key] = variant
     return variant
 
 

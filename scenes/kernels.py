@@ -1,7 +1,7 @@
 """The forward model's per-point formulas, written once for NumPy and for Dr.Jit.
 
 Every function here takes its array module as ``xp`` (``numpy``, or
-:data:`stellarframe.render.mitsuba_sensor.DRJIT_XP` for the Mitsuba sensor) and works on vector
+:class:`stellarframe.render.drjit_arrays.DrJitArrays` for the Mitsuba sensors) and works on vector
 components (x, y, z) with Python floats as parameters, so the renderer of record and the analytic
 truth evaluate the same expression (the tests compare them to 1e-4 px in float32).
 

@@ -53,8 +53,9 @@ def test_sensor_mapping_matches_the_numpy_forward_model():
     _mitsuba_or_skip()
     import mitsuba as mi
 
-    from stellarframe.render.mitsuba_stars import _sensor_config
-    from stellarframe.render.mitsuba_sensor import register_sensor
+    from stellarframe.render.mitsuba_plugins import PluginRegistry
+    from stellarframe.render.mitsuba_sensor import sensor_class
+    from stellarframe.render.mitsuba_stars import sensor_config
     from stellarframe.render.variant import use_variant
     from stellarframe.scenes.forward import ForwardModel, natural_directions
     from stellarframe.scenes.catalog import StarSet
@@ -63,9 +64,10 @@ def test_sensor_mapping_matches_the_numpy_forward_model():
     sc = _scene("camera.distortion.k1=-0.25", "camera.distortion.k2=0.12", "camera.distortion.p1=3e-4",
                 "camera.distortion.p2=3e-4", "camera.distortion.tau_x=0.01")
     fm = ForwardModel(sc)
-    cid = register_sensor(_sensor_config(sc, fm))
-    scene = mi.load_dict({"type": "scene", "sensor": {"type": "stellarframe", "config_id": cid,
+    plugins = PluginRegistry()
+    scene = mi.load_dict({"type": "scene", "sensor": {"type": plugins.add("sensor", sensor_class, sensor_config(sc, fm)),
                                                       "film": {"type": "hdrfilm", "width": 1024, "height": 1024}}})
+    plugins.close()  # the sensor holds its configuration; the registry's copy is freed
     sensor = scene.sensors()[0]
     rng = np.random.default_rng(0)
     uu, vv = rng.uniform(0, 1023, 2000), rng.uniform(0, 1023, 2000)
