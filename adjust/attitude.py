@@ -1,6 +1,6 @@
 """Stellar-camera attitude by iterated weighted least squares (Qian eqs. 1-4).
 
-Observation equations (Qian eq. 1 in the canonical frame, DESIGN.md): for a star of apparent unit
+Observation equations (Qian eq. 1 in the canonical frame, docs/conventions.md): for a star of apparent unit
 direction ``s`` (ICRS axes), ``X = R_cam_from_icrs s`` and the ideal (undistorted) film coordinates
 are ``x = x0 + f X/Z``, ``y = y0 + f Y/Z`` (Qian's x, y; mm; x0 = y0 = 0 unless self-calibrated).
 Linearised (eq. 2) ``B Delta - L = V`` with weight ``P``, normal equations (eq. 3),
@@ -25,6 +25,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from stellarframe.scenes.units import ARCSEC_PER_RAD
 from scipy import stats
 
 from stellarframe.scenes.errors import StellarframeInputError
@@ -33,7 +35,6 @@ from stellarframe.scenes.rotations import FLIP_XY, attitude_from_R_cam_from_icrs
 __all__ = ["AttitudeSolution", "solve_attitude", "euler_jacobian", "design_rotvec", "AttitudeError",
            "ARCSEC_PER_RAD", "W_CRITICAL_0001"]
 
-ARCSEC_PER_RAD = 180.0 / np.pi * 3600.0
 #: Baarda's critical value for the w-test at alpha0 = 0.1 % (two-sided normal)
 W_CRITICAL_0001 = float(stats.norm.isf(0.0005))
 

@@ -35,7 +35,6 @@ from .gauss_helmert import ConditionBlock, Prior, Solution, solve
 
 __all__ = ["FrameDesign", "Observations", "build_and_solve", "assemble", "simulate_observations", "angles_jacobian_rotvec"]
 
-ARCSEC = math.pi / 180 / 3600
 _I1, _I2 = np.eye(1), np.eye(2)
 #: central-difference steps of the orbit elements (a m, ex, ey, i, raan, u0 rad)
 _ORBIT_STEPS = (1e-2, 1e-9, 1e-9, 1e-10, 1e-10, 1e-10)

@@ -12,6 +12,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+from stellarframe.scenes.units import ARCSEC_PER_RAD
 from scipy import stats
 
 from stellarframe.scenes.rotations import R_cam_from_icrs_qian
@@ -63,7 +65,7 @@ def consistency(xy_mm, f_mm: float, alpha0: float, delta0: float, kappa0: float,
     ratio = {k: float(np.std(z[:, i], ddof=1)) for i, k in enumerate(names)}
     crit = stats.chi2.isf(0.05, sol.redundancy)
     rej = float(np.mean(sol.chi2 > crit))
-    k = 180 / np.pi * 3600
+    k = ARCSEC_PER_RAD
     return ConsistencyResult(ratio, float(1 / np.sqrt(2 * (trials - 1))),
                              {nm: float(np.median(pred[:, i]) * k) for i, nm in enumerate(names)},
                              rej, float(np.sqrt(0.05 * 0.95 / trials)), trials, dt)

@@ -8,7 +8,7 @@ delta0 and kappa0 (swing).
 - :func:`qian_eq5` — 4 symmetric stars at (+-d, +-d) (Qian Fig. 1).
 - :func:`qian_eq6` — 9 stars, a 3 x 3 grid of spacing d (Qian Fig. 1).
 - :func:`qian_eq8` — n stars as n/4 concentric squares (Qian Fig. 2); ``kappa_tan_term`` False
-  reproduces the paper's table, whose (8) rows omit ``tan^2(delta0) Q22`` in Q33 (DESIGN.md).
+  reproduces the paper's table, whose (8) rows omit ``tan^2(delta0) Q22`` in Q33 (docs/conventions.md).
 - :func:`qian_eq9` — eq. (8) with f >> d assumed (Qian eq. 9).
 - :func:`manual_eq7` — Manual of Photogrammetry, 4th ed. (Qian eq. 7), L the field width.
 - :func:`liebe` — Liebe (2002), "Accuracy performance of star trackers - a tutorial", IEEE TAES
@@ -26,6 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from stellarframe.scenes.units import ARCSEC_PER_RAD
+
 from stellarframe.scenes.rotations import R_cam_from_icrs_qian
 from .attitude import design_rotvec, euler_jacobian
 
@@ -42,7 +44,7 @@ class Precision:
     swing: float
 
     def arcsec(self) -> dict:
-        k = 180 / np.pi * 3600
+        k = ARCSEC_PER_RAD
         return {"ra_arcsec": self.ra * k, "dec_arcsec": self.dec * k, "swing_arcsec": self.swing * k}
 
 

@@ -1,4 +1,4 @@
-"""Campaign benchmarks (issue 6): throughput (trials/s) on 1 and 2 local Dask workers, the scaling
+"""Campaign benchmarks (docs/targets.md, Campaigns): throughput (trials/s) on 1 and 2 local Dask workers, the scaling
 efficiency and a projection for 100 workers; and predicted vs actual precision over >= 2000 trials
 for qian-stellar and gopss-stellar (windowed read-out) and a shorter full-frame campaign.
 

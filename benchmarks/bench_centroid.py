@@ -1,4 +1,4 @@
-"""Centroiding benchmarks (issue 4), side by side in one run with SEP and photutils:
+"""Centroiding benchmarks (docs/targets.md, Centroids and identification), side by side in one run with SEP and photutils:
 
 1. Accuracy: rms / CRLB for SNR 10, 20, 50, 100, 300 and sigma 0.5, 0.7, 1.0, 1.5 px, random sub-pixel
    phases, --stars spots per cell (>= 200), sky 100 e-, read noise 5 e-, gain 1: stellarframe's

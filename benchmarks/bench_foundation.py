@@ -1,4 +1,4 @@
-"""Foundation benchmarks (issue 2): catalogue load, cone search, forward-model throughput, and the
+"""Foundation benchmarks (docs/targets.md, Foundation): catalogue load, cone search, forward-model throughput, and the
 wall time of ``stellarframe run scenes/qian-stellar.toml``. Prints a table of medians.
 
     ./dev bench foundation        (or: python benchmarks/bench_foundation.py [--repeat N])

@@ -1,4 +1,4 @@
-"""Star-field rendering benchmarks (issue 3), side by side in one run:
+"""Star-field rendering benchmarks (docs/targets.md, Mitsuba star fields), side by side in one run:
 
 1. Speed: a 2048 x 2048 field, 500 stars over 6 magnitudes, Gaussian sigma 1 px, sky + Poisson +
    read noise: GalSim 2.8 (drawImage of pixel-convolved Gaussians + CCDNoise), stellarframe's

@@ -1,4 +1,4 @@
-"""Real star fields (issue 4): ``stellarframe solve`` against tetra3rs alone, per image, one run.
+"""Real star fields (docs/targets.md, Centroids and identification): ``stellarframe solve`` against tetra3rs alone, per image, one run.
 
 For each of the 13 JPEGs in shared/data/real/starfields: the boresight separation from the
 reference solution (astrometry.net + an independent solver) and the time, for (a) tetra3rs 0.14 with

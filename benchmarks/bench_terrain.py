@@ -1,4 +1,4 @@
-"""Terrain-frame benchmarks (issue 7), side by side in one run:
+"""Terrain-frame benchmarks (docs/targets.md, Terrain frames), side by side in one run:
 
 1. Throughput of one 1024 x 1024 tile of the bundled gopss-terrain scene (every effect on) at spp
    1, 4 and 16, against Mitsuba's own ``perspective`` sensor rendering the same mesh and texture

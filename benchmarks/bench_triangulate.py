@@ -1,4 +1,4 @@
-"""The GOPSS combined adjustment (issue 9), side by side in one run:
+"""The GOPSS combined adjustment (docs/targets.md, GOPSS combined adjustment), side by side in one run:
 
 1. Speed: the three-photo model (3 frames, 5 landmarks, full covariance) and a nine-frame strip with
    ~100 points: median wall time of the whole adjustment (linearisation, iterations, covariance).

@@ -8,7 +8,7 @@ theta the central angle between the nadir and the ground point, so that 180 - al
 the zenith distance of the camera seen from the ground. With theta = 0 it is the flat-Earth form
 ``K tan(alpha)``, K = 2.330 W / H (about 7.8 urad at 300 km).
 
-This is the *operational* model (DESIGN.md "Physics"): render/ and scenes/atmosphere.py hold the
+This is the *operational* model (docs/conventions.md "Physics"): render/ and scenes/atmosphere.py hold the
 ray-traced truth, and their difference is the residual refraction error of the error budget.
 """
 

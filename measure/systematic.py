@@ -1,7 +1,7 @@
 """Operational corrections of systematic image errors (GOPSS 3.2): lens distortion from a
 calibration, velocity aberration to first order, the comparator's calibration, and target centroids.
 
-These are the *correction* models; the truth they are tested against is render's (DESIGN.md
+These are the *correction* models; the truth they are tested against is render's (docs/conventions.md
 "Physics"), so what they leave is the residual error of the budget. Refraction's closed formula is
 :mod:`.refraction_correction`.
 """
@@ -11,12 +11,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from stellarframe.scenes.units import SPEED_OF_LIGHT_M_S
 from scipy.optimize import least_squares
 
 __all__ = ["distort_plate", "undistort_plate", "calibrate_distortion", "aberration_correction_mm",
            "fit_comparator", "apply_comparator", "target_centroid"]
 
-C_M_S = 299_792_458.0
 #: the Brown / OpenCV coefficients a calibration estimates, in OpenCV's order
 CALIBRATED = ("k1", "k2", "p1", "p2", "k3")
 
@@ -76,7 +77,7 @@ def aberration_correction_mm(x_mm, y_mm, f_mm: float, v_cam_m_s) -> tuple[np.nda
     z along the line of sight)."""
     x = np.asarray(x_mm, float)
     y = np.asarray(y_mm, float)
-    b = np.asarray(v_cam_m_s, float) / C_M_S
+    b = np.asarray(v_cam_m_s, float) / SPEED_OF_LIGHT_M_S
     d = np.c_[x, -y, np.full_like(x, f_mm)]
     d /= np.linalg.norm(d, axis=1)[:, None]
     db = d @ b

@@ -1,4 +1,4 @@
-"""The ``stellarframe`` command line (DESIGN.md "Public interface"). Parsing only: the work is in
+"""The ``stellarframe`` command line (docs/conventions.md "Public interface"). Parsing only: the work is in
 :mod:`.commands`. Exit codes: 0 ok, 2 bad input (one line on stderr naming file/table/key), 1 a bug.
 """
 

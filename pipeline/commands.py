@@ -260,8 +260,8 @@ def cmd_run(args) -> int:
     scene = _scene(args)
     if scene.scene.kind == "terrain":
         raise StellarframeInputError(
-            f"{scene.source}: `run` measures and adjusts star fields; for a terrain scene use `stellarframe render` "
-            "(reseau measurement and the terrain adjustment are issues 8 and 9, not built yet)")
+            f"{scene.source}: `run` measures and adjusts star fields; for a terrain scene use `stellarframe render`, "
+            "then `stellarframe reseau` on the frame; `stellarframe budget` and `stellarframe triangulate` study it")
     out = OutputDir(args.out)
     with out as stage:
         rec = run_stellar(scene, stage)

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
+from stellarframe.scenes.units import ARCSEC_PER_RAD
+
 __all__ = ["write_run_report", "write_campaign_report", "write_budget_report"]
 
 
@@ -67,7 +69,7 @@ def fig3_plot(path: Path, f_mm: float, d_mm: float, delta0_rad: float, m0_um: fl
 
     plt = pyplot()
     m0 = m0_um * 1e-3
-    k = 180 / np.pi * 3600
+    k = ARCSEC_PER_RAD
     n_max = max(40, int(run_point[0] * 1.2) if run_point is not None else 40)
     ns = np.arange(4, n_max + 1)
     eq8 = np.array([[getattr(P.qian_eq8(n, f_mm, d_mm, m0, delta0_rad), a) * k for a in ("ra", "dec", "swing")] for n in ns])
@@ -171,7 +173,7 @@ def write_campaign_report(out: Path, summary: dict, budget: dict | None = None) 
         ns = np.arange(4, int(max(p["n_stars_median"] for p in swept) * 1.2) + 1)
         m0 = np.median([p["m0_um_median"] for p in swept]) * 1e-3
         f, d, dec = cam["focal_length_mm"], cam["half_field_mm"], np.radians(cam["dec_deg"])
-        k = 180 / np.pi * 3600
+        k = ARCSEC_PER_RAD
         fig, ax = plt.subplots(1, 3, figsize=(11, 3.4), dpi=110)
         for i, (name, key, akey) in enumerate((("M alpha0 cos delta0", "ra_cosdec", "ra"), ("M delta0", "dec", "dec"),
                                                ("M kappa0", "swing", "swing"))):

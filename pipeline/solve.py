@@ -25,6 +25,7 @@ from stellarframe.measure.centroid import measure_centroids
 from stellarframe.measure.detect import FLAG_EDGE, detect_stars
 from stellarframe.measure.identify import match_nearest
 from stellarframe.measure.image_io import read_image
+from stellarframe.scenes.units import ARCSEC_PER_RAD
 from stellarframe.measure.lost_in_space import solve_lost_in_space, solver_database
 from stellarframe.scenes.catalog import load_hipparcos
 from stellarframe.scenes.errors import DataError
@@ -33,7 +34,6 @@ from stellarframe.scenes.timescales import parse_epoch_utc
 
 __all__ = ["solve_image", "roll_deg"]
 
-ARCSEC = 180 / np.pi * 3600
 
 
 def roll_deg(R, f_px, k1, k2, cx, cy) -> float:
@@ -118,7 +118,7 @@ def solve_image(path, fov_deg: float, *, epoch_utc: str = "2020-01-01T00:00:00",
     ra, dec = unit_to_radec(R[2])
     ids = np.array([""] * len(cen.u_px), dtype=object)
     ids[d_idx] = [f"HIP {h}" for h in field.hip[c_idx]]
-    s = np.sqrt(np.diag(sol.cov_euler_rad2)) * ARCSEC
+    s = np.sqrt(np.diag(sol.cov_euler_rad2)) * ARCSEC_PER_RAD
     rec = {
         "image": str(path), "ra_deg": float(np.degrees(ra)), "dec_deg": float(np.degrees(dec)),
         "swing_deg": float(np.degrees(sol.swing_rad)), "roll_deg": roll_deg(R, f, k1, k2, cx, cy),

@@ -2,7 +2,7 @@
 
 ``run_stellar`` chains them (``stellarframe run``): analytic render -> detection + centroids ->
 identification by the nearest predicted position from the nominal attitude -> least-squares
-attitude with covariance -> products in the output folder (DESIGN.md "Files in DIR").
+attitude with covariance -> products in the output folder (docs/conventions.md "Public interface").
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stellarframe.adjust.attitude import ARCSEC_PER_RAD, AttitudeSolution, solve_attitude
+from stellarframe.adjust.attitude import AttitudeSolution, solve_attitude
 from stellarframe.measure.centroid import Centroids, measure_centroids
 from stellarframe.render.detector import saturation_adu
 from stellarframe.measure.detect import FLAG_BLEND, FLAG_EDGE, FLAG_SATURATED, Detections, detect_stars
@@ -21,7 +21,8 @@ from stellarframe.measure.image_io import MeasuredImage
 from stellarframe.render.fits_io import write_fits
 from stellarframe.render.stars import StarRender, render_star_field
 from stellarframe.render.wcs import fit_tan_sip
-from stellarframe.scenes.catalog import MAS_TO_RAD, Catalog, StarSet, load_hipparcos
+from stellarframe.scenes.catalog import Catalog, StarSet, load_hipparcos
+from stellarframe.scenes.units import ARCSEC_PER_RAD, RAD_PER_MAS
 from stellarframe.scenes.distortion import distort
 from stellarframe.scenes.errors import StellarframeInputError
 from stellarframe.scenes.forward import ForwardModel
@@ -48,7 +49,7 @@ def measure_image(image: MeasuredImage, *, psf_sigma_px: float, method: str = "g
 
 
 def stars_table(det: Detections, cen: Centroids, ids, gain: float | None) -> dict:
-    """Columns of ``stars.csv`` (DESIGN.md)."""
+    """Columns of ``stars.csv`` (docs/conventions.md)."""
     flux_e = cen.flux * gain if gain else cen.flux
     flags = det.flags | np.where(cen.ok, 0, 8)
     return {"u_px": cen.u_px, "v_px": cen.v_px, "sigma_u_px": cen.sigma_u_px, "sigma_v_px": cen.sigma_v_px,
@@ -88,8 +89,8 @@ def catalog_covariance_mm2(fm: ForwardModel, stars: StarSet, directions) -> np.n
     P = np.zeros((len(X), 2, 3))
     P[:, 0, 0] = f / X[:, 2]; P[:, 0, 2] = -f * X[:, 0] / X[:, 2] ** 2
     P[:, 1, 1] = f / X[:, 2]; P[:, 1, 2] = -f * X[:, 1] / X[:, 2] ** 2
-    g_ra = np.einsum("nij,nj->ni", P, e_ra @ fm.R_cam_from_icrs.T) * (stars.sigma_ra_cosdec_mas * MAS_TO_RAD)[:, None]
-    g_de = np.einsum("nij,nj->ni", P, e_de @ fm.R_cam_from_icrs.T) * (stars.sigma_dec_mas * MAS_TO_RAD)[:, None]
+    g_ra = np.einsum("nij,nj->ni", P, e_ra @ fm.R_cam_from_icrs.T) * (stars.sigma_ra_cosdec_mas * RAD_PER_MAS)[:, None]
+    g_de = np.einsum("nij,nj->ni", P, e_de @ fm.R_cam_from_icrs.T) * (stars.sigma_dec_mas * RAD_PER_MAS)[:, None]
     return g_ra[:, :, None] * g_ra[:, None, :] + g_de[:, :, None] * g_de[:, None, :]
 
 
@@ -112,7 +113,7 @@ def _wrap_arcsec(d_rad: float) -> float:
 
 
 def solution_record(sol: AttitudeSolution, ids, truth_scene: Scene | None) -> dict:
-    """``solution.json`` (DESIGN.md). ``ids`` names the stars given to the adjustment."""
+    """``solution.json`` (docs/conventions.md). ``ids`` names the stars given to the adjustment."""
     ids = np.asarray(ids, dtype=object)
     used_ids = ids[sol.used]
     rec = {

@@ -1,6 +1,6 @@
 """``stellarframe render`` for terrain scenes: a tiled, resumable, Dask-parallel frame render.
 
-Layout of the output folder (DESIGN.md "Files in DIR"): ``frame.zarr`` (the scanned frame, chunked
+Layout of the output folder (docs/conventions.md "Public interface"): ``frame.zarr`` (the scanned frame, chunked
 by tile; float32 relative exposure for film, ADU for a digital back), ``truth.csv`` (every reseau
 cross: true plate, film and scan positions; every landmark: the same plus ECEF and geodetic
 place), ``reseau_calibration.csv`` (the calibrated cross coordinates measure/ is given),

@@ -18,6 +18,8 @@ import time
 import erfa
 import numpy as np
 
+from stellarframe.scenes.units import RAD_PER_ARCSEC
+
 from stellarframe.adjust.frame_adjustment import FrameDesign, angles_jacobian_rotvec, build_and_solve, simulate_observations
 from stellarframe.adjust.orbit import OrbitArc, elements_from_state, kepler_positions
 from stellarframe.scenes.errors import SceneError
@@ -28,7 +30,6 @@ from stellarframe.scenes.timescales import parse_epoch_utc
 
 __all__ = ["design_from_scene", "run_triangulation", "monte_carlo", "solution_record"]
 
-ARCSEC = math.pi / 180 / 3600
 FT = 0.3048
 
 
@@ -128,7 +129,7 @@ def design_from_scene(scene: Scene, seed: int | None = None) -> FrameDesign:
             vis.append((j, int(i)))
     # the stellar attitude prior: two stellar cameras, each through a calibrated relative orientation
     ns = a.stellar_cameras
-    s2, r2 = (a.sigma_stellar_arcsec * ARCSEC) ** 2, (a.sigma_relative_arcsec * ARCSEC) ** 2
+    s2, r2 = (a.sigma_stellar_arcsec * RAD_PER_ARCSEC) ** 2, (a.sigma_relative_arcsec * RAD_PER_ARCSEC) ** 2
     rot_cov = np.zeros((3 * nf, 3 * nf))
     for j in range(nf):
         for k in range(nf):
@@ -273,8 +274,8 @@ def solution_record(design: FrameDesign, sol, summary: dict, mc: dict | None) ->
             "station_ecef_m": g.ecef_from_local(est_st[j]).tolist(),
             "station_error_m": (est_st[j] - true_st[j]).tolist(),
             "omega_deg": math.degrees(a[0]), "phi_deg": math.degrees(a[1]), "kappa_deg": math.degrees(a[2]),
-            "sigma_arcsec": {"omega": sa[0] / ARCSEC, "phi": sa[1] / ARCSEC, "kappa": sa[2] / ARCSEC},
-            "error_arcsec": dict(zip(("omega", "phi", "kappa"), ((a - design.angles_true[j]) / ARCSEC).tolist())),
+            "sigma_arcsec": {"omega": sa[0] / RAD_PER_ARCSEC, "phi": sa[1] / RAD_PER_ARCSEC, "kappa": sa[2] / RAD_PER_ARCSEC},
+            "error_arcsec": dict(zip(("omega", "phi", "kappa"), ((a - design.angles_true[j]) / RAD_PER_ARCSEC).tolist())),
         })
     rec = {**summary,
            "camera": {"x0_mm": x[0], "y0_mm": x[1], "f_mm": x[2], "sigma_um": (sig[ii] * 1e3).tolist(),

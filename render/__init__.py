@@ -1,1 +1,1 @@
-"""render: scene -> pixels and truth (analytic renderer; Mitsuba arrives with issue 3)."""
+"""render: scene -> pixels and truth (the analytic renderer, the Mitsuba 3 star and frame sensors, tiles, detector, FITS)."""

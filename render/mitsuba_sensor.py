@@ -2,7 +2,7 @@
 
 World frame = the nominal canonical camera frame (OpenCV's: +x right, +y down, +z along the line
 of sight), camera at the origin; so Mitsuba's own camera-frame convention (OpenCV's turned 180 deg
-about z) never enters, and positions stay near the axis where float32 is fine (DESIGN.md).
+about z) never enters, and positions stay near the axis where float32 is fine (docs/conventions.md).
 
 ``sample_direction`` (used by the ``ptracer`` light tracer) maps a point on a star's emitter to the
 film: its direction -> relativistic aberration -> refraction (ground sites) -> pinhole -> OpenCV

@@ -1,4 +1,4 @@
-"""Truth tables: what was imaged and where (DESIGN.md "Files in DIR")."""
+"""Truth tables: what was imaged and where (docs/conventions.md "Public interface")."""
 
 from __future__ import annotations
 

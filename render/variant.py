@@ -1,4 +1,4 @@
-"""Choosing and setting the Mitsuba / Dr.Jit variant (DESIGN.md "Scale").
+"""Choosing and setting the Mitsuba / Dr.Jit variant (docs/conventions.md "Scale").
 
 ``auto``: ``cuda_ad_mono`` when a CUDA GPU works, else ``llvm_ad_mono`` when a libLLVM >= 19 loads
 (Debian 12's default libLLVM 14/15 crash inside Dr.Jit with "Cannot select ... fminimum"), else

@@ -21,7 +21,7 @@ from stellarframe.scenes.rotations import radec_to_unit, unit_to_radec
 
 __all__ = ["fit_tan_sip", "WCS_TOLERANCE_PX"]
 
-#: Required accuracy of the fitted WCS (issue 3: "each truth star within 0.05 px"); we aim at a
+#: Required accuracy of the fitted WCS (docs/targets.md, Mitsuba star fields: "each truth star within 0.05 px"); we aim at a
 #: fifth of it so that a reader's round-off or interpolation cannot reach the limit.
 WCS_TOLERANCE_PX = 0.01
 

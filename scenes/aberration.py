@@ -14,11 +14,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from .units import SPEED_OF_LIGHT_M_S
+
 from .kernels import aberrate_xyz
 
-__all__ = ["aberrate", "SPEED_OF_LIGHT_M_S", "SCHWARZSCHILD_RADIUS_SUN_AU", "AU_M", "DAY_S"]
+__all__ = ["aberrate", "SCHWARZSCHILD_RADIUS_SUN_AU", "AU_M", "DAY_S"]
 
-SPEED_OF_LIGHT_M_S = 299_792_458.0
 #: Schwarzschild radius of the Sun in au (ERFA_SRS).
 SCHWARZSCHILD_RADIUS_SUN_AU = 1.97412574336e-8
 #: Astronomical unit in metres (IAU 2012 B2).
@@ -35,7 +36,7 @@ def aberrate(p_natural, v_obs_m_s, sun_distance_au: float) -> np.ndarray:
         Unit vectors of the natural (geometric, deflected) directions, BCRS axes.
     v_obs_m_s : array_like, shape (3,)
         Observer's barycentric velocity in m/s (Earth's plus the platform's; the Galilean sum is
-        good to |v1||v2|/c^2 ~ 0.5 mas for a spacecraft, see DESIGN.md).
+        good to |v1||v2|/c^2 ~ 0.5 mas for a spacecraft, see docs/conventions.md).
     sun_distance_au : float
         Distance Sun-observer in au (enters the tiny gravitational term).
 

@@ -1,6 +1,6 @@
 """The layered standard atmosphere and the ray trace that is the truth of photogrammetric refraction.
 
-DESIGN.md "Physics": the terrain camera's refraction truth is a ray trace through a layered standard
+docs/conventions.md "Physics": the terrain camera's refraction truth is a ray trace through a layered standard
 atmosphere; the closed correction formula (Saastamoinen / Schmid, GOPSS 3.2.2) lives in
 ``measure/``, so their difference is the residual refraction error of the budget.
 

@@ -2,7 +2,7 @@
 
 Pixels (u, v) = (column, row), (0, 0) the centre of the top-left pixel (OpenCV). The principal
 point ``(x0, y0)`` is given in film millimetres from the format centre, so
-``cx = (W - 1)/2 + x0/pitch`` and ``cy = (H - 1)/2 - y0/pitch``. Film coordinates (DESIGN.md):
+``cx = (W - 1)/2 + x0/pitch`` and ``cy = (H - 1)/2 - y0/pitch``. Film coordinates (docs/conventions.md):
 ``x = (u - cx) pitch``, ``y = -(v - cy) pitch`` (x right, y up, origin at the principal point).
 """
 

@@ -25,12 +25,13 @@ from pathlib import Path
 import erfa
 import numpy as np
 
+from .units import RAD_PER_MAS
+
 from .errors import DataError
 from .timescales import JD_J1991_25, Epoch
 
-__all__ = ["Catalog", "StarSet", "load_hipparcos", "cache_dir", "MAS_TO_RAD"]
+__all__ = ["Catalog", "StarSet", "load_hipparcos", "cache_dir"]
 
-MAS_TO_RAD = np.pi / (180 * 3600e3)
 _CACHE_VERSION = "1"
 # Column indices in hip2.dat (whitespace-separated; ReadMe of I/311).
 _COLS = {"hip": 0, "ra_rad": 4, "dec_rad": 5, "plx_mas": 6, "pmra_mas_yr": 7, "pmdec_mas_yr": 8,
@@ -88,8 +89,8 @@ class StarSet:
     def perturbed(self, rng: np.random.Generator) -> "StarSet":
         """A draw of the true positions: the catalogue places moved by their stated errors
         (Gaussian, sigma_ra_cosdec and sigma_dec), for simulating what a real sky looks like."""
-        dra = rng.normal(0.0, 1.0, len(self)) * self.sigma_ra_cosdec_mas * MAS_TO_RAD / np.cos(self.dec_rad)
-        ddec = rng.normal(0.0, 1.0, len(self)) * self.sigma_dec_mas * MAS_TO_RAD
+        dra = rng.normal(0.0, 1.0, len(self)) * self.sigma_ra_cosdec_mas * RAD_PER_MAS / np.cos(self.dec_rad)
+        ddec = rng.normal(0.0, 1.0, len(self)) * self.sigma_dec_mas * RAD_PER_MAS
         return dataclasses.replace(self, ra_rad=(self.ra_rad + dra) % (2 * np.pi), dec_rad=self.dec_rad + ddec)
 
     def take(self, idx) -> "StarSet":
@@ -154,8 +155,8 @@ class Catalog:
         col = self.columns
         ra0 = col["ra_rad"][idx]
         dec0 = col["dec_rad"][idx]
-        pmr = col["pmra_mas_yr"][idx] * MAS_TO_RAD / np.cos(dec0)
-        pmd = col["pmdec_mas_yr"][idx] * MAS_TO_RAD
+        pmr = col["pmra_mas_yr"][idx] * RAD_PER_MAS / np.cos(dec0)
+        pmd = col["pmdec_mas_yr"][idx] * RAD_PER_MAS
         px = col["plx_mas"][idx] * 1e-3
         ep1a, ep1b = erfa.epj2jd(1991.25)
         # "distance overridden" warnings are expected: ERFA floors tiny or negative parallaxes

@@ -1,4 +1,4 @@
-"""Lens distortion: OpenCV's model (DESIGN.md), forward and inverse, vectorised numpy.
+"""Lens distortion: OpenCV's model (docs/conventions.md), forward and inverse, vectorised numpy.
 
 Coefficients in OpenCV's order (k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4, tau_x, tau_y)
 act on normalised coordinates (x', y') = (X/Z, Y/Z) of the canonical camera frame; see the

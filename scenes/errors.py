@@ -1,4 +1,4 @@
-"""Error classes for bad input (DESIGN.md: exit code 2, message names file, table and key)."""
+"""Error classes for bad input (docs/conventions.md: exit code 2, message names file, table and key)."""
 
 from __future__ import annotations
 

@@ -6,7 +6,7 @@ processed film at scanning; scan pixels are the scanner's view of the film. All 
 smooth, so the renderer inverts them on a grid (``frame_camera.py``) and the truth evaluates them
 directly.
 
-Film (plate -> film), DESIGN.md "Physics":
+Film (plate -> film), docs/conventions.md "Physics":
 - uniform scale: -(processing + copy shrinkage) + thermal (15e-6 / degF) + humidity (35e-6 / %RH);
   an extra along-x shrinkage for the anisotropy of the base;
 - irregular distortion: a Gaussian random field per axis with rms ``random_distortion_um`` and a

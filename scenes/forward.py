@@ -20,7 +20,8 @@ import numpy as np
 
 from .aberration import AU_M, DAY_S, aberrate
 from .camera import Intrinsics
-from .catalog import MAS_TO_RAD, Catalog, StarSet
+from .catalog import Catalog, StarSet
+from .units import RAD_PER_MAS
 from .model import Scene
 from .platform import (EARTH_EQUATORIAL_RADIUS_M, ObserverState, earth_state,
                        kepler_state, site_state)
@@ -62,7 +63,7 @@ def natural_directions(stars: StarSet, observer: ObserverState, scene: Scene) ->
     fx = scene.effects
     p = stars.unit
     if fx.parallax:
-        px_rad = np.where(stars.parallax_mas > 0, stars.parallax_mas, 0.0) * MAS_TO_RAD
+        px_rad = np.where(stars.parallax_mas > 0, stars.parallax_mas, 0.0) * RAD_PER_MAS
         # star position in au: unit / parallax; the observer's offset shifts it by up to px rad
         q = p - px_rad[:, None] * observer.position_bary_au[None, :]
         p = q / np.linalg.norm(q, axis=-1, keepdims=True)
@@ -76,7 +77,8 @@ def natural_directions(stars: StarSet, observer: ObserverState, scene: Scene) ->
 def sensor_effects(scene: Scene, observer: ObserverState) -> dict:
     """Parameters of the aberration and refraction steps (ICRS axes): velocity / c, SRS / s, zenith,
     refraction constants; None where the effect is off."""
-    from .aberration import SCHWARZSCHILD_RADIUS_SUN_AU, SPEED_OF_LIGHT_M_S
+    from .aberration import SCHWARZSCHILD_RADIUS_SUN_AU
+    from .units import SPEED_OF_LIGHT_M_S
 
     fx = scene.effects
     em = float(np.linalg.norm(observer.sun_to_observer_au))

@@ -7,10 +7,10 @@
   longitude (eqs. 3.4-3.6) and the azimuth A0: local x points along azimuth A0, y 90 degrees to
   its left, z up along the geocentric radial. Its origin is where that radial meets the WGS84
   ellipsoid, so every coordinate in the scene stays below ~300 km (float32 keeps 2 cm there;
-  Earth-centred coordinates would lose ~0.5 m, DESIGN.md).
+  Earth-centred coordinates would lose ~0.5 m, docs/conventions.md).
 - The camera orientation R_j = R(kappa) R(phi) R(omega) of GOPSS eq. (3.7); photo coordinates
   (x - x0, y - y0, -f) ~ R_j O_j (X - X0) (eq. 3.9), so the canonical (OpenCV) camera frame is
-  ``R_cam_from_local = diag(1, -1, -1) R_j`` (DESIGN.md "Conventions").
+  ``R_cam_from_local = diag(1, -1, -1) R_j`` (docs/conventions.md "Frames, units, pixels").
 - The velocity that aberrates the terrain image is the camera's velocity relative to the
   Earth-fixed frame, ``v_itrs = C2T v_gcrs - omega_E x r_itrs``: in that frame the ground and the
   atmosphere are at rest, so there is no light-time term (GOPSS 3.2.4's "relative vehicle velocity").
@@ -24,6 +24,8 @@ from dataclasses import dataclass
 import erfa
 import numpy as np
 
+from .units import SPEED_OF_LIGHT_M_S
+
 from .errors import SceneError
 from .model import Scene
 from .platform import EARTH_EQUATORIAL_RADIUS_M, earth_state, kepler_state
@@ -36,7 +38,6 @@ WGS84_F = 1.0 / 298.257223563
 WGS84_B_M = EARTH_EQUATORIAL_RADIUS_M * (1.0 - WGS84_F)
 #: Earth's nominal rotation rate (IERS Conventions 2010, Table 1.1), rad/s.
 OMEGA_EARTH_RAD_S = 7.292115e-5
-C_M_S = 299_792_458.0
 
 
 def gopss_R(omega: float, phi: float, kappa: float) -> np.ndarray:
@@ -116,7 +117,7 @@ class FrameGeometry:
     @property
     def beta(self) -> np.ndarray:
         """Earth-fixed camera velocity over c, local axes."""
-        return self.velocity_local_m_s / C_M_S
+        return self.velocity_local_m_s / SPEED_OF_LIGHT_M_S
 
     def local_from_ecef(self, xyz) -> np.ndarray:
         return (np.asarray(xyz, float) - self.origin_ecef_m) @ self.R_local_from_ecef.T

@@ -1,4 +1,4 @@
-"""The scene model: frozen dataclasses, one per TOML table (DESIGN.md "Scene file").
+"""The scene model: frozen dataclasses, one per TOML table (docs/conventions.md "Public interface").
 
 Each field carries its validation in ``metadata`` (type, range, choices, unit); :mod:`.loader`
 reads it, so the schema, the defaults and the checks are written once, here. Change a scene with
@@ -62,7 +62,7 @@ class SceneInfo:
 
 @dataclass(frozen=True, kw_only=True)
 class Distortion:
-    """OpenCV's model, names and order (DESIGN.md)."""
+    """OpenCV's model, names and order (docs/conventions.md)."""
 
     k1: float = spec(0.0, ge=-10, le=10)
     k2: float = spec(0.0, ge=-100, le=100)
@@ -170,7 +170,7 @@ class Atmosphere:
 
 @dataclass(frozen=True, kw_only=True)
 class Film:
-    """Film, reseau and scanner of a terrain (frame) camera (DESIGN.md "Physics"; GOPSS 3.2.1)."""
+    """Film, reseau and scanner of a terrain (frame) camera (docs/conventions.md "Physics"; GOPSS 3.2.1)."""
 
     reseau: bool = spec(True, kind="bool", doc="a reseau register glass in the focal plane (terrain scenes)")
     reseau_pitch_mm: float = spec(10.0, gt=0, le=1000)
@@ -205,7 +205,7 @@ class Film:
 
 @dataclass(frozen=True, kw_only=True)
 class Terrain:
-    """The ground of a terrain scene: DEM, albedo, sun and landmarks (issue 7)."""
+    """The ground of a terrain scene: DEM, albedo, sun and landmarks (docs/targets.md, Terrain frames)."""
 
     dem: str = spec("fractal", kind="str", doc='"fractal" or a .npy / GeoTIFF (EPSG:4326) file of heights in m')
     dem_extent_deg: tuple | None = spec(optional=True, kind="floats", length=4,

@@ -1,4 +1,4 @@
-"""Rotation conventions (DESIGN.md "Conventions"), written once.
+"""Rotation conventions (docs/conventions.md "Frames, units, pixels"), written once.
 
 Passive elementary rotations R1, R3 as in Qian et al. and the photogrammetric literature:
 ``R1(t) = [[1, 0, 0], [0, c, s], [0, -s, c]]``, ``R3(t) = [[c, s, 0], [-s, c, 0], [0, 0, 1]]``.

@@ -2,7 +2,7 @@
 
 Both grids are regular in WGS84 latitude and longitude (row 0 = north, as GeoTIFFs and SRTM tiles
 are) and are read by *crop*: a tile asks for the rows and columns it sees, so no renderer ever
-holds the whole terrain (issue 7: "each tile loads only the terrain it sees").
+holds the whole terrain (docs/targets.md, Terrain frames: "each tile loads only the terrain it sees").
 
 - ``fractal`` (the default) is value noise summed over octaves (amplitude 2^-H per octave, H = 0.8
   for heights, 0.5 for albedo) whose lattice values come from a hash of (octave, lattice index,

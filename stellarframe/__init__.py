@@ -1,6 +1,6 @@
 """stellarframe: simulate what stellar and terrain cameras see, then measure and adjust it.
 
-The subpackages live in the repository's top-level folders (DESIGN.md "Layout"):
+The subpackages live in the repository's top-level folders (docs/architecture.md "Layout"):
 ``stellarframe.scenes`` (scene model, catalog, analytic forward model), ``stellarframe.render``,
 ``stellarframe.measure``, ``stellarframe.adjust`` and ``stellarframe.pipeline``.
 """

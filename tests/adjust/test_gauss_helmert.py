@@ -1,4 +1,4 @@
-"""The GOPSS combined adjustment (issue 9): partitioned vs dense, constraint limits, Monte Carlo
+"""The GOPSS combined adjustment (docs/targets.md, GOPSS combined adjustment): partitioned vs dense, constraint limits, Monte Carlo
 consistency, refusals."""
 
 from __future__ import annotations
@@ -16,11 +16,11 @@ from stellarframe.scenes.loader import load_scene
 
 from ..conftest import SCENES
 
-#: issue 9: the partitioned solution equals the dense one (parameters and covariance), relative
+#: docs/targets.md, GOPSS combined adjustment: the partitioned solution equals the dense one (parameters and covariance), relative
 PARTITIONED_REL = 1e-9
-#: issue 9: empirical / predicted variance over >= 1000 trials
+#: docs/targets.md, GOPSS combined adjustment: empirical / predicted variance over >= 1000 trials
 MC_RATIO = (0.9, 1.1)
-#: issue 9: chi-square rejection at alpha = 5 %
+#: docs/targets.md, GOPSS combined adjustment: chi-square rejection at alpha = 5 %
 CHI2_REJECTION = (0.03, 0.07)
 
 

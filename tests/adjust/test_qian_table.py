@@ -1,4 +1,4 @@
-"""Qian et al.'s table of estimated precision, reproduced cell by cell (DESIGN.md "Reference results").
+"""Qian et al.'s table of estimated precision, reproduced cell by cell (docs/conventions.md "Reference results reproduced").
 
 The paper gives alpha0 = 120, delta0 = 25, kappa0 = 3 deg, m0 = 5 um, but not f, d or the layouts.
 What reproduces it: d = f/6; each row's effective f (as if its m0 were an a-posteriori estimate):
@@ -10,11 +10,12 @@ layouts the paper does not give (its test photographs), so they cannot be checke
 """
 
 import numpy as np
+
+from stellarframe.scenes.units import ARCSEC_PER_RAD
 import pytest
 
 from stellarframe.adjust import precision as P
 
-ARCSEC = 180 / np.pi * 3600
 #: The table prints 3 decimals and the focal lengths are fitted to 5 digits: 0.0005" + 0.1 %
 ABS_TOL_ARCSEC = 0.0005
 REL_TOL = 1e-3
@@ -45,11 +46,11 @@ def _cells():
         g8 = P.qian_eq8(n, f, d, M0_MM, DELTA0, kappa_tan_term=False)
         for name, got, want in (("(7)", g7, eq7), ("(8)", g8, eq8)):
             for k, angle in enumerate(("ra", "dec", "swing")):
-                out.append((n, name, angle, getattr(got, angle) * ARCSEC, want[k]))
+                out.append((n, name, angle, getattr(got, angle) * ARCSEC_PER_RAD, want[k]))
         if n == 9:
             g4 = P.classical(P.layout_grid(9, d), f, M0_MM, np.radians(120.0), DELTA0, np.radians(3.0))
             for k, angle in enumerate(("ra", "dec", "swing")):
-                out.append((n, "theoretic", angle, getattr(g4, angle) * ARCSEC, theo[k]))
+                out.append((n, "theoretic", angle, getattr(g4, angle) * ARCSEC_PER_RAD, theo[k]))
     return out
 
 

@@ -8,11 +8,11 @@ from stellarframe.measure.detect import FLAG_EDGE, FLAG_SATURATED, detect_stars
 from stellarframe.pipeline.centroid_test import accuracy_cell, phase_bias
 from stellarframe.render.psf import splat_gaussian
 
-#: issue 4: normalised errors (error / stated sigma) have unit variance within 5 %
+#: docs/targets.md, Centroids and identification: normalised errors (error / stated sigma) have unit variance within 5 %
 NORMALISED_STD_BAND = 0.05
 #: best estimator within 1.05 x CRLB; a cell of 1000 spots measures the ratio to +-1.1 %
 CRLB_RATIO_MAX = 1.05 + 3 * 0.011
-#: issue 4: pixel-phase bias <= 0.002 px
+#: docs/targets.md, Centroids and identification: pixel-phase bias <= 0.002 px
 PHASE_BIAS_PX = 0.002
 
 

@@ -14,7 +14,7 @@ from ..conftest import SCENES
 
 #: exactness of a method on the deformation class it reproduces (rounding only), mm
 EXACT_MM = 1e-9
-#: issue 8: a known smooth distortion field corrected noise-free to better than this, um
+#: docs/targets.md, Reseau and error budget: a known smooth distortion field corrected noise-free to better than this, um
 KNOWN_FIELD_UM = 0.1
 
 

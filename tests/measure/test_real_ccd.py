@@ -1,4 +1,4 @@
-"""The real ESO NTT/EMMI CCD frame with SExtractor's catalogue (shared/data/real/sep-ntt)."""
+"""The real ESO NTT/EMMI CCD frame with SExtractor's catalogue (tests/data/real/sep-ntt)."""
 
 import warnings
 
@@ -8,7 +8,7 @@ from scipy.spatial import cKDTree
 
 from ..conftest import real_data
 
-#: issue 4: >= 95 % of SExtractor's FLAGS == 0 objects found (within 1 px)
+#: docs/targets.md, Centroids and identification: >= 95 % of SExtractor's FLAGS == 0 objects found (within 1 px)
 FOUND_FRACTION = 0.95
 MATCH_RADIUS_PX = 1.0
 #: barycentre agreement: 0.05 px. With SExtractor's own background map the segmentation and the

@@ -1,4 +1,4 @@
-"""Reseau measurement on rendered frames (truth known) and on a real KH-9 scan (issue 8)."""
+"""Reseau measurement on rendered frames (truth known) and on a real KH-9 scan (docs/targets.md, Reseau and error budget)."""
 
 from __future__ import annotations
 
@@ -13,9 +13,9 @@ from stellarframe.pipeline.outputs import read_csv
 from ..conftest import SCENES, real_data
 
 KH9 = real_data("kh9-reseau")
-#: issue 8: noise-free mark position error (rms)
+#: docs/targets.md, Reseau and error budget: noise-free mark position error (rms)
 NOISE_FREE_RMS_PX = 0.05
-#: issue 8: fraction of the visible crosses found
+#: docs/targets.md, Reseau and error budget: fraction of the visible crosses found
 FOUND_FRACTION = 0.99
 #: a "match" further than this from its truth would be a false one (a quarter of an arm)
 FALSE_MATCH_PX = 2.5

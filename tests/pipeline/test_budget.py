@@ -1,4 +1,4 @@
-"""`stellarframe budget`: GOPSS Table 3-3 by simulation (issue 8)."""
+"""`stellarframe budget`: GOPSS Table 3-3 by simulation (docs/targets.md, Reseau and error budget)."""
 
 from __future__ import annotations
 
@@ -38,7 +38,7 @@ def test_budget_command(tmp_path, capsys):
     assert b["meets_spec"] == (b["total_with_mensuration_um"] <= 4.0)
     assert (out / "report.html").exists() and (out / "budget.png").exists()
     assert "total RSS" in capsys.readouterr().out
-    # a campaign's report carries the budget chart when given the budget folder (issue 6)
+    # a campaign's report carries the budget chart when given the budget folder (docs/targets.md, Campaigns)
     camp = tmp_path / "camp"
     assert main(["campaign", str(SCENES / "qian-stellar.toml"), "--trials", "4", "--mode", "windows", "--out", str(camp),
                  "--workers", "1", "--budget", str(out)]) == 0

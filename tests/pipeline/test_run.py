@@ -9,10 +9,10 @@ from stellarframe.pipeline.cli import main
 
 from ..conftest import SCENES
 
-#: The attitude error must lie within this many of its own sigmas (issue 2); a 4-sigma excursion
+#: The attitude error must lie within this many of its own sigmas (docs/targets.md, Foundation); a 4-sigma excursion
 #: has probability 6e-5 per angle, so a failure means a real inconsistency.
 N_SIGMA = 4.0
-#: issue 3: astropy's WCS must map each truth star within 0.05 px of its forward-model pixel
+#: docs/targets.md, Mitsuba star fields: astropy's WCS must map each truth star within 0.05 px of its forward-model pixel
 WCS_TOL_PX = 0.05
 
 

@@ -1,5 +1,5 @@
-"""Real star fields (shared/data/real/starfields, 13 JPEGs with astrometry.net solutions): identify and
-solve with no prior (issue 4): boresight within 30" for at least 11 of 13, each with its covariance."""
+"""Real star fields (tests/data/real/starfields, 13 JPEGs with astrometry.net solutions): identify and
+solve with no prior (docs/targets.md, Centroids and identification): boresight within 30" for at least 11 of 13, each with its covariance."""
 
 import csv
 
@@ -9,7 +9,7 @@ import pytest
 
 from ..conftest import real_data
 
-#: issue 4's acceptance: 30" on the boresight, for >= 11 of the 13 images. The reference solutions
+#: docs/targets.md, Centroids and identification: 30" on the boresight, for >= 11 of the 13 images. The reference solutions
 #: are two solvers agreeing (a few arcsec systematic); 30" is 0.4 px on the 10-degree, 512-px frames.
 BORESIGHT_TOL_ARCSEC = 30.0
 MIN_WITHIN = 11

@@ -1,4 +1,4 @@
-"""`stellarframe triangulate` on the bundled GOPSS cases (issue 9)."""
+"""`stellarframe triangulate` on the bundled GOPSS cases (docs/targets.md, GOPSS combined adjustment)."""
 
 from __future__ import annotations
 

@@ -10,12 +10,12 @@ from stellarframe.scenes.loader import load_scene
 
 from ..conftest import SCENES
 
-#: issue 3: the sensor's float32 mapping within 1e-4 px of the float64 model. Compared in normalised
+#: docs/targets.md, Mitsuba star fields: the sensor's float32 mapping within 1e-4 px of the float64 model. Compared in normalised
 #: coordinates times f: the final pixel coordinate is a float32 too, whose own spacing (1.2e-4 px
 #: above 1024, 4.9e-4 px above 4096) is a property of Mitsuba's film coordinates, not of the
 #: mapping; the fidelity test below covers the whole chain.
 MAPPING_TOL_PX = 1e-4
-#: issue 3's fidelity targets (noise-free Mitsuba image vs the analytic truth)
+#: fidelity targets (docs/targets.md, Mitsuba star fields) (noise-free Mitsuba image vs the analytic truth)
 FIDELITY_RMS_PX = 1e-3
 FIDELITY_MAX_PX = 3e-3
 FLUX_RMS = 5e-3

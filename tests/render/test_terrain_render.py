@@ -1,4 +1,4 @@
-"""Rendered terrain frames against their truth (issue 7's acceptance, noise-free).
+"""Rendered terrain frames against their truth (docs/targets.md, Terrain frames; noise-free).
 
 Every effect is on (refraction ray trace, aberration, distortion, film deformation, scanner error,
 image motion): the marks must still land where ``truth.csv`` says.
@@ -20,9 +20,9 @@ from .terrain_measure import disk_centroid, fit_cross
 mi = pytest.importorskip("mitsuba")
 
 TERRAIN = SCENES / "gopss-terrain.toml"
-#: issue 7: a noise-free reseau cross's centroid agrees with truth.csv
+#: docs/targets.md, Terrain frames: a noise-free reseau cross's centroid agrees with truth.csv
 RESEAU_TOL_PX = 0.01
-#: issue 7: a landmark target's centroid agrees with truth.csv
+#: docs/targets.md, Terrain frames: a landmark target's centroid agrees with truth.csv
 LANDMARK_TOL_PX = 0.02
 #: samples per pixel for the landmark windows: stratified coverage noise of a 7 px disk ~0.003 px
 LANDMARK_SPP = 1024
@@ -80,7 +80,7 @@ def test_landmarks_land_on_their_truth(flat_frame):
 
 def test_rendered_velocity_aberration_at_5_um_scanning():
     """At the real scanning pitch (5 um) a landmark near r = 200 mm moves by the aberration the truth
-    predicts (~9 um: the 7.8 um common shift plus the 1.5 um non-affine part, DESIGN.md)."""
+    predicts (~9 um: the 7.8 um common shift plus the 1.5 um non-affine part, docs/conventions.md)."""
     over = ["terrain.flat=true", "film.rms_granularity=0.0", "camera.pixel_pitch_um=5.0", "camera.width_px=91440",
             "camera.height_px=45720", "terrain.landmark_size_m=40.0", "render.sampler=\"stratified\""]
     shifts, predicted = [], []

@@ -3,10 +3,11 @@
 import erfa
 import numpy as np
 
-from stellarframe.scenes.aberration import SPEED_OF_LIGHT_M_S, aberrate
+from stellarframe.scenes.aberration import aberrate
+from stellarframe.scenes.units import SPEED_OF_LIGHT_M_S
 
 MICROARCSEC = np.pi / 180 / 3600 * 1e-6
-ABERRATION_TOL_RAD = 1.0 * MICROARCSEC  # issue 2: <= 1 microarcsecond
+ABERRATION_TOL_RAD = 1.0 * MICROARCSEC  # docs/targets.md, Foundation: <= 1 microarcsecond
 
 
 def test_matches_erfa_ab_for_random_directions_and_velocities():

@@ -6,12 +6,13 @@ import erfa
 import numpy as np
 import pytest
 
-from stellarframe.scenes.catalog import MAS_TO_RAD, load_hipparcos
+from stellarframe.scenes.catalog import load_hipparcos
+from stellarframe.scenes.units import RAD_PER_MAS
 from stellarframe.scenes.photometry import expected_electrons
 from stellarframe.scenes.timescales import parse_epoch_utc
 
-MICROARCSEC_RAD = MAS_TO_RAD * 1e-3
-PM_TOL_RAD = 1.0 * MICROARCSEC_RAD  # issue 2: <= 1 microarcsecond
+MICROARCSEC_RAD = RAD_PER_MAS * 1e-3
+PM_TOL_RAD = 1.0 * MICROARCSEC_RAD  # docs/targets.md, Foundation: <= 1 microarcsecond
 
 
 def test_all_stars_load_and_the_cache_is_fast(tmp_path, monkeypatch):
@@ -43,14 +44,14 @@ def test_proper_motion_matches_pmsafe(catalog):
     rows = [int(np.nonzero(catalog.hip == h)[0][0]) for h in hips]
     c = catalog.columns
     dec0 = c["dec_rad"][rows]
-    ra, dec, *_ = erfa.pmsafe(c["ra_rad"][rows], dec0, c["pmra_mas_yr"][rows] * MAS_TO_RAD / np.cos(dec0),
-                              c["pmdec_mas_yr"][rows] * MAS_TO_RAD, c["plx_mas"][rows] / 1000.0, 0.0,
+    ra, dec, *_ = erfa.pmsafe(c["ra_rad"][rows], dec0, c["pmra_mas_yr"][rows] * RAD_PER_MAS / np.cos(dec0),
+                              c["pmdec_mas_yr"][rows] * RAD_PER_MAS, c["plx_mas"][rows] / 1000.0, 0.0,
                               2448349.0625, 0.0, epoch.tt1, epoch.tt2)
     sep = erfa.seps(got.ra_rad, got.dec_rad, ra, dec)
     assert np.max(sep) <= PM_TOL_RAD
     # and the motion is really there: Barnard's star moved ~6 arcmin since J1991.25
     moved = erfa.seps(got.ra_rad[0], got.dec_rad[0], c["ra_rad"][rows[0]], c["dec_rad"][rows[0]])
-    assert 5.5 * 60 < moved / MAS_TO_RAD / 1000 < 6.5 * 60
+    assert 5.5 * 60 < moved / RAD_PER_MAS / 1000 < 6.5 * 60
 
 
 def test_cone_search_equals_brute_force(catalog):

@@ -1,4 +1,4 @@
-"""The rotation and orientation conventions of DESIGN.md, proved against Qian's own equations."""
+"""The rotation and orientation conventions of docs/conventions.md, proved against Qian's own equations."""
 
 import dataclasses
 
@@ -35,7 +35,7 @@ def test_qian_eq1_and_the_canonical_projection_give_the_same_pixel():
     y_q = -f * UVW[:, 1] / UVW[:, 2]
     u, v, _ = fm.project(s)
     cam = fm.intrinsics
-    # DESIGN.md: Qian's (x, y) = (u - cx, v - cy) * pitch
+    # docs/conventions.md: Qian's (x, y) = (u - cx, v - cy) * pitch
     assert np.allclose((u - cam.cx) * cam.pixel_pitch_mm, x_q, atol=1e-12)
     assert np.allclose((v - cam.cy) * cam.pixel_pitch_mm, y_q, atol=1e-12)
 

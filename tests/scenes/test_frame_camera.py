@@ -90,7 +90,7 @@ def test_ray_traced_refraction_against_schmid_and_its_limits():
 def test_velocity_aberration_in_the_frame_geometry():
     """GOPSS 3.2.4 with the terrain camera's Earth-fixed velocity (horizontal): the shift at the centre
     is f v / c (~7.8 um, the "common shift"); at 200 mm along track it is f v / c / cos(field angle),
-    its non-affine part ~1.5 um (DESIGN.md)."""
+    its non-affine part ~1.5 um (docs/conventions.md)."""
     fr = _frame("terrain.flat=true", "attitude.omega_deg=0", "attitude.phi_deg=0", "attitude.kappa_deg=0",
                 "effects.refraction=false", "effects.distortion=false")
     cam = fr.camera
@@ -130,7 +130,7 @@ def test_gopss_orientation_equals_canonical_projection():
     y = -f * UVW[:, 1] / UVW[:, 2]
     px, py = cam.plate_from_ground(pts_local)
     assert np.max(np.abs(px - x)) < 1e-9 and np.max(np.abs(py - y)) < 1e-9
-    # and a nadir frame with A0 = 90 deg is North up, East right (DESIGN.md)
+    # and a nadir frame with A0 = 90 deg is North up, East right (docs/conventions.md)
     fr2 = _frame("attitude.azimuth_deg=90", "attitude.omega_deg=0", "attitude.phi_deg=0", "attitude.kappa_deg=0",
                  "effects.refraction=false", "effects.aberration=false", "effects.distortion=false")
     g2 = fr2.camera.geom

@@ -8,7 +8,7 @@ import numpy as np
 from stellarframe.scenes.refraction import refract_towards_zenith, refraction_constants
 
 MILLIARCSEC_RAD = np.pi / 180 / 3600 / 1000
-REFRACTION_TOL_RAD = 1.0 * MILLIARCSEC_RAD  # issue 2: <= 1 mas at z <= 75 deg
+REFRACTION_TOL_RAD = 1.0 * MILLIARCSEC_RAD  # docs/targets.md, Foundation: <= 1 mas at z <= 75 deg
 
 
 def test_matches_erfa_atioq_up_to_75_degrees():
