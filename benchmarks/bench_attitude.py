@@ -1,4 +1,5 @@
-"""Attitude adjustment benchmarks (docs/targets.md, Attitude and predicted precision): speed of one solve and of 10^4 batched trials, and the
+"""Attitude adjustment benchmarks (docs/targets.md, Attitude and predicted precision): speed of one solve
+and of 10^4 batched trials, and the
 Monte Carlo consistency table (empirical / predicted sigma, chi-square rejection rate).
 
     ./dev bench attitude        (or: python benchmarks/bench_attitude.py [--trials N])

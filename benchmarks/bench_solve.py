@@ -1,6 +1,7 @@
-"""Real star fields (docs/targets.md, Centroids and identification): ``stellarframe solve`` against tetra3rs alone, per image, one run.
+"""Real star fields (docs/targets.md, Centroids and identification): ``stellarframe solve`` against
+tetra3rs alone, per image, one run.
 
-For each of the 13 JPEGs in shared/data/real/starfields: the boresight separation from the
+For each of the 13 JPEGs in tests/data/real/starfields: the boresight separation from the
 reference solution (astrometry.net + an independent solver) and the time, for (a) tetra3rs 0.14 with
 its own centroid extraction and default settings, on its database built from our Hipparcos
 catalogue, and (b) stellarframe solve (our detection and Gaussian-fit centroids, tetra3rs

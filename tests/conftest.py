@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -11,6 +14,21 @@ SCENES = ROOT / "scenes"
 # The real images the tests use live in the repository (licence notes in its README.md), so that a
 # clone with nothing beside it passes the suite.
 REAL_DATA = ROOT / "tests" / "data" / "real"
+
+
+def pytest_configure(config):
+    """Caches the suite writes (catalogue .npz, lost-in-space database) go to a temporary folder, removed
+    at the end, not into the user's ~/.cache (subprocesses inherit the variable)."""
+    if "STELLARFRAME_CACHE" not in os.environ:
+        config._stellarframe_cache = tempfile.mkdtemp(prefix="stellarframe-test-cache-")
+        os.environ["STELLARFRAME_CACHE"] = config._stellarframe_cache
+
+
+def pytest_unconfigure(config):
+    tmp = getattr(config, "_stellarframe_cache", None)
+    if tmp:
+        os.environ.pop("STELLARFRAME_CACHE", None)
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 @pytest.fixture(scope="session")

@@ -12,7 +12,8 @@ from stellarframe.scenes.rotations import (R_cam_from_icrs_qian, attitude_from_R
 
 F_MM = 125.63
 D_MM = F_MM / 6
-#: docs/targets.md, Attitude and predicted precision: empirical / predicted sigma within [0.95, 1.05]; with 4000 trials the ratio's own
+#: docs/targets.md, Attitude and predicted precision: empirical / predicted sigma within [0.95, 1.05];
+#: with 4000 trials the ratio's own
 #: standard error is 1.1 %, so the band is 4.4 of those
 RATIO_BAND = (0.95, 1.05)
 MC_TRIALS = 4000

@@ -1,4 +1,5 @@
-"""The GOPSS combined adjustment (docs/targets.md, GOPSS combined adjustment): partitioned vs dense, constraint limits, Monte Carlo
+"""The GOPSS combined adjustment (docs/targets.md, GOPSS combined adjustment): partitioned vs dense,
+constraint limits, Monte Carlo
 consistency, refusals."""
 
 from __future__ import annotations

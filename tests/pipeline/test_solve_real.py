@@ -1,5 +1,6 @@
 """Real star fields (tests/data/real/starfields, 13 JPEGs with astrometry.net solutions): identify and
-solve with no prior (docs/targets.md, Centroids and identification): boresight within 30" for at least 11 of 13, each with its covariance."""
+solve with no prior (docs/targets.md, Centroids and identification): boresight within 30" for at least 11
+of 13, each with its covariance."""
 
 import csv
 
