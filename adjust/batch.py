@@ -8,10 +8,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stellarframe.scenes.rotations import FLIP_XY
+from stellarframe.scenes.rotations import qian_angles, rotvec_matrix
 from .attitude import design_rotvec, euler_jacobian
 
-__all__ = ["BatchSolution", "solve_attitude_batch", "rotvec_matrices", "euler_from_R"]
+__all__ = ["BatchSolution", "solve_attitude_batch"]
 
 
 @dataclass(frozen=True)
@@ -25,30 +25,6 @@ class BatchSolution:
     chi2: np.ndarray
     redundancy: int
     iterations: int
-
-
-def rotvec_matrices(theta) -> np.ndarray:
-    """Rodrigues for a batch of rotation vectors (T, 3) -> (T, 3, 3)."""
-    theta = np.asarray(theta, float)
-    a = np.linalg.norm(theta, axis=-1)
-    K = np.zeros(theta.shape[:-1] + (3, 3))
-    K[..., 0, 1], K[..., 0, 2] = -theta[..., 2], theta[..., 1]
-    K[..., 1, 0], K[..., 1, 2] = theta[..., 2], -theta[..., 0]
-    K[..., 2, 0], K[..., 2, 1] = -theta[..., 1], theta[..., 0]
-    small = a < 1e-8
-    s = np.where(small, 1.0 - a**2 / 6, np.sin(a) / np.where(small, 1.0, a))
-    c = np.where(small, 0.5 - a**2 / 24, (1 - np.cos(a)) / np.where(small, 1.0, a) ** 2)
-    return np.eye(3) + s[..., None, None] * K + c[..., None, None] * (K @ K)
-
-
-def euler_from_R(R) -> np.ndarray:
-    """(alpha0, delta0, kappa0) of a batch of R_cam_from_icrs (T, 3, 3) -> (T, 3)."""
-    M = FLIP_XY @ np.asarray(R, float)
-    b = M[..., 2, :]
-    a = np.arctan2(b[..., 1], b[..., 0]) % (2 * np.pi)
-    d = np.arcsin(np.clip(b[..., 2], -1, 1))
-    k = np.arctan2(M[..., 0, 2], M[..., 1, 2])
-    return np.stack([a, d, k], -1)
 
 
 def solve_attitude_batch(directions_icrs, xy_mm, sigma_mm, f_mm: float, R0, *, max_iter: int = 10,
@@ -80,7 +56,7 @@ def solve_attitude_batch(directions_icrs, xy_mm, sigma_mm, f_mm: float, R0, *, m
         N = np.einsum("tnki,tn,tnkj->tij", A, w, A)
         b = np.einsum("tnki,tn,tnk->ti", A, w, r)
         step = np.linalg.solve(N, b[..., None])[..., 0]
-        R = rotvec_matrices(step) @ R
+        R = rotvec_matrix(step) @ R
         if np.max(np.linalg.norm(step, axis=-1)) < tol_rad:
             break
     X = np.einsum("tij,tnj->tni", R, s)
@@ -92,4 +68,4 @@ def solve_attitude_batch(directions_icrs, xy_mm, sigma_mm, f_mm: float, R0, *, m
     J = euler_jacobian(R)
     Ninv = np.linalg.inv(N)
     cov_ap = J @ Ninv @ np.transpose(J, (0, 2, 1))
-    return BatchSolution(R, euler_from_R(R), cov_ap, cov_ap * (chi2 / red)[:, None, None], chi2, red, it)
+    return BatchSolution(R, qian_angles(R), cov_ap, cov_ap * (chi2 / red)[:, None, None], chi2, red, it)

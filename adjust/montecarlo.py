@@ -49,9 +49,9 @@ def consistency(xy_mm, f_mm: float, alpha0: float, delta0: float, kappa0: float,
     sig = sigma_um * 1e-3
     obs = xy[None] + rng.normal(0.0, sig, (trials, n, 2))
     # start each trial a little off (1 mrad ~ 3.4 arcmin) so the iteration is exercised
-    from .batch import rotvec_matrices
+    from stellarframe.scenes.rotations import rotvec_matrix
 
-    R0 = rotvec_matrices(rng.normal(0, start_offset_rad, (trials, 3))) @ R
+    R0 = rotvec_matrix(rng.normal(0, start_offset_rad, (trials, 3))) @ R
     t0 = time.perf_counter()
     sol = solve_attitude_batch(s, obs, sig, f_mm, R0)
     dt = time.perf_counter() - t0

@@ -20,7 +20,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
     from stellarframe.adjust import precision as P
     from stellarframe.adjust.attitude import solve_attitude
-    from stellarframe.adjust.batch import rotvec_matrices, solve_attitude_batch
+    from stellarframe.adjust.batch import solve_attitude_batch
     from stellarframe.adjust.montecarlo import consistency
     from stellarframe.scenes.rotations import R_cam_from_icrs_qian, rotvec_matrix
 
@@ -42,7 +42,7 @@ def main(argv=None):
     single = statistics.median(ts)
     T = 10_000
     obs = xy[None] + rng.normal(0, 5e-3, (T, 25, 2))
-    R0b = rotvec_matrices(rng.normal(0, 1e-3, (T, 3))) @ R
+    R0b = rotvec_matrix(rng.normal(0, 1e-3, (T, 3))) @ R
     tb = []
     for _ in range(5):
         t0 = time.perf_counter()

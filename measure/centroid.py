@@ -21,12 +21,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import erf
+
+from stellarframe.scenes.gaussian_psf import pixel_integrated_gaussian
 
 __all__ = ["Centroids", "measure_centroids", "extract_windows"]
-
-_SQRT2 = np.sqrt(2.0)
-_INV_SQRT2PI = 1.0 / np.sqrt(2.0 * np.pi)
 
 
 @dataclass(frozen=True)
@@ -76,16 +74,7 @@ def _pix_integrated(centre, sigma, edges_lo):
 
     centre, sigma: (N,); edges_lo: (N, S) lower pixel edges. Returns E, dE/dc, dE/ds (N, S).
     """
-    c = centre[:, None]
-    s = sigma[:, None]
-    t0 = (edges_lo - c) / s
-    t1 = (edges_lo + 1.0 - c) / s
-    E = 0.5 * (erf(t1 / _SQRT2) - erf(t0 / _SQRT2))
-    p0 = _INV_SQRT2PI * np.exp(-0.5 * t0 * t0)
-    p1 = _INV_SQRT2PI * np.exp(-0.5 * t1 * t1)
-    dEdc = -(p1 - p0) / s
-    dEds = -(t1 * p1 - t0 * p0) / s
-    return E, dEdc, dEds
+    return pixel_integrated_gaussian(centre[:, None], sigma[:, None], edges_lo, derivatives=True)
 
 
 def _moments(win, bkg_win, half):

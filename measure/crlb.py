@@ -15,18 +15,14 @@ background are nuisance parameters estimated with the position. In the photon-li
 from __future__ import annotations
 
 import numpy as np
-from scipy.special import erf
+
+from stellarframe.scenes.gaussian_psf import pixel_integrated_gaussian
 
 __all__ = ["fisher_information", "crlb_centroid", "snr"]
 
 
 def _axis(c, s, edges_lo):
-    t0 = (edges_lo - c) / s
-    t1 = (edges_lo + 1.0 - c) / s
-    E = 0.5 * (erf(t1 / np.sqrt(2)) - erf(t0 / np.sqrt(2)))
-    p0 = np.exp(-0.5 * t0 * t0) / np.sqrt(2 * np.pi)
-    p1 = np.exp(-0.5 * t1 * t1) / np.sqrt(2 * np.pi)
-    return E, -(p1 - p0) / s, -(t1 * p1 - t0 * p0) / s
+    return pixel_integrated_gaussian(c, s, edges_lo, derivatives=True)
 
 
 def fisher_information(flux_e: float, sigma_px: float, background_e: float, read_noise_e: float = 0.0,

@@ -165,11 +165,7 @@ def sensor_class() -> type:
             crop = self.film().crop_size()
             u = sample2.x * float(crop[0]) + self.crop_offset[0] - 0.5
             v = sample2.y * float(crop[1]) + self.crop_offset[1] - 0.5
-            xd, yd = (u - c.cx) / c.f_px, (v - c.cy) / c.f_px
-            x, y = xd, yd
-            for _ in range(12):
-                fx, fy = kernels.distort_xy(x, y, c.dist, self.tilt)
-                x, y = x - (fx - xd), y - (fy - yd)
+            x, y = kernels.undistort_xy((u - c.cx) / c.f_px, (v - c.cy) / c.f_px, c.dist, tilt=self.tilt)
             d = dr.normalize(mi.Vector3f(x, y, 1.0))
             if c.velocity_c is not None:
                 vx, vy, vz = c.velocity_c

@@ -8,7 +8,8 @@ with the pixel ``i`` spanning [i - 1/2, i + 1/2] in OpenCV pixel coordinates.
 from __future__ import annotations
 
 import numpy as np
-from scipy.special import erf
+
+from stellarframe.scenes.gaussian_psf import pixel_integrated_gaussian
 
 __all__ = ["gaussian_pixel_weights", "splat_gaussian", "airy_px_per_x", "splat_airy"]
 
@@ -31,10 +32,9 @@ def gaussian_pixel_weights(centre_px, sigma_px, first_px, size: int) -> np.ndarr
     ndarray (N, size)
         Fraction of the flux in each pixel along the axis.
     """
-    edges = first_px[:, None] + np.arange(size + 1)[None, :] - 0.5
-    s = np.sqrt(2.0) * np.broadcast_to(np.asarray(sigma_px, float), centre_px.shape)[:, None]
-    cdf = 0.5 * erf((edges - centre_px[:, None]) / s)
-    return np.diff(cdf, axis=1)
+    edges_lo = first_px[:, None] + np.arange(size)[None, :] - 0.5
+    s = np.broadcast_to(np.asarray(sigma_px, float), centre_px.shape)[:, None]
+    return pixel_integrated_gaussian(centre_px[:, None], s, edges_lo)
 
 
 def splat_gaussian(shape: tuple[int, int], u_px, v_px, flux, sigma_px: float, radius_sigma: float = 6.0,

@@ -87,6 +87,15 @@ def refract_xyz(px, py, pz, zenith: tuple, refa, refb, xp):
     return xp.where(above, qx, px), xp.where(above, qy, py), xp.where(above, qz, pz)
 
 
+def _inverse3(m: tuple) -> tuple:
+    """Inverse of a 3 x 3 matrix given as 9 Python floats (row major), as 9 floats."""
+    a, b, c, d, e, f, g, h, i = m
+    det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+    return tuple(v / det for v in (e * i - f * h, c * h - b * i, b * f - c * e,
+                                   f * g - d * i, a * i - c * g, c * d - a * f,
+                                   d * h - e * g, b * g - a * h, a * e - b * d))
+
+
 def tilt_coefficients(tau_x: float, tau_y: float) -> tuple:
     """OpenCV's ``computeTiltProjectionMatrix`` as 9 Python floats (row major)."""
     cx, sx = math.cos(tau_x), math.sin(tau_x)
@@ -122,11 +131,23 @@ def distort_xy(x, y, coeffs: tuple, tilt: tuple | None = None):
     return xd, yd
 
 
-def undistort_xy(xd, yd, coeffs: tuple, iterations: int = 12):
-    """Invert :func:`distort_xy` by fixed-point iteration (OpenCV's ``undistortPoints`` scheme, no
-    tilt): x = (xd - tangential(x)) / radial(x). Converges for the mild distortion of a mapping
-    lens (a few um); the star renderer's Newton inverse (distortion.py) handles strong models."""
+def undistort_xy(xd, yd, coeffs: tuple, iterations: int = 12, tilt: tuple | None = None):
+    """Invert :func:`distort_xy` by OpenCV's ``undistortPoints`` scheme, for NumPy or Dr.Jit arrays:
+    the sensor tilt's projection undone exactly, then the fixed-point iteration
+    x = (xd - tangential(x)) / radial(x). A fixed number of iterations (no data-dependent exit) so that
+    Dr.Jit traces one kernel; 12 converge to float64 precision for the mild distortion of a mapping lens
+    or a star tracker (a few um). The NumPy truth's :func:`stellarframe.scenes.distortion.undistort` is
+    Newton's method with a refusal of folded models, for strong distortion; measure/ uses OpenCV's own.
+
+    ``tilt``: the 9 coefficients of :func:`tilt_coefficients` (computed from ``coeffs`` when they are floats).
+    """
     k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4, tx, ty = coeffs
+    if tilt is None and isinstance(tx, float) and (tx != 0.0 or ty != 0.0):
+        tilt = tilt_coefficients(tx, ty)
+    if tilt is not None:
+        t = _inverse3(tilt)
+        w = t[6] * xd + t[7] * yd + t[8]
+        xd, yd = (t[0] * xd + t[1] * yd + t[2]) / w, (t[3] * xd + t[4] * yd + t[5]) / w
     x, y = xd, yd
     for _ in range(iterations):
         r2 = x * x + y * y

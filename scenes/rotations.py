@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = [
-    "R1", "R3", "dR3", "qian_M", "R_cam_from_icrs_qian", "attitude_from_R_cam_from_icrs",
+    "R1", "R3", "dR3", "qian_M", "R_cam_from_icrs_qian", "qian_angles", "attitude_from_R_cam_from_icrs",
     "radec_to_unit", "unit_to_radec", "rotvec_matrix", "FLIP_XY",
 ]
 
@@ -50,18 +50,25 @@ def R_cam_from_icrs_qian(alpha0_rad: float, delta0_rad: float, kappa0_rad: float
     return FLIP_XY @ qian_M(alpha0_rad, delta0_rad, kappa0_rad)
 
 
-def attitude_from_R_cam_from_icrs(R_cam_from_icrs: np.ndarray) -> tuple[float, float, float]:
-    """Invert :func:`R_cam_from_icrs_qian`: (alpha0, delta0, kappa0) in rad, alpha0 in [0, 2 pi).
+def qian_angles(R_cam_from_icrs) -> np.ndarray:
+    """Invert :func:`R_cam_from_icrs_qian` for one or many rotations: (..., 3, 3) -> (..., 3) of
+    (alpha0, delta0, kappa0) in rad, alpha0 in [0, 2 pi).
 
     The third row of M is the boresight (cos a cos d, sin a cos d, sin d); its third column is
     (sin k cos d, cos k cos d, sin d) (from M = R3(k) R1(90 - d) R3(90 + a)).
     """
     M = FLIP_XY @ np.asarray(R_cam_from_icrs, float)
-    b = M[2]
-    alpha0 = np.arctan2(b[1], b[0]) % (2 * np.pi)
-    delta0 = np.arcsin(np.clip(b[2], -1.0, 1.0))
-    kappa0 = np.arctan2(M[0, 2], M[1, 2])
-    return float(alpha0), float(delta0), float(kappa0)
+    b = M[..., 2, :]
+    alpha0 = np.arctan2(b[..., 1], b[..., 0]) % (2 * np.pi)
+    delta0 = np.arcsin(np.clip(b[..., 2], -1.0, 1.0))
+    kappa0 = np.arctan2(M[..., 0, 2], M[..., 1, 2])
+    return np.stack([alpha0, delta0, kappa0], axis=-1)
+
+
+def attitude_from_R_cam_from_icrs(R_cam_from_icrs: np.ndarray) -> tuple[float, float, float]:
+    """:func:`qian_angles` of one rotation (3, 3), as three floats (rad)."""
+    a, d, k = qian_angles(R_cam_from_icrs)
+    return float(a), float(d), float(k)
 
 
 def radec_to_unit(ra_rad, dec_rad) -> np.ndarray:
@@ -81,10 +88,9 @@ def unit_to_radec(p) -> tuple[np.ndarray, np.ndarray]:
 
 
 def rotvec_matrix(theta) -> np.ndarray:
-    """Active rotation matrix exp([theta]x) of a rotation vector ``theta`` (3,) in rad (Rodrigues)."""
+    """Active rotation matrices exp([theta]x) of rotation vectors ``theta`` (3,) or (..., 3), rad
+    (Rodrigues' formula, by SciPy's ``Rotation.from_rotvec``): (3, 3) or (..., 3, 3)."""
+    from scipy.spatial.transform import Rotation
+
     theta = np.asarray(theta, float)
-    a = float(np.linalg.norm(theta))
-    K = np.array([[0.0, -theta[2], theta[1]], [theta[2], 0.0, -theta[0]], [-theta[1], theta[0], 0.0]])
-    if a < 1e-12:
-        return np.eye(3) + K
-    return np.eye(3) + np.sin(a) / a * K + (1 - np.cos(a)) / a**2 * (K @ K)
+    return Rotation.from_rotvec(theta.reshape(-1, 3)).as_matrix().reshape(theta.shape[:-1] + (3, 3))

@@ -58,3 +58,28 @@ def test_undistort_refuses_a_folding_model():
 def test_zero_distortion_is_identity():
     x, y = distort(np.array([0.1, -0.3]), np.array([0.2, 0.05]), [0.0] * 5)
     assert np.array_equal(x, [0.1, -0.3]) and np.array_equal(y, [0.2, 0.05])
+
+
+#: the sensors' fixed-iteration inverse (12 steps) on a mild lens, against OpenCV's undistortPoints
+#: iterated to convergence: both are float64 fixed points of the same map
+KERNEL_INVERSE_TOL = 1e-12
+
+
+@pytest.mark.parametrize("tilt", [False, True])
+def test_array_kernel_inverse_matches_opencv(tilt):
+    """kernels.undistort_xy (the one array-generic inverse, used by both Mitsuba sensors and the frame
+    camera) against cv2.undistortPoints, with and without sensor tilt."""
+    from stellarframe.scenes.kernels import distort_xy, undistort_xy
+
+    rng = np.random.default_rng(7)
+    dist = np.array([-0.02, 0.004, 2e-4, -1e-4, 0.0, 0, 0, 0, 1e-4, 0, -1e-4, 0,
+                     0.01 if tilt else 0.0, -0.005 if tilt else 0.0])
+    x, y = rng.uniform(-0.15, 0.15, 500), rng.uniform(-0.15, 0.15, 500)
+    xd, yd = distort_xy(x, y, tuple(float(c) for c in dist))
+    xu, yu = undistort_xy(xd, yd, tuple(float(c) for c in dist))
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-16)
+    ref = cv2.undistortPoints(np.c_[xd, yd].reshape(-1, 1, 2), np.eye(3), dist, None, np.eye(3), np.eye(3),
+                              crit).reshape(-1, 2)
+    assert np.max(np.abs(xu - ref[:, 0])) < KERNEL_INVERSE_TOL
+    assert np.max(np.abs(yu - ref[:, 1])) < KERNEL_INVERSE_TOL
+    assert np.max(np.hypot(xu - x, yu - y)) < KERNEL_INVERSE_TOL

@@ -1,0 +1,54 @@
+"""The pixel-integrated Gaussian PSF, written once.
+
+A Gaussian star of centre ``c`` and width ``s`` (px) puts the fraction
+
+    E(i) = [erf((e_i + 1 - c) / (sqrt2 s)) - erf((e_i - c) / (sqrt2 s))] / 2
+
+of its flux into the pixel whose lower edge is ``e_i`` (pixel centres at integers, so e_i = i - 1/2,
+docs/conventions.md "Frames, units, pixels"); a 2-D star is the product of the two axes. The analytic
+renderer's truth (render/psf.py), the centroid fit (measure/centroid.py) and the Cramer-Rao bound
+(measure/crlb.py) all evaluate this one function, so the fit's model is the renderer's to the bit.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.special import erf
+
+__all__ = ["pixel_integrated_gaussian"]
+
+_SQRT2 = float(np.sqrt(2.0))
+_INV_SQRT2PI = float(1.0 / np.sqrt(2.0 * np.pi))
+
+
+def pixel_integrated_gaussian(centre_px, sigma_px, edges_lo_px, *, derivatives: bool = False):
+    """Fractions of a 1-D Gaussian's flux in pixels, and optionally their derivatives.
+
+    Parameters
+    ----------
+    centre_px, sigma_px : ndarray, broadcastable against ``edges_lo_px`` (e.g. (N, 1))
+        Centre and width of the Gaussian, pixels.
+    edges_lo_px : ndarray, e.g. (N, S)
+        Lower edge of each pixel, pixels (pixel i spans [e, e + 1]).
+    derivatives : bool
+        Also return dE/dcentre and dE/dsigma.
+
+    Returns
+    -------
+    E : ndarray, the broadcast shape
+        Fraction of the flux in each pixel.
+    dE_dc, dE_ds : ndarray, the same shape (only with ``derivatives``)
+        Per pixel of centre and of width.
+    """
+    c = np.asarray(centre_px, float)
+    s = np.asarray(sigma_px, float)
+    e0 = np.asarray(edges_lo_px, float)
+    s2 = _SQRT2 * s
+    E = 0.5 * erf((e0 + 1.0 - c) / s2) - 0.5 * erf((e0 - c) / s2)
+    if not derivatives:
+        return E
+    t0 = (e0 - c) / s
+    t1 = (e0 + 1.0 - c) / s
+    p0 = _INV_SQRT2PI * np.exp(-0.5 * t0 * t0)
+    p1 = _INV_SQRT2PI * np.exp(-0.5 * t1 * t1)
+    return E, -(p1 - p0) / s, -(t1 * p1 - t0 * p0) / s
