@@ -26,14 +26,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from stellarframe.scenes.units import ARCSEC_PER_RAD
+from stellarframe.scenes.catalog import StarSet
+from stellarframe.scenes.forward import ForwardModel
+from stellarframe.scenes.units import ARCSEC_PER_RAD, RAD_PER_MAS
 from scipy import stats
 
 from stellarframe.scenes.errors import StellarframeInputError
 from stellarframe.scenes.rotations import FLIP_XY, attitude_from_R_cam_from_icrs, rotvec_matrix
 
 __all__ = ["AttitudeSolution", "solve_attitude", "euler_jacobian", "design_rotvec", "AttitudeError",
-           "ARCSEC_PER_RAD", "W_CRITICAL_0001"]
+           "ARCSEC_PER_RAD", "W_CRITICAL_0001", "catalog_covariance_mm2", "attitude_from_pixels"]
 
 #: Baarda's critical value for the w-test at alpha0 = 0.1 % (two-sided normal)
 W_CRITICAL_0001 = float(stats.norm.isf(0.0005))
@@ -308,3 +310,36 @@ def solve_attitude(directions_icrs, x_mm, y_mm, cov_mm2, f_mm: float, R0: np.nda
         redundancy=red, chi2=chi2, chi2_pvalue=float(stats.chi2.sf(chi2, red)) if red > 0 else float("nan"),
         residuals_um=r * 1e3, iterations=it, used=keep, rejected=np.array(rejected, dtype=np.int64),
         w_max=wfull, calibration=calibration, notes=notes)
+
+
+def catalog_covariance_mm2(R_cam_from_icrs, f_mm: float, stars: StarSet, directions) -> np.ndarray:
+    """Catalogue position errors of ``stars`` projected onto the film (Qian's frame), (n, 2, 2) mm^2:
+    each star's ra cos dec and dec sigmas along the local East and North, through the pinhole's
+    Jacobian at its apparent direction (n, 3)."""
+    ra, dec = stars.ra_rad, stars.dec_rad
+    e_ra = np.stack([-np.sin(ra), np.cos(ra), np.zeros_like(ra)], 1)
+    e_de = np.stack([-np.sin(dec) * np.cos(ra), -np.sin(dec) * np.sin(ra), np.cos(dec)], 1)
+    X = np.asarray(directions) @ R_cam_from_icrs.T
+    f = f_mm
+    P = np.zeros((len(X), 2, 3))
+    P[:, 0, 0] = f / X[:, 2]; P[:, 0, 2] = -f * X[:, 0] / X[:, 2] ** 2
+    P[:, 1, 1] = f / X[:, 2]; P[:, 1, 2] = -f * X[:, 1] / X[:, 2] ** 2
+    g_ra = np.einsum("nij,nj->ni", P, e_ra @ R_cam_from_icrs.T) * (stars.sigma_ra_cosdec_mas * RAD_PER_MAS)[:, None]
+    g_de = np.einsum("nij,nj->ni", P, e_de @ R_cam_from_icrs.T) * (stars.sigma_dec_mas * RAD_PER_MAS)[:, None]
+    return g_ra[:, :, None] * g_ra[:, None, :] + g_de[:, :, None] * g_de[:, None, :]
+
+
+def attitude_from_pixels(camera: ForwardModel, u, v, cov_px2, stars: StarSet, R0=None) -> AttitudeSolution:
+    """Least-squares attitude from identified stars: pixels (n,) with covariances (n, 2, 2) px^2 and
+    their catalogue stars, through the camera interface (``camera.ideal_from_pixel``).
+
+    The stars' apparent directions come from the camera's systematic models (aberration, deflection,
+    refraction) applied to the catalogue places, taken as exact (docs/architecture.md "Knowledge
+    boundary"); the catalogue's own errors are added to the weights. ``R0``: the starting attitude
+    (default: the camera's).
+    """
+    directions = camera.apparent(stars)
+    x, y, cov = camera.ideal_from_pixel(u, v, cov_px2)
+    cov = cov + catalog_covariance_mm2(camera.R_cam_from_icrs, camera.intrinsics.focal_length_mm, stars, directions)
+    return solve_attitude(directions, x, y, cov, camera.intrinsics.focal_length_mm,
+                          camera.R_cam_from_icrs if R0 is None else R0, snooping=True)

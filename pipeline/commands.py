@@ -212,7 +212,9 @@ def _floats(col: list[str], name: str, path: Path) -> np.ndarray:
 def cmd_adjust(args) -> int:
     from stellarframe.scenes.catalog import load_hipparcos
     from stellarframe.scenes.forward import ForwardModel
-    from .stellar import FLAG_UNUSED_IN_ADJUSTMENT, adjust_from_measurement, solution_record
+    from stellarframe.adjust.attitude import attitude_from_pixels
+
+    from .stellar import FLAG_UNUSED_IN_ADJUSTMENT, solution_record
 
     d = Path(args.dir)
     if not d.is_dir():
@@ -243,7 +245,7 @@ def cmd_adjust(args) -> int:
     stars = load_hipparcos().by_hip(hips, fm.epoch)
     cov = np.zeros((len(use), 2, 2))
     cov[:, 0, 0], cov[:, 1, 1], cov[:, 0, 1], cov[:, 1, 0] = su[use] ** 2, sv[use] ** 2, cuv[use], cuv[use]
-    sol = adjust_from_measurement(fm, u[use], v[use], cov, stars)
+    sol = attitude_from_pixels(fm, u[use], v[use], cov, stars)
     truth = scene if (d / "truth.csv").is_file() else None
     rec = solution_record(sol, ids[use], truth)
     with OutputDir(d) as stage:

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stellarframe.adjust.attitude import AttitudeSolution, solve_attitude
+from stellarframe.adjust.attitude import AttitudeSolution, attitude_from_pixels
 from stellarframe.measure.centroid import Centroids, measure_centroids
 from stellarframe.render.detector import saturation_adu
 from stellarframe.measure.detect import FLAG_BLEND, FLAG_EDGE, FLAG_SATURATED, Detections, detect_stars
@@ -21,18 +21,16 @@ from stellarframe.measure.image_io import MeasuredImage
 from stellarframe.render.fits_io import write_fits
 from stellarframe.render.stars import StarRender, render_star_field
 from stellarframe.render.wcs import fit_tan_sip
-from stellarframe.scenes.catalog import Catalog, StarSet, load_hipparcos
-from stellarframe.scenes.units import ARCSEC_PER_RAD, RAD_PER_MAS
-from stellarframe.scenes.distortion import distort
+from stellarframe.scenes.catalog import Catalog, load_hipparcos
+from stellarframe.scenes.units import ARCSEC_PER_RAD
 from stellarframe.scenes.errors import StellarframeInputError
-from stellarframe.scenes.forward import ForwardModel
 from stellarframe.scenes.loader import scene_hash, scene_to_toml
 from stellarframe.scenes.model import Scene
 from .outputs import write_csv, write_json
 from .provenance import provenance
 
-__all__ = ["StellarRun", "simulate_stellar", "measure_image", "stars_table", "film_covariance", "catalog_covariance_mm2",
-           "adjust_from_measurement", "solution_record", "write_render", "run_stellar"]
+__all__ = ["StellarRun", "simulate_stellar", "measure_image", "stars_table", "solution_record", "write_render",
+           "run_stellar"]
 
 FLAG_UNUSED_IN_ADJUSTMENT = FLAG_SATURATED | FLAG_EDGE | FLAG_BLEND
 
@@ -55,57 +53,6 @@ def stars_table(det: Detections, cen: Centroids, ids, gain: float | None) -> dic
     return {"u_px": cen.u_px, "v_px": cen.v_px, "sigma_u_px": cen.sigma_u_px, "sigma_v_px": cen.sigma_v_px,
             "cov_uv_px2": cen.cov_px2[:, 0, 1], "flux_e": flux_e, "snr": cen.snr,
             "sigma_psf_px": cen.sigma_psf_px, "flags": flags, "id": np.asarray(ids, dtype=object)}
-
-
-def film_covariance(fm: ForwardModel, u, v, cov_px2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Measured pixels -> ideal film coordinates in Qian's frame (mm) and their covariance (mm^2).
-
-    The undistortion's Jacobian carries the centroid covariance to the ideal coordinates.
-    """
-    cam = fm.intrinsics
-    rays = cam.rays(u, v)
-    xn, yn = rays[:, 0] / rays[:, 2], rays[:, 1] / rays[:, 2]
-    h = 1e-7
-    ax, ay = distort(xn + h, yn, cam.dist)
-    bx, by = distort(xn - h, yn, cam.dist)
-    cx, cy = distort(xn, yn + h, cam.dist)
-    dx, dy = distort(xn, yn - h, cam.dist)
-    J = np.empty((len(xn), 2, 2))
-    J[:, 0, 0], J[:, 1, 0] = (ax - bx) / (2 * h), (ay - by) / (2 * h)
-    J[:, 0, 1], J[:, 1, 1] = (cx - dx) / (2 * h), (cy - dy) / (2 * h)
-    Jinv = np.linalg.inv(J)
-    cov_mm2 = Jinv @ np.asarray(cov_px2) @ np.transpose(Jinv, (0, 2, 1)) * cam.pixel_pitch_mm**2
-    f = cam.focal_length_mm
-    return f * xn, f * yn, cov_mm2
-
-
-def catalog_covariance_mm2(fm: ForwardModel, stars: StarSet, directions) -> np.ndarray:
-    """Catalogue position errors projected onto the film (Qian frame), (n, 2, 2) mm^2."""
-    ra, dec = stars.ra_rad, stars.dec_rad
-    e_ra = np.stack([-np.sin(ra), np.cos(ra), np.zeros_like(ra)], 1)
-    e_de = np.stack([-np.sin(dec) * np.cos(ra), -np.sin(dec) * np.sin(ra), np.cos(dec)], 1)
-    X = np.asarray(directions) @ fm.R_cam_from_icrs.T
-    f = fm.intrinsics.focal_length_mm
-    P = np.zeros((len(X), 2, 3))
-    P[:, 0, 0] = f / X[:, 2]; P[:, 0, 2] = -f * X[:, 0] / X[:, 2] ** 2
-    P[:, 1, 1] = f / X[:, 2]; P[:, 1, 2] = -f * X[:, 1] / X[:, 2] ** 2
-    g_ra = np.einsum("nij,nj->ni", P, e_ra @ fm.R_cam_from_icrs.T) * (stars.sigma_ra_cosdec_mas * RAD_PER_MAS)[:, None]
-    g_de = np.einsum("nij,nj->ni", P, e_de @ fm.R_cam_from_icrs.T) * (stars.sigma_dec_mas * RAD_PER_MAS)[:, None]
-    return g_ra[:, :, None] * g_ra[:, None, :] + g_de[:, :, None] * g_de[:, None, :]
-
-
-def adjust_from_measurement(fm: ForwardModel, u, v, cov_px2, stars: StarSet, R0=None) -> AttitudeSolution:
-    """Least-squares attitude from identified stars (pixels, covariances, catalogue stars).
-
-    The stars' apparent directions come from the scene's systematic models (aberration,
-    deflection, refraction) applied to the catalogue places: the corrections are taken as exact
-    here (operational correction models with residuals arrive with the error-budget issue).
-    """
-    directions = fm.apparent(stars)
-    x, y, cov = film_covariance(fm, u, v, cov_px2)
-    cov = cov + catalog_covariance_mm2(fm, stars, directions)
-    return solve_attitude(directions, x, y, cov, fm.intrinsics.focal_length_mm,
-                          fm.R_cam_from_icrs if R0 is None else R0, snooping=True)
 
 
 def _wrap_arcsec(d_rad: float) -> float:
@@ -214,7 +161,7 @@ def simulate_stellar(scene: Scene, catalog: Catalog | None = None) -> StellarRun
         raise StellarframeInputError(
             f"{scene.source}: only {use.size} usable identified star(s) in the image (of {len(fs.stars)} "
             "catalogue stars in the field): raise sky.magnitude_limit, the exposure or the aperture")
-    sol = adjust_from_measurement(fm, cen.u_px[use], cen.v_px[use], cen.cov_px2[use], fs.stars.take(cat_idx))
+    sol = attitude_from_pixels(fm, cen.u_px[use], cen.v_px[use], cen.cov_px2[use], fs.stars.take(cat_idx))
     t3 = time.perf_counter()
     rec = solution_record(sol, ids[use], scene)
     rec["identification"] = {"detections": int(len(cen.u_px)), "identified": int(m.det.size),

@@ -21,7 +21,9 @@ from stellarframe.scenes.errors import SceneError, StellarframeInputError
 from stellarframe.scenes.forward import ForwardModel
 from stellarframe.scenes.model import Scene
 from stellarframe.scenes.photometry import expected_electrons
-from .stellar import adjust_from_measurement, solution_record
+from stellarframe.adjust.attitude import attitude_from_pixels
+
+from .stellar import solution_record
 
 __all__ = ["simulate_windows"]
 
@@ -91,6 +93,6 @@ def simulate_windows(scene: Scene, catalog: Catalog, memo: dict | None = None) -
     ok = c.ok
     mu_fit = c.u_px - (col * size + half) + u0
     mv_fit = c.v_px - (row * size + half) + v0
-    sol = adjust_from_measurement(fm, mu_fit[ok], mv_fit[ok], c.cov_px2[ok], stars.take(np.nonzero(ok)[0]))
+    sol = attitude_from_pixels(fm, mu_fit[ok], mv_fit[ok], c.cov_px2[ok], stars.take(np.nonzero(ok)[0]))
     ids = np.array([f"HIP {h}" for h in stars.hip[ok]], dtype=object)
     return solution_record(sol, ids, scene)

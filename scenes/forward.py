@@ -20,6 +20,8 @@ import numpy as np
 
 from .aberration import AU_M, DAY_S, aberrate
 from .camera import Intrinsics
+from .kernels import distort_xy
+from .camera_model import complex_step_jacobian_2x2
 from .catalog import Catalog, StarSet
 from .units import RAD_PER_MAS
 from .model import Scene
@@ -148,6 +150,41 @@ class ForwardModel:
     def pixel_to_direction(self, u, v) -> np.ndarray:
         """Pixels -> apparent unit directions in ICRS axes, (N, 3)."""
         return self.intrinsics.rays(u, v) @ self.R_cam_from_icrs
+
+    # ---- the camera interface (scenes/camera_model.py) ------------------------------------------
+    def rays(self, u_px, v_px) -> tuple[np.ndarray, np.ndarray]:
+        """Pixels (N,) -> ray origins (N, 3, all at the camera) and apparent unit directions, ICRS axes."""
+        d = self.pixel_to_direction(u_px, v_px)
+        return np.zeros_like(d), d
+
+    def ideal_from_pixel(self, u_px, v_px, cov_px2=None):
+        """Pixels -> ideal (undistorted) film coordinates in Qian's frame (mm, x right, y down,
+        docs/conventions.md) and, given the pixel covariance (N, 2, 2) px^2, theirs (mm^2), carried by
+        the inverse of the distortion's Jacobian (exact, by the complex step)."""
+        cam = self.intrinsics
+        r = cam.rays(u_px, v_px)
+        xn, yn = r[:, 0] / r[:, 2], r[:, 1] / r[:, 2]
+        f = cam.focal_length_mm
+        if cov_px2 is None:
+            return f * xn, f * yn, None
+        Jinv = np.linalg.inv(complex_step_jacobian_2x2(lambda x, y: distort_xy(x, y, cam.dist), xn, yn))
+        cov_mm2 = Jinv @ np.asarray(cov_px2, float) @ np.transpose(Jinv, (0, 2, 1)) * cam.pixel_pitch_mm**2
+        return f * xn, f * yn, cov_mm2
+
+    def jacobian(self, directions_icrs) -> np.ndarray:
+        """d(u, v) / d(direction) at apparent directions (N, 3), ICRS axes: (N, 2, 3) px per unit.
+
+        The pinhole part is written out (x = X / Z); the distortion's part by the complex step."""
+        R = self.R_cam_from_icrs
+        X = np.atleast_2d(np.asarray(directions_icrs, float)) @ R.T
+        Z = X[:, 2]
+        Jn = np.zeros((len(X), 2, 3))
+        Jn[:, 0, 0] = Jn[:, 1, 1] = 1.0 / Z
+        Jn[:, 0, 2] = -X[:, 0] / Z**2
+        Jn[:, 1, 2] = -X[:, 1] / Z**2
+        cam = self.intrinsics
+        Jd = complex_step_jacobian_2x2(lambda x, y: distort_xy(x, y, cam.dist), X[:, 0] / Z, X[:, 1] / Z)
+        return cam.f_px * (Jd @ Jn) @ R
 
     def boresight(self) -> np.ndarray:
         return self.R_cam_from_icrs[2].copy()

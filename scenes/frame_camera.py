@@ -173,6 +173,59 @@ class FrameCamera:
                 break
         return x, y
 
+    # ---- the camera interface (scenes/camera_model.py) ------------------------------------------
+    def project(self, points_local) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Ground points (N, 3), local axes, m -> scan pixels u, v at mid-exposure, and a mask (all seen;
+        a point behind the camera or above the relief is refused with ValueError)."""
+        x, y = self.plate_from_ground(points_local)
+        u, v = self.pixel_from_plate(x, y)
+        return u, v, np.ones(len(u), bool)
+
+    def rays(self, u_px, v_px) -> tuple[np.ndarray, np.ndarray]:
+        """Scan pixels -> the rays (origins (N, 3), unit directions (N, 3), local axes) that light them at
+        mid-exposure: refracted above the relief, straight below it (:meth:`ray_from_plate`)."""
+        x, y = self.plate_from_pixel(u_px, v_px)
+        o, d = self.ray_from_plate(x, y, 0.5)
+        return np.stack(np.broadcast_arrays(*o), -1), np.stack(d, -1)
+
+    def ideal_from_pixel(self, u_px, v_px, cov_px2=None, *, step_px: float = 1e-3):
+        """Scan pixels -> ideal (undistorted) plate coordinates of GOPSS eqs. 3.10-3.11 (mm, x right, y up):
+        scanner and film inverted (the truth model), the lens distortion removed; with the pixel covariance
+        (N, 2, 2) px^2, theirs (mm^2) through the map's Jacobian. That Jacobian is numerical (central
+        differences of ``step_px``): the film's random field has no closed derivative here, and the map is
+        smooth over tens of millimetres, so the step's truncation error is ~1e-12 of the result."""
+        def ideal(u, v):
+            x, y = self.plate_from_pixel(u, v)
+            xn, yn = undistort_xy((x - self.x0_mm) / self.f_mm, -(y - self.y0_mm) / self.f_mm, self.coeffs)
+            return self.x0_mm + self.f_mm * xn, self.y0_mm - self.f_mm * yn
+
+        u = np.atleast_1d(np.asarray(u_px, float))
+        v = np.atleast_1d(np.asarray(v_px, float))
+        x, y = ideal(u, v)
+        if cov_px2 is None:
+            return x, y, None
+        h = step_px
+        J = np.empty((len(u), 2, 2))
+        (ax, ay), (bx, by) = ideal(u + h, v), ideal(u - h, v)
+        J[:, 0, 0], J[:, 1, 0] = (ax - bx) / (2 * h), (ay - by) / (2 * h)
+        (ax, ay), (bx, by) = ideal(u, v + h), ideal(u, v - h)
+        J[:, 0, 1], J[:, 1, 1] = (ax - bx) / (2 * h), (ay - by) / (2 * h)
+        return x, y, J @ np.asarray(cov_px2, float) @ np.transpose(J, (0, 2, 1))
+
+    def jacobian(self, points_local, *, step_m: float = 0.5) -> np.ndarray:
+        """d(u, v) / d(ground point) at points (N, 3), local axes: (N, 2, 3) px per metre, by central
+        differences of ``step_m`` (the refraction ray trace is an iterated solution without a closed
+        derivative; at 300 km range the map is linear over metres to ~1e-9)."""
+        p = np.atleast_2d(np.asarray(points_local, float))
+        J = np.empty((len(p), 2, 3))
+        for k in range(3):
+            e = np.zeros(3)
+            e[k] = step_m
+            up, vp, _ = self.project(p + e)
+            um, vm, _ = self.project(p - e)
+            J[:, 0, k], J[:, 1, k] = (up - um) / (2 * step_m), (vp - vm) / (2 * step_m)
+        return J
+
     # ---- render direction (NumPy or Dr.Jit) ---------------------------------------------------
     def ray_from_plate(self, x_mm, y_mm, t, xp=np):
         """Rays (origin, direction), local axes, that light the plate point (x_mm, y_mm) at exposure
