@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from stellarframe.scenes.errors import StellarframeInputError
-from stellarframe.scenes.frame_geometry import gopss_R
+from stellarframe.scenes.rotations import gopss_R
 from .gauss_helmert import ConditionBlock, Prior, Solution, solve
 
 __all__ = ["FrameDesign", "Observations", "build_and_solve", "assemble", "simulate_observations", "angles_jacobian_rotvec"]

@@ -16,12 +16,10 @@ import math
 
 import numpy as np
 
-from stellarframe.scenes.platform import GM_EARTH_M3_S2
+from stellarframe.scenes.earth import GM_EARTH_M3_S2, OMEGA_EARTH_RAD_S
+from stellarframe.scenes.platform import kepler_ab
 
 __all__ = ["kepler_positions", "OrbitArc", "elements_from_state"]
-
-OMEGA_EARTH_RAD_S = 7.292115e-5
-
 
 def _solve_kepler(M, e):
     E = M + e * np.sin(M)
@@ -41,10 +39,7 @@ def kepler_positions(el, dt_s) -> np.ndarray:
     M0 = u0 - argp
     n = math.sqrt(GM_EARTH_M3_S2 / a**3)
     E = _solve_kepler(M0 + n * np.asarray(dt_s, float), e)
-    cO, sO, cI, sI, cw, sw = math.cos(raan), math.sin(raan), math.cos(inc), math.sin(inc), math.cos(argp), math.sin(argp)
-    left = np.array([[cO, -cI * sO], [sO, cI * cO], [0.0, sI]])
-    mid = np.array([[cw, -sw], [sw, cw]])
-    AB = a * left @ mid @ np.diag([1.0, math.sqrt(1 - e * e)])
+    AB = kepler_ab(a, e, inc, raan, argp)
     return (AB @ np.stack([np.cos(E) - e, np.sin(E)])).T
 
 

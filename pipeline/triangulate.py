@@ -23,9 +23,10 @@ from stellarframe.scenes.units import RAD_PER_ARCSEC
 from stellarframe.adjust.frame_adjustment import FrameDesign, angles_jacobian_rotvec, build_and_solve, simulate_observations
 from stellarframe.adjust.orbit import OrbitArc, elements_from_state, kepler_positions
 from stellarframe.scenes.errors import SceneError
-from stellarframe.scenes.frame_geometry import frame_geometry, gopss_O, gopss_R
+from stellarframe.scenes.frame_geometry import frame_geometry
+from stellarframe.scenes.rotations import gopss_O, gopss_R
 from stellarframe.scenes.model import Scene
-from stellarframe.scenes.platform import EARTH_EQUATORIAL_RADIUS_M, kepler_state
+from stellarframe.scenes.platform import kepler_state, orbit_elements
 from stellarframe.scenes.timescales import parse_epoch_utc
 
 __all__ = ["design_from_scene", "run_triangulation", "monte_carlo", "solution_record"]
@@ -53,10 +54,9 @@ def design_from_scene(scene: Scene, seed: int | None = None) -> FrameDesign:
     nf = _frames_of(scene)
     geom = frame_geometry(scene)
     epoch = parse_epoch_utc(scene.scene.epoch_utc)
-    a_m = (EARTH_EQUATORIAL_RADIUS_M + p.altitude_km * 1e3) if p.altitude_km is not None else p.a_km * 1e3
-    e = max(p.e, 1e-3)  # the elements of a circular orbit are singular (argp); GOPSS's orbits are elliptic
-    r0, v0 = kepler_state(a_m, e, math.radians(p.i_deg), math.radians(p.raan_deg), math.radians(p.argp_deg),
-                          math.radians(p.true_anomaly_deg))
+    a_m, e, i_rad, raan_rad, argp_rad, nu_rad = orbit_elements(p)
+    e = max(e, 1e-3)  # the elements of a circular orbit are singular (argp); GOPSS's orbits are elliptic
+    r0, v0 = kepler_state(a_m, e, i_rad, raan_rad, argp_rad, nu_rad)
     el_true = elements_from_state(r0, v0)
     c2t = erfa.c2t06a(epoch.tt1, epoch.tt2, epoch.utc1, epoch.utc2, 0.0, 0.0)
     RL = geom.R_local_from_ecef

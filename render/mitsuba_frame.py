@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from stellarframe.scenes.errors import SceneError
-from stellarframe.scenes.frame_geometry import ecef_from_geodetic
+from stellarframe.scenes.earth import ecef_from_geodetic
 from stellarframe.scenes.terrain_frame import TARGET_LIFT_M, TerrainFrame  # noqa: F401
 from .drjit_arrays import DrJitArrays
 from .mitsuba_plugins import PluginRegistry

@@ -25,8 +25,7 @@ from .camera_model import complex_step_jacobian_2x2
 from .catalog import Catalog, StarSet
 from .units import RAD_PER_MAS
 from .model import Scene
-from .platform import (EARTH_EQUATORIAL_RADIUS_M, ObserverState, earth_state,
-                       kepler_state, site_state)
+from .platform import ObserverState, earth_state, orbit_state, site_state
 from .refraction import refract_towards_zenith, refraction_constants
 from .rotations import R_cam_from_icrs_qian
 from .timescales import Epoch, parse_epoch_utc
@@ -45,10 +44,7 @@ def observer_state(scene: Scene, epoch: Epoch) -> ObserverState:
     if p.kind == "ground":
         r_geo, v_geo, zenith = site_state(epoch, p.latitude_deg, p.longitude_deg, p.height_m)
     elif p.kind == "orbit":
-        a_m = (p.a_km * 1e3) if p.a_km is not None else EARTH_EQUATORIAL_RADIUS_M + p.altitude_km * 1e3
-        e = p.e if p.a_km is not None else 0.0
-        r_geo, v_geo = kepler_state(a_m, e, np.radians(p.i_deg), np.radians(p.raan_deg),
-                                    np.radians(p.argp_deg), np.radians(p.true_anomaly_deg))
+        r_geo, v_geo = orbit_state(p)
     if p.velocity_km_s is not None:
         v_geo = np.asarray(p.velocity_km_s, float) * 1e3
     pos_bary_au = pvb[0] + r_geo / AU_M

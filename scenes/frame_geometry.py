@@ -28,51 +28,12 @@ from .units import SPEED_OF_LIGHT_M_S
 
 from .errors import SceneError
 from .model import Scene
-from .platform import EARTH_EQUATORIAL_RADIUS_M, earth_state, kepler_state
+from .earth import OMEGA_EARTH_RAD_S, WGS84_A_M, WGS84_B_M, WGS84_F, enu_basis, geodetic_from_ecef
+from .platform import earth_state, orbit_state
+from .rotations import gopss_O, gopss_R
 from .timescales import parse_epoch_utc
 
-__all__ = ["FrameGeometry", "frame_geometry", "gopss_R", "gopss_O", "WGS84_B_M", "OMEGA_EARTH_RAD_S",
-           "ecef_from_geodetic", "geodetic_from_ecef"]
-
-WGS84_F = 1.0 / 298.257223563
-WGS84_B_M = EARTH_EQUATORIAL_RADIUS_M * (1.0 - WGS84_F)
-#: Earth's nominal rotation rate (IERS Conventions 2010, Table 1.1), rad/s.
-OMEGA_EARTH_RAD_S = 7.292115e-5
-
-
-def gopss_R(omega: float, phi: float, kappa: float) -> np.ndarray:
-    """R_j of GOPSS eq. (3.7) (radians)."""
-    ck, sk = math.cos(kappa), math.sin(kappa)
-    cp, sp = math.cos(phi), math.sin(phi)
-    co, so = math.cos(omega), math.sin(omega)
-    Rk = np.array([[ck, sk, 0], [-sk, ck, 0], [0, 0, 1.0]])
-    Rp = np.array([[cp, 0, -sp], [0, 1.0, 0], [sp, 0, cp]])
-    Ro = np.array([[1.0, 0, 0], [0, co, so], [0, -so, co]])
-    return Rk @ Rp @ Ro
-
-
-def gopss_O(A0: float, phi0: float, lambda0: float) -> np.ndarray:
-    """O_j of GOPSS eq. (3.8): Earth-fixed -> local (x along azimuth A0, z up); radians."""
-    ca, sa = math.cos(A0), math.sin(A0)
-    cf, sf = math.cos(phi0), math.sin(phi0)
-    cl, sl = math.cos(lambda0), math.sin(lambda0)
-    RA = np.array([[ca, -sa, 0], [sa, ca, 0], [0, 0, 1.0]])
-    Rf = np.array([[sf, 0, cf], [0, 1.0, 0], [-cf, 0, sf]])
-    Rl = np.array([[-cl, -sl, 0], [sl, -cl, 0], [0, 0, 1.0]])
-    return RA @ Rf @ Rl
-
-
-def ecef_from_geodetic(lat_rad, lon_rad, h_m) -> np.ndarray:
-    """WGS84 geodetic -> ITRS (..., 3), m (ERFA ``gd2gc``)."""
-    return np.asarray(erfa.gd2gc(1, np.asarray(lon_rad, float), np.asarray(lat_rad, float),
-                                 np.asarray(h_m, float)))
-
-
-def geodetic_from_ecef(xyz) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """ITRS (..., 3) m -> WGS84 (lat rad, lon rad, h m) (ERFA ``gc2gd``)."""
-    lon, lat, h = erfa.gc2gd(1, np.asarray(xyz, float))
-    return lat, lon, h
-
+__all__ = ["FrameGeometry", "frame_geometry"]
 
 @dataclass(frozen=True)
 class FrameGeometry:
@@ -139,9 +100,7 @@ def frame_geometry(scene: Scene) -> FrameGeometry:
         raise SceneError('a terrain camera needs platform.kind = "orbit" (GOPSS eqs. 3.1-3.2)', file=file,
                          table="platform", key="kind")
     epoch = parse_epoch_utc(scene.scene.epoch_utc)
-    a_m = (EARTH_EQUATORIAL_RADIUS_M + p.altitude_km * 1e3) if p.altitude_km is not None else p.a_km * 1e3
-    r_gcrs, v_gcrs = kepler_state(a_m, p.e, math.radians(p.i_deg), math.radians(p.raan_deg),
-                                  math.radians(p.argp_deg), math.radians(p.true_anomaly_deg))
+    r_gcrs, v_gcrs = orbit_state(p)
     c2t = erfa.c2t06a(epoch.tt1, epoch.tt2, epoch.utc1, epoch.utc2, 0.0, 0.0)
     r = c2t @ r_gcrs
     omega = np.array([0.0, 0.0, OMEGA_EARTH_RAD_S])
@@ -149,8 +108,7 @@ def frame_geometry(scene: Scene) -> FrameGeometry:
     lam0 = math.atan2(r[1], r[0])
     phi0 = math.atan2(r[2], math.hypot(r[0], r[1]))
     # East and North at the geocentric nadir, for A0 and the Sun
-    east = np.array([-math.sin(lam0), math.cos(lam0), 0.0])
-    north = np.array([-math.sin(phi0) * math.cos(lam0), -math.sin(phi0) * math.sin(lam0), math.cos(phi0)])
+    east, north, _ = enu_basis(phi0, lam0)
     up = r / np.linalg.norm(r)
     if scene.attitude.azimuth_deg is not None:
         A0 = math.radians(scene.attitude.azimuth_deg)
@@ -158,7 +116,7 @@ def frame_geometry(scene: Scene) -> FrameGeometry:
         A0 = math.atan2(float(v @ east), float(v @ north))  # the ground-track azimuth
     O = gopss_O(A0, phi0, lam0)
     # the geocentric radial meets the ellipsoid at r = 1 / sqrt((x^2 + y^2) / a^2 + z^2 / b^2)
-    a, b = EARTH_EQUATORIAL_RADIUS_M, WGS84_B_M
+    a, b = WGS84_A_M, WGS84_B_M
     rho = 1.0 / math.sqrt((up[0] ** 2 + up[1] ** 2) / a**2 + up[2] ** 2 / b**2)
     origin = rho * up
     att = scene.attitude
@@ -183,7 +141,7 @@ def frame_geometry(scene: Scene) -> FrameGeometry:
     N = a / math.sqrt(w)
     M = a * (1 - e2) / w**1.5
     R = math.sqrt(M * N)
-    n_geod = np.array([math.cos(lat_g) * math.cos(lon_g), math.cos(lat_g) * math.sin(lon_g), math.sin(lat_g)])
+    n_geod = enu_basis(float(lat_g), float(lon_g))[2]
     centre = origin - R * n_geod
     return FrameGeometry(origin_ecef_m=origin, sphere_centre_local_m=O @ (centre - origin), r_surface_m=R,
                          R_local_from_ecef=O, camera_local_m=O @ (r - origin),

@@ -114,7 +114,8 @@ class Platform:
     latitude_deg: float | None = spec(optional=True, ge=-90, le=90)
     longitude_deg: float | None = spec(optional=True, ge=-180, le=360)
     height_m: float = spec(0.0, ge=-500, le=100_000)
-    altitude_km: float | None = spec(optional=True, gt=0, le=1e6, doc="circular orbit altitude")
+    altitude_km: float | None = spec(optional=True, gt=0, le=1e6,
+                                      doc="semi-major axis minus the equatorial radius (circular unless e is given)")
     a_km: float | None = spec(optional=True, gt=6378.137, le=1e7, doc="semi-major axis")
     e: float = spec(0.0, ge=0, lt=1)
     i_deg: float = spec(0.0, ge=0, le=180)

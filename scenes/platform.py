@@ -11,18 +11,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import math
+
 import erfa
 import numpy as np
 
+from .earth import GM_EARTH_M3_S2, WGS84_A_M, enu_basis
+from .rotations import R3
 from .timescales import Epoch
 
-__all__ = ["ObserverState", "earth_state", "kepler_state", "site_state", "GM_EARTH_M3_S2",
-           "EARTH_EQUATORIAL_RADIUS_M"]
+__all__ = ["ObserverState", "earth_state", "kepler_ab", "kepler_state", "site_state", "orbit_elements", "orbit_state"]
 
-#: Earth's gravitational parameter (IERS Conventions 2010, Table 1.1), m^3/s^2.
-GM_EARTH_M3_S2 = 3.986004418e14
-#: WGS84 equatorial radius, m.
-EARTH_EQUATORIAL_RADIUS_M = 6_378_137.0
 
 
 @dataclass(frozen=True)
@@ -61,6 +60,17 @@ def earth_state(epoch: Epoch):
     return _pv_array(pvh), _pv_array(pvb)
 
 
+def kepler_ab(a_m: float, e: float, i_rad: float, raan_rad: float, argp_rad: float) -> np.ndarray:
+    """GOPSS eq. (3.1)'s matrix [[A, B]] = a R(Omega, I) R(omega) diag(1, sqrt(1 - e^2)), (3, 2) m: the
+    position on the ellipse is [[A, B]] [cos E - e, sin E] for eccentric anomaly E."""
+    cO, sO = math.cos(raan_rad), math.sin(raan_rad)
+    cI, sI = math.cos(i_rad), math.sin(i_rad)
+    cw, sw = math.cos(argp_rad), math.sin(argp_rad)
+    left = np.array([[cO, -cI * sO], [sO, cI * cO], [0.0, sI]])
+    mid = np.array([[cw, -sw], [sw, cw]])
+    return a_m * left @ mid @ np.diag([1.0, math.sqrt(1 - e * e)])
+
+
 def kepler_state(a_m: float, e: float, i_rad: float, raan_rad: float, argp_rad: float,
                  true_anomaly_rad: float) -> tuple[np.ndarray, np.ndarray]:
     """Geocentric position (m) and velocity (m/s) on a Keplerian ellipse, GOPSS eq. (3.1)-(3.2).
@@ -71,12 +81,7 @@ def kepler_state(a_m: float, e: float, i_rad: float, raan_rad: float, argp_rad: 
     """
     if not 0 <= e < 1:
         raise ValueError("eccentricity must be in [0, 1)")
-    cO, sO = np.cos(raan_rad), np.sin(raan_rad)
-    cI, sI = np.cos(i_rad), np.sin(i_rad)
-    cw, sw = np.cos(argp_rad), np.sin(argp_rad)
-    left = np.array([[cO, -cI * sO], [sO, cI * cO], [0.0, sI]])
-    mid = np.array([[cw, -sw], [sw, cw]])
-    AB = a_m * left @ mid @ np.diag([1.0, np.sqrt(1 - e * e)])
+    AB = kepler_ab(a_m, e, i_rad, raan_rad, argp_rad)
     nu = true_anomaly_rad
     E = 2 * np.arctan2(np.sqrt(1 - e) * np.sin(nu / 2), np.sqrt(1 + e) * np.cos(nu / 2))
     n = np.sqrt(GM_EARTH_M3_S2 / a_m**3)
@@ -84,6 +89,23 @@ def kepler_state(a_m: float, e: float, i_rad: float, raan_rad: float, argp_rad: 
     r = AB @ np.array([np.cos(E) - e, np.sin(E)])
     v = AB @ np.array([-np.sin(E), np.cos(E)]) * Edot
     return r, v
+
+
+def orbit_elements(platform) -> tuple[float, float, float, float, float, float]:
+    """The Keplerian elements of a ``[platform]`` table of kind "orbit", read one way for every stage:
+    (a_m, e, i_rad, raan_rad, argp_rad, true_anomaly_rad). ``altitude_km`` gives the semi-major axis as
+    the equatorial radius plus that height (a circular orbit unless ``e`` is given); ``a_km`` gives it
+    directly."""
+    p = platform
+    a_m = p.a_km * 1e3 if p.a_km is not None else WGS84_A_M + p.altitude_km * 1e3
+    return (a_m, p.e, math.radians(p.i_deg), math.radians(p.raan_deg), math.radians(p.argp_deg),
+            math.radians(p.true_anomaly_deg))
+
+
+def orbit_state(platform) -> tuple[np.ndarray, np.ndarray]:
+    """Geocentric position (m) and velocity (m/s), GCRS axes, of a ``[platform]`` of kind "orbit"
+    (:func:`orbit_elements`, GOPSS eqs. 3.1-3.2 by :func:`kepler_state`)."""
+    return kepler_state(*orbit_elements(platform))
 
 
 def site_state(epoch: Epoch, latitude_deg: float, longitude_deg: float, height_m: float):
@@ -94,8 +116,7 @@ def site_state(epoch: Epoch, latitude_deg: float, longitude_deg: float, height_m
     c2i = erfa.c2i06a(epoch.tt1, epoch.tt2)  # GCRS -> CIRS
     i2c = c2i.T
     lat, lon = np.radians(latitude_deg), np.radians(longitude_deg)
-    n_itrs = np.array([np.cos(lat) * np.cos(lon), np.cos(lat) * np.sin(lon), np.sin(lat)])
+    n_itrs = enu_basis(lat, lon)[2]
     # ITRS -> CIRS is a rotation by the Earth rotation angle about z (polar motion neglected)
-    c, s = np.cos(theta), np.sin(theta)
-    n_cirs = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ n_itrs
+    n_cirs = R3(-theta) @ n_itrs
     return i2c @ pv[0], i2c @ pv[1], i2c @ n_cirs

@@ -11,11 +11,13 @@ Qian's (x, y) = ((u - cx), (v - cy)) * pitch.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 __all__ = [
     "R1", "R3", "dR3", "qian_M", "R_cam_from_icrs_qian", "qian_angles", "attitude_from_R_cam_from_icrs",
-    "radec_to_unit", "unit_to_radec", "rotvec_matrix", "FLIP_XY",
+    "radec_to_unit", "unit_to_radec", "rotvec_matrix", "FLIP_XY", "gopss_R", "gopss_O",
 ]
 
 #: diag(-1, -1, 1): a 180-degree turn about the line of sight (Qian's frame -> canonical frame).
@@ -38,6 +40,28 @@ def dR3(t: float) -> np.ndarray:
     """Derivative of :func:`R3` with respect to ``t``, shape (3, 3)."""
     c, s = np.cos(t), np.sin(t)
     return np.array([[-s, c, 0.0], [-c, -s, 0.0], [0.0, 0.0, 0.0]])
+
+
+def gopss_R(omega: float, phi: float, kappa: float) -> np.ndarray:
+    """R_j of GOPSS eq. (3.7): R(kappa) R(phi) R(omega), passive, radians."""
+    ck, sk = math.cos(kappa), math.sin(kappa)
+    cp, sp = math.cos(phi), math.sin(phi)
+    co, so = math.cos(omega), math.sin(omega)
+    Rk = np.array([[ck, sk, 0], [-sk, ck, 0], [0, 0, 1.0]])
+    Rp = np.array([[cp, 0, -sp], [0, 1.0, 0], [sp, 0, cp]])
+    Ro = np.array([[1.0, 0, 0], [0, co, so], [0, -so, co]])
+    return Rk @ Rp @ Ro
+
+
+def gopss_O(A0: float, phi0: float, lambda0: float) -> np.ndarray:
+    """O_j of GOPSS eq. (3.8): Earth-fixed -> local (x along azimuth A0, z up); radians."""
+    ca, sa = math.cos(A0), math.sin(A0)
+    cf, sf = math.cos(phi0), math.sin(phi0)
+    cl, sl = math.cos(lambda0), math.sin(lambda0)
+    RA = np.array([[ca, -sa, 0], [sa, ca, 0], [0, 0, 1.0]])
+    Rf = np.array([[sf, 0, cf], [0, 1.0, 0], [-cf, 0, sf]])
+    Rl = np.array([[-cl, -sl, 0], [sl, -cl, 0], [0, 0, 1.0]])
+    return RA @ Rf @ Rl
 
 
 def qian_M(alpha0_rad: float, delta0_rad: float, kappa0_rad: float) -> np.ndarray:

@@ -16,7 +16,8 @@ from .atmosphere import straight_to_radius
 from .errors import SceneError
 from .film import stream
 from .frame_camera import FrameCamera
-from .frame_geometry import ecef_from_geodetic, frame_geometry, geodetic_from_ecef
+from .earth import ecef_from_geodetic, enu_basis, geodetic_from_ecef
+from .frame_geometry import frame_geometry
 from .model import Scene
 from .terrain import TerrainSource, terrain_source
 
@@ -160,8 +161,7 @@ def _landmarks(scene: Scene, frame_pixels, cam: FrameCamera, src: TerrainSource)
     ecef = ecef_from_geodetic(la, lo, h)
     g = cam.geom
     local = g.local_from_ecef(ecef)
-    east_e = np.stack([-np.sin(lo), np.cos(lo), np.zeros(n)], axis=1)
-    north_e = np.stack([-np.sin(la) * np.cos(lo), -np.sin(la) * np.sin(lo), np.cos(la)], axis=1)
+    east_e, north_e, _ = enu_basis(la, lo)
     R = g.R_local_from_ecef
     return Landmarks([f"gcp {i + 1}" for i in range(n)], lat, lon, h, ecef, local, east_e @ R.T, north_e @ R.T,
                      t.landmark_size_m)

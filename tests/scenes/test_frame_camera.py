@@ -11,7 +11,7 @@ import pytest
 from stellarframe.measure.refraction_correction import schmid_refraction_rad
 from stellarframe.scenes.atmosphere import refractivity, standard_atmosphere
 from stellarframe.scenes.film import RandomField
-from stellarframe.scenes.frame_geometry import gopss_O, gopss_R
+from stellarframe.scenes.rotations import gopss_O, gopss_R
 from stellarframe.scenes.kernels import lorentz_aberrate_xyz
 from stellarframe.scenes.loader import load_scene
 from stellarframe.scenes.terrain import value_noise
