@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from stellarframe.scenes.errors import StellarframeInputError
+from stellarframe.scenes.tables import read_csv
 
 __all__ = ["ReseauMarks", "marks_from_measurement", "read_calibration", "correct_points", "METHODS", "Corrected"]
 
@@ -54,16 +55,8 @@ class ReseauMarks:
 
 def read_calibration(path: str | Path) -> dict:
     """``reseau_calibration.csv`` -> {(row, col): (x_mm, y_mm, sigma_mm)}."""
-    import csv
-
     p = Path(path)
-    if not p.is_file():
-        raise StellarframeInputError(f"{p}: reseau calibration file not found")
-    with open(p, newline="") as fh:
-        rows = [r for r in csv.reader(line for line in fh if not line.startswith("#"))]
-    if not rows:
-        raise StellarframeInputError(f"{p}: empty reseau calibration file")
-    t = {h: [r[i] if i < len(r) else "" for r in rows[1:]] for i, h in enumerate(rows[0])}
+    t = read_csv(p, what="reseau calibration file", comments=True)
     for k in ("row", "col", "x_mm", "y_mm"):
         if k not in t:
             raise StellarframeInputError(f"{p}: no column '{k}' (expected row, col, x_mm, y_mm[, sigma_um])")

@@ -36,7 +36,7 @@ from scipy.optimize import least_squares
 
 from stellarframe.scenes.errors import StellarframeInputError
 
-__all__ = ["ReseauResult", "measure_reseau", "cross_model", "fit_cross", "FLAG_OUTLIER", "FLAG_MISSING",
+__all__ = ["ReseauResult", "CrossFit", "measure_reseau", "cross_model", "fit_cross", "FLAG_OUTLIER", "FLAG_MISSING",
            "FLAG_EDGE"]
 
 FLAG_OUTLIER, FLAG_MISSING, FLAG_EDGE = 1, 2, 4
@@ -54,12 +54,31 @@ def cross_model(uc: float, vc: float, arm_px: float, half_px: float, U: np.ndarr
             - _overlap(ax, 0.5, half_px) * _overlap(ay, 0.5, half_px))
 
 
-def fit_cross(img: np.ndarray, u0: float, v0: float, arm_px: float, half_px: float, *, free_shape: bool = False,
-              background: np.ndarray | None = None):
-    """Least-squares centre of a dark cross near (u0, v0).
+@dataclass(frozen=True)
+class CrossFit:
+    """One reseau cross fitted by :func:`fit_cross`: centre (px) with its sigmas (from the fit
+    covariance scaled by the residual variance), line depth (fraction of the light stopped), the arm
+    length and line half-width used or fitted (px), whether the fit is usable, and the depth's SNR."""
 
-    Returns ``(u, v, sigma_u, sigma_v, depth, arm, half, ok, depth_snr)``; sigmas from the fit
-    covariance scaled by the residual variance. ``free_shape`` also fits arm and half-width.
+    u_px: float
+    v_px: float
+    sigma_u_px: float
+    sigma_v_px: float
+    depth: float
+    arm_px: float
+    half_px: float
+    ok: bool
+    depth_snr: float
+
+
+_NO_FIT = CrossFit(math.nan, math.nan, math.nan, math.nan, math.nan, math.nan, math.nan, False, 0.0)
+
+
+def fit_cross(img: np.ndarray, u0: float, v0: float, arm_px: float, half_px: float, *, free_shape: bool = False,
+              background: np.ndarray | None = None) -> CrossFit:
+    """Least-squares centre of a dark cross near (u0, v0), a :class:`CrossFit`.
+
+    ``free_shape`` also fits arm and half-width.
     ``background``: an image of the ground without the cross (a grey closing of the scan); the model
     is then ``gain * background * (1 - depth * coverage)``, which follows textured ground that a
     plane cannot, instead of a plane.
@@ -68,7 +87,7 @@ def fit_cross(img: np.ndarray, u0: float, v0: float, arm_px: float, half_px: flo
     iu, iv = int(round(u0)), int(round(v0))
     H, W = img.shape
     if iu - R < 0 or iv - R < 0 or iu + R >= W or iv + R >= H:
-        return (math.nan,) * 7 + (False, 0.0)
+        return _NO_FIT
     V, U = np.mgrid[iv - R:iv + R + 1, iu - R:iu + R + 1].astype(float)
     sub = img[iv - R:iv + R + 1, iu - R:iu + R + 1].astype(float)
     b = float(np.median(sub))
@@ -93,20 +112,20 @@ def fit_cross(img: np.ndarray, u0: float, v0: float, arm_px: float, half_px: flo
         r = least_squares(lambda p: (model(p) - sub).ravel() / scale, p0, bounds=(lo, hi),
                           x_scale=[0.1, 0.1, 0.1, b, b * 1e-3 + 1e-9, b * 1e-3 + 1e-9] + ([0.5, 0.1] if free_shape else []))
     except ValueError:
-        return (math.nan,) * 7 + (False, 0.0)
+        return _NO_FIT
     J = r.jac
     dof = max(J.shape[0] - J.shape[1], 1)
     s2 = float(np.sum(r.fun**2)) / dof
     try:
         cov = np.linalg.inv(J.T @ J) * s2
     except np.linalg.LinAlgError:
-        return (math.nan,) * 7 + (False, 0.0)
+        return _NO_FIT
     su, sv = math.sqrt(max(cov[0, 0], 0)), math.sqrt(max(cov[1, 1], 0))
     uc, vc, depth = r.x[:3]
     arm, half = (r.x[6], r.x[7]) if free_shape else (arm_px, half_px)
     ok = bool(r.success) and depth > 0.05 and abs(uc - u0) < 2.5 and abs(vc - v0) < 2.5
     snr = float(depth / math.sqrt(max(cov[2, 2], 1e-30)))
-    return float(uc), float(vc), su, sv, float(depth), float(arm), float(half), ok, snr
+    return CrossFit(float(uc), float(vc), su, sv, float(depth), float(arm), float(half), ok, snr)
 
 
 def _four_arms(img: np.ndarray, u0: float, v0: float, arm: float, half: float, k_sigma: float = 3.0,
@@ -298,8 +317,8 @@ def measure_reseau(image: np.ndarray, rows: int, cols: int, pitch_px: float, *, 
         shapes = []
         for _, (uu, vv) in strong:
             res = fit_cross(img, uu, vv, arm, half, free_shape=True)
-            if res[7]:
-                shapes.append(res[5:7])
+            if res.ok:
+                shapes.append((res.arm_px, res.half_px))
         if shapes:
             arm, half = (float(x) for x in np.median(np.array(shapes), axis=0))
     import cv2
@@ -332,11 +351,11 @@ def measure_reseau(image: np.ndarray, rows: int, cols: int, pitch_px: float, *, 
         # a plane under the cross first (its sigma is honest on grain: normalised errors ~1); on
         # textured ground where the plane fit is not significant, the closing background
         res = fit_cross(img, uu, vv, arm, half)
-        if not (res[7] and res[8] >= min_depth_snr):
+        if not (res.ok and res.depth_snr >= min_depth_snr):
             res = fit_cross(img, uu, vv, arm, half, background=background)
-        if res[7] and res[8] >= min_depth_snr:
-            u[idx], v[idx] = res[0], res[1]
-            sig[idx] = math.hypot(res[2], res[3]) / math.sqrt(2)
+        if res.ok and res.depth_snr >= min_depth_snr:
+            u[idx], v[idx] = res.u_px, res.v_px
+            sig[idx] = math.hypot(res.sigma_u_px, res.sigma_v_px) / math.sqrt(2)
             flag[idx] = 0
     ok = flag == 0
     if ok.sum() >= 6:

@@ -10,6 +10,8 @@ import numpy as np
 
 from stellarframe.scenes.errors import DataError, StellarframeInputError
 from stellarframe.scenes.loader import load_scene
+from stellarframe.scenes.tables import float_column
+
 from .outputs import OutputDir, read_csv, write_csv, write_json
 from .provenance import provenance
 from stellarframe.render.detector import saturation_adu
@@ -161,7 +163,9 @@ def cmd_reseau(args) -> int:
 def cmd_measure(args) -> int:
     from stellarframe.measure.identify import match_nearest
     from stellarframe.measure.image_io import MeasuredImage, read_image
-    from .stellar import measure_image, stars_table
+    from stellarframe.measure.star_table import StarTable
+
+    from .stellar import measure_image
 
     scene = _scene(args, args.scene) if args.scene else None
     if args.psf_sigma_px is not None and not args.psf_sigma_px > 0:
@@ -195,18 +199,11 @@ def cmd_measure(args) -> int:
         m = match_nearest(cen.u_px, cen.v_px, fs.u_px, fs.v_px, scene.measure.match_radius_px)
         ids[m.det] = [f"HIP {h}" for h in fs.stars.hip[m.cat]]
     with out as stage:
-        write_csv(stage / "stars.csv", stars_table(det, cen, ids, gain))
+        StarTable.from_measurement(det, cen, ids, gain).write_csv(stage / "stars.csv")
         write_json(stage / "provenance.json", provenance(scene, command="measure", inputs={
             "image": str(args.image), "psf_sigma_px": sigma, "centroid": method, "threshold_sigma": thr}))
     print(f"measured {len(cen.u_px)} stars ({int((ids != '').sum())} identified) into {Path(args.out).resolve()}")
     return 0
-
-
-def _floats(col: list[str], name: str, path: Path) -> np.ndarray:
-    try:
-        return np.array([float(x) if x != "" else np.nan for x in col])
-    except ValueError:
-        raise DataError(f"{path}: column {name} holds a value that is not a number") from None
 
 
 def cmd_adjust(args) -> int:
@@ -214,40 +211,26 @@ def cmd_adjust(args) -> int:
     from stellarframe.scenes.forward import ForwardModel
     from stellarframe.adjust.attitude import attitude_from_pixels
 
-    from .stellar import FLAG_UNUSED_IN_ADJUSTMENT, solution_record
+    from stellarframe.measure.star_table import StarTable
+
+    from .stellar import solution_record
 
     d = Path(args.dir)
     if not d.is_dir():
         raise DataError(f"{d}: not a folder (expected the output folder of 'stellarframe measure' or 'run')")
     scene = _scene(args)
     path = d / "stars.csv"
-    cols = read_csv(path)
-    need = ("u_px", "v_px", "sigma_u_px", "sigma_v_px", "id")
-    missing = [c for c in need if c not in cols]
-    if missing:
-        raise DataError(f"{path}: missing column(s) {', '.join(missing)}")
-    u, v = _floats(cols["u_px"], "u_px", path), _floats(cols["v_px"], "v_px", path)
-    su, sv = _floats(cols["sigma_u_px"], "sigma_u_px", path), _floats(cols["sigma_v_px"], "sigma_v_px", path)
-    cuv = _floats(cols["cov_uv_px2"], "cov_uv_px2", path) if "cov_uv_px2" in cols else np.zeros_like(u)
-    flags = _floats(cols["flags"], "flags", path).astype(int) if "flags" in cols else np.zeros(len(u), int)
-    ids = np.array(cols["id"], dtype=object)
-    use = np.nonzero((ids != "") & ((flags & (FLAG_UNUSED_IN_ADJUSTMENT | 8)) == 0) & np.isfinite(u + v + su + sv))[0]
-    hips = []
-    for i in use:
-        t = ids[i].split()
-        if len(t) != 2 or t[0] != "HIP" or not t[1].isdigit():
-            raise DataError(f"{path}: id {ids[i]!r} on line {i + 2} is not of the form 'HIP <number>'")
-        hips.append(int(t[1]))
+    table = StarTable.read_csv(path)
+    use = table.for_adjustment()
+    hips = table.hip_numbers(use, source=str(path))
     if len(use) < 2:
         raise DataError(f"{path}: {len(use)} identified star(s) usable; the attitude needs at least 2 "
                         "(run 'stellarframe measure' with --scene to identify them)")
     fm = ForwardModel(scene)
     stars = load_hipparcos().by_hip(hips, fm.epoch)
-    cov = np.zeros((len(use), 2, 2))
-    cov[:, 0, 0], cov[:, 1, 1], cov[:, 0, 1], cov[:, 1, 0] = su[use] ** 2, sv[use] ** 2, cuv[use], cuv[use]
-    sol = attitude_from_pixels(fm, u[use], v[use], cov, stars)
+    sol = attitude_from_pixels(fm, table.u_px[use], table.v_px[use], table.cov_px2(use), stars)
     truth = scene if (d / "truth.csv").is_file() else None
-    rec = solution_record(sol, ids[use], truth)
+    rec = solution_record(sol, table.id[use], truth)
     with OutputDir(d) as stage:
         write_json(stage / "solution.json", rec)
     s = rec["sigma_arcsec"]
@@ -295,8 +278,7 @@ def cmd_precision(args) -> int:
             cols = read_csv(Path(args.layout))
             if "x_mm" not in cols or "y_mm" not in cols:
                 raise DataError(f"{args.layout}: needs columns x_mm,y_mm")
-            xy = np.stack([_floats(cols["x_mm"], "x_mm", Path(args.layout)),
-                           _floats(cols["y_mm"], "y_mm", Path(args.layout))], 1)
+            xy = np.stack([float_column(cols, "x_mm", args.layout), float_column(cols, "y_mm", args.layout)], 1)
             if len(xy) != n:
                 raise DataError(f"{args.layout}: holds {len(xy)} stars but --stars is {n}")
     except ValueError as exc:
@@ -339,7 +321,7 @@ def cmd_solve(args) -> int:
                              fit_k1=not args.no_distortion)
     if out is not None:
         with out as stage:
-            write_csv(stage / "stars.csv", table)
+            table.write_csv(stage / "stars.csv")
             write_json(stage / "solution.json", rec)
             write_json(stage / "provenance.json", provenance(None, command="solve", inputs={
                 "image": str(args.image), "fov_deg": args.fov_deg, "epoch_utc": args.epoch_utc}))

@@ -17,7 +17,9 @@ from pathlib import Path
 import numpy as np
 
 from stellarframe.scenes.errors import StellarframeInputError
+from stellarframe.scenes.tables import read_csv, write_csv
 
+# write_csv and read_csv are scenes/tables.py's, named here too for the stages' callers
 __all__ = ["OutputDir", "write_csv", "write_json", "read_csv", "to_jsonable"]
 
 
@@ -81,50 +83,3 @@ def to_jsonable(obj):
 
 def write_json(path: Path, obj) -> None:
     Path(path).write_text(json.dumps(to_jsonable(obj), indent=2, sort_keys=True) + "\n", encoding="utf-8")
-
-
-def _fmt(v) -> str:
-    if isinstance(v, (bool, np.bool_)):
-        return "true" if v else "false"
-    if isinstance(v, (float, np.floating)):
-        return "" if not math.isfinite(float(v)) else repr(float(v))
-    if isinstance(v, (int, np.integer)):
-        return str(int(v))
-    if v is None:
-        return ""
-    return str(v)
-
-
-def write_csv(path: Path, columns: dict) -> None:
-    """Write equal-length columns as CSV (floats in shortest round-trip form)."""
-    import csv
-
-    names = list(columns)
-    n = len(next(iter(columns.values()))) if names else 0
-    with open(path, "w", newline="", encoding="utf-8") as fh:
-        w = csv.writer(fh, lineterminator="\n")
-        w.writerow(names)
-        cols = [columns[k] for k in names]
-        for i in range(n):
-            w.writerow([_fmt(c[i]) for c in cols])
-
-
-def read_csv(path: Path) -> dict[str, list[str]]:
-    """Read a CSV into columns of strings; raises StellarframeInputError naming the file."""
-    import csv
-
-    p = Path(path)
-    if not p.is_file():
-        raise StellarframeInputError(f"{p}: file not found")
-    try:
-        with open(p, newline="", encoding="utf-8") as fh:
-            rows = list(csv.reader(fh))
-    except (UnicodeDecodeError, csv.Error) as exc:
-        raise StellarframeInputError(f"{p}: not a readable CSV file ({exc})") from None
-    if not rows:
-        raise StellarframeInputError(f"{p}: empty file (expected a header row)")
-    header = rows[0]
-    for k, r in enumerate(rows[1:], start=2):
-        if len(r) != len(header):
-            raise StellarframeInputError(f"{p}: line {k} has {len(r)} fields, the header has {len(header)}")
-    return {h: [r[i] for r in rows[1:]] for i, h in enumerate(header)}

@@ -97,7 +97,7 @@ def write_run_report(stage: Path, scene, rendered, det, cen, table, use, sol, re
     pitch_um = scene.camera.pixel_pitch_um
     _field_plot(stage / "field.png", rendered.adu, det, cen, use, sol, 1 / pitch_um)
     used = np.asarray(use)[sol.used]
-    sig_um = np.sqrt(0.5 * (table["sigma_u_px"][used] ** 2 + table["sigma_v_px"][used] ** 2)) * pitch_um
+    sig_um = np.sqrt(0.5 * (table.sigma_u_px[used] ** 2 + table.sigma_v_px[used] ** 2)) * pitch_um
     _residual_hist(stage / "residuals.png", sol, sig_um)
     cam = scene.camera
     d_mm = 0.5 * min(cam.width_px, cam.height_px) * cam.pixel_pitch_um * 1e-3

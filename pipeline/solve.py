@@ -136,7 +136,7 @@ def solve_image(path, fov_deg: float, *, epoch_utc: str = "2020-01-01T00:00:00",
         "conventions": "boresight = direction of the image centre (ICRS, catalogue frame at epoch_utc); "
                        "roll = angle of celestial north counter-clockwise from image up",
     }
-    from .stellar import stars_table
+    from stellarframe.measure.star_table import StarTable
 
-    table = stars_table(det, cen, ids, None)
+    table = StarTable.from_measurement(det, cen, ids, None)
     return rec, table

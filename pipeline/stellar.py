@@ -15,8 +15,9 @@ import numpy as np
 from stellarframe.adjust.attitude import AttitudeSolution, attitude_from_pixels
 from stellarframe.measure.centroid import Centroids, measure_centroids
 from stellarframe.render.detector import saturation_adu
-from stellarframe.measure.detect import FLAG_BLEND, FLAG_EDGE, FLAG_SATURATED, Detections, detect_stars
+from stellarframe.measure.detect import Detections, detect_stars
 from stellarframe.measure.identify import match_nearest
+from stellarframe.measure.star_table import FLAGS_NOT_FOR_ADJUSTMENT, StarTable
 from stellarframe.measure.image_io import MeasuredImage
 from stellarframe.render.fits_io import write_fits
 from stellarframe.render.stars import StarRender, render_star_field
@@ -29,11 +30,8 @@ from stellarframe.scenes.model import Scene
 from .outputs import write_csv, write_json
 from .provenance import provenance
 
-__all__ = ["StellarRun", "simulate_stellar", "measure_image", "stars_table", "solution_record", "write_render",
+__all__ = ["StellarRun", "simulate_stellar", "measure_image", "solution_record", "write_render",
            "run_stellar"]
-
-FLAG_UNUSED_IN_ADJUSTMENT = FLAG_SATURATED | FLAG_EDGE | FLAG_BLEND
-
 
 def measure_image(image: MeasuredImage, *, psf_sigma_px: float, method: str = "gaussian-fit",
                   threshold_sigma: float = 5.0, fit_sigma: bool = True) -> tuple[Detections, Centroids]:
@@ -44,15 +42,6 @@ def measure_image(image: MeasuredImage, *, psf_sigma_px: float, method: str = "g
                             method=method, psf_sigma_px=psf_sigma_px, gain_e_per_adu=image.gain_e_per_adu,
                             saturation_adu=image.saturation_adu, fit_sigma=fit_sigma)
     return det, cen
-
-
-def stars_table(det: Detections, cen: Centroids, ids, gain: float | None) -> dict:
-    """Columns of ``stars.csv`` (docs/conventions.md)."""
-    flux_e = cen.flux * gain if gain else cen.flux
-    flags = det.flags | np.where(cen.ok, 0, 8)
-    return {"u_px": cen.u_px, "v_px": cen.v_px, "sigma_u_px": cen.sigma_u_px, "sigma_v_px": cen.sigma_v_px,
-            "cov_uv_px2": cen.cov_px2[:, 0, 1], "flux_e": flux_e, "snr": cen.snr,
-            "sigma_psf_px": cen.sigma_psf_px, "flags": flags, "id": np.asarray(ids, dtype=object)}
 
 
 def _wrap_arcsec(d_rad: float) -> float:
@@ -153,8 +142,8 @@ def simulate_stellar(scene: Scene, catalog: Catalog | None = None) -> StellarRun
     m = match_nearest(cen.u_px, cen.v_px, fs.u_px, fs.v_px, scene.measure.match_radius_px)
     ids = np.array([""] * len(cen.u_px), dtype=object)
     ids[m.det] = [f"HIP {h}" for h in fs.stars.hip[m.cat]]
-    table = stars_table(det, cen, ids, d.gain_e_per_adu)
-    use = m.det[((table["flags"][m.det] & (FLAG_UNUSED_IN_ADJUSTMENT | 8)) == 0)]
+    table = StarTable.from_measurement(det, cen, ids, d.gain_e_per_adu)
+    use = m.det[((table.flags[m.det] & FLAGS_NOT_FOR_ADJUSTMENT) == 0)]
     cat_of = dict(zip(m.det.tolist(), m.cat.tolist()))
     cat_idx = np.array([cat_of[i] for i in use], dtype=np.int64)
     if use.size < 2:
@@ -184,7 +173,7 @@ def run_stellar(scene: Scene, stage: Path, *, catalog: Catalog | None = None, co
 
     r = simulate_stellar(scene, catalog)
     write_render(stage, scene, r.rendered)
-    write_csv(stage / "stars.csv", r.table)
+    r.table.write_csv(stage / "stars.csv")
     write_json(stage / "solution.json", r.record)
     write_json(stage / "provenance.json", provenance(scene, command=command, renderer=scene.render.renderer,
                                                      variant=r.rendered.variant))

@@ -50,7 +50,7 @@ def test_each_solution_has_covariance_and_stars(solutions):
         c = np.array(rec["covariance_euler_rad2"])
         assert np.all(np.isfinite(c)) and np.all(np.linalg.eigvalsh(c) > 0)
         assert 0 < rec["sigma_arcsec"]["boresight"] < 10
-        assert sum(1 for i in table["id"] if i) == rec["n_stars"]
+        assert sum(1 for i in table.id if i) == rec["n_stars"]
 
 
 def test_solve_command_writes_products(tmp_path, capsys):

@@ -10,7 +10,7 @@ from stellarframe.measure.systematic import target_centroid
 def fit_cross(img, u0: float, v0: float, arm_px: float, half_px: float) -> tuple[float, float]:
     """Least-squares centre of a dark cross near (u0, v0): the pixel-integrated two-rectangle model."""
     r = _fit_cross(img, u0, v0, arm_px, half_px)
-    return r[0], r[1]
+    return r.u_px, r.v_px
 
 
 def disk_centroid(img, u0: float, v0: float, radius_px: float) -> tuple[float, float]:
