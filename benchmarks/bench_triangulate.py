@@ -27,7 +27,7 @@ FT = 0.3048
 
 def _timed(scene_name, over, repeat):
     from stellarframe.adjust.frame_adjustment import build_and_solve, simulate_observations
-    from stellarframe.pipeline.triangulate import design_from_scene
+    from stellarframe.adjust.gopss_cases import design_from_scene
     from stellarframe.scenes.loader import load_scene
 
     design = design_from_scene(load_scene(ROOT / "scenes" / scene_name, over))

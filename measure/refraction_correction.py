@@ -16,7 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["SCHMID_INTEGRATED_REFRACTIVITY_M", "schmid_refraction_rad", "refraction_displacement_mm"]
+__all__ = ["SCHMID_INTEGRATED_REFRACTIVITY_M", "schmid_refraction_rad", "refraction_displacement_mm",
+           "correct_plate_refraction"]
 
 #: Schmid's constant: the standard atmosphere's integrated refractivity int (n - 1) dh, metres.
 SCHMID_INTEGRATED_REFRACTIVITY_M = 2.330
@@ -44,3 +45,29 @@ def refraction_displacement_mm(r_mm, focal_length_mm: float, height_m: float, **
     r = np.asarray(r_mm, float)
     alpha = np.arctan(r / focal_length_mm)
     return focal_length_mm * (1.0 + (r / focal_length_mm) ** 2) * schmid_refraction_rad(alpha, height_m, **kw)
+
+
+def correct_plate_refraction(x_mm, y_mm, focal_length_mm: float, R_cam_from_local, up_local, height_m: float,
+                             **kw) -> tuple[np.ndarray, np.ndarray]:
+    """Refraction-corrected plate coordinates (mm) of image points (x_mm, y_mm) of any photograph whose
+    attitude is known: each apparent ray is turned towards the nadir by Schmid's r_p(alpha)
+    (:func:`schmid_refraction_rad`, ``kw`` passed on) in the vertical plane through it.
+
+    ``R_cam_from_local`` (3, 3) is the camera attitude (docs/conventions.md: x = f X / Z, y = -f Y / Z
+    on the plate), ``up_local`` (3,) the unit vertical at the nadir, both in the same local axes.
+    """
+    f = focal_length_mm
+    R = np.asarray(R_cam_from_local, float)
+    up = np.asarray(up_local, float)
+    mx, my = np.asarray(x_mm, float), np.asarray(y_mm, float)
+    dl = np.c_[mx, -my, np.full_like(mx, f)] @ R  # camera -> local
+    dl /= np.linalg.norm(dl, axis=1)[:, None]
+    ca = -(dl @ up)
+    alpha = np.arccos(np.clip(ca, -1, 1))
+    rp = schmid_refraction_rad(alpha, height_m, **kw)
+    tang = dl + ca[:, None] * up
+    tang /= np.maximum(np.linalg.norm(tang, axis=1), 1e-300)[:, None]
+    a2 = alpha - rp
+    d2 = -np.cos(a2)[:, None] * up + np.sin(a2)[:, None] * tang
+    c2 = d2 @ R.T
+    return f * c2[:, 0] / c2[:, 2], -f * c2[:, 1] / c2[:, 2]

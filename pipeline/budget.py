@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from stellarframe.measure.film_correction import ReseauMarks, correct_points
-from stellarframe.measure.refraction_correction import schmid_refraction_rad
+from stellarframe.measure.refraction_correction import correct_plate_refraction
 from stellarframe.measure.systematic import (aberration_correction_mm, apply_comparator, calibrate_distortion,
                                   fit_comparator, target_centroid, undistort_plate)
 from stellarframe.scenes.errors import StellarframeInputError
@@ -121,22 +121,9 @@ def _ray_source(scene: Scene, fr, seed: int, effect: str) -> tuple[float, float]
         v_cam = cam.geom.R_cam_from_local @ cam.geom.velocity_local_m_s
         cx, cy = aberration_correction_mm(mx, my, f, v_cam)
     else:
-        # Schmid: turn each apparent ray towards the nadir by r_p(alpha); the attitude is known
-        R = cam.geom.R_cam_from_local
-        dc = np.c_[mx, -my, np.full_like(mx, f)]
-        dl = dc @ R  # camera -> local
-        dl /= np.linalg.norm(dl, axis=1)[:, None]
-        up = cam.up
-        ca = -(dl @ up)
-        alpha = np.arccos(np.clip(ca, -1, 1))
         H = float(np.linalg.norm(cam.cam_geo)) - cam.geom.r_surface_m - scene.terrain.mean_height_m
-        rp = schmid_refraction_rad(alpha, H, earth_radius_m=cam.geom.r_surface_m + scene.terrain.mean_height_m)
-        tang = dl + ca[:, None] * up
-        tang /= np.maximum(np.linalg.norm(tang, axis=1), 1e-300)[:, None]
-        a2 = alpha - rp
-        d2 = -np.cos(a2)[:, None] * up + np.sin(a2)[:, None] * tang
-        c2 = d2 @ R.T
-        cx, cy = f * c2[:, 0] / c2[:, 2], -f * c2[:, 1] / c2[:, 2]
+        cx, cy = correct_plate_refraction(mx, my, f, cam.geom.R_cam_from_local, cam.up, H,
+                                          earth_radius_m=cam.geom.r_surface_m + scene.terrain.mean_height_m)
     return _rms_um(mx - x, my - y), _rms_um(cx - x, cy - y)
 
 

@@ -11,7 +11,8 @@ import pytest
 
 from stellarframe.adjust.frame_adjustment import assemble, build_and_solve, simulate_observations
 from stellarframe.adjust.gauss_helmert import Prior, normal_step, solve
-from stellarframe.pipeline.triangulate import design_from_scene, monte_carlo
+from stellarframe.adjust.gopss_cases import design_from_scene
+from stellarframe.pipeline.triangulate import monte_carlo
 from stellarframe.scenes.errors import StellarframeInputError
 from stellarframe.scenes.loader import load_scene
 
