@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from stellarframe.scenes.raster import read_raster
 from stellarframe.scenes.errors import DataError
 
 __all__ = ["MeasuredImage", "read_image", "check_image"]
@@ -97,15 +98,16 @@ def read_image(path: str | Path) -> MeasuredImage:
         return MeasuredImage(check_image(data, str(p)), gain, sat, keep)
     import cv2
 
-    raw = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-    if raw is None:
-        raise DataError(f"{p}: not a readable image (expected FITS, TIFF, PNG or JPEG)")
+    try:
+        raw = read_raster(p).data
+    except ValueError as exc:
+        raise DataError(f"{p}: {exc}") from None
     sat = float(np.iinfo(raw.dtype).max) if np.issubdtype(raw.dtype, np.integer) else None
     if raw.ndim == 3:
         if raw.shape[2] == 4:
-            raw = cv2.cvtColor(raw, cv2.COLOR_BGRA2GRAY)
+            raw = cv2.cvtColor(raw, cv2.COLOR_RGBA2GRAY)
         elif raw.shape[2] == 3:
-            raw = cv2.cvtColor(raw, cv2.COLOR_BGR2GRAY)
+            raw = cv2.cvtColor(raw, cv2.COLOR_RGB2GRAY)
         else:
             raise DataError(f"{p}: unsupported {raw.shape[2]}-channel image")
     return MeasuredImage(check_image(raw, str(p)), None, sat, {})

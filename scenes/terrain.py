@@ -10,7 +10,7 @@ holds the whole terrain (docs/targets.md, Terrain frames: "each tile loads only 
 - A file: ``.npy`` (with ``terrain.dem_extent_deg``) or a GeoTIFF in EPSG:4326 (its tie point and
   pixel scale give the extent; a .npy is memory-mapped, a GeoTIFF read whole). Holes (NaN, or GDAL's nodata)
   are refused with the file named: a DEM with holes has no ground to render there.
-- Albedo from a file (``.npy`` or any image imageio reads, one channel or RGB averaged) spans the
+- Albedo from a file (``.npy`` or any image file scenes/raster.py reads, one channel or RGB averaged) spans the
   DEM's extent; its aspect ratio must match the DEM's (a texture of the wrong shape is an error).
 """
 
@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import SceneError
+from .raster import read_raster
 from .model import Scene
 
 __all__ = ["GeoGrid", "FractalGrid", "ArrayGrid", "TerrainSource", "terrain_source", "value_noise"]
@@ -143,19 +144,13 @@ def read_array(path: Path, *, file: str, key: str) -> tuple[np.ndarray, tuple | 
         if path.suffix.lower() == ".npy":
             return np.load(path, mmap_mode="r"), None
         if path.suffix.lower() in (".tif", ".tiff"):
-            import tifffile
-
-            with tifffile.TiffFile(path) as tf:
-                page = tf.pages[0]
-                # read the tag values while the file is open
-                scale = page.tags.get("ModelPixelScaleTag")
-                scale = None if scale is None else tuple(scale.value)
-                tie = page.tags.get("ModelTiepointTag")
-                tie = None if tie is None else tuple(tie.value)
-                nodata = page.tags.get("GDAL_NODATA")
-                nodata = None if nodata is None else nodata.value
-                arr = page.asarray()
-            arr = np.asarray(arr, dtype=np.float64)
+            r = read_raster(path)
+            scale = r.tags.get("ModelPixelScaleTag")
+            scale = None if scale is None else tuple(scale)
+            tie = r.tags.get("ModelTiepointTag")
+            tie = None if tie is None else tuple(tie)
+            nodata = r.tags.get("GDAL_NODATA")
+            arr = np.asarray(r.data, dtype=np.float64)
             if nodata is not None:
                 arr[arr == float(str(nodata).strip("\x00"))] = np.nan
             extent = None
@@ -166,9 +161,7 @@ def read_array(path: Path, *, file: str, key: str) -> tuple[np.ndarray, tuple | 
                 extent = (lat_n - sy * (arr.shape[0] - 0.5), lat_n - 0.5 * sy, lon_w + 0.5 * sx,
                           lon_w + sx * (arr.shape[1] - 0.5))
             return arr, extent
-        import imageio.v3 as iio
-
-        arr = np.asarray(iio.imread(path), dtype=np.float64)
+        arr = np.asarray(read_raster(path).data, dtype=np.float64)
         if arr.ndim == 3:
             arr = arr[..., :3].mean(axis=2) / (255.0 if arr.max() > 1 else 1.0)
         elif arr.max() > 1:
