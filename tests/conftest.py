@@ -24,6 +24,27 @@ def pytest_configure(config):
         os.environ["STELLARFRAME_CACHE"] = config._stellarframe_cache
 
 
+def _no_mitsuba_reason() -> str | None:
+    """Why Mitsuba's vectorised variants cannot run here, or None when one can."""
+    try:
+        import mitsuba  # noqa: F401
+    except ImportError:
+        return "mitsuba is not installed"
+    from stellarframe.render.variant import choose_variant
+
+    if choose_variant("auto").startswith("scalar"):
+        return "no vectorised Mitsuba variant here (needs libLLVM >= 19, which ./dev installs, or a CUDA GPU)"
+    return None
+
+
+def pytest_runtest_setup(item):
+    """Every ``mitsuba`` test skips for the same reason where Mitsuba cannot render."""
+    if item.get_closest_marker("mitsuba") is not None:
+        reason = _no_mitsuba_reason()
+        if reason:
+            pytest.skip(reason)
+
+
 def pytest_unconfigure(config):
     tmp = getattr(config, "_stellarframe_cache", None)
     if tmp:

@@ -88,6 +88,7 @@ def test_tight_constraints_keep_the_priors():
         assert np.max(np.abs(got - p.mean) / np.sqrt(np.diag(p.cov))) < 1e-3, p.name
 
 
+@pytest.mark.slow
 def test_monte_carlo_consistency_of_the_three_photo_model():
     """1000 trials of image and constraint noise: empirical variances over predicted within 10 % for
     every camera, orbit and attitude parameter and every landmark coordinate; chi-square rejection 5 %."""

@@ -97,6 +97,7 @@ def test_known_smooth_film_field_is_corrected_below_0_1_um():
         assert np.sqrt(np.mean(err_um**2)) < KNOWN_FIELD_UM, method
 
 
+@pytest.mark.slow
 def test_uncertainty_propagation_matches_monte_carlo():
     """Mark noise of 0.05 px: the propagated sigma of corrected points equals the Monte Carlo spread."""
     A = np.array([[50.0, 0.0], [0.0, -50.0]])

@@ -8,6 +8,8 @@ from scipy.spatial import cKDTree
 
 from ..conftest import real_data
 
+pytestmark = [pytest.mark.real_data]
+
 #: docs/targets.md, Centroids and identification: >= 95 % of SExtractor's FLAGS == 0 objects found (within 1 px)
 FOUND_FRACTION = 0.95
 MATCH_RADIUS_PX = 1.0

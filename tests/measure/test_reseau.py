@@ -52,6 +52,8 @@ def _truth(d):
     return u[r], v[r], occluded
 
 
+@pytest.mark.mitsuba
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["clean", "grain"])
 def test_rendered_reseau_is_found_and_measured(frames, name):
     d = frames[name]
@@ -72,6 +74,7 @@ def test_rendered_reseau_is_found_and_measured(frames, name):
             assert SIGMA_RATIO_RANGE[0] < np.std(z) < SIGMA_RATIO_RANGE[1], axis
 
 
+@pytest.mark.real_data
 def test_real_kh9_scan():
     """KH-9 1216-5 (half a): 23 x 24 crosses at ~71.9 px; most lie on dark sea or bright ice and are
     not visible. The nodes an outside matched filter found (the rough list) are the visible ones we
@@ -94,6 +97,8 @@ def test_real_kh9_scan():
     assert res.summary["affine_residual_rms_px"] < 2.0
 
 
+@pytest.mark.mitsuba
+@pytest.mark.slow
 def test_reseau_command_and_its_refusals(frames, tmp_path, capsys):
     out = tmp_path / "r"
     assert main(["reseau", str(frames["grain"] / "frame.zarr"), "--rows", "23", "--cols", "46", "--pitch-px", "100",

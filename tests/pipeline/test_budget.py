@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from stellarframe.pipeline.budget import TABLE_3_3_UM, spacing_study
 from stellarframe.pipeline.cli import main
@@ -17,6 +18,8 @@ SCENE = SCENES / "gopss-terrain.toml"
 GOPSS_FILM_UM = (1.0, 2.0)
 
 
+@pytest.mark.mitsuba
+@pytest.mark.slow
 def test_budget_command(tmp_path, capsys):
     out = tmp_path / "b"
     assert main(["budget", str(SCENE), "--out", str(out), "--trials", "3", "--mensuration-trials", "1",

@@ -16,6 +16,8 @@ from stellarframe.pipeline.cli import main
 
 from ..conftest import SCENES
 
+pytestmark = [pytest.mark.slow]
+
 SCENE = str(SCENES / "qian-stellar.toml")
 PY = sys.executable
 

@@ -50,6 +50,7 @@ def test_same_seed_gives_byte_identical_products(qian_runs):
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
 
 
+@pytest.mark.slow
 def test_a_different_seed_changes_the_noise_and_the_true_sky_only(tmp_path, qian_runs):
     from astropy.io import fits
 

@@ -10,6 +10,8 @@ import pytest
 
 from ..conftest import real_data
 
+pytestmark = [pytest.mark.slow, pytest.mark.real_data]
+
 #: docs/targets.md, Centroids and identification: 30" on the boresight, for >= 11 of the 13 images. The reference solutions
 #: are two solvers agreeing (a few arcsec systematic); 30" is 0.4 px on the 10-degree, 512-px frames.
 BORESIGHT_TOL_ARCSEC = 30.0

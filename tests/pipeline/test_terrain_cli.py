@@ -32,6 +32,8 @@ def _frame(out: Path) -> np.ndarray:
     return zarr.open_array(str(out / "frame.zarr"), mode="r")[:]
 
 
+@pytest.mark.mitsuba
+@pytest.mark.slow
 def test_render_window_through_a_dask_cluster(tmp_path, capsys):
     out = tmp_path / "frame"
     assert main(["render", str(SCENE), "--out", str(out), "--workers", "2", *WINDOW]) == 0
@@ -51,6 +53,7 @@ def test_render_window_through_a_dask_cluster(tmp_path, capsys):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["frame"], "partial or staging folders left behind"
 
 
+@pytest.mark.mitsuba
 def test_same_command_twice_gives_the_same_frame(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
     for o in (a, b):
@@ -59,6 +62,8 @@ def test_same_command_twice_gives_the_same_frame(tmp_path):
     assert (a / "truth.csv").read_bytes() == (b / "truth.csv").read_bytes()
 
 
+@pytest.mark.mitsuba
+@pytest.mark.slow
 def test_sigkilled_render_resumes_and_equals_an_uninterrupted_one(tmp_path):
     """Kill the render (SIGKILL) after its first tile; the rerun keeps the finished tiles, renders the
     rest, and the frame equals one rendered in one go."""
@@ -177,6 +182,7 @@ def test_render_refuses_bad_tile_arguments(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.mitsuba
 def test_geotiff_dem_and_digital_back(tmp_path):
     """A GeoTIFF DEM (EPSG:4326 tie point + pixel scale) is read with its georeference, and a
     digital back gives ADU through the detector model."""

@@ -21,15 +21,13 @@ FIDELITY_MAX_PX = 3e-3
 FLUX_RMS = 5e-3
 
 
-def _mitsuba_or_skip():
-    from stellarframe.render.variant import choose_variant, find_libllvm
+pytestmark = pytest.mark.mitsuba
 
-    try:
-        import mitsuba  # noqa: F401
-    except ImportError:
-        pytest.skip("mitsuba not installed")
-    if find_libllvm() is None:
-        pytest.skip("no libLLVM >= 19: the llvm variants cannot run here (./dev installs libllvm19)")
+
+def _mitsuba_or_skip():
+    """The variant the tests run (the ``mitsuba`` marker has skipped them where none can)."""
+    from stellarframe.render.variant import choose_variant
+
     return choose_variant("auto")
 
 

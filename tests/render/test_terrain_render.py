@@ -17,7 +17,7 @@ from stellarframe.pipeline.terrain import terrain_truth
 from ..conftest import SCENES
 from .terrain_measure import disk_centroid, fit_cross
 
-mi = pytest.importorskip("mitsuba")
+pytestmark = [pytest.mark.mitsuba, pytest.mark.slow]
 
 TERRAIN = SCENES / "gopss-terrain.toml"
 #: docs/targets.md, Terrain frames: a noise-free reseau cross's centroid agrees with truth.csv
