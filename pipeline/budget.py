@@ -29,6 +29,8 @@ Sources (GOPSS Table 3-3 values in um) and what corrects them here:
 
 from __future__ import annotations
 
+from types import MappingProxyType
+
 import dataclasses
 import math
 import time
@@ -48,8 +50,8 @@ from stellarframe.scenes.terrain_frame import terrain_frame
 __all__ = ["TABLE_3_3_UM", "SPEC_UM", "run_budget", "spacing_study"]
 
 #: GOPSS Table 3-3, residual errors after correction, microns
-TABLE_3_3_UM = {"film_distortion": 1.5, "refraction": 0.6, "camera_calibration": 1.5, "aberration": 0.0,
-                "comparator_calibration": 0.5, "camera_mechanisms": 1.6}
+TABLE_3_3_UM = MappingProxyType({"film_distortion": 1.5, "refraction": 0.6, "camera_calibration": 1.5, "aberration": 0.0,
+                "comparator_calibration": 0.5, "camera_mechanisms": 1.6})
 TABLE_3_3_TOTAL_UM = 2.7
 #: the photo-coordinate specification with mensuration (GOPSS)
 SPEC_UM = 4.0

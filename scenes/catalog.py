@@ -14,6 +14,8 @@ neglected).
 
 from __future__ import annotations
 
+from types import MappingProxyType
+
 import dataclasses
 import hashlib
 import os
@@ -34,9 +36,9 @@ __all__ = ["Catalog", "StarSet", "load_hipparcos", "cache_dir"]
 
 _CACHE_VERSION = "1"
 # Column indices in hip2.dat (whitespace-separated; ReadMe of I/311).
-_COLS = {"hip": 0, "ra_rad": 4, "dec_rad": 5, "plx_mas": 6, "pmra_mas_yr": 7, "pmdec_mas_yr": 8,
+_COLS = MappingProxyType({"hip": 0, "ra_rad": 4, "dec_rad": 5, "plx_mas": 6, "pmra_mas_yr": 7, "pmdec_mas_yr": 8,
          "e_ra_mas": 9, "e_dec_mas": 10, "e_plx_mas": 11, "e_pmra_mas_yr": 12, "e_pmdec_mas_yr": 13,
-         "hp_mag": 19, "b_v_mag": 23}
+         "hp_mag": 19, "b_v_mag": 23})
 
 
 def cache_dir() -> Path:

@@ -20,6 +20,8 @@ rms ``scanner_error_um`` (~0.5 um, GOPSS Table 3-3's comparator calibration), th
 
 from __future__ import annotations
 
+from types import MappingProxyType
+
 import math
 from dataclasses import dataclass
 
@@ -30,8 +32,8 @@ from .model import Scene
 __all__ = ["RandomField", "FilmModel", "Scanner", "ReseauLayout", "reseau_layout", "stream"]
 
 #: sub-streams of the scene seed (numpy SeedSequence spawn keys), one per random part of a frame
-STREAMS = {"film": 7, "scanner": 8, "reseau": 9, "landmarks": 10, "dem": 11, "albedo": 12, "noise": 13,
-           "unflatness": 14}
+STREAMS = MappingProxyType({"film": 7, "scanner": 8, "reseau": 9, "landmarks": 10, "dem": 11, "albedo": 12, "noise": 13,
+           "unflatness": 14})
 
 
 def stream(scene: Scene, name: str, *extra: int) -> np.random.Generator:

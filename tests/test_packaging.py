@@ -41,3 +41,58 @@ def test_no_import_climbs_above_its_folder():
     for sub in PRODUCT[:-1]:
         link = ROOT / "stellarframe" / sub
         assert link.is_symlink() and link.resolve() == (ROOT / sub).resolve(), sub
+
+
+def _product_modules():
+    import ast
+
+    for folder in PRODUCT:
+        for f in sorted((ROOT / folder).glob("*.py")):
+            yield f"{folder}/{f.name}", ast.parse(f.read_text())
+
+
+def test_no_module_level_mutable_state():
+    """No module holds a list, dict, set, counter or other mutable object at its top level (caches are
+    objects their callers own; constant tables are tuples or MappingProxyType)."""
+    import ast
+
+    mutable_calls = {"dict", "list", "set", "defaultdict", "OrderedDict", "Counter", "count", "deque", "bytearray"}
+    bad = []
+    for name, tree in _product_modules():
+        for node in tree.body:
+            if isinstance(node, ast.Global):
+                bad.append(f"{name}:{node.lineno} global")
+            targets = node.targets if isinstance(node, ast.Assign) else [node.target] if isinstance(node, ast.AnnAssign) else []
+            value = getattr(node, "value", None)
+            if not targets or value is None or any(getattr(t, "id", "") == "__all__" for t in targets):
+                continue
+            call = value.func.attr if isinstance(value, ast.Call) and isinstance(value.func, ast.Attribute) else \
+                value.func.id if isinstance(value, ast.Call) and isinstance(value.func, ast.Name) else None
+            if isinstance(value, (ast.List, ast.Dict, ast.Set, ast.ListComp, ast.DictComp, ast.SetComp)) \
+                    or call in mutable_calls:
+                bad.append(f"{name}:{node.lineno}")
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Global):
+                bad.append(f"{name}:{node.lineno} global")
+    assert not bad, bad
+
+
+def test_no_private_name_reached_across_modules():
+    """``from stellarframe.x import _name`` and ``module._name`` of another stellarframe module are absent."""
+    import ast
+
+    bad = []
+    for name, tree in _product_modules():
+        mods = set()
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith(("stellarframe", "")) and (
+                    node.level > 0 or (node.module or "").startswith("stellarframe")):
+                for a in node.names:
+                    if a.name.startswith("_") and not a.name.startswith("__"):
+                        bad.append(f"{name}:{node.lineno} imports {a.name}")
+                    mods.add(a.asname or a.name)
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Attribute) and node.attr.startswith("_") and not node.attr.startswith("__") \
+                    and isinstance(node.value, ast.Name) and node.value.id in mods:
+                bad.append(f"{name}:{node.lineno} {node.value.id}.{node.attr}")
+    assert not bad, bad
