@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from stellarframe.adjust.consistency import TAIL_P, TAIL_Z, TestResult, bias_test, rate_test, sigma_ratio_test
 from stellarframe.scenes.errors import SceneError, StellarframeInputError
 from stellarframe.scenes.loader import apply_overrides, parse_override, parse_scene, scene_hash, scene_to_dict
 from stellarframe.scenes.model import Scene
@@ -89,6 +90,8 @@ def _row(rec: dict, trial: int, seed: int, point: dict, timings: dict) -> dict:
     row.update(ra_deg=rec["ra_deg"], dec_deg=rec["dec_deg"], swing_deg=rec["swing_deg"], m0_um=rec["m0_um"],
                n_stars=rec["n_stars"], redundancy=rec["redundancy"], chi2=rec["chi2"], chi2_pvalue=rec["chi2_pvalue"],
                n_rejected=len(rec.get("rejected", [])))
+    c = tr.get("centroids", {})
+    row.update({f"centroid_{k}": c.get(k, 0) for k in ("n", "sumsq_u", "sumsq_v", "beyond_u", "beyond_v")})
     row.update(timings)
     return row
 
@@ -217,26 +220,50 @@ def summarise(out: Path, base: Scene, expected: int, keys: list[str], *, wall_s:
     for g, rs in groups.items():
         n = len(rs)
         pt = {"parameters": dict(zip(keys, g)), "trials": n, "angles": {}}
+        tests: list[TestResult] = []
         for a, err_key, sig_key in (("ra_cosdec", "error_ra_cosdec_arcsec", "sigma_apriori_ra_cosdec_arcsec"),
                                     ("dec", "error_dec_arcsec", "sigma_apriori_dec_arcsec"),
                                     ("swing", "error_swing_arcsec", "sigma_apriori_swing_arcsec")):
             e = np.array([r[err_key] for r in rs])
             s = np.array([r[sig_key] for r in rs])
-            z = e / s
-            ratio = float(np.sqrt(np.mean(z**2)))  # the errors have zero mean: rms of the normalised errors
-            lo = float(np.sqrt(stats.chi2.ppf(0.025, n) / n)) if n > 1 else float("nan")
-            hi = float(np.sqrt(stats.chi2.ppf(0.975, n) / n)) if n > 1 else float("nan")
-            pt["angles"][a] = {"empirical_over_predicted": ratio, "band95": [lo, hi],
+            # the rms of the normalised errors (they should have zero mean: the bias test says so)
+            ratio = sigma_ratio_test(e / s, f"{a}: empirical / predicted sigma")
+            bias, mean, se = bias_test(e, f"{a}: bias z (mean error / standard error)")
+            pt["angles"][a] = {"empirical_over_predicted": ratio.value, "band95": list(ratio.band),
                                "empirical_arcsec": float(np.sqrt(np.mean(e**2))),
                                "predicted_arcsec": float(np.sqrt(np.mean(s**2))),
-                               "mean_error_arcsec": float(np.mean(e))}
+                               "mean_error_arcsec": mean, "mean_error_standard_error_arcsec": se,
+                               "bias_z": bias.value, "bias_z_max": bias.band[1]}
+            tests += [ratio, bias]
         p = np.array([r["chi2_pvalue"] for r in rs])
         pt["chi2_reject_rate_5pct"] = float(np.mean(p < 0.05))
+        chi2 = rate_test(int(np.sum(p < 0.05)), n, 0.05, "chi-square rejection rate at alpha 5 %")
+        pt["chi2_reject_band"] = list(chi2.band)
+        tests.append(chi2)
+        # the centroids of the stars given to the adjustment, pooled over the trials
+        nc = int(sum(r.get("centroid_n", 0) for r in rs))
+        if nc > 1:
+            pt["centroids"] = {"n": nc}
+            for ax in ("u", "v"):
+                std = float(np.sqrt(sum(r[f"centroid_sumsq_{ax}"] for r in rs) / nc))
+                lo, hi = (float(np.sqrt(stats.chi2.ppf(q, nc) / nc)) for q in (0.025, 0.975))
+                t_std = TestResult(f"centroids {ax}: std of the normalised errors", std, (lo, hi), nc, lo <= std <= hi)
+                t_tail = rate_test(int(sum(r[f"centroid_beyond_{ax}"] for r in rs)), nc, TAIL_P,
+                                   f"centroids {ax}: fraction beyond {TAIL_Z} sigma")
+                pt["centroids"][ax] = {"normalised_std": std, "band95": [lo, hi],
+                                       "fraction_beyond_3p29": t_tail.value, "fraction_band": list(t_tail.band),
+                                       "fraction_expected": TAIL_P}
+                tests += [t_std, t_tail]
+        pt["tests"] = {t.name: t.record() for t in tests}
+        pt["failed_tests"] = [t.describe() for t in tests if not t.passed]
         pt["n_stars_median"] = float(np.median([r["n_stars"] for r in rs]))
         pt["m0_um_median"] = float(np.median([r["m0_um"] for r in rs]))
         times = [r["time_trial_s"] for r in rs]
         pt["time_trial_s_median"] = float(np.median(times))
         summary["points"].append(pt)
+    summary["failed_tests"] = [f"{', '.join(f'{k}={v}' for k, v in p['parameters'].items()) or 'nominal'}: {t}"
+                               for p in summary["points"] for t in p["failed_tests"]]
+    summary["all_tests_pass"] = not summary["failed_tests"]
     if ran and wall_s == wall_s:
         summary["trials_per_s"] = ran / wall_s
     from .outputs import write_json

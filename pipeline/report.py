@@ -194,14 +194,17 @@ def write_campaign_report(out: Path, summary: dict, budget: dict | None = None) 
     rows = []
     for p in pts:
         cells = "".join(f"<td>{p['angles'][a]['empirical_over_predicted']:.3f} "
-                        f"[{p['angles'][a]['band95'][0]:.3f}, {p['angles'][a]['band95'][1]:.3f}]</td>" for a in angles)
+                        f"[{p['angles'][a]['band95'][0]:.3f}, {p['angles'][a]['band95'][1]:.3f}]; "
+                        f"z {p['angles'][a].get('bias_z', float('nan')):+.2f}</td>" for a in angles)
         par = html.escape(", ".join(f"{k}={v}" for k, v in p["parameters"].items()) or "nominal")
         rows.append(f"<tr><td>{par}</td><td>{p['trials']}</td>{cells}<td>{100 * p['chi2_reject_rate_5pct']:.1f} %</td></tr>")
     page = f"""<!doctype html><html><head><meta charset="utf-8"><title>stellarframe campaign</title>
 <style>body{{font-family:sans-serif;max-width:60em;margin:2em auto}}table{{border-collapse:collapse}}
 td,th{{border:1px solid #ccc;padding:.2em .6em;text-align:right}}</style></head><body>
 <h1>Campaign: {html.escape(str(summary['scene']))}</h1>
-<p>{summary['trials_total']} trials. Empirical / predicted (a-priori) sigma per angle with its 95 % band.</p>
+<p>{summary['trials_total']} trials. Empirical / predicted (a-priori) sigma per angle with its 95 % band,
+and the bias z = mean error / its standard error (a bias when |z| > 3).</p>
+{_tests_section(summary)}
 <table><tr><th>point</th><th>trials</th><th>alpha0 cos delta0</th><th>delta0</th><th>kappa0</th><th>chi2 rejects</th></tr>
 {''.join(rows)}</table>
 <img src="precision.png" alt="precision" style="max-width:100%">
@@ -210,6 +213,17 @@ td,th{{border:1px solid #ccc;padding:.2em .6em;text-align:right}}</style></head>
 </body></html>
 """
     (out / "report.html").write_text(page, encoding="utf-8")
+
+
+def _tests_section(summary: dict) -> str:
+    """Every failed test of a campaign, flagged; or the statement that all pass."""
+    failed = summary.get("failed_tests")
+    if failed is None:
+        return ""
+    if not failed:
+        return '<p style="color:#060"><b>All tests pass</b> (sigma ratios, biases, chi-square rates, centroids).</p>'
+    items = "".join(f"<li>{html.escape(t)}</li>" for t in failed)
+    return f'<div style="color:#a00"><b>{len(failed)} test(s) fail:</b><ul>{items}</ul></div>'
 
 
 def budget_chart(path: Path, budget: dict) -> None:

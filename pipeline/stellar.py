@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from stellarframe.adjust.attitude import AttitudeSolution, attitude_from_pixels
+from stellarframe.adjust.consistency import TAIL_Z
 from stellarframe.measure.centroid import Centroids, measure_centroids
 from stellarframe.render.detector import saturation_adu
 from stellarframe.measure.detect import Detections, detect_stars
@@ -30,7 +31,7 @@ from stellarframe.scenes.model import Scene
 from .outputs import write_csv, write_json
 from .provenance import provenance
 
-__all__ = ["StellarRun", "simulate_stellar", "measure_image", "solution_record", "write_render",
+__all__ = ["StellarRun", "simulate_stellar", "measure_image", "centroid_scores", "solution_record", "write_render",
            "run_stellar"]
 
 def measure_image(image: MeasuredImage, *, psf_sigma_px: float, method: str = "gaussian-fit",
@@ -42,6 +43,16 @@ def measure_image(image: MeasuredImage, *, psf_sigma_px: float, method: str = "g
                             method=method, psf_sigma_px=psf_sigma_px, gain_e_per_adu=image.gain_e_per_adu,
                             saturation_adu=image.saturation_adu, fit_sigma=fit_sigma)
     return det, cen
+
+
+def centroid_scores(u_px, v_px, sigma_u_px, sigma_v_px, u_true_px, v_true_px) -> dict:
+    """Scoring against the truth (campaigns, never the chain): the measured centroids' errors over their
+    stated sigmas, as sums a campaign pools over trials: count, sums of squares per axis and the
+    number beyond :data:`~stellarframe.adjust.consistency.TAIL_Z` per axis."""
+    zu = (np.asarray(u_px) - u_true_px) / np.asarray(sigma_u_px)
+    zv = (np.asarray(v_px) - v_true_px) / np.asarray(sigma_v_px)
+    return {"n": int(zu.size), "sumsq_u": float(np.sum(zu**2)), "sumsq_v": float(np.sum(zv**2)),
+            "beyond_u": int(np.sum(np.abs(zu) > TAIL_Z)), "beyond_v": int(np.sum(np.abs(zv) > TAIL_Z))}
 
 
 def _wrap_arcsec(d_rad: float) -> float:
@@ -153,6 +164,8 @@ def simulate_stellar(scene: Scene, catalog: Catalog | None = None) -> StellarRun
     sol = attitude_from_pixels(fm, cen.u_px[use], cen.v_px[use], cen.cov_px2[use], fs.stars.take(cat_idx))
     t3 = time.perf_counter()
     rec = solution_record(sol, ids[use], scene)
+    rec["truth"]["centroids"] = centroid_scores(cen.u_px[use], cen.v_px[use], cen.sigma_u_px[use], cen.sigma_v_px[use],
+                                                fs.u_px[cat_idx], fs.v_px[cat_idx])
     rec["identification"] = {"detections": int(len(cen.u_px)), "identified": int(m.det.size),
                              "used": int(use.size), "ambiguous": int(m.ambiguous.size),
                              "unmatched_detections": int(m.unmatched_det.size),

@@ -23,7 +23,7 @@ from stellarframe.scenes.model import Scene
 from stellarframe.scenes.photometry import expected_electrons
 from stellarframe.adjust.attitude import attitude_from_pixels
 
-from .stellar import solution_record
+from .stellar import centroid_scores, solution_record
 
 __all__ = ["simulate_windows"]
 
@@ -95,4 +95,6 @@ def simulate_windows(scene: Scene, catalog: Catalog, memo: dict | None = None) -
     mv_fit = c.v_px - (row * size + half) + v0
     sol = attitude_from_pixels(fm, mu_fit[ok], mv_fit[ok], c.cov_px2[ok], stars.take(np.nonzero(ok)[0]))
     ids = np.array([f"HIP {h}" for h in stars.hip[ok]], dtype=object)
-    return solution_record(sol, ids, scene)
+    rec = solution_record(sol, ids, scene)
+    rec["truth"]["centroids"] = centroid_scores(mu_fit[ok], mv_fit[ok], c.sigma_u_px[ok], c.sigma_v_px[ok], u[ok], v[ok])
+    return rec

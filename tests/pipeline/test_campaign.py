@@ -123,6 +123,15 @@ def test_predicted_and_actual_precision_agree_in_a_short_campaign(tmp_path):
         lo, hi = v["band95"]
         # 4-sigma-wide version of the 95 % band: a failure is a real inconsistency, not bad luck
         assert lo - 0.05 <= v["empirical_over_predicted"] <= hi + 0.05, (a, v)
+        # the bias test is reported with its standard error (pass or fail is the campaign's finding)
+        assert abs(v["bias_z"] - v["mean_error_arcsec"] / v["mean_error_standard_error_arcsec"]) < 1e-9
+    p = s["points"][0]
+    c = p["centroids"]
+    assert c["n"] >= 300 * 2 and 0.9 < c["u"]["normalised_std"] < 1.1 and 0.9 < c["v"]["normalised_std"] < 1.1
+    # every test is recorded, and the failed list is exactly the tests that did not pass
+    assert {t for t, r in p["tests"].items() if not r["passed"]} == {f.split(" outside ")[0].rsplit(" ", 1)[0]
+                                                                      for f in p["failed_tests"]}
+    assert s["all_tests_pass"] == (not s["failed_tests"])
     assert (out / "report.html").is_file() and (out / "precision.png").is_file()
 
 
