@@ -96,6 +96,10 @@ class AttitudeSolution:
     w_max: np.ndarray
     calibration: dict | None = None
     notes: list = field(default_factory=list)
+    #: the global (overall model) test of Baarda's procedure, on all input stars before data snooping:
+    #: chi-square and its p-value (the snooped chi2 above is biased low, having lost its largest residuals)
+    chi2_global: float = float("nan")
+    chi2_global_pvalue: float = float("nan")
 
     @property
     def sigma_arcsec(self) -> dict:
@@ -275,6 +279,11 @@ def solve_attitude(directions_icrs, x_mm, y_mm, cov_mm2, f_mm: float, R0: np.nda
         red = 2 * len(keep) + n_con - npar
         w = _w_statistics(A, W, N, r) if red > 0 else np.zeros((len(keep), 2))
         wmax = np.max(np.abs(w), axis=1)
+        if not rejected:  # the global test, before any star is removed
+            chi2_0 = float(np.einsum("nk,nkl,nl->", r, W, r))
+            if self_calibrate:
+                chi2_0 += float(np.sum((cal / np.asarray(calibration_prior_mm)) ** 2))
+            p_0 = float(stats.chi2.sf(chi2_0, red)) if red > 0 else float("nan")
         if not snooping or red <= 1 or wmax.max() <= w_critical or len(keep) <= 3:
             break
         worst = int(np.argmax(wmax))
@@ -309,7 +318,7 @@ def solve_attitude(directions_icrs, x_mm, y_mm, cov_mm2, f_mm: float, R0: np.nda
         m0_um=float(sigma_ref_mm * np.sqrt(vf) * 1e3), sigma_ref_um=sigma_ref_mm * 1e3, n_stars=len(keep),
         redundancy=red, chi2=chi2, chi2_pvalue=float(stats.chi2.sf(chi2, red)) if red > 0 else float("nan"),
         residuals_um=r * 1e3, iterations=it, used=keep, rejected=np.array(rejected, dtype=np.int64),
-        w_max=wfull, calibration=calibration, notes=notes)
+        w_max=wfull, calibration=calibration, notes=notes, chi2_global=chi2_0, chi2_global_pvalue=p_0)
 
 
 def catalog_covariance_mm2(R_cam_from_icrs, f_mm: float, stars: StarSet, directions) -> np.ndarray:

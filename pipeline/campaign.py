@@ -89,6 +89,7 @@ def _row(rec: dict, trial: int, seed: int, point: dict, timings: dict) -> dict:
     row["sigma_apriori_ra_cosdec_arcsec"] = rec["sigma_apriori_arcsec"]["ra"] * np.cos(dec)
     row.update(ra_deg=rec["ra_deg"], dec_deg=rec["dec_deg"], swing_deg=rec["swing_deg"], m0_um=rec["m0_um"],
                n_stars=rec["n_stars"], redundancy=rec["redundancy"], chi2=rec["chi2"], chi2_pvalue=rec["chi2_pvalue"],
+               chi2_global_pvalue=rec.get("chi2_global_pvalue", float("nan")),
                n_rejected=len(rec.get("rejected", [])))
     c = tr.get("centroids", {})
     row.update({f"centroid_{k}": c.get(k, 0) for k in ("n", "sumsq_u", "sumsq_v", "beyond_u", "beyond_v")})
@@ -236,8 +237,11 @@ def summarise(out: Path, base: Scene, expected: int, keys: list[str], *, wall_s:
                                "bias_z": bias.value, "bias_z_max": bias.band[1]}
             tests += [ratio, bias]
         p = np.array([r["chi2_pvalue"] for r in rs])
-        pt["chi2_reject_rate_5pct"] = float(np.mean(p < 0.05))
-        chi2 = rate_test(int(np.sum(p < 0.05)), n, 0.05, "chi-square rejection rate at alpha 5 %")
+        pt["chi2_reject_rate_5pct"] = float(np.mean(p < 0.05))  # after data snooping (biased low by it)
+        # the test of the stated sigmas: Baarda's global test, on every star before snooping
+        pg = np.array([r.get("chi2_global_pvalue", np.nan) for r in rs])
+        pt["chi2_global_reject_rate_5pct"] = float(np.mean(pg < 0.05))
+        chi2 = rate_test(int(np.sum(pg < 0.05)), n, 0.05, "global chi-square test rejection rate at alpha 5 %")
         pt["chi2_reject_band"] = list(chi2.band)
         tests.append(chi2)
         # the centroids of the stars given to the adjustment, pooled over the trials

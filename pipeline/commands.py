@@ -404,7 +404,7 @@ def cmd_campaign(args) -> int:
               f"ra cos dec {a['ra_cosdec']['empirical_over_predicted']:.3f}, "
               f"dec {a['dec']['empirical_over_predicted']:.3f}, swing {a['swing']['empirical_over_predicted']:.3f} "
               f"(95 % band {a['dec']['band95'][0]:.3f}-{a['dec']['band95'][1]:.3f}); "
-              f"chi2 rejects {100 * p['chi2_reject_rate_5pct']:.1f} %; bias z "
+              f"global chi2 test rejects {100 * p['chi2_global_reject_rate_5pct']:.1f} %; bias z "
               f"{a['ra_cosdec']['bias_z']:+.2f} / {a['dec']['bias_z']:+.2f} / {a['swing']['bias_z']:+.2f}")
     for t in summary["failed_tests"]:
         print(f"FAILED {t}")

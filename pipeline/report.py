@@ -197,7 +197,8 @@ def write_campaign_report(out: Path, summary: dict, budget: dict | None = None) 
                         f"[{p['angles'][a]['band95'][0]:.3f}, {p['angles'][a]['band95'][1]:.3f}]; "
                         f"z {p['angles'][a].get('bias_z', float('nan')):+.2f}</td>" for a in angles)
         par = html.escape(", ".join(f"{k}={v}" for k, v in p["parameters"].items()) or "nominal")
-        rows.append(f"<tr><td>{par}</td><td>{p['trials']}</td>{cells}<td>{100 * p['chi2_reject_rate_5pct']:.1f} %</td></tr>")
+        rej = 100 * p.get("chi2_global_reject_rate_5pct", p["chi2_reject_rate_5pct"])
+        rows.append(f"<tr><td>{par}</td><td>{p['trials']}</td>{cells}<td>{rej:.1f} %</td></tr>")
     page = f"""<!doctype html><html><head><meta charset="utf-8"><title>stellarframe campaign</title>
 <style>body{{font-family:sans-serif;max-width:60em;margin:2em auto}}table{{border-collapse:collapse}}
 td,th{{border:1px solid #ccc;padding:.2em .6em;text-align:right}}</style></head><body>
@@ -205,7 +206,8 @@ td,th{{border:1px solid #ccc;padding:.2em .6em;text-align:right}}</style></head>
 <p>{summary['trials_total']} trials. Empirical / predicted (a-priori) sigma per angle with its 95 % band,
 and the bias z = mean error / its standard error (a bias when |z| > 3).</p>
 {_tests_section(summary)}
-<table><tr><th>point</th><th>trials</th><th>alpha0 cos delta0</th><th>delta0</th><th>kappa0</th><th>chi2 rejects</th></tr>
+<table><tr><th>point</th><th>trials</th><th>alpha0 cos delta0</th><th>delta0</th><th>kappa0</th>
+<th>global chi2 test rejects (5 %)</th></tr>
 {''.join(rows)}</table>
 <img src="precision.png" alt="precision" style="max-width:100%">
 {fig3}

@@ -72,6 +72,7 @@ def solution_record(sol: AttitudeSolution, ids, truth_scene: Scene | None) -> di
         "covariance_rotvec_cam_rad2": sol.cov_rotvec_rad2,
         "m0_um": sol.m0_um, "sigma_ref_um": sol.sigma_ref_um, "n_stars": sol.n_stars,
         "redundancy": sol.redundancy, "chi2": sol.chi2, "chi2_pvalue": sol.chi2_pvalue,
+        "chi2_global": sol.chi2_global, "chi2_global_pvalue": sol.chi2_global_pvalue,
         "iterations": sol.iterations,
         "residuals_um": [{"id": str(i), "x": float(r[0]), "y": float(r[1]), "w": float(w)}
                          for i, r, w in zip(used_ids, sol.residuals_um, sol.w_max[sol.used])],

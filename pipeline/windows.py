@@ -74,25 +74,30 @@ def simulate_windows(scene: Scene, catalog: Catalog, memo: dict | None = None) -
     if scene.sky.catalog_errors:  # the true sky, as the full-frame renderer draws it
         srng = np.random.default_rng(np.random.SeedSequence([int(scene.scene.seed), 1]))
         u, v, _ = fm.project(fm.apparent(stars.perturbed(srng)))
-    size = 2 * half + 1
-    # a mosaic of the windows, each star at its own sub-pixel phase
+    # a mosaic of the windows, each star at its own sub-pixel phase. The windows are spaced by the PSF's
+    # splat radius, so that no star's wings fall into another's window: each window holds the pixels a
+    # full frame has around its star (the field's stars are isolated by more than a window, _geometry).
+    radius = scene.render.stamp_radius_sigma
+    gap = int(np.ceil(radius * sigma))
+    step = 2 * half + 1 + gap
     k = int(np.ceil(np.sqrt(n)))
     u0, v0 = np.rint(u).astype(int), np.rint(v).astype(int)
     col, row = np.arange(n) % k, np.arange(n) // k
-    mu = col * size + half + (u - u0)
-    mv = row * size + half + (v - v0)
-    shape = (k * size, k * size)
-    expected = splat_gaussian(shape, mu, mv, flux, sigma, 6.0, out=np.full(shape, float(d.sky_e_per_px)))
+    cu, cv = col * step + half, row * step + half  # window centres in the mosaic
+    mu = cu + (u - u0)
+    mv = cv + (v - v0)
+    shape = (k * step, k * step)
+    expected = splat_gaussian(shape, mu, mv, flux, sigma, radius, out=np.full(shape, float(d.sky_e_per_px)))
     rng = np.random.default_rng(scene.scene.seed)
     adu = apply_detector(expected, d, rng).adu.astype(np.float64)
     bkg = np.full(shape, d.sky_e_per_px / d.gain_e_per_adu + d.bias_adu)
     # sky photon noise, read noise and the ADC's quantisation (1/12 ADU^2): what a measured rms holds
     rms = np.full(shape, np.sqrt((d.sky_e_per_px + d.read_noise_e**2) / d.gain_e_per_adu**2 + 1.0 / 12.0))
-    c = measure_centroids(adu, col * size + half, row * size + half, rms=rms, background=bkg, method="gaussian-fit",
+    c = measure_centroids(adu, cu, cv, rms=rms, background=bkg, method="gaussian-fit",
                           psf_sigma_px=sigma, gain_e_per_adu=d.gain_e_per_adu, fit_sigma=False)
     ok = c.ok
-    mu_fit = c.u_px - (col * size + half) + u0
-    mv_fit = c.v_px - (row * size + half) + v0
+    mu_fit = c.u_px - cu + u0
+    mv_fit = c.v_px - cv + v0
     sol = attitude_from_pixels(fm, mu_fit[ok], mv_fit[ok], c.cov_px2[ok], stars.take(np.nonzero(ok)[0]))
     ids = np.array([f"HIP {h}" for h in stars.hip[ok]], dtype=object)
     rec = solution_record(sol, ids, scene)
