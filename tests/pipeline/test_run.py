@@ -129,3 +129,28 @@ def test_a_field_with_no_star_renders_sky_only(tmp_path, capsys):
     from stellarframe.pipeline.outputs import read_csv
 
     assert len(read_csv(out / "truth.csv")["id"]) == 0
+
+
+def test_truth_leak_guard_measure_and_adjust_from_the_image_alone(tmp_path, qian_runs):
+    """Render, keep only the image (every truth file deleted), then measure and adjust from the image and
+    the scene file: the same solution as ``run``, which proves that no measuring or adjusting stage reads
+    a truth file. (The scene file's own values, e.g. its attitude for identification, are what
+    docs/architecture.md "Knowledge boundary" lists as still known to the chain.)"""
+    import shutil
+
+    a, _ = qian_runs
+    r = tmp_path / "render"
+    assert main(["render", str(SCENES / "qian-stellar.toml"), "--out", str(r)]) == 0
+    for name in ("truth.csv", "scene.toml", "provenance.json"):
+        (r / name).unlink()
+    assert sorted(p.name for p in r.iterdir()) == ["image.fits"]
+    m = tmp_path / "m"
+    assert main(["measure", str(r / "image.fits"), "--scene", str(SCENES / "qian-stellar.toml"), "--out", str(m)]) == 0
+    assert main(["adjust", str(m), "--scene", str(SCENES / "qian-stellar.toml")]) == 0
+    shutil.rmtree(r)  # nothing of the render is left to read
+    s_run = json.loads((a / "solution.json").read_text())
+    s = json.loads((m / "solution.json").read_text())
+    assert "truth" not in s  # no truth file was there to score against
+    for k in ("ra_deg", "dec_deg", "swing_deg"):
+        assert s[k] == pytest.approx(s_run[k], abs=1e-12), k
+    assert s["n_stars"] == s_run["n_stars"] and s["chi2"] == pytest.approx(s_run["chi2"], rel=1e-9)
