@@ -349,6 +349,6 @@ def attitude_from_pixels(camera: ForwardModel, u, v, cov_px2, stars: StarSet, R0
     """
     directions = camera.apparent(stars)
     x, y, cov = camera.ideal_from_pixel(u, v, cov_px2)
-    cov = cov + catalog_covariance_mm2(camera.R_cam_from_icrs, camera.intrinsics.focal_length_mm, stars, directions)
-    return solve_attitude(directions, x, y, cov, camera.intrinsics.focal_length_mm,
-                          camera.R_cam_from_icrs if R0 is None else R0, snooping=True)
+    R_start = camera.R_cam_from_icrs if R0 is None else np.asarray(R0, float)
+    cov = cov + catalog_covariance_mm2(R_start, camera.intrinsics.focal_length_mm, stars, directions)
+    return solve_attitude(directions, x, y, cov, camera.intrinsics.focal_length_mm, R_start, snooping=True)

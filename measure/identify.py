@@ -7,12 +7,13 @@ prediction lies within ``radius_px`` of the detection (ambiguous pairs are repor
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["Matches", "match_nearest", "TrackingResult", "identify_tracking"]
+__all__ = ["Matches", "match_nearest", "TrackingResult", "identify_tracking", "FieldIdentification", "identify_field"]
 
 
 @dataclass(frozen=True)
@@ -163,3 +164,66 @@ def identify_tracking(rays_cam, flux, cat_dirs, R0, *, half_fov_rad: float, tol_
                       np.where(ok, pa[:, 0] / np.where(ok, pa[:, 2], 1), 1e9) * f,
                       np.where(ok, pa[:, 1] / np.where(ok, pa[:, 2], 1), 1e9) * f, 1.0)
     return TrackingResult(R, m, int(votes[best]), int(len(Rs)))
+
+
+@dataclass(frozen=True)
+class FieldIdentification:
+    """The stars of a frame identified from its image and an a-priori attitude.
+
+    ``det`` indexes the detections, ``stars`` holds their catalogue stars (same order), ``R_cam_from_icrs``
+    the attitude the identification settled on (where the adjustment starts), ``prior_error_rad`` the
+    prior's largest angular error it allowed, ``catalogue_stars_in_field`` how many it could have found.
+    """
+
+    det: np.ndarray
+    stars: object  # StarSet
+    R_cam_from_icrs: np.ndarray
+    prior_error_rad: float
+    catalogue_stars_in_field: int
+    votes: int
+
+
+def identify_field(u_px, v_px, flux, camera, catalog, *, prior_sigma_rad, match_radius_px: float,
+                   usable=None) -> FieldIdentification | None:
+    """Identify the detections of a frame by tracking from the camera's a-priori attitude.
+
+    Parameters
+    ----------
+    u_px, v_px, flux : ndarray (n,)
+        Measured centroids (OpenCV pixels) and their brightness.
+    camera : ForwardModel
+        The camera as known: calibrated intrinsics and the **a-priori** attitude (not the truth).
+    catalog : Catalog
+    prior_sigma_rad : array_like (3,)
+        Error of the prior (ra, dec, swing), rad: the search allows 5 times the largest angle it moves a
+        corner of the format by (at least 0.05 deg).
+    match_radius_px : float
+        The pair and match tolerance in pixels of angle.
+    usable : ndarray of bool (n,), optional
+        Detections that may vote (e.g. fitted, unsaturated ones).
+
+    Returns None when the field cannot be identified (fewer than 3 agreeing stars).
+    """
+    cam = camera.intrinsics
+    s_ra, s_dec, s_sw = (float(x) for x in prior_sigma_rad)
+    half = cam.half_diagonal_rad()
+    # a swing error moves a corner by swing x the half-diagonal: the worst displacement on the sky
+    err = math.hypot(math.hypot(s_ra * math.cos(math.radians(camera.scene.attitude.dec_deg)), s_dec), s_sw * half)
+    max_err = max(5.0 * err, math.radians(0.05))
+    margin_px = max_err * cam.f_px
+    wide = camera.field_stars(catalog, margin_px=margin_px)
+    u, v = np.asarray(u_px, float), np.asarray(v_px, float)
+    ok = np.isfinite(u + v) if usable is None else (np.asarray(usable, bool) & np.isfinite(u + v))
+    idx = np.nonzero(ok)[0]
+    if len(idx) < 3 or len(wide.stars) < 3:
+        return None
+    rays = cam.rays(u[idx], v[idx])
+    tol = match_radius_px / cam.f_px
+    res = identify_tracking(rays, np.asarray(flux, float)[idx], wide.apparent, camera.R_cam_from_icrs,
+                            half_fov_rad=half, tol_rad=tol, max_error_rad=max_err, cat_mag=wide.stars.mag)
+    if res is None:
+        return None
+    m = res.matches
+    uu, vv, front = cam.project(wide.apparent @ res.R_cam_from_icrs.T)
+    n_in = int(np.sum(front & cam.inside(uu, vv)))
+    return FieldIdentification(idx[m.det], wide.stars.take(m.cat), res.R_cam_from_icrs, max_err, n_in, res.votes)

@@ -161,7 +161,7 @@ def cmd_reseau(args) -> int:
 
 
 def cmd_measure(args) -> int:
-    from stellarframe.measure.identify import match_nearest
+    from stellarframe.measure.identify import identify_field
     from stellarframe.measure.image_io import MeasuredImage, read_image
     from stellarframe.measure.star_table import StarTable
 
@@ -195,9 +195,12 @@ def cmd_measure(args) -> int:
         from stellarframe.scenes.catalog import load_hipparcos
         from stellarframe.scenes.forward import ForwardModel
 
-        fs = ForwardModel(scene).field_stars(load_hipparcos())
-        m = match_nearest(cen.u_px, cen.v_px, fs.u_px, fs.v_px, scene.measure.match_radius_px)
-        ids[m.det] = [f"HIP {h}" for h in fs.stars.hip[m.cat]]
+        # the scene's attitude is the a-priori one, good to attitude.prior_sigma_deg: track from it
+        fi = identify_field(cen.u_px, cen.v_px, cen.flux, ForwardModel(scene), load_hipparcos(),
+                            prior_sigma_rad=np.radians(scene.attitude.prior_sigma_deg),
+                            match_radius_px=scene.measure.match_radius_px, usable=cen.ok)
+        if fi is not None:
+            ids[fi.det] = [f"HIP {h}" for h in fi.stars.hip]
     with out as stage:
         StarTable.from_measurement(det, cen, ids, gain).write_csv(stage / "stars.csv")
         write_json(stage / "provenance.json", provenance(scene, command="measure", inputs={
@@ -252,7 +255,8 @@ def cmd_run(args) -> int:
         rec = run_stellar(scene, stage)
     s, e = rec["sigma_arcsec"], rec["truth"]["error_arcsec"]
     outdir = Path(args.out).resolve()
-    print(f"{scene.scene.name}: {rec['n_stars']} stars; error ra {e['ra']:+.3f}\" dec {e['dec']:+.3f}\" "
+    mode = "ORACLE " if rec.get("knowledge") == "oracle" else ""
+    print(f"{mode}{scene.scene.name}: {rec['n_stars']} stars; error ra {e['ra']:+.3f}\" dec {e['dec']:+.3f}\" "
           f"swing {e['swing']:+.3f}\" (sigma {s['ra']:.3f}\", {s['dec']:.3f}\", {s['swing']:.3f}\"); m0 {rec['m0_um']:.3f} um")
     print(f"outputs in {outdir} (report: {outdir / 'report.html'})")
     return 0

@@ -32,6 +32,8 @@ def provenance(scene: Scene | None, *, command: str, renderer: str | None = None
     rec = {"command": command, "argv": sys.argv[1:], "versions": package_versions()}
     if scene is not None:
         rec.update(scene_file=scene.source, scene_hash=scene_hash(scene), seed=scene.scene.seed)
+        if scene.scene.kind == 'stellar':
+            rec['knowledge'] = 'oracle' if scene.measure.oracle else 'instrument team'
     if renderer is not None:
         rec["renderer"] = renderer
         rec["mitsuba_variant"] = variant if variant is not None else "none (analytic renderer)"

@@ -114,10 +114,11 @@ def write_run_report(stage: Path, scene, rendered, det, cen, table, use, sol, re
         body.append(f"<tr><td>{name}</td><td>{val:.8f}</td><td>{sg:.3f}</td><td>{err}</td><td>{z}</td></tr>")
     ident = rec.get("identification", {})
     notes = "".join(f"<li>{html.escape(n)}</li>" for n in rec.get("notes", []))
+    oracle_banner = " (ORACLE: measured and adjusted knowing the truth)" if rec.get("knowledge") == "oracle" else ""
     page = f"""<!doctype html><html><head><meta charset="utf-8"><title>stellarframe run: {html.escape(scene.scene.name)}</title>
 <style>body{{font-family:sans-serif;max-width:60em;margin:2em auto}}table{{border-collapse:collapse}}
 td,th{{border:1px solid #ccc;padding:.2em .6em;text-align:right}}</style></head><body>
-<h1>{html.escape(scene.scene.name)}</h1>
+<h1>{html.escape(scene.scene.name)}{oracle_banner}</h1>
 <p>Scene <code>{html.escape(scene.source)}</code>, epoch {html.escape(scene.scene.epoch_utc)} UTC, seed {scene.scene.seed},
 renderer {html.escape(scene.render.renderer)}, centroids {html.escape(scene.measure.centroid)}.</p>
 <h2>Attitude (Qian eq. 1-4)</h2>

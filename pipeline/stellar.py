@@ -7,6 +7,7 @@ attitude with covariance -> products in the output folder (docs/conventions.md "
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,7 +18,7 @@ from stellarframe.adjust.consistency import TAIL_Z
 from stellarframe.measure.centroid import Centroids, measure_centroids
 from stellarframe.render.detector import saturation_adu
 from stellarframe.measure.detect import Detections, detect_stars
-from stellarframe.measure.identify import match_nearest
+from stellarframe.measure.identify import identify_field, match_nearest
 from stellarframe.measure.star_table import FLAGS_NOT_FOR_ADJUSTMENT, StarTable
 from stellarframe.measure.image_io import MeasuredImage
 from stellarframe.render.fits_io import write_fits
@@ -27,11 +28,13 @@ from stellarframe.scenes.catalog import Catalog, load_hipparcos
 from stellarframe.scenes.units import ARCSEC_PER_RAD
 from stellarframe.scenes.errors import StellarframeInputError
 from stellarframe.scenes.loader import scene_hash, scene_to_toml
+from stellarframe.scenes.forward import ForwardModel
 from stellarframe.scenes.model import Scene
 from .outputs import write_csv, write_json
 from .provenance import provenance
 
-__all__ = ["StellarRun", "simulate_stellar", "measure_image", "centroid_scores", "solution_record", "write_render",
+__all__ = ["StellarRun", "simulate_stellar", "measure_image", "centroid_scores", "prior_attitude_scene",
+           "solution_record", "write_render",
            "run_stellar"]
 
 def measure_image(image: MeasuredImage, *, psf_sigma_px: float, method: str = "gaussian-fit",
@@ -53,6 +56,19 @@ def centroid_scores(u_px, v_px, sigma_u_px, sigma_v_px, u_true_px, v_true_px) ->
     zv = (np.asarray(v_px) - v_true_px) / np.asarray(sigma_v_px)
     return {"n": int(zu.size), "sumsq_u": float(np.sum(zu**2)), "sumsq_v": float(np.sum(zv**2)),
             "beyond_u": int(np.sum(np.abs(zu) > TAIL_Z)), "beyond_v": int(np.sum(np.abs(zv) > TAIL_Z))}
+
+
+def prior_attitude_scene(scene: Scene) -> Scene:
+    """The scene as the team knows it before the frame is solved: its attitude replaced by an a-priori
+    attitude drawn with ``attitude.prior_sigma_deg`` from the scene seed's own stream (the truth stays
+    the scene's; the draw only stands in for the coarse sensor or the previous frame)."""
+    a = scene.attitude
+    rng = np.random.default_rng(np.random.SeedSequence([int(scene.scene.seed), 2]))
+    d_ra, d_dec, d_sw = rng.standard_normal(3) * np.asarray(a.prior_sigma_deg, float)
+    dec = float(np.clip(a.dec_deg + d_dec, -90.0, 90.0))
+    prior = dataclasses.replace(a, ra_deg=float((a.ra_deg + d_ra) % 360.0), dec_deg=dec,
+                                swing_deg=float((a.swing_deg + d_sw + 180.0) % 360.0 - 180.0))
+    return dataclasses.replace(scene, attitude=prior)
 
 
 def _wrap_arcsec(d_rad: float) -> float:
@@ -149,29 +165,52 @@ def simulate_stellar(scene: Scene, catalog: Catalog | None = None) -> StellarRun
                              threshold_sigma=scene.measure.detect_threshold_sigma,
                              fit_sigma=scene.optics.psf != "gaussian")
     t2 = time.perf_counter()
-    # identification: predictions from the nominal attitude (the scene's) and the forward model
     fs = rendered.field
-    m = match_nearest(cen.u_px, cen.v_px, fs.u_px, fs.v_px, scene.measure.match_radius_px)
     ids = np.array([""] * len(cen.u_px), dtype=object)
-    ids[m.det] = [f"HIP {h}" for h in fs.stars.hip[m.cat]]
+    flags = StarTable.from_measurement(det, cen, ids, d.gain_e_per_adu).flags
+    if scene.measure.oracle:
+        # oracle study mode: match against the rendered true positions, start from the true attitude
+        m = match_nearest(cen.u_px, cen.v_px, fs.u_px, fs.v_px, scene.measure.match_radius_px)
+        det_i, stars_i, camera, R0 = m.det, fs.stars.take(m.cat), fm, None
+        ident = {"method": "oracle: nearest rendered true position", "identified": int(m.det.size),
+                 "ambiguous": int(m.ambiguous.size), "catalogue_stars_in_field": int(len(fs.stars))}
+    else:
+        # what a team knows: an a-priori attitude with its error; the stars are identified by tracking
+        # from it and the adjustment starts from the identification's attitude
+        camera = ForwardModel(prior_attitude_scene(scene))
+        fi = identify_field(cen.u_px, cen.v_px, cen.flux, camera, catalog,
+                            prior_sigma_rad=np.radians(scene.attitude.prior_sigma_deg),
+                            match_radius_px=scene.measure.match_radius_px, usable=cen.ok)
+        if fi is None:
+            raise StellarframeInputError(
+                f"{scene.source}: the stars could not be identified from the a-priori attitude "
+                f"(attitude.prior_sigma_deg = {list(scene.attitude.prior_sigma_deg)}): fewer than 3 agreeing stars")
+        det_i, stars_i, R0 = fi.det, fi.stars, fi.R_cam_from_icrs
+        ident = {"method": "tracking from the a-priori attitude (star-pair voting, TRIAD, Wahba)",
+                 "identified": int(det_i.size), "prior_error_allowed_deg": float(np.degrees(fi.prior_error_rad)),
+                 "catalogue_stars_in_field": fi.catalogue_stars_in_field, "votes": fi.votes}
+    ids[det_i] = [f"HIP {h}" for h in stars_i.hip]
     table = StarTable.from_measurement(det, cen, ids, d.gain_e_per_adu)
-    use = m.det[((table.flags[m.det] & FLAGS_NOT_FOR_ADJUSTMENT) == 0)]
-    cat_of = dict(zip(m.det.tolist(), m.cat.tolist()))
-    cat_idx = np.array([cat_of[i] for i in use], dtype=np.int64)
+    keep = (flags[det_i] & FLAGS_NOT_FOR_ADJUSTMENT) == 0
+    use, stars_use = det_i[keep], stars_i.take(np.nonzero(keep)[0])
     if use.size < 2:
         raise StellarframeInputError(
             f"{scene.source}: only {use.size} usable identified star(s) in the image (of {len(fs.stars)} "
             "catalogue stars in the field): raise sky.magnitude_limit, the exposure or the aperture")
-    sol = attitude_from_pixels(fm, cen.u_px[use], cen.v_px[use], cen.cov_px2[use], fs.stars.take(cat_idx))
+    sol = attitude_from_pixels(camera, cen.u_px[use], cen.v_px[use], cen.cov_px2[use], stars_use, R0=R0)
     t3 = time.perf_counter()
     rec = solution_record(sol, ids[use], scene)
-    rec["truth"]["centroids"] = centroid_scores(cen.u_px[use], cen.v_px[use], cen.sigma_u_px[use], cen.sigma_v_px[use],
-                                                fs.u_px[cat_idx], fs.v_px[cat_idx])
-    rec["identification"] = {"detections": int(len(cen.u_px)), "identified": int(m.det.size),
-                             "used": int(use.size), "ambiguous": int(m.ambiguous.size),
-                             "unmatched_detections": int(m.unmatched_det.size),
-                             "catalogue_stars_in_field": int(len(fs.stars)),
-                             "catalogue_stars_not_found": int(m.unmatched_cat.size)}
+    rec["knowledge"] = "oracle" if scene.measure.oracle else "instrument team"
+    # scoring only: each used star's true position, by its catalogue number
+    row_of = {int(h): k for k, h in enumerate(fs.stars.hip)}
+    true_k = np.array([row_of.get(int(h), -1) for h in stars_use.hip])
+    good = true_k >= 0
+    rec["truth"]["centroids"] = centroid_scores(cen.u_px[use][good], cen.v_px[use][good], cen.sigma_u_px[use][good],
+                                                cen.sigma_v_px[use][good], fs.u_px[true_k[good]], fs.v_px[true_k[good]])
+    rec["truth"]["misidentified"] = int(np.sum(~good) + np.sum(
+        np.hypot(cen.u_px[use][good] - fs.u_px[true_k[good]], cen.v_px[use][good] - fs.v_px[true_k[good]])
+        > scene.measure.match_radius_px))
+    rec["identification"] = {**ident, "detections": int(len(cen.u_px)), "used": int(use.size)}
     rec["notes"] = list(rec["notes"]) + list(rendered.notes)
     timings = {"time_render_s": t1 - t0, "time_measure_s": t2 - t1, "time_adjust_s": t3 - t2}
     return StellarRun(rendered, det, cen, table, use, sol, rec, timings)

@@ -181,6 +181,10 @@ def validate_scene(scene: Scene) -> None:
     terrain = scene.scene.kind == "terrain"
     if terrain:
         _validate_terrain(scene)
+    elif not all(0.0 <= s <= 10.0 for s in scene.attitude.prior_sigma_deg):
+        raise SceneError(f"{list(scene.attitude.prior_sigma_deg)}: expected three sigmas in [0, 10] deg (tracking "
+                         "identification needs an a-priori attitude within a few degrees)", file=file, table="attitude",
+                         key="prior_sigma_deg")
     if scene.effects.refraction:
         if terrain:
             if scene.atmosphere.model != "standard":

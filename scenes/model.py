@@ -103,6 +103,9 @@ class Attitude:
     omega_deg: float = spec(0.0, gt=-180, le=180, doc="terrain, GOPSS eq. 3.7", scenes=TERRAIN)
     phi_deg: float = spec(0.0, gt=-90, lt=90, doc="terrain, GOPSS eq. 3.7", scenes=TERRAIN)
     kappa_deg: float = spec(0.0, gt=-360, lt=360, doc="terrain, GOPSS eq. 3.7", scenes=TERRAIN)
+    prior_sigma_deg: tuple = spec((0.02, 0.02, 0.1), kind="floats", length=3, scenes=STELLAR,
+                                  doc="error of the a-priori attitude (ra, dec, swing) the chain starts from: it "
+                                      "identifies the stars by tracking from an attitude drawn with this error")
     azimuth_deg: float | None = spec(optional=True, ge=-360, le=360, scenes=TERRAIN,
                                      doc="terrain: GOPSS eq. 3.8's A0 (local x axis azimuth from North to East); "
                                          "absent: the ground-track azimuth for an orbit, else 90 (film x East, y North)")
@@ -283,6 +286,9 @@ class MeasureSettings:
     centroid: str = spec("gaussian-fit", kind="str", choices=("gaussian-fit", "windowed", "moments"), scenes=STELLAR)
     detect_threshold_sigma: float = spec(5.0, gt=0, le=1e4, scenes=STELLAR)
     match_radius_px: float = spec(3.0, gt=0, le=1e4, doc="identification radius around predictions", scenes=STELLAR)
+    oracle: bool = spec(False, kind="bool", scenes=STELLAR,
+                        doc="study mode: identify against the rendered true positions and start from the true "
+                            "attitude (every output then says oracle); default: only what an instrument team knows")
     reseau_correction: str = spec("local", kind="str", choices=("local", "polynomial"), scenes=TERRAIN)
 
 

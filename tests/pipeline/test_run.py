@@ -154,3 +154,35 @@ def test_truth_leak_guard_measure_and_adjust_from_the_image_alone(tmp_path, qian
     for k in ("ra_deg", "dec_deg", "swing_deg"):
         assert s[k] == pytest.approx(s_run[k], abs=1e-12), k
     assert s["n_stars"] == s_run["n_stars"] and s["chi2"] == pytest.approx(s_run["chi2"], rel=1e-9)
+
+
+#: docs/targets.md, Identification: from a prior this far off, this share of the stars identified from the
+#: exact attitude, and the attitude within this many of its sigmas
+PRIOR_OFFSET_DEG = {"ra_deg": 0.02, "dec_deg": 0.02, "swing_deg": 0.1}
+IDENTIFIED_SHARE = 0.90
+PRIOR_ATTITUDE_SIGMAS = 4.0
+
+
+def test_identification_from_an_a_priori_attitude(tmp_path, qian_runs):
+    """measure + adjust from the image alone with the scene's attitude off by 0.02 / 0.02 / 0.1 deg."""
+    a, _ = qian_runs
+    base = SCENES / "qian-stellar.toml"
+    off = [f"attitude.{k}={v}" for k, v in (("ra_deg", 120.0 + PRIOR_OFFSET_DEG["ra_deg"]),
+                                           ("dec_deg", 25.0 + PRIOR_OFFSET_DEG["dec_deg"]),
+                                           ("swing_deg", 3.0 + PRIOR_OFFSET_DEG["swing_deg"]))]
+    from stellarframe.scenes.loader import load_scene
+
+    s0 = load_scene(base)
+    assert (s0.attitude.ra_deg, s0.attitude.dec_deg, s0.attitude.swing_deg) == (120.0, 25.0, 3.0)
+    counts = {}
+    for name, extra in (("exact", []), ("prior", off)):
+        m = tmp_path / name
+        sets = [x for o in extra for x in ("--set", o)]
+        assert main(["measure", str(a / "image.fits"), "--scene", str(base), *sets, "--out", str(m)]) == 0
+        assert main(["adjust", str(m), "--scene", str(base), *sets]) == 0
+        sol = json.loads((m / "solution.json").read_text())
+        counts[name] = sol["n_stars"]
+        for ang, true in (("ra", 120.0), ("dec", 25.0), ("swing", 3.0)):
+            err_arcsec = (sol[f"{ang}_deg"] - true) * 3600
+            assert abs(err_arcsec) < PRIOR_ATTITUDE_SIGMAS * sol["sigma_arcsec"][ang], (name, ang, err_arcsec)
+    assert counts["prior"] >= IDENTIFIED_SHARE * counts["exact"], counts
