@@ -195,8 +195,9 @@ def identify_field(u_px, v_px, flux, camera, catalog, *, prior_sigma_rad, match_
         The camera as known: calibrated intrinsics and the **a-priori** attitude (not the truth).
     catalog : Catalog
     prior_sigma_rad : array_like (3,)
-        Error of the prior (ra, dec, swing), rad: the search allows 5 times the largest angle it moves a
-        corner of the format by (at least 0.05 deg).
+        Error of the prior (ra, dec, swing), rad: the search allows a rotation of 5 times its total
+        (at least 0.05 deg) and looks for catalogue stars 5 times its largest image displacement outside
+        the format.
     match_radius_px : float
         The pair and match tolerance in pixels of angle.
     usable : ndarray of bool (n,), optional
@@ -207,10 +208,11 @@ def identify_field(u_px, v_px, flux, camera, catalog, *, prior_sigma_rad, match_
     cam = camera.intrinsics
     s_ra, s_dec, s_sw = (float(x) for x in prior_sigma_rad)
     half = cam.half_diagonal_rad()
-    # a swing error moves a corner by swing x the half-diagonal: the worst displacement on the sky
-    err = math.hypot(math.hypot(s_ra * math.cos(math.radians(camera.scene.attitude.dec_deg)), s_dec), s_sw * half)
-    max_err = max(5.0 * err, math.radians(0.05))
-    margin_px = max_err * cam.f_px
+    s_ra_cos = s_ra * math.cos(math.radians(camera.scene.attitude.dec_deg))
+    # the prior's rotation error (the angle identify_tracking bounds) and the largest image displacement
+    # it causes (a swing error moves a corner by swing x the half-diagonal), 5 sigmas each
+    max_err = max(5.0 * math.sqrt(s_ra_cos**2 + s_dec**2 + s_sw**2), math.radians(0.05))
+    margin_px = max(5.0 * math.hypot(math.hypot(s_ra_cos, s_dec), s_sw * half), math.radians(0.05)) * cam.f_px
     wide = camera.field_stars(catalog, margin_px=margin_px)
     u, v = np.asarray(u_px, float), np.asarray(v_px, float)
     ok = np.isfinite(u + v) if usable is None else (np.asarray(usable, bool) & np.isfinite(u + v))
