@@ -165,7 +165,7 @@ def cmd_measure(args) -> int:
     from stellarframe.measure.image_io import MeasuredImage, read_image
     from stellarframe.measure.star_table import StarTable
 
-    from .stellar import measure_image
+    from .stellar import measure_frame, measure_image
 
     scene = _scene(args, args.scene) if args.scene else None
     if args.psf_sigma_px is not None and not args.psf_sigma_px > 0:
@@ -188,8 +188,11 @@ def cmd_measure(args) -> int:
     method = args.centroid or (scene.measure.centroid if scene else "gaussian-fit")
     thr = args.threshold_sigma or (scene.measure.detect_threshold_sigma if scene else 5.0)
     image = MeasuredImage(img.data, gain, sat, img.header)
-    det, cen = measure_image(image, psf_sigma_px=sigma, method=method, threshold_sigma=thr,
-                             fit_sigma=scene is None or scene.optics.psf != "gaussian")
+    psf = None
+    if scene is None:
+        det, cen = measure_image(image, psf_sigma_px=sigma, method=method, threshold_sigma=thr, fit_sigma=True)
+    else:  # the frame's own PSF width (measure_frame), the scene's as the design value
+        det, cen, psf = measure_frame(image, scene, method=method, threshold_sigma=thr, psf_sigma_px=sigma)
     ids = np.array([""] * len(cen.u_px), dtype=object)
     if scene is not None:
         from stellarframe.scenes.catalog import load_hipparcos
@@ -204,7 +207,8 @@ def cmd_measure(args) -> int:
     with out as stage:
         StarTable.from_measurement(det, cen, ids, gain).write_csv(stage / "stars.csv")
         write_json(stage / "provenance.json", provenance(scene, command="measure", inputs={
-            "image": str(args.image), "psf_sigma_px": sigma, "centroid": method, "threshold_sigma": thr}))
+            "image": str(args.image), "psf_sigma_px": sigma, "centroid": method, "threshold_sigma": thr,
+            "psf_estimate": None if psf is None else psf.record()}))
     print(f"measured {len(cen.u_px)} stars ({int((ids != '').sum())} identified) into {Path(args.out).resolve()}")
     return 0
 

@@ -19,6 +19,7 @@ from stellarframe.measure.centroid import Centroids, measure_centroids
 from stellarframe.render.detector import saturation_adu
 from stellarframe.measure.detect import Detections, detect_stars
 from stellarframe.measure.identify import identify_field, match_nearest
+from stellarframe.measure.psf_estimate import estimate_psf_width
 from stellarframe.measure.star_table import FLAGS_NOT_FOR_ADJUSTMENT, StarTable
 from stellarframe.measure.image_io import MeasuredImage
 from stellarframe.render.fits_io import write_fits
@@ -33,7 +34,7 @@ from stellarframe.scenes.model import Scene
 from .outputs import write_csv, write_json
 from .provenance import provenance
 
-__all__ = ["StellarRun", "simulate_stellar", "measure_image", "centroid_scores", "prior_attitude_scene",
+__all__ = ["StellarRun", "simulate_stellar", "measure_image", "measure_frame", "centroid_scores", "prior_attitude_scene",
            "solution_record", "write_render",
            "run_stellar"]
 
@@ -46,6 +47,32 @@ def measure_image(image: MeasuredImage, *, psf_sigma_px: float, method: str = "g
                             method=method, psf_sigma_px=psf_sigma_px, gain_e_per_adu=image.gain_e_per_adu,
                             saturation_adu=image.saturation_adu, fit_sigma=fit_sigma)
     return det, cen
+
+
+def measure_frame(image: MeasuredImage, scene: Scene, *, method: str | None = None,
+                  threshold_sigma: float | None = None, psf_sigma_px: float | None = None):
+    """Detect and centroid a frame as the scene's instrument team would: ``(detections, centroids, psf)``.
+
+    For a Gaussian PSF and the Gaussian fit, the PSF width is estimated from the frame's bright stars
+    (measure/psf_estimate.py) and held for every star; the scene's ``optics.psf_sigma_um`` (or
+    ``psf_sigma_px``) is only the design width the detection filter and the first fits start from. In the
+    oracle mode the scene's (true) width is held; other PSFs fit a width per star. ``psf`` is the
+    :class:`~stellarframe.measure.psf_estimate.PsfEstimate`, or None when no width was estimated.
+    """
+    sigma_px = psf_sigma_px or scene.optics.psf_sigma_um / scene.camera.pixel_pitch_um
+    method = method or scene.measure.centroid
+    thr = threshold_sigma or scene.measure.detect_threshold_sigma
+    if scene.measure.oracle or scene.optics.psf != "gaussian" or method != "gaussian-fit":
+        det, cen = measure_image(image, psf_sigma_px=sigma_px, method=method, threshold_sigma=thr,
+                                 fit_sigma=scene.optics.psf != "gaussian")
+        return det, cen, None
+    det, free = measure_image(image, psf_sigma_px=sigma_px, method="gaussian-fit", threshold_sigma=thr,
+                              fit_sigma=True)
+    psf = estimate_psf_width(free, det.flags, sigma_px)
+    cen = measure_centroids(image.data, det.u_px, det.v_px, rms=det.rms, background=det.background,
+                            method="gaussian-fit", psf_sigma_px=psf.sigma_px, gain_e_per_adu=image.gain_e_per_adu,
+                            saturation_adu=image.saturation_adu, fit_sigma=False)
+    return det, cen, psf
 
 
 def centroid_scores(u_px, v_px, sigma_u_px, sigma_v_px, u_true_px, v_true_px) -> dict:
@@ -159,11 +186,7 @@ def simulate_stellar(scene: Scene, catalog: Catalog | None = None) -> StellarRun
     d = scene.detector
     sat = saturation_adu(d)
     image = MeasuredImage(rendered.adu.astype(np.float64), d.gain_e_per_adu, sat, {})
-    sigma_px = scene.optics.psf_sigma_um / scene.camera.pixel_pitch_um
-    # the scene's Gaussian PSF is known: holding its width brings low-SNR centroids to the bound
-    det, cen = measure_image(image, psf_sigma_px=sigma_px, method=scene.measure.centroid,
-                             threshold_sigma=scene.measure.detect_threshold_sigma,
-                             fit_sigma=scene.optics.psf != "gaussian")
+    det, cen, psf = measure_frame(image, scene)
     t2 = time.perf_counter()
     fs = rendered.field
     ids = np.array([""] * len(cen.u_px), dtype=object)
@@ -201,6 +224,8 @@ def simulate_stellar(scene: Scene, catalog: Catalog | None = None) -> StellarRun
     t3 = time.perf_counter()
     rec = solution_record(sol, ids[use], scene)
     rec["knowledge"] = "oracle" if scene.measure.oracle else "instrument team"
+    if psf is not None:
+        rec["psf"] = psf.record()
     # scoring only: each used star's true position, by its catalogue number
     row_of = {int(h): k for k, h in enumerate(fs.stars.hip)}
     true_k = np.array([row_of.get(int(h), -1) for h in stars_use.hip])

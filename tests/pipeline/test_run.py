@@ -186,3 +186,25 @@ def test_identification_from_an_a_priori_attitude(tmp_path, qian_runs):
             err_arcsec = (sol[f"{ang}_deg"] - true) * 3600
             assert abs(err_arcsec) < PRIOR_ATTITUDE_SIGMAS * sol["sigma_arcsec"][ang], (name, ang, err_arcsec)
     assert counts["prior"] >= IDENTIFIED_SHARE * counts["exact"], counts
+
+
+#: a design PSF width 15 % too narrow (issue found: held fixed it gave 1.46x the CRLB and sigmas 1.63x
+#: too small); estimated from the frame, the stated sigmas stay within this of the right width's
+PSF_DESIGN_ERROR = 0.85
+STATED_SIGMA_AGREEMENT = 0.02
+
+
+def test_psf_width_is_estimated_from_the_frame(tmp_path, qian_runs):
+    a, _ = qian_runs
+    base = SCENES / "qian-stellar.toml"
+    out = {}
+    for name, sets in (("design", []), ("narrow", ["--set", f"optics.psf_sigma_um={10.25 * PSF_DESIGN_ERROR}"])):
+        m = tmp_path / name
+        assert main(["measure", str(a / "image.fits"), "--scene", str(base), *sets, "--out", str(m)]) == 0
+        assert main(["adjust", str(m), "--scene", str(base), *sets]) == 0
+        out[name] = json.loads((m / "solution.json").read_text())
+        psf = json.loads((m / "provenance.json").read_text())["inputs"]["psf_estimate"]
+        assert abs(psf["sigma_px"] - 1.0) < 4 * psf["sigma_error_px"] + 1e-3, psf  # the rendered width is 1 px
+    for ang in ("ra", "dec", "swing"):
+        r = out["narrow"]["sigma_arcsec"][ang] / out["design"]["sigma_arcsec"][ang]
+        assert abs(r - 1) < STATED_SIGMA_AGREEMENT, (ang, r)
