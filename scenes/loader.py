@@ -90,8 +90,10 @@ def _check_value(value: Any, meta: dict, *, file: str, table: str, key: str) -> 
     return value
 
 
-def _build(cls, raw: Any, *, file: str, table: str):
-    """Build dataclass ``cls`` from the TOML table ``raw``."""
+def _build(cls, raw: Any, *, file: str, table: str, origins: dict | None = None):
+    """Build dataclass ``cls`` from the TOML table ``raw``; ``origins`` names the source (``--set``) of
+    values that did not come from ``file``, keyed by (table, key)."""
+    origins = origins or {}
     if not isinstance(raw, dict):
         raise SceneError(f"expected a table, got {raw!r}", file=file, table=table)
     names = {f.name: f for f in dataclasses.fields(cls)}
@@ -107,7 +109,7 @@ def _build(cls, raw: Any, *, file: str, table: str):
                 if not isinstance(raw[name], dict):
                     raise SceneError(f"expected a table [{table}.{name}], got {raw[name]!r}", file=file,
                                      table=table, key=name)
-                kwargs[name] = _build(subs[name], raw[name], file=file, table=f"{table}.{name}")
+                kwargs[name] = _build(subs[name], raw[name], file=file, table=f"{table}.{name}", origins=origins)
             continue
         meta = f.metadata
         if name not in raw:
@@ -116,7 +118,7 @@ def _build(cls, raw: Any, *, file: str, table: str):
                                  + (f" ({meta['doc']})" if meta.get("doc") else ""),
                                  file=file, table=table, key=name)
             continue
-        kwargs[name] = _check_value(raw[name], meta, file=file, table=table, key=name)
+        kwargs[name] = _check_value(raw[name], meta, file=origins.get((table, name), file), table=table, key=name)
     return cls(**kwargs)
 
 
@@ -250,7 +252,7 @@ def parse_scene(raw: dict, *, source: str = "<memory>", origins: dict | None = N
         if table not in raw:
             raise SceneError("missing table", file=source, table=table)
     _check_scene_kind(raw, source=source, origins=origins)
-    kwargs = {t: _build(cls, raw[t], file=source, table=t) for t, cls in TABLES.items() if t in raw}
+    kwargs = {t: _build(cls, raw[t], file=source, table=t, origins=origins) for t, cls in TABLES.items() if t in raw}
     scene = Scene(**kwargs, source=source)
     validate_scene(scene)
     return scene
@@ -335,7 +337,10 @@ def load_scene(path: str | Path, overrides: list[str] | None = None, seed: int |
     except tomllib.TOMLDecodeError as exc:
         raise SceneError(f"not valid TOML: {exc}", file=str(p)) from None
     raw = apply_overrides(raw, list(overrides or []))
-    origins = {tuple(parse_override(o)[0][:2]): "--set" for o in overrides or []}
+    origins = {}
+    for o in overrides or []:
+        parts = parse_override(o)[0]
+        origins[(".".join(parts[:-1]), parts[-1])] = "--set"
     if seed is not None:
         if seed < 0:
             raise SceneError("--seed must be >= 0", file="--seed")
