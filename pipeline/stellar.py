@@ -1,8 +1,10 @@
 """The stellar pipeline's stages, each usable on its own: render, measure, identify, adjust.
 
-``run_stellar`` chains them (``stellarframe run``): analytic render -> detection + centroids ->
-identification by the nearest predicted position from the nominal attitude -> least-squares
-attitude with covariance -> products in the output folder (docs/conventions.md "Public interface").
+``run_stellar`` chains them (``stellarframe run``): render -> detection and centroids with the frame's own
+PSF width (``measure_frame``) -> identification by tracking from an a-priori attitude drawn with the scene's
+prior error (``prior_attitude_scene``) -> least-squares attitude with covariance from the identification's
+attitude -> products in the output folder (docs/conventions.md "Public interface"; docs/star-path.md).
+``measure.oracle = true`` is the study mode that hands measurement and adjustment the truth instead.
 """
 
 from __future__ import annotations
@@ -35,8 +37,8 @@ from .outputs import write_csv, write_json
 from .provenance import provenance
 
 __all__ = ["StellarRun", "simulate_stellar", "measure_image", "measure_frame", "centroid_scores", "prior_attitude_scene",
-           "solution_record", "write_render",
-           "run_stellar"]
+           "solution_record", "write_render", "run_stellar"]
+
 
 def measure_image(image: MeasuredImage, *, psf_sigma_px: float, method: str = "gaussian-fit",
                   threshold_sigma: float = 5.0, fit_sigma: bool = True) -> tuple[Detections, Centroids]:
@@ -190,7 +192,7 @@ def simulate_stellar(scene: Scene, catalog: Catalog | None = None) -> StellarRun
     t2 = time.perf_counter()
     fs = rendered.field
     ids = np.array([""] * len(cen.u_px), dtype=object)
-    flags = StarTable.from_measurement(det, cen, ids, d.gain_e_per_adu).flags
+    table = StarTable.from_measurement(det, cen, ids, d.gain_e_per_adu)  # the ids follow the identification
     if scene.measure.oracle:
         # oracle study mode: match against the rendered true positions, start from the true attitude
         m = match_nearest(cen.u_px, cen.v_px, fs.u_px, fs.v_px, scene.measure.match_radius_px)
@@ -213,8 +215,8 @@ def simulate_stellar(scene: Scene, catalog: Catalog | None = None) -> StellarRun
                  "identified": int(det_i.size), "prior_error_allowed_deg": float(np.degrees(fi.prior_error_rad)),
                  "catalogue_stars_in_field": fi.catalogue_stars_in_field, "votes": fi.votes}
     ids[det_i] = [f"HIP {h}" for h in stars_i.hip]
-    table = StarTable.from_measurement(det, cen, ids, d.gain_e_per_adu)
-    keep = (flags[det_i] & FLAGS_NOT_FOR_ADJUSTMENT) == 0
+    table = dataclasses.replace(table, id=ids)
+    keep = (table.flags[det_i] & FLAGS_NOT_FOR_ADJUSTMENT) == 0
     use, stars_use = det_i[keep], stars_i.take(np.nonzero(keep)[0])
     if use.size < 2:
         raise StellarframeInputError(
