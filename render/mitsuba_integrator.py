@@ -12,7 +12,9 @@ point on an emitter, connect it to the sensor with ``Sensor.sample_direction``, 
 - the sensor's 2-D sample for path k is point j = k div n of a rank-1 lattice (the R2 sequence,
   Roberts 2018, in 32-bit fixed point) with a random Cranley-Patterson shift per star: the PSF of
   every star is sampled by a low-discrepancy set, so the centroid error falls about as 1/paths
-  rather than 1/sqrt(paths).
+  rather than 1/sqrt(paths). A smeared frame needs a third coordinate (the sub-exposure,
+  scenes/smear.py): then the three come from the R3 sequence (the same construction with the root of
+  x^4 = x + 1), so PSF place and time are spread jointly.
 
 The emitters are the scene's ``disk`` area emitters; their positions come from
 ``Emitter.sample_position`` (a vectorised virtual call). The integrator's total: each star's splats
@@ -26,16 +28,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["StellarLightConfig", "integrator_class", "R2_A1", "R2_A2"]
+__all__ = ["StellarLightConfig", "integrator_class", "R2_A1", "R2_A2", "R3_A"]
 
 _PLASTIC = 1.324717957244746025960908854
 R2_A1 = 1.0 / _PLASTIC
 R2_A2 = 1.0 / _PLASTIC**2
+#: the R3 sequence's generalised golden ratio, the real root of x^4 = x + 1
+_PHI3 = 1.220744084605759475361685349
+R3_A = (1.0 / _PHI3, 1.0 / _PHI3**2, 1.0 / _PHI3**3)
 
 
 @dataclass(frozen=True, eq=False)
 class StellarLightConfig:
-    """``shifts_u32`` (n, 2): each star's Cranley-Patterson shift in 32-bit fixed point;
+    """``shifts_u32`` (n, 2 or 3): each star's Cranley-Patterson shift in 32-bit fixed point, one per
+    sample coordinate (3: the sensor needs a sub-exposure coordinate too);
     ``star_flux_e`` (n,): each star's electrons, in the order of the scene's emitters."""
 
     shifts_u32: np.ndarray
@@ -49,16 +55,17 @@ def integrator_class() -> type:
     import drjit as dr
     import mitsuba as mi
 
-    a1 = int(round(R2_A1 * 2**32)) & 0xFFFFFFFF
-    a2 = int(round(R2_A2 * 2**32)) & 0xFFFFFFFF
+    def fixed(a):
+        return int(round(a * 2**32)) & 0xFFFFFFFF
 
     class StellarLight(mi.AdjointIntegrator):
         def __init__(self, props, cfg: StellarLightConfig):
             mi.AdjointIntegrator.__init__(self, props)
             shifts = np.asarray(cfg.shifts_u32, np.uint32)
             flux = np.asarray(cfg.star_flux_e, np.float64)
-            self.shift_u = mi.UInt32(shifts[:, 0])
-            self.shift_v = mi.UInt32(shifts[:, 1])
+            self.dims = shifts.shape[1]
+            self.shifts = [mi.UInt32(shifts[:, k]) for k in range(self.dims)]
+            self.steps = [fixed(a) for a in ((R2_A1, R2_A2) if self.dims == 2 else R3_A)]
             self.flux = mi.Float(flux.astype(np.float32))
 
         def sample(self, scene, sensor, sampler, block, sample_scale):
@@ -71,15 +78,14 @@ def integrator_class() -> type:
             j = k // n
             per_star = n_paths // n + dr.select(star < (n_paths % n), 1, 0)
             # rank-1 lattice in 32-bit fixed point: integer products wrap modulo 2^32
-            fu = (dr.gather(mi.UInt32, self.shift_u, star) + j * a1) >> 8
-            fv = (dr.gather(mi.UInt32, self.shift_v, star) + j * a2) >> 8
-            psf_sample = mi.Point2f(mi.Float(fu), mi.Float(fv)) * (1.0 / 2**24)
+            q = [mi.Float((dr.gather(mi.UInt32, sh, star) + j * a) >> 8) * (1.0 / 2**24)
+                 for sh, a in zip(self.shifts, self.steps)]
             emitter = dr.gather(mi.EmitterPtr, emitters, star)
             time = sensor.shutter_open()
             ps, pos_weight = emitter.sample_position(time, pos_sample)
             si = dr.zeros(mi.SurfaceInteraction3f)
             si.p, si.n, si.time = ps.p, ps.n, ps.time
-            ds, sensor_weight = sensor.sample_direction(si, mi.Point3f(psf_sample.x, psf_sample.y, 0.0))
+            ds, sensor_weight = sensor.sample_direction(si, mi.Point3f(q[0], q[1], q[2] if self.dims == 3 else 0.0))
             # the sensor weight is 1/(dist^2 crop area) x vignetting; undo the geometric part and
             # give each path its share of the star's flux
             crop = sensor.film().crop_size()

@@ -13,8 +13,13 @@ the film's ``box`` filter drops it into the pixel it lands in, which integrates 
 pixel exactly (in expectation):
 
 - Gaussian PSF: a Box-Muller offset of standard deviation sigma;
-- Airy PSF: a radius drawn from the Airy pattern's encircled energy (tabulated, truncated and
-  renormalised at ``AIRY_X_MAX``) and a uniform angle.
+- any other PSF (diffraction, defocus, jitter, field-varying; :mod:`stellarframe.scenes.psf_profile`):
+  a cell of the star's field-ring table drawn by ``mi.DiscreteDistribution2D`` and a uniform place in
+  the cell (the sample the distribution hands back, reused);
+- intra-pixel response (pixel fill factor f < 1): the photon's weight is 1 / f^2 where it lands on the
+  pixel's sensitive central square and 0 elsewhere;
+- motion smear (:mod:`stellarframe.scenes.smear`): a third sample coordinate picks the sub-exposure,
+  whose rotation turns the direction just before the pinhole.
 
 (Mitsuba's ``gaussian`` reconstruction filter point-samples the Gaussian at pixel centres, does not
 integrate over the pixel, and costs (8 sigma)^2 atomic adds per sample; a photon placed in the PSF
@@ -27,7 +32,7 @@ vignetting is on) makes a star's splats add up to its electrons (see :mod:`.mits
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -35,14 +40,10 @@ from stellarframe.scenes import kernels
 
 from .drjit_arrays import DrJitArrays
 
-__all__ = ["SensorConfig", "sensor_class", "AIRY_X_MAX", "airy_radius_table"]
-
-#: The Airy pattern is truncated at x = pi D r / (lambda f) = 60 (99.5 % of the energy) and
-#: renormalised, in both renderers.
-AIRY_X_MAX = 60.0
+__all__ = ["SensorConfig", "sensor_class"]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class SensorConfig:
     """Everything the sensor needs, in the nominal camera frame (Python floats)."""
 
@@ -55,21 +56,14 @@ class SensorConfig:
     zenith: tuple | None     # unit zenith, camera axes (None: no refraction)
     refa: float
     refb: float
-    psf: str                 # "gaussian" | "airy"
-    sigma_px: float          # Gaussian PSF sigma
-    airy_px_per_x: float     # film pixels per unit of x = pi D r / (lambda f)
+    sigma_px: float          # Gaussian PSF sigma (used when ``psf`` is None)
     vignetting: bool
+    psf: object = None       # scenes.psf_profile.PsfModel, or None for the Gaussian
+    rotations: np.ndarray = field(default_factory=lambda: np.eye(3)[None])  # (K, 3, 3) smear sub-exposures
 
-
-def airy_radius_table(n: int = 4096) -> np.ndarray:
-    """x(EE) on a uniform grid of the encircled energy EE in [0, 1] (truncated at AIRY_X_MAX)."""
-    from scipy.special import j0, j1
-
-    x = np.linspace(0, AIRY_X_MAX, 200_001)
-    ee = 1 - j0(x) ** 2 - j1(x) ** 2
-    ee /= ee[-1]
-    ee = np.maximum.accumulate(ee)
-    return np.interp(np.linspace(0, 1, n), ee, x)
+    @property
+    def smeared(self) -> bool:
+        return len(self.rotations) > 1
 
 
 def sensor_class() -> type:
@@ -91,26 +85,49 @@ def sensor_class() -> type:
             self.crop_offset = [float(c) for c in film.crop_offset()]
             crop = film.crop_size()
             self.inv_crop_area = 1.0 / (float(crop[0]) * float(crop[1]))
-            if self.cfg.psf == "airy":
-                self.airy = mi.Float(airy_radius_table().astype(np.float32))
-                self.airy_n = len(airy_radius_table())
             c = self.cfg
+            if c.psf is not None:
+                self.tables = [mi.DiscreteDistribution2D(t.mass.astype(np.float32)) for t in c.psf.tables]
+                self.table_half = [float(t.half_px) for t in c.psf.tables]
+                self.cell_px = float(c.psf.tables[0].cell_px)
+            if c.smeared:
+                self.rot = mi.Float(np.asarray(c.rotations, np.float64).reshape(-1).astype(np.float32))
+                self.n_sub = len(c.rotations)
             self.tilt = kernels.tilt_coefficients(c.dist[12], c.dist[13]) if (c.dist[12] or c.dist[13]) else None
 
-        def _to_normalised(self, dx, dy, dz):
+        def _to_normalised(self, dx, dy, dz, sub=None):
             c = self.cfg
             if c.velocity_c is not None:
                 dx, dy, dz = kernels.aberrate_xyz(dx, dy, dz, c.velocity_c, c.w2, self.xp)
             if c.zenith is not None:
                 dx, dy, dz = kernels.refract_xyz(dx, dy, dz, c.zenith, c.refa, c.refb, self.xp)
+            if sub is not None:  # the smear sub-exposure's rotation (scenes/smear.py)
+                m = [mi.Float64(dr.gather(mi.Float, self.rot, sub * 9 + k)) for k in range(9)]
+                dx, dy, dz = (m[0] * dx + m[1] * dy + m[2] * dz, m[3] * dx + m[4] * dy + m[5] * dz,
+                              m[6] * dx + m[7] * dy + m[8] * dz)
             inv_z = dr.rcp(dz)
             xd, yd = kernels.distort_xy(dx * inv_z, dy * inv_z, c.dist, self.tilt)
             return xd, yd, dz
 
-        def _to_pixel(self, dx, dy, dz):
+        def _to_pixel(self, dx, dy, dz, sub=None):
             c = self.cfg
-            xd, yd, cos_t = self._to_normalised(dx, dy, dz)
+            xd, yd, cos_t = self._to_normalised(dx, dy, dz, sub)
             return c.f_px * xd + c.cx, c.f_px * yd + c.cy, cos_t
+
+        def _table_offset(self, u, v, sample):
+            """A PSF offset drawn from the star's field-ring table (px)."""
+            c = self.cfg
+            ou, ov = mi.Float(0.0), mi.Float(0.0)
+            r2 = dr.square(u - c.cx) + dr.square(v - c.cy)
+            ring = mi.Int32(dr.floor(r2 / c.psf.ring_r2_px2))
+            for z, (dist, half) in enumerate(zip(self.tables, self.table_half)):
+                idx, _, rest = dist.sample(mi.Point2f(sample.x, sample.y))
+                mine = (ring == z) if z < len(self.tables) - 1 else (ring >= z)
+                if z == 0:
+                    mine = mine | (ring < 0)
+                ou = dr.select(mine, (mi.Float(idx.x) + rest.x) * self.cell_px - half, ou)
+                ov = dr.select(mine, (mi.Float(idx.y) + rest.y) * self.cell_px - half, ov)
+            return ou, ov
 
         def sample_direction(self, it, sample, active=True):
             c = self.cfg
@@ -122,30 +139,36 @@ def sensor_class() -> type:
             # ulp of X/Z (< 5e-5 px at f = 3000 px).
             x64, y64, z64 = mi.Float64(p.x), mi.Float64(p.y), mi.Float64(p.z)
             n64 = dr.sqrt(x64 * x64 + y64 * y64 + z64 * z64)
-            u64, v64, cos_t = self._to_pixel(x64 / n64, y64 / n64, z64 / n64)
+            dx64, dy64, dz64 = x64 / n64, y64 / n64, z64 / n64
+            u64, v64, cos_t = self._to_pixel(dx64, dy64, dz64)
             u, v = mi.Float(u64), mi.Float(v64)
-            if c.psf == "airy":
-                t = sample.x * (self.airy_n - 1)
-                i = dr.minimum(mi.UInt32(dr.floor(t)), self.airy_n - 2)
-                fr = t - mi.Float(i)
-                x0 = dr.gather(mi.Float, self.airy, i)
-                x1 = dr.gather(mi.Float, self.airy, i + 1)
-                r = (x0 + fr * (x1 - x0)) * c.airy_px_per_x
-                phi = 2.0 * math.pi * sample.y
-                ou, ov = r * dr.cos(phi), r * dr.sin(phi)
-            else:  # Box-Muller: a Gaussian offset of the PSF's sigma
+            if c.psf is not None:  # the field ring is the star's mid-exposure place, as in the analytic renderer
+                ou, ov = self._table_offset(u, v, sample)
+            if c.smeared:
+                sub = dr.minimum(mi.UInt32(dr.floor(sample.z * self.n_sub)), self.n_sub - 1)
+                u64, v64, cos_t = self._to_pixel(dx64, dy64, dz64, sub)
+                u, v = mi.Float(u64), mi.Float(v64)
+            if c.psf is None:  # Box-Muller: a Gaussian offset of the PSF's sigma
                 r = c.sigma_px * dr.sqrt(-2.0 * dr.log(dr.maximum(1.0 - sample.x, 1e-30)))
                 phi = 2.0 * math.pi * sample.y
                 ou, ov = r * dr.cos(phi), r * dr.sin(phi)
             ds = dr.zeros(mi.DirectionSample3f)
             ds.uv = mi.Point2f(u + 0.5 + ou - self.crop_offset[0], v + 0.5 + ov - self.crop_offset[1])
+            w_fill = mi.Float(1.0)
+            if c.psf is not None and c.psf.fill_factor < 1.0:
+                # Mitsuba's pixel i spans [i, i + 1): the sensitive square is its middle f x f
+                half_f = 0.5 * c.psf.fill_factor
+                fu = ds.uv.x - dr.floor(ds.uv.x) - 0.5
+                fv = ds.uv.y - dr.floor(ds.uv.y) - 0.5
+                live = (dr.abs(fu) < half_f) & (dr.abs(fv) < half_f)
+                w_fill = dr.select(live, 1.0 / (c.psf.fill_factor * c.psf.fill_factor), 0.0)
             ds.p = mi.Point3f(0.0)
             ds.d = -d
             ds.dist = dist
             ds.n = mi.Vector3f(0.0, 0.0, 1.0)
             ds.pdf = dr.select(d.z > 0, 1.0, 0.0)
             ds.delta = mi.Bool(True)
-            w = self.inv_crop_area / (dist * dist)
+            w = w_fill * self.inv_crop_area / (dist * dist)
             if c.vignetting:
                 w = w * mi.Float(dr.square(dr.square(cos_t)))
             return ds, mi.Spectrum(dr.select(d.z > 0, w, 0.0))

@@ -19,10 +19,11 @@ import numpy as np
 
 from stellarframe.scenes.forward import FieldStars, ForwardModel, natural_directions, sensor_effects
 from stellarframe.scenes.model import Scene
+from stellarframe.scenes.psf_profile import gaussian_sigma_px, psf_model
+from stellarframe.scenes.smear import smear_rotations
 from .mitsuba_integrator import StellarLightConfig, integrator_class
 from .mitsuba_plugins import PluginRegistry
 from .mitsuba_sensor import SensorConfig, sensor_class
-from .psf import airy_px_per_x
 from .variant import use_vector_variant
 
 __all__ = ["render_expected_mitsuba", "sensor_config", "DISTANCE", "ANGULAR_RADIUS_PX"]
@@ -42,10 +43,9 @@ def sensor_config(scene: Scene, fm: ForwardModel) -> SensorConfig:
     o = scene.optics
     return SensorConfig(
         f_px=cam.f_px, cx=cam.cx, cy=cam.cy, dist=tuple(float(c) for c in cam.dist), velocity_c=v,
-        w2=float(fx["w2"]), zenith=z, refa=float(fx["refa"]), refb=float(fx["refb"]), psf=o.psf,
-        sigma_px=o.psf_sigma_um * 1e-3 / cam.pixel_pitch_mm,
-        airy_px_per_x=airy_px_per_x(o.aperture_mm, cam.focal_length_mm, o.wavelength_nm, cam.pixel_pitch_mm),
-        vignetting=o.vignetting == "cos4")
+        w2=float(fx["w2"]), zenith=z, refa=float(fx["refa"]), refb=float(fx["refb"]),
+        sigma_px=gaussian_sigma_px(scene), vignetting=o.vignetting == "cos4", psf=psf_model(scene),
+        rotations=smear_rotations(scene))
 
 
 def render_expected_mitsuba(scene: Scene, fm: ForwardModel, wide: FieldStars, flux_e, *, spp: int | None = None,
@@ -69,13 +69,15 @@ def render_expected_mitsuba(scene: Scene, fm: ForwardModel, wide: FieldStars, fl
     rfilter = {"type": "box"}  # the sensor samples the PSF; the box filter integrates over the pixel
     spp_ = int(spp or scene.render.spp)
     flux = np.asarray(flux_e, float)
-    shifts = np.random.default_rng(scene.scene.seed).integers(0, 2**32, size=(len(flux), 2),
+    cfg = sensor_config(scene, fm)
+    # a third coordinate only for a smeared frame: the unsmeared shifts stay what they were
+    shifts = np.random.default_rng(scene.scene.seed).integers(0, 2**32, size=(len(flux), 3 if cfg.smeared else 2),
                                                               dtype=np.uint64).astype(np.uint32)
     with PluginRegistry() as plugins:
         d = {
             "type": "scene",
             "integrator": {"type": plugins.add("integrator", integrator_class, StellarLightConfig(shifts, flux))},
-            "sensor": {"type": plugins.add("sensor", sensor_class, sensor_config(scene, fm)),
+            "sensor": {"type": plugins.add("sensor", sensor_class, cfg),
                        "film": {"type": "hdrfilm", "width": W, "height": H, "crop_offset_x": int(x0),
                                 "crop_offset_y": int(y0), "crop_width": int(cw), "crop_height": int(ch),
                                 "pixel_format": "luminance", "component_format": "float32",

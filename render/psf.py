@@ -1,4 +1,5 @@
-"""Pixel-integrated point-spread functions, vectorised over stars.
+"""Point-spread functions integrated over the pixels, vectorised over stars: the exact Gaussian and
+the tables of :mod:`stellarframe.scenes.psf_profile` (diffraction, defocus, jitter, intra-pixel response).
 
 The Gaussian PSF integrated over a square pixel factorises into two 1-D integrals:
 ``P(i, j) = Ex(i) Ey(j)``, ``Ex(i) = [erf((i + 1/2 - u) / (sqrt2 s)) - erf((i - 1/2 - u) / (sqrt2 s))] / 2``
@@ -11,7 +12,7 @@ import numpy as np
 
 from stellarframe.scenes.gaussian_psf import pixel_integrated_gaussian
 
-__all__ = ["gaussian_pixel_weights", "splat_gaussian", "airy_px_per_x", "splat_airy"]
+__all__ = ["gaussian_pixel_weights", "splat_gaussian", "pixel_cell_fractions", "table_stamps", "splat_table", "TABLE_BATCH"]
 
 
 def gaussian_pixel_weights(centre_px, sigma_px, first_px, size: int) -> np.ndarray:
@@ -74,41 +75,83 @@ def splat_gaussian(shape: tuple[int, int], u_px, v_px, flux, sigma_px: float, ra
     return img
 
 
-def airy_px_per_x(aperture_mm: float, focal_length_mm: float, wavelength_nm: float, pitch_mm: float) -> float:
-    """Film pixels per unit of the Airy argument x = pi D r / (lambda f)."""
-    return wavelength_nm * 1e-6 * focal_length_mm / (np.pi * aperture_mm) / pitch_mm
+def pixel_cell_fractions(centre_px, first_px, size: int, edges_px, fill: float) -> np.ndarray:
+    """Fraction of each PSF cell that falls on each pixel's sensitive interval, along one axis.
 
+    Parameters
+    ----------
+    centre_px : ndarray (N,)
+        Star positions along the axis, OpenCV pixels.
+    first_px : ndarray[int] (N,)
+        Index of each stamp's first pixel.
+    size : int
+        Stamp width, px.
+    edges_px : ndarray (n + 1,)
+        The table's cell edges relative to the star (:meth:`~stellarframe.scenes.psf_profile.PsfTable.cell_edges_px`).
+    fill : float
+        The sensitive interval of pixel i is [i - fill/2, i + fill/2].
 
-def splat_airy(shape, u_px, v_px, flux, px_per_x: float, x_max: float, out=None, sub: int = 8) -> np.ndarray:
-    """Add pixel-integrated Airy stars (``(2 J1(x)/x)^2``, truncated at ``x_max`` and renormalised).
-
-    Each pixel is integrated on a ``sub`` x ``sub`` grid of sub-pixels (midpoint rule).
+    Returns
+    -------
+    ndarray (N, size, n)
+        Exact for the piecewise-constant table: a cell's mass is spread uniformly over it.
     """
-    from scipy.special import j1
+    lo = (np.asarray(first_px)[:, None] + np.arange(size)[None, :])[:, :, None] - 0.5 * fill
+    a = np.asarray(centre_px, float)[:, None, None] + edges_px[None, None, :-1]
+    b = np.asarray(centre_px, float)[:, None, None] + edges_px[None, None, 1:]
+    return np.clip(np.minimum(lo + fill, b) - np.maximum(lo, a), 0.0, None) / (edges_px[1] - edges_px[0])
 
-    H, W = shape
-    img = np.zeros(shape, np.float64) if out is None else out
-    u = np.asarray(u_px, float); v = np.asarray(v_px, float); f = np.asarray(flux, float)
-    if u.size == 0:
-        return img
-    r = int(np.ceil(x_max * px_per_x)) + 1
+
+def table_stamps(table, u_px, v_px, fill: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pixel values of unit-flux stars drawn from a PSF table: (stamps (N, S, S), first column, first row).
+
+    A pixel's value is the table's mass on its sensitive square times 1 / fill^2 (the response there),
+    ``Wy M Wx^T / fill^2`` with the per-axis cell fractions W (:func:`pixel_cell_fractions`)."""
+    u = np.asarray(u_px, float)
+    v = np.asarray(v_px, float)
+    edges = table.cell_edges_px()
+    r = int(np.ceil(table.half_px + 0.5 * fill)) + 1
     size = 2 * r + 1
     u0 = np.rint(u).astype(np.int64) - r
     v0 = np.rint(v).astype(np.int64) - r
-    t = (np.arange(sub) + 0.5) / sub - 0.5
-    offs = (np.arange(size)[:, None] + t[None, :]).ravel()  # sub-pixel centres along an axis
-    stamps = np.empty((u.size, size, size))
-    for k in range(u.size):  # one stamp at a time keeps memory at size^2 sub^2 floats
-        dx = (u0[k] + offs - u[k]) / px_per_x
-        dy = (v0[k] + offs - v[k]) / px_per_x
-        x = np.hypot(dx[None, :], dy[:, None])
-        with np.errstate(invalid="ignore", divide="ignore"):
-            I = np.where(x > 0, (2 * j1(x) / x) ** 2, 1.0)
-        I[x > x_max] = 0.0
-        pix = I.reshape(size, sub, size, sub).sum(axis=(1, 3))
-        stamps[k] = f[k] * pix / pix.sum()
+    wx = pixel_cell_fractions(u, u0, size, edges, fill)
+    wy = pixel_cell_fractions(v, v0, size, edges, fill)
+    stamps = np.einsum("nsi,ij,ntj->nst", wy, table.mass, wx, optimize=True) / (fill * fill)
+    return stamps, u0, v0
+
+
+def _add_stamps(img, stamps, u0, v0):
+    H, W = img.shape
+    size = stamps.shape[1]
     cols = np.broadcast_to(u0[:, None, None] + np.arange(size)[None, None, :], stamps.shape)
     rows = np.broadcast_to(v0[:, None, None] + np.arange(size)[None, :, None], stamps.shape)
     ok = (cols >= 0) & (cols < W) & (rows >= 0) & (rows < H)
     img += np.bincount(rows[ok] * W + cols[ok], weights=stamps[ok], minlength=H * W).reshape(H, W)
+
+
+#: stars per batch of table stamps (keeps the N x S x n cell-fraction arrays to tens of MB)
+TABLE_BATCH = 64
+
+
+def splat_table(shape: tuple[int, int], u_px, v_px, flux, psf, zone, out: np.ndarray | None = None) -> np.ndarray:
+    """Add stars drawn from a :class:`~stellarframe.scenes.psf_profile.PsfModel` to an image.
+
+    Parameters
+    ----------
+    shape : (H, W)
+    u_px, v_px, flux : ndarray (N,)
+    psf : PsfModel
+    zone : ndarray[int] (N,)
+        Each star's field ring (:meth:`~stellarframe.scenes.psf_profile.PsfModel.zone`).
+    out : ndarray (H, W), optional
+    """
+    img = np.zeros(shape, np.float64) if out is None else out
+    u = np.asarray(u_px, float); v = np.asarray(v_px, float); f = np.asarray(flux, float)
+    zone = np.asarray(zone, np.int64)
+    for z, table in enumerate(psf.tables):
+        idx = np.nonzero(zone == z)[0]
+        for s in range(0, idx.size, TABLE_BATCH):
+            k = idx[s:s + TABLE_BATCH]
+            stamps, u0, v0 = table_stamps(table, u[k], v[k], psf.fill_factor)
+            _add_stamps(img, stamps * f[k][:, None, None], u0, v0)
     return img

@@ -20,12 +20,13 @@ from stellarframe.scenes.errors import SceneError
 from stellarframe.scenes.forward import FieldStars, ForwardModel
 from stellarframe.scenes.model import Scene
 from stellarframe.scenes.photometry import expected_electrons
+from stellarframe.scenes.psf_profile import PsfModel, gaussian_sigma_px, psf_model
+from stellarframe.scenes.smear import smear_length_px, smear_rotations
 from .detector import apply_detector
-from .mitsuba_sensor import AIRY_X_MAX
-from .psf import airy_px_per_x, splat_airy, splat_gaussian
+from .psf import splat_gaussian, splat_table
 from .truth import star_truth
 
-__all__ = ["StarRender", "render_star_field", "render_expected"]
+__all__ = ["StarRender", "render_star_field", "render_expected", "sub_exposure_pixels", "psf_scale_px"]
 
 
 @dataclass(frozen=True)
@@ -58,14 +59,33 @@ class StarRender:
     expected_e: np.ndarray | None = None
 
 
+def sub_exposure_pixels(fm: ForwardModel, wide: FieldStars, rotations) -> tuple[np.ndarray, np.ndarray]:
+    """Each star's place in each sub-exposure of a smeared frame (scenes/smear.py): u, v (N, K) px."""
+    if len(rotations) == 1 and np.array_equal(rotations[0], np.eye(3)):
+        return wide.u_px[:, None], wide.v_px[:, None]
+    X = wide.apparent @ fm.R_cam_from_icrs.T
+    Xk = np.einsum("kij,nj->nki", rotations, X).reshape(-1, 3)
+    u, v, _ = fm.intrinsics.project(Xk)
+    return u.reshape(len(X), -1), v.reshape(len(X), -1)
+
+
+def psf_scale_px(scene: Scene, psf: PsfModel | None) -> float:
+    """The PSF's rms width along an axis (px): the Gaussian's sigma, or the first table's."""
+    if psf is None:
+        return gaussian_sigma_px(scene)
+    return float(np.sqrt(psf.tables[0].second_moment_px2()))
+
+
 def render_expected(scene: Scene, fm: ForwardModel, wide: FieldStars, flux_e, true_stars=None
                     ) -> tuple[np.ndarray, str | None]:
     """Noise-free expected electrons per pixel (stars + sky), (H, W), and the Mitsuba variant (or None).
 
     ``wide.u_px, v_px`` are where the analytic renderer puts the stars; ``true_stars`` (default
-    ``wide.stars``) are the places Mitsuba light-traces, which must be the same stars."""
+    ``wide.stars``) are the places Mitsuba light-traces, which must be the same stars. The PSF is the
+    exact pixel-integrated Gaussian or a table of scenes/psf_profile.py; a smeared frame adds its
+    sub-exposures (scenes/smear.py)."""
     cam = fm.intrinsics
-    o, d = scene.optics, scene.detector
+    d = scene.detector
     shape = (cam.height_px, cam.width_px)
     if scene.render.renderer == "mitsuba":
         from .mitsuba_stars import render_expected_mitsuba
@@ -73,12 +93,16 @@ def render_expected(scene: Scene, fm: ForwardModel, wide: FieldStars, flux_e, tr
         stars_e, variant = render_expected_mitsuba(scene, fm, wide, flux_e, stars=true_stars)
         return stars_e + float(d.sky_e_per_px), variant
     expected = np.full(shape, float(d.sky_e_per_px))
-    if o.psf == "gaussian":
-        sigma_px = o.psf_sigma_um * 1e-3 / cam.pixel_pitch_mm
-        splat_gaussian(shape, wide.u_px, wide.v_px, flux_e, sigma_px, scene.render.stamp_radius_sigma, out=expected)
+    psf = psf_model(scene)
+    uk, vk = sub_exposure_pixels(fm, wide, smear_rotations(scene))
+    k = uk.shape[1]
+    fk = np.repeat(np.asarray(flux_e, float) / k, k)
+    if psf is None:
+        splat_gaussian(shape, uk.ravel(), vk.ravel(), fk, gaussian_sigma_px(scene), scene.render.stamp_radius_sigma,
+                       out=expected)
     else:
-        px_per_x = airy_px_per_x(o.aperture_mm, cam.focal_length_mm, o.wavelength_nm, cam.pixel_pitch_mm)
-        splat_airy(shape, wide.u_px, wide.v_px, flux_e, px_per_x, AIRY_X_MAX, out=expected)
+        zone = np.repeat(psf.zone(wide.u_px, wide.v_px, cam.cx, cam.cy), k)
+        splat_table(shape, uk.ravel(), vk.ravel(), fk, psf, zone, out=expected)
     return expected, None
 
 
@@ -90,9 +114,10 @@ def render_star_field(scene: Scene, catalog: Catalog, *, noise: bool = True) -> 
     fm = ForwardModel(scene)
     cam = fm.intrinsics
     o, d = scene.optics, scene.detector
-    sigma_px = o.psf_sigma_um * 1e-3 / cam.pixel_pitch_mm
-    px_per_x = airy_px_per_x(o.aperture_mm, cam.focal_length_mm, o.wavelength_nm, cam.pixel_pitch_mm)
-    margin = scene.render.stamp_radius_sigma * sigma_px if o.psf == "gaussian" else AIRY_X_MAX * px_per_x
+    psf = psf_model(scene)
+    sigma_px = psf_scale_px(scene, psf)
+    reach = scene.render.stamp_radius_sigma * sigma_px if psf is None else psf.radius_px
+    margin = reach + smear_length_px(scene)
     wide = fm.field_stars(catalog, margin_px=margin)
     true = wide.stars
     if scene.sky.catalog_errors and len(wide.stars):

@@ -158,6 +158,23 @@ def _validate_terrain(scene: Scene) -> None:
                          file=file, table="camera.distortion", key="tau_x")
 
 
+def _validate_stellar(scene: Scene) -> None:
+    file = scene.source
+    if not all(0.0 <= s <= 10.0 for s in scene.attitude.prior_sigma_deg):
+        raise SceneError(f"{list(scene.attitude.prior_sigma_deg)}: expected three sigmas in [0, 10] deg (tracking "
+                         "identification needs an a-priori attitude within a few degrees)", file=file, table="attitude",
+                         key="prior_sigma_deg")
+    if not all(abs(w) <= 10.0 for w in scene.attitude.rate_deg_s):
+        raise SceneError(f"{list(scene.attitude.rate_deg_s)}: expected three angular rates within +-10 deg/s "
+                         "(a star tracker's tracking range)", file=file, table="attitude", key="rate_deg_s")
+    o = scene.optics
+    if o.psf != "airy":
+        for key in ("obscuration", "defocus_waves", "field_defocus_waves"):
+            if getattr(o, key) != 0:
+                raise SceneError(f'{key} shapes the diffraction pattern: it needs optics.psf = "airy"', file=file,
+                                 table="optics", key=key)
+
+
 def validate_scene(scene: Scene) -> None:
     """Checks that span keys or tables (the per-key checks ran in :func:`parse_scene`)."""
     file = scene.source
@@ -183,10 +200,8 @@ def validate_scene(scene: Scene) -> None:
     terrain = scene.scene.kind == "terrain"
     if terrain:
         _validate_terrain(scene)
-    elif not all(0.0 <= s <= 10.0 for s in scene.attitude.prior_sigma_deg):
-        raise SceneError(f"{list(scene.attitude.prior_sigma_deg)}: expected three sigmas in [0, 10] deg (tracking "
-                         "identification needs an a-priori attitude within a few degrees)", file=file, table="attitude",
-                         key="prior_sigma_deg")
+    else:
+        _validate_stellar(scene)
     if scene.effects.refraction:
         if terrain:
             if scene.atmosphere.model != "standard":

@@ -103,6 +103,9 @@ class Attitude:
     omega_deg: float = spec(0.0, gt=-180, le=180, doc="terrain, GOPSS eq. 3.7", scenes=TERRAIN)
     phi_deg: float = spec(0.0, gt=-90, lt=90, doc="terrain, GOPSS eq. 3.7", scenes=TERRAIN)
     kappa_deg: float = spec(0.0, gt=-360, lt=360, doc="terrain, GOPSS eq. 3.7", scenes=TERRAIN)
+    rate_deg_s: tuple = spec((0.0, 0.0, 0.0), kind="floats", length=3, scenes=STELLAR,
+                             doc="the camera's angular rate about its own x, y, z axes over the exposure: each star "
+                                 "smears along its path (docs/star-path.md \"PSF\")")
     prior_sigma_deg: tuple = spec((0.02, 0.02, 0.1), kind="floats", length=3, scenes=STELLAR,
                                   doc="error of the a-priori attitude (ra, dec, swing) the chain starts from: it "
                                       "identifies the stars by tracking from an attitude drawn with this error")
@@ -141,8 +144,19 @@ class Sky:
 class Optics:
     aperture_mm: float = spec(50.0, gt=0, le=1e4)
     exposure_s: float = spec(0.1, gt=0, le=1e5)
-    psf: str = spec("gaussian", kind="str", choices=("gaussian", "airy"), scenes=STELLAR)
+    psf: str = spec("gaussian", kind="str", choices=("gaussian", "airy"), scenes=STELLAR,
+                    doc="gaussian: psf_sigma_um; airy: the diffraction pattern of the (annular) pupil, GalSim's "
+                        "Airy / OpticalPSF (docs/star-path.md \"PSF\")")
     psf_sigma_um: float = spec(10.0, gt=0, le=1e4, scenes=STELLAR)
+    obscuration: float = spec(0.0, ge=0, le=0.9, scenes=STELLAR,
+                              doc="airy: central obstruction, fraction of the aperture diameter")
+    defocus_waves: float = spec(0.0, ge=-20, le=20, scenes=STELLAR,
+                                doc="airy: defocus, Noll Zernike Z4 coefficient (rms waves), on the axis")
+    field_defocus_waves: float = spec(0.0, ge=-20, le=20, scenes=STELLAR,
+                                      doc="airy: defocus added at the format's corner, growing as the field radius "
+                                          "squared (field curvature); the PSF varies over the field")
+    jitter_um: float = spec(0.0, ge=0, le=1e4, scenes=STELLAR,
+                            doc="Gaussian line-of-sight jitter over the exposure, rms per axis in the focal plane")
     wavelength_nm: float = spec(550.0, ge=200, le=3000)
     transmission: float = spec(1.0, gt=0, le=1)
     zero_point_photons_per_m2_s: float = spec(8.4e9, gt=0, doc="mag-0 photon flux, see photometry.py")
@@ -162,6 +176,9 @@ class Detector:
     hot_pixel_e: float = spec(2000.0, ge=0, le=1e9, doc="mean excess of a hot pixel, e-")
     cosmic_rays: int = spec(0, kind="int", ge=0, le=1_000_000, doc="cosmic-ray tracks per exposure")
     cosmic_ray_e: float = spec(3000.0, ge=0, le=1e9, doc="charge deposited per pixel of a track, e-")
+    pixel_fill_factor: float = spec(1.0, ge=0.2, le=1.0, scenes=STELLAR,
+                                    doc="intra-pixel response: the central square of this side (fraction of the pitch) "
+                                        "is sensitive, the rest dead; a uniform field reads the same")
 
 
 @dataclass(frozen=True, kw_only=True)
