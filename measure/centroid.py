@@ -24,7 +24,7 @@ import numpy as np
 
 from stellarframe.scenes.gaussian_psf import pixel_integrated_gaussian
 
-__all__ = ["Centroids", "measure_centroids", "extract_windows"]
+__all__ = ["Centroids", "measure_centroids", "extract_windows", "fit_windows_lm", "photon_weights", "moment_centre"]
 
 
 @dataclass(frozen=True)
@@ -77,7 +77,8 @@ def _pix_integrated(centre, sigma, edges_lo):
     return pixel_integrated_gaussian(centre[:, None], sigma[:, None], edges_lo, derivatives=True)
 
 
-def _moments(win, bkg_win, half):
+def moment_centre(win, bkg_win, half):
+    """Background-subtracted moments of windows (N, S, S): (I, F, du, dv)."""
     off = np.arange(-half, half + 1, dtype=float)
     I = np.where(np.isfinite(win), win, 0.0) - bkg_win
     F = I.sum(axis=(1, 2))
@@ -132,7 +133,7 @@ def measure_centroids(image: np.ndarray, u0, v0, *, rms: np.ndarray, background:
     var_b = rw**2
     off = np.arange(-half, half + 1, dtype=float)
     if method == "moments":
-        I, F, du, dv = _moments(win, bkg_c, half)
+        I, F, du, dv = moment_centre(win, bkg_c, half)
         Fs = np.where(F > 0, F, np.nan)
         var = np.where(np.isfinite(var_b), var_b, 0.0) + (np.maximum(I, 0) / gain_e_per_adu if gain_e_per_adu else 0.0)
         cu = (var * (off[None, None, :] - du[:, None, None]) ** 2).sum(axis=(1, 2)) / Fs**2
@@ -182,11 +183,91 @@ def _windowed(win, bkg, var_b, valid, u0, v0, half, s0, gain, max_iter):
     return Centroids(u0 + du, v0 + dv, cov, F, F / noise, bkg, np.full(n, s0), ok)
 
 
-def _gauss_fit(win, var_b, valid, u0, v0, half, s0, bkg0, gain, max_iter, fit_sigma=True):
-    """Levenberg-Marquardt on all stars at once; each iteration works only on the stars still moving.
+def photon_weights(m, background, wb, gain):
+    """Inverse variances of window pixels (k, P): the background's measured ``1 / wb`` plus the star's photon
+    noise ``(m - B) / gain`` at the model ``m`` (no photon term without a gain)."""
+    if gain:
+        star = np.maximum(m - background[:, None], 0.0) / gain
+        return np.where(wb > 0, 1.0 / (1.0 / np.where(wb > 0, wb, 1.0) + star), 0.0)
+    return wb
 
-    Parameters (u, v, F, B, sigma); with ``fit_sigma`` False sigma stays at ``s0`` (a known PSF:
-    at low SNR the free width costs a few per cent of centroid variance)."""
+
+def fit_windows_lm(data, wts_b, p, model_and_jac, clip, npar: int, gain, max_iter: int):
+    """Levenberg-Marquardt on all stars' windows at once; each iteration works only on the stars still moving.
+
+    Parameters
+    ----------
+    data, wts_b : ndarray (N, P)
+        Window pixels and the background's inverse variance (0: pixel not used).
+    p : ndarray (N, >= npar)
+        Start; columns 0, 1 are the centre (u, v offsets, px), column 3 the background; updated in place.
+    model_and_jac : callable
+        ``p (k, .) -> (model (k, P), J (k, npar, P))``.
+    clip : callable
+        Keeps a trial step's parameters in their domain, in place.
+    npar : int
+        Parameters fitted (the first ``npar`` columns).
+    gain : float or None
+        e-/ADU for the photon-noise weights (:func:`photon_weights`).
+
+    Returns
+    -------
+    p, cov (N, npar, npar), good (N,)
+        The solution, the inverse Fisher information ``(J^T W J)^-1`` there, and where it is defined.
+    """
+    n = len(p)
+    lam = np.full(n, 1e-3)
+    eye = np.eye(npar)
+    m, J = model_and_jac(p)
+    w = photon_weights(m, p[:, 3], wts_b, gain)
+    c2 = (w * (data - m) ** 2).sum(axis=1)
+    active = np.arange(n)
+    failed = np.zeros(n, bool)
+    for _ in range(max_iter):
+        if active.size == 0:
+            break
+        a = active
+        pa, ma, Ja, wa, da = p[a], m[a], J[a], w[a], data[a]
+        JW = Ja * wa[:, None, :]
+        A = JW @ np.transpose(Ja, (0, 2, 1))
+        g = (JW @ (da - ma)[:, :, None])[:, :, 0]
+        diag = np.maximum(np.einsum("nkk->nk", A), 1e-30)
+        Ad = A + lam[a][:, None, None] * eye[None] * diag[:, :, None]
+        try:
+            step = np.linalg.solve(Ad, g[..., None])[..., 0]
+        except np.linalg.LinAlgError:
+            step = np.zeros_like(g)
+            for k in range(len(a)):
+                try:
+                    step[k] = np.linalg.solve(Ad[k], g[k])
+                except np.linalg.LinAlgError:
+                    failed[a[k]] = True
+        pn = pa.copy()
+        pn[:, :npar] += step
+        clip(pn)
+        mn, Jn = model_and_jac(pn)
+        wn = photon_weights(mn, pn[:, 3], wts_b[a], gain)
+        c2n = (wn * (da - mn) ** 2).sum(axis=1)
+        better = c2n <= c2[a]
+        b = a[better]
+        p[b], m[b], J[b], w[b], c2[b] = pn[better], mn[better], Jn[better], wn[better], c2n[better]
+        lam[a] = np.where(better, lam[a] * 0.3, lam[a] * 10.0)
+        moved = np.max(np.abs(step[:, :2]), axis=1)
+        done = (better & (moved < 1e-6)) | (lam[a] >= 1e8) | failed[a]
+        active = a[~done]
+    JW = J * w[:, None, :]
+    A = JW @ np.transpose(J, (0, 2, 1))
+    cov = np.full((n, npar, npar), np.nan)
+    good = (np.linalg.cond(A) < 1e14) & ~failed
+    if good.any():
+        cov[good] = np.linalg.inv(A[good])
+    return p, cov, good
+
+
+def _gauss_fit(win, var_b, valid, u0, v0, half, s0, bkg0, gain, max_iter, fit_sigma=True):
+    """The pixel-integrated Gaussian fit (:func:`fit_windows_lm`), parameters (u, v, F, B, sigma); with
+    ``fit_sigma`` False sigma stays at ``s0`` (a known PSF: at low SNR the free width costs a few per
+    cent of centroid variance)."""
     n = u0.size
     npar = 5 if fit_sigma else 4
     size = 2 * half + 1
@@ -196,11 +277,9 @@ def _gauss_fit(win, var_b, valid, u0, v0, half, s0, bkg0, gain, max_iter, fit_si
     # start: moments for the centre, the window sum for the flux
     hm = min(half, int(np.ceil(2 * s0)))
     core = np.where(valid, win, bkg0[:, None, None])[:, half - hm:half + hm + 1, half - hm:half + hm + 1]
-    I, F, du, dv = _moments(core, bkg0[:, None, None], hm)
+    I, F, du, dv = moment_centre(core, bkg0[:, None, None], hm)
     p = np.stack([np.clip(du, -1, 1), np.clip(dv, -1, 1), np.maximum(F, 1e-3), bkg0, np.full(n, s0)], 1)
     wts_b = np.where(valid & np.isfinite(var_b), 1.0 / np.where(var_b > 0, var_b, np.inf), 0.0).reshape(n, P)
-    lam = np.full(n, 1e-3)
-    eye5 = np.eye(npar)
 
     def model_and_jac(p):
         k = len(p)
@@ -219,56 +298,11 @@ def _gauss_fit(win, var_b, valid, u0, v0, half, s0, bkg0, gain, max_iter, fit_si
             J[:, 4] = (F_ * (dEy_ds[:, :, None] * Ex[:, None, :] + Ey[:, :, None] * dEx_ds[:, None, :])).reshape(k, P)
         return m, J
 
-    def weights(m, p, wb):
-        if gain:
-            star = np.maximum(m - p[:, 3][:, None], 0.0) / gain
-            return np.where(wb > 0, 1.0 / (1.0 / np.where(wb > 0, wb, 1.0) + star), 0.0)
-        return wb
-
-    m, J = model_and_jac(p)
-    w = weights(m, p, wts_b)
-    c2 = (w * (data - m) ** 2).sum(axis=1)
-    active = np.arange(n)
-    failed = np.zeros(n, bool)
-    for _ in range(max_iter):
-        if active.size == 0:
-            break
-        a = active
-        pa, ma, Ja, wa, da = p[a], m[a], J[a], w[a], data[a]
-        JW = Ja * wa[:, None, :]
-        A = JW @ np.transpose(Ja, (0, 2, 1))
-        g = (JW @ (da - ma)[:, :, None])[:, :, 0]
-        diag = np.maximum(np.einsum("nkk->nk", A), 1e-30)
-        Ad = A + lam[a][:, None, None] * eye5[None] * diag[:, :, None]
-        try:
-            step = np.linalg.solve(Ad, g[..., None])[..., 0]
-        except np.linalg.LinAlgError:
-            step = np.zeros_like(g)
-            for k in range(len(a)):
-                try:
-                    step[k] = np.linalg.solve(Ad[k], g[k])
-                except np.linalg.LinAlgError:
-                    failed[a[k]] = True
-        pn = pa.copy()
-        pn[:, :npar] += step
+    def clip(pn):
         pn[:, 4] = np.clip(pn[:, 4], 0.25, 3 * half)
         pn[:, 0:2] = np.clip(pn[:, 0:2], -half, half)
-        mn, Jn = model_and_jac(pn)
-        wn = weights(mn, pn, wts_b[a])
-        c2n = (wn * (da - mn) ** 2).sum(axis=1)
-        better = c2n <= c2[a]
-        b = a[better]
-        p[b], m[b], J[b], w[b], c2[b] = pn[better], mn[better], Jn[better], wn[better], c2n[better]
-        lam[a] = np.where(better, lam[a] * 0.3, lam[a] * 10.0)
-        moved = np.max(np.abs(step[:, :2]), axis=1)
-        done = (better & (moved < 1e-6)) | (lam[a] >= 1e8) | failed[a]
-        active = a[~done]
-    JW = J * w[:, None, :]
-    A = JW @ np.transpose(J, (0, 2, 1))
-    cov = np.full((n, npar, npar), np.nan)
-    good = (np.linalg.cond(A) < 1e14) & ~failed
-    if good.any():
-        cov[good] = np.linalg.inv(A[good])
+
+    p, cov, good = fit_windows_lm(data, wts_b, p, model_and_jac, clip, npar, gain, max_iter)
     ok = good & (p[:, 2] > 0) & (np.abs(p[:, 0]) < half - 0.5) & (np.abs(p[:, 1]) < half - 0.5)
     flux = p[:, 2]
     snr = flux / np.sqrt(np.where(np.isfinite(cov[:, 2, 2]) & (cov[:, 2, 2] > 0), cov[:, 2, 2], np.inf))

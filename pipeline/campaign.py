@@ -97,8 +97,32 @@ def _row(rec: dict, trial: int, seed: int, point: dict, timings: dict) -> dict:
     return row
 
 
-def run_batch(base: Scene, specs: list, mode: str) -> list[dict]:
-    """Run trials (point, trial, seed) on a worker; returns their rows."""
+def _point_key(point: dict) -> str:
+    return json.dumps(point, sort_keys=True, default=str)
+
+
+def psf_calibrations(base: Scene, points: list[dict], mode: str) -> dict:
+    """The team's PSF calibration per sweep point (pipeline/psf_calibration.py), drawn once per campaign:
+    ``{point key: EffectivePsf or None}``, empty where no point fits an ePSF."""
+    from .stellar import centroid_method
+
+    out = {}
+    if mode != "frames":
+        return out
+    for p in points:
+        sc = _scene_for(base, p, base.scene.seed)
+        if centroid_method(sc) == "epsf-fit" and sc.measure.psf_calibration_frames > 0:
+            from stellarframe.scenes.catalog import load_hipparcos
+
+            from .psf_calibration import calibrate_psf
+
+            out[_point_key(p)] = calibrate_psf(sc, load_hipparcos())
+    return out
+
+
+def run_batch(base: Scene, specs: list, mode: str, epsfs: dict | None = None) -> list[dict]:
+    """Run trials (point, trial, seed) on a worker; returns their rows. ``epsfs``: the campaign's PSF
+    calibration per point (:func:`psf_calibrations`)."""
     from stellarframe.scenes.catalog import load_hipparcos
 
     cat = load_hipparcos()
@@ -115,11 +139,18 @@ def run_batch(base: Scene, specs: list, mode: str) -> list[dict]:
         else:
             from .stellar import simulate_stellar
 
-            r = simulate_stellar(sc, cat)
+            r = simulate_stellar(sc, cat, epsf=(epsfs or {}).get(_point_key(point)))
             rec = r.record
             timings = {**r.timings, "time_trial_s": time.perf_counter() - t0}
         rows.append(_row(rec, trial, seed, point, timings))
     return rows
+
+
+def _write_json_atomic(path: Path, obj) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+    with os.fdopen(fd, "w") as fh:
+        json.dump(obj, fh, indent=2, sort_keys=True, default=float)
+    os.replace(tmp, path)
 
 
 def _write_parquet(path: Path, rows: list[dict]) -> None:
@@ -170,12 +201,15 @@ def run_campaign(base: Scene, out: Path, trials: int, sweeps: list, *, scheduler
         try:
             bdir.mkdir(parents=True, exist_ok=True)
             if not mpath.is_file():
-                fd, tmp = tempfile.mkstemp(dir=out, suffix=".tmp")
-                with os.fdopen(fd, "w") as fh:
-                    json.dump(manifest, fh, indent=2, sort_keys=True)
-                os.replace(tmp, mpath)
+                _write_json_atomic(mpath, manifest)
             base_f = client.scatter(base, broadcast=True)
-            futs = {client.submit(run_batch, base_f, batches[i], mode, key=f"stellarframe-batch-{manifest['scene_hash'][:8]}-{i}",
+            epsfs = psf_calibrations(base, points, mode)
+            if epsfs:
+                _write_json_atomic(out / "psf-calibration.json",
+                                   {k: (e.record() if e is not None else None) for k, e in epsfs.items()})
+            epsfs_f = client.scatter([epsfs], broadcast=True)[0]  # one future for the whole dict
+            tag = manifest["scene_hash"][:8]
+            futs = {client.submit(run_batch, base_f, batches[i], mode, epsfs_f, key=f"stellarframe-batch-{tag}-{i}",
                                   retries=3, pure=False): i for i in todo}
             for fut in as_completed(futs):
                 i = futs[fut]

@@ -36,7 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
     m = sub.add_parser("measure", help="detect and centroid the stars of an image: stars.csv")
     m.add_argument("image"); m.add_argument("--scene", default=None); m.add_argument("--out", required=True)
     m.add_argument("--psf-sigma-px", type=float, default=None, help="expected PSF sigma (default: FITS PSFSIGMA or 1.0)")
-    m.add_argument("--centroid", choices=("gaussian-fit", "windowed", "moments"), default=None)
+    m.add_argument("--centroid", choices=("auto", "gaussian-fit", "epsf-fit", "windowed", "moments"), default=None)
     m.add_argument("--threshold-sigma", type=float, default=None)
     scene_opts(m)
     a = sub.add_parser("adjust", help="least-squares attitude from DIR/stars.csv: solution.json")

@@ -165,7 +165,7 @@ def cmd_measure(args) -> int:
     from stellarframe.measure.image_io import MeasuredImage, read_image
     from stellarframe.measure.star_table import StarTable
 
-    from .stellar import measure_frame, measure_image
+    from .stellar import measure_frame
 
     scene = _scene(args, args.scene) if args.scene else None
     if args.psf_sigma_px is not None and not args.psf_sigma_px > 0:
@@ -183,16 +183,16 @@ def cmd_measure(args) -> int:
             raise StellarframeInputError(
                 f"{args.image}: image is {img.data.shape[1]} x {img.data.shape[0]} px but the scene's camera is "
                 f"{scene.camera.width_px} x {scene.camera.height_px} ({scene.source}: [camera] width_px, height_px)")
-    sigma = args.psf_sigma_px or (scene.optics.psf_sigma_um / scene.camera.pixel_pitch_um if scene else None) \
-        or float(img.header.get("PSFSIGMA", 1.0))
-    method = args.centroid or (scene.measure.centroid if scene else "gaussian-fit")
+    from .stellar import design_sigma_px
+
+    # the design width only starts the fits: the frame's own width (or ePSF) is measured
+    sigma = args.psf_sigma_px or (design_sigma_px(scene) if scene else None) or float(img.header.get("PSFSIGMA", 1.0))
+    method = args.centroid or (scene.measure.centroid if scene else "auto")
     thr = args.threshold_sigma or (scene.measure.detect_threshold_sigma if scene else 5.0)
     image = MeasuredImage(img.data, gain, sat, img.header)
     psf = None
-    if scene is None:
-        det, cen = measure_image(image, psf_sigma_px=sigma, method=method, threshold_sigma=thr, fit_sigma=True)
-    else:  # the frame's own PSF width (measure_frame), the scene's as the design value
-        det, cen, psf = measure_frame(image, scene, method=method, threshold_sigma=thr, psf_sigma_px=sigma)
+    # the frame's own PSF width or ePSF (measure_frame), the design width only to start from
+    det, cen, psf = measure_frame(image, scene, method=method, threshold_sigma=thr, psf_sigma_px=sigma)
     ids = np.array([""] * len(cen.u_px), dtype=object)
     if scene is not None:
         from stellarframe.scenes.catalog import load_hipparcos

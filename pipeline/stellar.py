@@ -36,7 +36,8 @@ from stellarframe.scenes.model import Scene
 from .outputs import write_csv, write_json
 from .provenance import provenance
 
-__all__ = ["StellarRun", "simulate_stellar", "measure_image", "measure_frame", "centroid_scores", "prior_attitude_scene",
+__all__ = ["StellarRun", "simulate_stellar", "measure_image", "measure_frame", "centroid_method", "design_sigma_px",
+           "centroid_scores", "prior_attitude_scene",
            "solution_record", "write_render", "run_stellar"]
 
 
@@ -51,26 +52,61 @@ def measure_image(image: MeasuredImage, *, psf_sigma_px: float, method: str = "g
     return det, cen
 
 
-def measure_frame(image: MeasuredImage, scene: Scene, *, method: str | None = None,
-                  threshold_sigma: float | None = None, psf_sigma_px: float | None = None):
+def centroid_method(scene: Scene | None, method: str | None = None) -> str:
+    """The estimator ``measure.centroid`` names; ``auto``: the Gaussian fit for a Gaussian design (or no
+    scene), the frame's effective PSF for a diffraction design (``optics.psf``: the lens's kind, not its
+    parameters)."""
+    m = method or (scene.measure.centroid if scene is not None else "auto")
+    if m == "auto":
+        return "gaussian-fit" if scene is None or scene.optics.psf == "gaussian" else "epsf-fit"
+    return m
+
+
+def design_sigma_px(scene: Scene) -> float:
+    """The design's PSF width (px) the detection filter and the first fits start from: the Gaussian's sigma,
+    or for a diffraction design the Gaussian that best matches a focused Airy core (0.42 lambda / D)."""
+    if scene.optics.psf == "gaussian":
+        return scene.optics.psf_sigma_um / scene.camera.pixel_pitch_um
+    from stellarframe.scenes.psf_profile import lambda_over_d_px
+
+    return max(0.42 * lambda_over_d_px(scene), 0.5)
+
+
+def measure_frame(image: MeasuredImage, scene: Scene | None, *, method: str | None = None,
+                  threshold_sigma: float | None = None, psf_sigma_px: float | None = None, epsf=None):
     """Detect and centroid a frame as the scene's instrument team would: ``(detections, centroids, psf)``.
 
-    For a Gaussian PSF and the Gaussian fit, the PSF width is estimated from the frame's bright stars
-    (measure/psf_estimate.py) and held for every star; the scene's ``optics.psf_sigma_um`` (or
-    ``psf_sigma_px``) is only the design width the detection filter and the first fits start from. In the
-    oracle mode the scene's (true) width is held; other PSFs fit a width per star. ``psf`` is the
-    :class:`~stellarframe.measure.psf_estimate.PsfEstimate`, or None when no width was estimated.
+    Gaussian fit: the PSF width is estimated from the frame's bright stars (measure/psf_estimate.py) and
+    held for every star. ePSF fit: the calibrated effective PSF ``epsf`` (pipeline/psf_calibration.py), or
+    without one the frame's own, built from its bright stars (measure/epsf.py), is fitted to every star.
+    The scene's design width (``design_sigma_px``, or ``psf_sigma_px``; with no scene ``psf_sigma_px``) is
+    only what the detection filter and the first fits start from. In the oracle mode
+    a Gaussian design's (true) width is held. ``psf`` is the
+    :class:`~stellarframe.measure.psf_estimate.PsfEstimate` or :class:`~stellarframe.measure.epsf.EffectivePsf`,
+    or None when nothing was estimated.
     """
-    sigma_px = psf_sigma_px or scene.optics.psf_sigma_um / scene.camera.pixel_pitch_um
-    method = method or scene.measure.centroid
-    thr = threshold_sigma or scene.measure.detect_threshold_sigma
-    if scene.measure.oracle or scene.optics.psf != "gaussian" or method != "gaussian-fit":
+    from stellarframe.measure.epsf import EpsfFrame, build_epsf, fit_epsf
+
+    sigma_px = psf_sigma_px or (design_sigma_px(scene) if scene is not None else 1.0)
+    method = centroid_method(scene, method)
+    thr = threshold_sigma or (scene.measure.detect_threshold_sigma if scene is not None else 5.0)
+    oracle = scene is not None and scene.measure.oracle
+    if method not in ("gaussian-fit", "epsf-fit") or (oracle and method == "gaussian-fit"):
         det, cen = measure_image(image, psf_sigma_px=sigma_px, method=method, threshold_sigma=thr,
-                                 fit_sigma=scene.optics.psf != "gaussian")
+                                 fit_sigma=scene is None or scene.optics.psf != "gaussian")
         return det, cen, None
     det, free = measure_image(image, psf_sigma_px=sigma_px, method="gaussian-fit", threshold_sigma=thr,
                               fit_sigma=True)
     psf = estimate_psf_width(free, det.flags, sigma_px)
+    if method == "epsf-fit":
+        if epsf is None:
+            epsf = build_epsf([EpsfFrame(image.data, det.background, det.rms, image.gain_e_per_adu, free, det.flags)],
+                              width_guess_px=psf.sigma_px)
+        if epsf is not None:
+            cen = fit_epsf(image.data, det.u_px, det.v_px, epsf, rms=det.rms, background=det.background,
+                           gain_e_per_adu=image.gain_e_per_adu, saturation_adu=image.saturation_adu)
+            return det, cen, epsf
+        # too few bright stars for an ePSF: the Gaussian fit with the frame's width, and the record says so
     cen = measure_centroids(image.data, det.u_px, det.v_px, rms=det.rms, background=det.background,
                             method="gaussian-fit", psf_sigma_px=psf.sigma_px, gain_e_per_adu=image.gain_e_per_adu,
                             saturation_adu=image.saturation_adu, fit_sigma=False)
@@ -176,19 +212,26 @@ class StellarRun:
     timings: dict
 
 
-def simulate_stellar(scene: Scene, catalog: Catalog | None = None) -> StellarRun:
-    """Render, measure, identify and adjust one stellar frame, in memory (``run`` and campaigns)."""
+def simulate_stellar(scene: Scene, catalog: Catalog | None = None, *, epsf=None) -> StellarRun:
+    """Render, measure, identify and adjust one stellar frame, in memory (``run`` and campaigns).
+
+    ``epsf``: the team's calibrated effective PSF for the ePSF fit (a campaign calibrates once); without
+    it, one is calibrated here when ``measure.psf_calibration_frames`` > 0 (pipeline/psf_calibration.py)."""
     import time
 
-    t0 = time.perf_counter()
     catalog = catalog or load_hipparcos()
+    if epsf is None and centroid_method(scene) == "epsf-fit" and scene.measure.psf_calibration_frames > 0:
+        from .psf_calibration import calibrate_psf
+
+        epsf = calibrate_psf(scene, catalog)
+    t0 = time.perf_counter()
     rendered = render_star_field(scene, catalog)
     t1 = time.perf_counter()
     fm = rendered.forward
     d = scene.detector
     sat = saturation_adu(d)
     image = MeasuredImage(rendered.adu.astype(np.float64), d.gain_e_per_adu, sat, {})
-    det, cen, psf = measure_frame(image, scene)
+    det, cen, psf = measure_frame(image, scene, epsf=epsf)
     t2 = time.perf_counter()
     fs = rendered.field
     ids = np.array([""] * len(cen.u_px), dtype=object)

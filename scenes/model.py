@@ -300,7 +300,13 @@ class RenderSettings:
 
 @dataclass(frozen=True, kw_only=True)
 class MeasureSettings:
-    centroid: str = spec("gaussian-fit", kind="str", choices=("gaussian-fit", "windowed", "moments"), scenes=STELLAR)
+    centroid: str = spec("auto", kind="str", choices=("auto", "gaussian-fit", "epsf-fit", "windowed", "moments"),
+                         scenes=STELLAR,
+                         doc="auto: gaussian-fit for a Gaussian design (optics.psf), epsf-fit (the frame's own effective "
+                             "PSF) for a diffraction design; the team knows its lens's kind, not its parameters")
+    psf_calibration_frames: int = spec(8, kind="int", ge=0, le=1000, scenes=STELLAR,
+                                       doc="epsf-fit: the team's PSF calibration, an effective PSF built from this many "
+                                           "exposures of the camera at nearby pointings (0: from the frame's own stars)")
     detect_threshold_sigma: float = spec(5.0, gt=0, le=1e4, scenes=STELLAR)
     match_radius_px: float = spec(3.0, gt=0, le=1e4, doc="identification radius around predictions", scenes=STELLAR)
     oracle: bool = spec(False, kind="bool", scenes=STELLAR,

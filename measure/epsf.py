@@ -1,0 +1,272 @@
+"""The frame's effective PSF, built from its own bright stars, and the fit of every star with it.
+
+The effective PSF (ePSF; Anderson & King 2000, PASP 112, 1360) is the PSF convolved with the pixel's
+response, sampled finer than the pixels: its value at an offset (dx, dy) from a star is the fraction
+of the star's light the pixel centred there records, whatever the optics, defocus, jitter or
+intra-pixel response made it. It is built (:func:`build_epsf`, Anderson & King's iteration with a
+least-squares spline surface) from the bright, isolated, unsaturated stars of one or more exposures;
+nothing about the true PSF is used.
+
+Every star is then fitted with the ePSF by weighted Levenberg-Marquardt (:func:`~.centroid.fit_windows_lm`):
+parameters (u, v, F, B), model ``F E(x - u, y - v) + B`` with ``E`` the ePSF's bicubic spline and its
+exact derivatives, weights from the measured background noise plus the star's photon noise; the
+covariance is the inverse Fisher information. The ePSF's own error (built from a few dozen noisy
+stars) is not in that covariance: docs/star-path.md "PSF" gives its size.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.interpolate import RectBivariateSpline
+
+from .centroid import Centroids, extract_windows, fit_windows_lm, moment_centre
+from .detect import FLAG_BLEND, FLAG_EDGE, FLAG_SATURATED
+
+__all__ = ["EffectivePsf", "EpsfFrame", "build_epsf", "fit_epsf", "EPSF_ITERATIONS", "EPSF_OVERSAMPLING",
+           "EPSF_SNR_MIN", "EPSF_STARS_MIN", "EPSF_STARS_MAX", "EPSF_FINE_KNOTS_MIN"]
+
+#: ePSF knots and samples per pixel (Anderson & King use 4)
+EPSF_OVERSAMPLING = 3
+#: build / refit rounds
+EPSF_ITERATIONS = 3
+#: stars needed for knots every 1 / EPSF_OVERSAMPLING px (fewer: every 1/2 px)
+EPSF_FINE_KNOTS_MIN = 200
+#: stars brighter than this (Gaussian-fit SNR) build the ePSF
+EPSF_SNR_MIN = 30.0
+#: fewer than this: no ePSF (the frame has too few bright stars)
+EPSF_STARS_MIN = 8
+#: the brightest this many build it (more cost time and add little)
+EPSF_STARS_MAX = 80
+
+
+@dataclass(frozen=True, eq=False)
+class EffectivePsf:
+    """An ePSF: ``data`` (n, n) samples at 1 / ``oversampling`` px, centred, normalised so that a
+    unit-flux star's pixels sum to 1; the stars it was built from and whether the builder converged."""
+
+    data: np.ndarray
+    oversampling: int
+    n_stars: int
+    converged: bool
+    width_px: float  # rms width along an axis (px), from the samples
+    n_frames: int = 1
+    model_sigma_px: tuple = (0.0, 0.0)  # the ePSF's own error as a centroid error (u, v), px, by halves
+
+    @property
+    def half_px(self) -> float:
+        return 0.5 * (self.data.shape[0] - 1) / self.oversampling
+
+    def spline(self) -> RectBivariateSpline:
+        n = self.data.shape[0]
+        x = (np.arange(n) - 0.5 * (n - 1)) / self.oversampling
+        return RectBivariateSpline(x, x, self.data, kx=3, ky=3)
+
+    def record(self) -> dict:
+        return {"method": f"effective PSF (Anderson & King, spline knots every 1/{self.oversampling} px) of "
+                          f"{self.n_stars} stars in {self.n_frames} exposure(s)", "n_stars": self.n_stars,
+                "n_frames": self.n_frames, "converged": self.converged, "width_px": self.width_px,
+                "model_sigma_px": list(self.model_sigma_px)}
+
+
+@dataclass(frozen=True, eq=False)
+class EpsfFrame:
+    """One exposure's share of an ePSF: the image, its background and noise maps (H, W), e-/ADU, its
+    detections' first centroids (a free-width Gaussian fit, :class:`~.centroid.Centroids`, N) and their
+    detection flags (N,)."""
+
+    image: np.ndarray
+    background: np.ndarray
+    rms: np.ndarray
+    gain_e_per_adu: float | None
+    centroids: Centroids
+    flags: np.ndarray
+
+
+def _bright_isolated(fr: EpsfFrame, half: int, snr_min: float, n_max: int) -> np.ndarray:
+    """Indices of the frame's bright, isolated, unsaturated, well-fitted stars (brightest first)."""
+    from scipy.spatial import cKDTree
+
+    c = fr.centroids
+    u, v = np.asarray(c.u_px, float), np.asarray(c.v_px, float)
+    f = np.asarray(fr.flags)
+    H, W = fr.image.shape
+    inside = (u > half + 1) & (u < W - half - 2) & (v > half + 1) & (v < H - half - 2)
+    xy = np.c_[u, v]
+    nn = cKDTree(xy).query(xy, k=2)[0][:, 1] if len(xy) > 1 else np.full(len(xy), np.inf)
+    sel = c.ok & inside & (c.snr >= snr_min) & ((f & (FLAG_SATURATED | FLAG_EDGE | FLAG_BLEND)) == 0) & (nn > 2 * half)
+    idx = np.nonzero(sel)[0]
+    return idx[np.argsort(-c.snr[idx])[:n_max]]
+
+
+def build_epsf(frames, *, width_guess_px: float, snr_min: float = EPSF_SNR_MIN, n_min: int = EPSF_STARS_MIN,
+               n_max: int = EPSF_STARS_MAX, iterations: int = EPSF_ITERATIONS) -> EffectivePsf | None:
+    """The ePSF of a camera from the bright stars of one or more exposures (:class:`EpsfFrame`).
+
+    Anderson & King's (2000) iteration: every pixel of every chosen star is a sample of the ePSF at its
+    offset from the star, ``(pixel - B) / F``; the ePSF is the weighted least-squares cubic B-spline
+    surface through all samples (knots every 1 / EPSF_OVERSAMPLING px, SciPy's ``LSQBivariateSpline``;
+    weights from the background noise and the star's photon noise), recentred so that its pixel-sampled
+    centre of light is at zero; the stars are refitted with it (:func:`fit_epsf`) and the samples redrawn.
+    Written here rather than taken from photutils' ``EPSFBuilder``: on these frames its smoothing
+    kernels sharpened a defocused core by 10-25 % even at SNR 1000, and unsmoothed it left bright stars'
+    centroids 1.5-3x their stated errors (docs/star-path.md "PSF").
+
+    ``n_max`` stars per exposure at most; ``width_guess_px`` (a Gaussian width) sizes the cut-outs.
+    None: fewer than ``n_min`` stars qualify.
+    """
+    from scipy.interpolate import LSQBivariateSpline
+
+    half = max(4, int(np.ceil(4.0 * width_guess_px)))
+    chosen = [(fr, _bright_isolated(fr, half, snr_min, n_max)) for fr in frames]
+    n = sum(len(k) for _, k in chosen)
+    if n < n_min:
+        return None
+    # per frame: the chosen stars' windows, fitted parameters (u, v, F, B) starting from the Gaussian fit
+    wins, rmss, stars = [], [], []
+    for fr, k in chosen:
+        c = fr.centroids
+        u0, v0 = np.rint(c.u_px[k]).astype(np.int64), np.rint(c.v_px[k]).astype(np.int64)
+        wins.append(extract_windows(fr.image, u0, v0, half))
+        rmss.append(extract_windows(fr.rms, u0, v0, half, fill=np.inf))
+        stars.append(np.c_[c.u_px[k] - u0, c.v_px[k] - v0, c.flux[k], c.background[k]])
+    off = np.arange(-half, half + 1, dtype=float)
+    # interior knots inside the sampled square |dx|, |dy| < half - 1/2 (knots beyond the samples leave the
+    # spline undetermined there); a single frame's few dozen stars get knots every 1/2 px
+    reach = half - 0.5
+    step = 1.0 / EPSF_OVERSAMPLING if n >= EPSF_FINE_KNOTS_MIN else 0.5
+    knots = np.arange(-reach + step, reach - 1e-9, step)
+    g = np.arange(-half, half + 1e-9, 1.0 / EPSF_OVERSAMPLING)
+    r = np.maximum(np.abs(g[None, :]), np.abs(g[:, None]))
+    ph = (np.arange(EPSF_OVERSAMPLING) + 0.5) / EPSF_OVERSAMPLING - 0.5
+
+    def surface(take) -> EffectivePsf:
+        """The spline ePSF through the samples of the stars ``take`` (a boolean array per frame), recentred."""
+        xs, ys, zs, ws = [], [], [], []
+        for (fr, _k), win, rw, p, t in zip(chosen, wins, rmss, stars, take):
+            win, rw, p = win[t], rw[t], p[t]
+            gain = fr.gain_e_per_adu
+            dx = np.broadcast_to(off[None, None, :] - p[:, 0, None, None], win.shape)
+            dy = np.broadcast_to(off[None, :, None] - p[:, 1, None, None], win.shape)
+            var = rw**2 + (np.maximum(win - p[:, 3, None, None], 0.0) / gain if gain else 0.0)
+            ok = np.isfinite(win) & np.isfinite(var) & (var > 0) & (np.abs(dx) < reach) & (np.abs(dy) < reach)
+            F = p[:, 2, None, None]
+            xs.append(dx[ok]); ys.append(dy[ok])
+            zs.append(np.broadcast_to((win - p[:, 3, None, None]) / F, win.shape)[ok])
+            ws.append(np.broadcast_to(F / np.sqrt(np.where(var > 0, var, 1.0)), win.shape)[ok])
+        x, y, z, w = (np.concatenate(a) for a in (xs, ys, zs, ws))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # FITPACK's rank warning: the cut's corners hold few samples
+            spl = LSQBivariateSpline(y, x, z, knots, knots, w=w, kx=3, ky=3)
+        e = _normalised(np.where(r <= reach, spl(g, g), 0.0), len(chosen))
+        # the centre: the pixel-sampled centre of light, averaged over the sub-pixel phases
+        sp = e.spline()
+        cx = cy = 0.0
+        for a in ph:
+            for b in ph:
+                vals = sp(off - b, off - a)  # rows: y offsets, columns: x offsets
+                cx += (vals.sum(axis=0) * (off - a)).sum() / vals.sum() / ph.size**2
+                cy += (vals.sum(axis=1) * (off - b)).sum() / vals.sum() / ph.size**2
+        shifted = RectBivariateSpline(g, g, e.data, kx=3, ky=3)(g + cy, g + cx)
+        return _normalised(np.where(r <= reach, shifted, 0.0), len(chosen))
+
+    def refit(e: EffectivePsf) -> list:
+        out = []
+        for (fr, k), in zip(chosen):
+            c = fr.centroids
+            u0, v0 = np.rint(c.u_px[k]).astype(np.int64), np.rint(c.v_px[k]).astype(np.int64)
+            cen = fit_epsf(fr.image, u0, v0, e, rms=fr.rms, background=fr.background, gain_e_per_adu=fr.gain_e_per_adu)
+            out.append((np.c_[cen.u_px - u0, cen.v_px - v0, cen.flux, cen.background], cen.ok))
+        return out
+
+    every = [np.ones(len(k), bool) for _, k in chosen]
+    epsf = None
+    for _ in range(iterations):
+        epsf = surface(every)
+        for st, (p, ok) in zip(stars, refit(epsf)):
+            st[ok] = p[ok]
+    assert epsf is not None
+    # the ePSF's own error, by halves: two ePSFs from alternate stars; each half's error has twice the
+    # variance of the whole's, so a star's centroid difference between them has four times it
+    model = np.zeros(2)
+    if n >= 2 * n_min:
+        parity = np.cumsum([0] + [len(k) for _, k in chosen])
+        half_a = [((np.arange(len(k)) + parity[i]) % 2) == 0 for i, (_, k) in enumerate(chosen)]
+        fa, fb = refit(surface(half_a)), refit(surface([~t for t in half_a]))
+        d = np.concatenate([(pa - pb)[oka & okb, :2] for (pa, oka), (pb, okb) in zip(fa, fb)])
+        if len(d) >= n_min:
+            model = np.sqrt(np.mean(d**2, axis=0) / 4.0)
+    return dataclasses.replace(epsf, n_stars=int(n), model_sigma_px=(float(model[0]), float(model[1])))
+
+
+def _normalised(data: np.ndarray, n_frames: int) -> EffectivePsf:
+    """An ePSF record from samples: scaled so a unit star's pixels sum to 1, its rms width measured."""
+    o = EPSF_OVERSAMPLING
+    x = (np.arange(data.shape[0]) - 0.5 * (data.shape[0] - 1)) / o
+    e = data / data.sum() * o * o
+    m = e.sum(axis=0)
+    width = float(np.sqrt(max((m * x * x).sum() / m.sum() - 1.0 / 12.0, 1e-6)))
+    return EffectivePsf(e, o, 0, True, width, n_frames)
+
+
+def fit_epsf(image: np.ndarray, u0, v0, epsf: EffectivePsf, *, rms: np.ndarray, background: np.ndarray,
+             gain_e_per_adu: float | None = None, saturation_adu: float | None = None, max_iter: int = 30) -> Centroids:
+    """Centroids of stars detected at integer pixels (u0, v0) (N,) fitted with the ePSF; ``Centroids`` as the
+    Gaussian fit gives them (``sigma_psf_px`` holds the ePSF's rms width)."""
+    u0 = np.asarray(u0, np.int64)
+    v0 = np.asarray(v0, np.int64)
+    n = u0.size
+    half = int(min(max(3, np.ceil(3.0 * epsf.width_px)), np.floor(epsf.half_px) - 1))
+    size = 2 * half + 1
+    P = size * size
+    win = extract_windows(image, u0, v0, half)
+    bw = extract_windows(background, u0, v0, half, fill=0.0)
+    rw = extract_windows(rms, u0, v0, half, fill=np.inf)
+    bkg0 = bw[:, half, half]
+    valid = np.isfinite(win)
+    if saturation_adu is not None:
+        valid &= win < saturation_adu
+    var_b = rw**2
+    data = np.where(valid, win, 0.0).reshape(n, P)
+    wts_b = np.where(valid & np.isfinite(var_b), 1.0 / np.where(var_b > 0, var_b, np.inf), 0.0).reshape(n, P)
+    hm = min(half, 2)
+    core = np.where(valid, win, bkg0[:, None, None])[:, half - hm:half + hm + 1, half - hm:half + hm + 1]
+    _, F, du, dv = moment_centre(core, bkg0[:, None, None], hm)
+    p = np.stack([np.clip(np.nan_to_num(du), -1, 1), np.clip(np.nan_to_num(dv), -1, 1),
+                  np.maximum(np.nan_to_num(F), 1e-3), bkg0], 1)
+    spline = epsf.spline()
+    off = np.arange(-half, half + 1, dtype=float)
+    gx = np.broadcast_to(off[None, :], (size, size)).ravel()  # column offsets of the window's pixels
+    gy = np.broadcast_to(off[:, None], (size, size)).ravel()
+
+    def model_and_jac(p):
+        k = len(p)
+        x = (gx[None, :] - p[:, 0:1]).ravel()
+        y = (gy[None, :] - p[:, 1:2]).ravel()
+        # RectBivariateSpline's first axis is the data's rows (y), its second the columns (x)
+        E = spline.ev(y, x).reshape(k, P)
+        Ex = spline.ev(y, x, dy=1).reshape(k, P)
+        Ey = spline.ev(y, x, dx=1).reshape(k, P)
+        F_ = p[:, 2:3]
+        m = F_ * E + p[:, 3:4]
+        J = np.empty((k, 4, P))
+        J[:, 0] = -F_ * Ex
+        J[:, 1] = -F_ * Ey
+        J[:, 2] = E
+        J[:, 3] = 1.0
+        return m, J
+
+    def clip(pn):
+        pn[:, 0:2] = np.clip(pn[:, 0:2], -half, half)
+
+    p, cov, good = fit_windows_lm(data, wts_b, p, model_and_jac, clip, 4, gain_e_per_adu, max_iter)
+    ok = good & (p[:, 2] > 0) & (np.abs(p[:, 0]) < half - 0.5) & (np.abs(p[:, 1]) < half - 0.5)
+    flux = p[:, 2]
+    snr = flux / np.sqrt(np.where(np.isfinite(cov[:, 2, 2]) & (cov[:, 2, 2] > 0), cov[:, 2, 2], np.inf))
+    # the ePSF's own error adds to every centroid's (it is common to the stars, so the pixel noise's
+    # covariance alone would overstate what a bright star's centroid is worth)
+    cov_uv = cov[:, :2, :2] + np.diag(np.square(epsf.model_sigma_px))[None]
+    return Centroids(u0 + p[:, 0], v0 + p[:, 1], cov_uv, flux, snr, p[:, 3], np.full(n, epsf.width_px), ok)
