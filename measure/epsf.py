@@ -21,6 +21,7 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import stats
 from scipy.interpolate import RectBivariateSpline
 
 from .centroid import Centroids, extract_windows, fit_windows_lm, moment_centre
@@ -33,7 +34,8 @@ __all__ = ["EffectivePsf", "EpsfFrame", "build_epsf", "fit_epsf", "EPSF_ITERATIO
 EPSF_OVERSAMPLING = 3
 #: build / refit rounds
 EPSF_ITERATIONS = 3
-#: stars needed for knots every 1 / EPSF_OVERSAMPLING px (fewer: every 1/2 px)
+#: stars needed for knots every 1 / EPSF_OVERSAMPLING px (fewer: every 1/2 px); each half of the
+#: split that measures the ePSF's own error must have enough too
 EPSF_FINE_KNOTS_MIN = 200
 #: stars brighter than this (Gaussian-fit SNR) build the ePSF
 EPSF_SNR_MIN = 30.0
@@ -182,23 +184,46 @@ def build_epsf(frames, *, width_guess_px: float, snr_min: float = EPSF_SNR_MIN, 
             out.append((np.c_[cen.u_px - u0, cen.v_px - v0, cen.flux, cen.background], cen.ok))
         return out
 
-    every = [np.ones(len(k), bool) for _, k in chosen]
-    epsf = None
-    for _ in range(iterations):
-        epsf = surface(every)
-        for st, (p, ok) in zip(stars, refit(epsf)):
-            st[ok] = p[ok]
-    assert epsf is not None
-    # the ePSF's own error, by halves: two ePSFs from alternate stars; each half's error has twice the
-    # variance of the whole's, so a star's centroid difference between them has four times it
+    def iterate(take) -> tuple[EffectivePsf, list]:
+        """Build and refit ``iterations`` times from the stars ``take``, each star starting from its
+        Gaussian-fit place (so the halves below are built independently)."""
+        for st, s0 in zip(stars, start):
+            st[:] = s0
+        e = surface(take)
+        for _ in range(iterations - 1):
+            for st, (p, ok) in zip(stars, refit(e)):
+                st[ok] = p[ok]
+            e = surface(take)
+        return e, refit(e)
+
+    start = [st.copy() for st in stars]
+    # the ePSF's own error, by halves: two ePSFs built independently from alternate stars; each half's
+    # error has twice the variance of the whole's, so a star's centroid difference between them has four
+    # times it
     model = np.zeros(2)
     if n >= 2 * n_min:
         parity = np.cumsum([0] + [len(k) for _, k in chosen])
         half_a = [((np.arange(len(k)) + parity[i]) % 2) == 0 for i, (_, k) in enumerate(chosen)]
-        fa, fb = refit(surface(half_a)), refit(surface([~t for t in half_a]))
+        fa, fb = iterate(half_a)[1], iterate([~t for t in half_a])[1]
         d = np.concatenate([(pa - pb)[oka & okb, :2] for (pa, oka), (pb, okb) in zip(fa, fb)])
         if len(d) >= n_min:
-            model = np.sqrt(np.mean(d**2, axis=0) / 4.0)
+            # robust: the median of d^2 over chi^2_1's median (0.4549), so that a star one half-ePSF fit
+            # lost does not set every star's error
+            model = np.sqrt(np.median(d**2, axis=0) / stats.chi2.ppf(0.5, 1) / 4.0)
+    epsf, fits = iterate([np.ones(len(k), bool) for _, k in chosen])
+    # The zero of the ePSF: the sample-based centring above rests on the noisy wings; instead the ePSF is
+    # shifted so that its fits agree, on the inverse-variance-weighted mean, with the first Gaussian fits
+    # (unbiased for a symmetric PSF averaged over the sub-pixel phases). A common offset of every centroid
+    # would otherwise bias every attitude the calibration serves.
+    num, den = np.zeros(2), np.zeros(2)
+    for (fr, k), s0, (p, ok) in zip(chosen, start, fits):
+        var = np.stack([fr.centroids.cov_px2[k, 0, 0], fr.centroids.cov_px2[k, 1, 1]], 1)
+        w = np.where(ok[:, None] & np.isfinite(var) & (var > 0), 1.0 / np.where(var > 0, var, 1.0), 0.0)
+        num += (w * (p[:, :2] - s0[:, :2])).sum(axis=0)
+        den += w.sum(axis=0)
+    du, dv = num / np.maximum(den, 1e-30)
+    shifted = RectBivariateSpline(g, g, epsf.data, kx=3, ky=3)(g - dv, g - du)
+    epsf = _normalised(np.where(r <= reach, shifted, 0.0), len(chosen))
     return dataclasses.replace(epsf, n_stars=int(n), model_sigma_px=(float(model[0]), float(model[1])))
 
 

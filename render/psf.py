@@ -11,8 +11,9 @@ from __future__ import annotations
 import numpy as np
 
 from stellarframe.scenes.gaussian_psf import pixel_integrated_gaussian
+from stellarframe.scenes.psf_profile import table_stamps
 
-__all__ = ["gaussian_pixel_weights", "splat_gaussian", "pixel_cell_fractions", "table_stamps", "splat_table", "TABLE_BATCH"]
+__all__ = ["gaussian_pixel_weights", "splat_gaussian", "splat_table", "TABLE_BATCH"]
 
 
 def gaussian_pixel_weights(centre_px, sigma_px, first_px, size: int) -> np.ndarray:
@@ -73,51 +74,6 @@ def splat_gaussian(shape: tuple[int, int], u_px, v_px, flux, sigma_px: float, ra
     flat = rows[ok] * W + cols[ok]
     img += np.bincount(flat, weights=stamps[ok], minlength=H * W).reshape(H, W)
     return img
-
-
-def pixel_cell_fractions(centre_px, first_px, size: int, edges_px, fill: float) -> np.ndarray:
-    """Fraction of each PSF cell that falls on each pixel's sensitive interval, along one axis.
-
-    Parameters
-    ----------
-    centre_px : ndarray (N,)
-        Star positions along the axis, OpenCV pixels.
-    first_px : ndarray[int] (N,)
-        Index of each stamp's first pixel.
-    size : int
-        Stamp width, px.
-    edges_px : ndarray (n + 1,)
-        The table's cell edges relative to the star (:meth:`~stellarframe.scenes.psf_profile.PsfTable.cell_edges_px`).
-    fill : float
-        The sensitive interval of pixel i is [i - fill/2, i + fill/2].
-
-    Returns
-    -------
-    ndarray (N, size, n)
-        Exact for the piecewise-constant table: a cell's mass is spread uniformly over it.
-    """
-    lo = (np.asarray(first_px)[:, None] + np.arange(size)[None, :])[:, :, None] - 0.5 * fill
-    a = np.asarray(centre_px, float)[:, None, None] + edges_px[None, None, :-1]
-    b = np.asarray(centre_px, float)[:, None, None] + edges_px[None, None, 1:]
-    return np.clip(np.minimum(lo + fill, b) - np.maximum(lo, a), 0.0, None) / (edges_px[1] - edges_px[0])
-
-
-def table_stamps(table, u_px, v_px, fill: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Pixel values of unit-flux stars drawn from a PSF table: (stamps (N, S, S), first column, first row).
-
-    A pixel's value is the table's mass on its sensitive square times 1 / fill^2 (the response there),
-    ``Wy M Wx^T / fill^2`` with the per-axis cell fractions W (:func:`pixel_cell_fractions`)."""
-    u = np.asarray(u_px, float)
-    v = np.asarray(v_px, float)
-    edges = table.cell_edges_px()
-    r = int(np.ceil(table.half_px + 0.5 * fill)) + 1
-    size = 2 * r + 1
-    u0 = np.rint(u).astype(np.int64) - r
-    v0 = np.rint(v).astype(np.int64) - r
-    wx = pixel_cell_fractions(u, u0, size, edges, fill)
-    wy = pixel_cell_fractions(v, v0, size, edges, fill)
-    stamps = np.einsum("nsi,ij,ntj->nst", wy, table.mass, wx, optimize=True) / (fill * fill)
-    return stamps, u0, v0
 
 
 def _add_stamps(img, stamps, u0, v0):

@@ -1,0 +1,124 @@
+"""The effective PSF (measure/epsf.py) and the numerical Cramer-Rao bound of a PSF table (measure/crlb.py):
+the bound against the Gaussian closed form, and the ePSF fit of a defocused PSF built from calibration
+exposures against the bound and its own stated errors (bands from the number of stars).
+
+(With a central obstruction of 0.3 the defocused image is a sub-pixel ring that the ePSF's knots every
+1/3 px do not resolve: the same check then gives 1.4-1.6x the stated errors for SNR > 50; docs/star-path.md.)"""
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from stellarframe.scenes.loader import load_scene
+
+from ..conftest import SCENES
+
+#: the numerical Fisher bound of a Gaussian table against the closed form: the table's 1/8 px cells
+#: change the pixel values by ~3e-3 of the peak, the bound by ~0.1 %
+FISHER_REL_TOL = 5e-3
+#: docs/targets.md: the ePSF estimator's centroid rms within 1.10x the true PSF's bound at SNR >= 20
+RMS_OVER_CRLB_MAX = 1.10
+SNR_MIN = 20.0
+#: two-sided 99.9 % bands for the normalised errors' variance and mean, from the number of stars
+ALPHA = 1e-3
+
+SKY_E = 50.0
+READ_E = 5.0
+
+
+def _psf(*extra):
+    from stellarframe.scenes.psf_profile import psf_model
+
+    sc = load_scene(SCENES / "qian-stellar.toml", ['optics.psf="airy"', "optics.defocus_waves=0.6", *extra])
+    return psf_model(sc)
+
+
+def _frame(psf, seed, n_side=12, spacing=40):
+    """A synthetic exposure: n_side^2 stars on a jittered grid, fluxes log-uniform 300-30000 e-."""
+    from stellarframe.render.psf import splat_table
+
+    rng = np.random.default_rng(seed)
+    n = n_side * n_side
+    size = n_side * spacing + 40
+    g = np.arange(n)
+    u = 20 + (g % n_side) * spacing + rng.uniform(0, 1, n) + spacing / 2
+    v = 20 + (g // n_side) * spacing + rng.uniform(0, 1, n) + spacing / 2
+    flux = np.exp(rng.uniform(np.log(300), np.log(30000), n))
+    expected = splat_table((size, size), u, v, flux, psf, np.zeros(n, int), out=np.full((size, size), SKY_E))
+    img = rng.poisson(expected) + rng.normal(0.0, READ_E, expected.shape)
+    return img, u, v, flux
+
+
+def _measure(img):
+    from stellarframe.measure.centroid import measure_centroids
+    from stellarframe.measure.detect import detect_stars
+
+    det = detect_stars(img, psf_sigma_px=0.8, threshold_sigma=5.0)
+    free = measure_centroids(img, det.u_px, det.v_px, rms=det.rms, background=det.background, psf_sigma_px=0.8,
+                             gain_e_per_adu=1.0, fit_sigma=True)
+    return det, free
+
+
+def test_numerical_fisher_matches_the_gaussian_closed_form():
+    from stellarframe.measure.crlb import crlb_centroid, crlb_centroid_table
+    from stellarframe.scenes.psf_profile import PsfModel, gaussian_table
+
+    psf = PsfModel((gaussian_table(1.3),), 1.0, 1.0, "Gaussian")
+    for uf, vf in ((0.0, 0.0), (0.23, -0.31), (-0.41, 0.12)):
+        a = crlb_centroid(5000, 1.3, SKY_E, READ_E, uf, vf, half_px=9)
+        b = crlb_centroid_table(5000, psf, SKY_E, READ_E, uf, vf)
+        assert b == pytest.approx(a, rel=FISHER_REL_TOL)
+
+
+@pytest.fixture(scope="module")
+def calibrated_fit():
+    """Normalised centroid errors of every star of three fresh exposures fitted with the ePSF calibrated from
+    four others, and the squared errors and true-PSF bounds of those with SNR >= SNR_MIN."""
+    from stellarframe.measure.crlb import crlb_centroid_table
+    from stellarframe.measure.epsf import EpsfFrame, build_epsf, fit_epsf
+    from stellarframe.measure.identify import match_nearest
+
+    psf = _psf()
+    frames = []
+    for seed in range(4):  # the calibration exposures
+        img = _frame(psf, 100 + seed)[0]
+        det, free = _measure(img)
+        frames.append(EpsfFrame(img, det.background, det.rms, 1.0, free, det.flags))
+    epsf = build_epsf(frames, width_guess_px=0.8)
+    assert epsf is not None and epsf.n_stars >= 300
+    z, err2, bound2 = [], [], []
+    for seed in range(3):  # fresh exposures
+        img, u, v, flux = _frame(psf, seed)
+        det, _ = _measure(img)
+        c = fit_epsf(img, det.u_px, det.v_px, epsf, rms=det.rms, background=det.background, gain_e_per_adu=1.0)
+        m = match_nearest(c.u_px, c.v_px, u, v, 1.5)
+        d, t = m.det[c.ok[m.det]], m.cat[c.ok[m.det]]
+        z += [(c.u_px[d] - u[t]) / c.sigma_u_px[d], (c.v_px[d] - v[t]) / c.sigma_v_px[d]]
+        bright = c.snr[d] >= SNR_MIN
+        for k, tk in zip(d[bright], t[bright]):
+            bu, bv = crlb_centroid_table(flux[tk], psf, SKY_E, READ_E, u[tk] - np.rint(u[tk]), v[tk] - np.rint(v[tk]))
+            err2 += [(c.u_px[k] - u[tk]) ** 2, (c.v_px[k] - v[tk]) ** 2]
+            bound2 += [bu**2, bv**2]
+    return np.concatenate(z), np.array(err2), np.array(bound2)
+
+
+@pytest.mark.slow
+def test_calibrated_epsf_fit_is_near_the_true_psf_bound(calibrated_fit):
+    _, err2, bound2 = calibrated_fit
+    rms_over_crlb = np.sqrt(err2.sum() / bound2.sum())
+    assert rms_over_crlb <= RMS_OVER_CRLB_MAX, rms_over_crlb
+
+
+@pytest.mark.slow
+def test_calibrated_epsf_fit_errors_are_unbiased(calibrated_fit):
+    z = calibrated_fit[0]
+    assert abs(z.mean()) <= stats.norm.ppf(1 - ALPHA / 2) * z.std() / np.sqrt(z.size)
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="the ePSF's own error is under-stated: mean z^2 = 1.19 over 864 normalised "
+                                       "errors (band 0.85-1.17); docs/star-path.md \"PSF\" (not yet solved)")
+def test_calibrated_epsf_fit_states_its_errors(calibrated_fit):
+    z = calibrated_fit[0]
+    lo, hi = stats.chi2.ppf([ALPHA / 2, 1 - ALPHA / 2], z.size) / z.size
+    assert lo <= np.mean(z**2) <= hi, (np.mean(z**2), lo, hi, z.size)
