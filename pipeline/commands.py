@@ -337,6 +337,10 @@ def cmd_solve(args) -> int:
     print(f"{args.image}: ra {rec['ra_deg']:.5f} dec {rec['dec_deg']:.5f} roll {rec['roll_deg']:.3f} deg "
           f"(boresight sigma {s['boresight']:.1f} arcsec), fov {rec['fov_h_deg']:.3f} deg, {rec['n_stars']} stars, "
           f"{1e3 * rec['time_s']['total']:.0f} ms" + (f" -> {Path(args.out).resolve()}" if args.out else ""))
+    pm = rec["plate_model"]
+    if pm["rejected"]:
+        print(f"plate model rejected (chi2 {pm['chi2']:.1f} on {pm['redundancy']}, p = {pm['pvalue']:.2g}): the "
+              f"sigmas include the misfit (m0 = {pm['m0']:.2f}; a priori {pm['sigma_boresight_a_priori_arcsec']:.2f} arcsec)")
     return 0
 
 

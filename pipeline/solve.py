@@ -9,6 +9,14 @@
    plate solution (attitude, focal length, radial distortion k1; :mod:`stellarframe.adjust.plate`),
    iterated three times with a shrinking match radius.
 
+4. The plate model's global test: chi-square of the residuals against the centroid covariances (floored at
+   0.05 px) at :data:`PLATE_TEST_ALPHA`. The stated sigmas are the a-priori ones times max(1, m0), m0 the
+   a-posteriori unit-weight error: when the model is rejected (real lenses, JPEG compression, seeing and
+   differential refraction leave structured residuals the attitude + focal length + k1 model cannot
+   take up) the misfit enters the stated sigma, and ``plate_model`` says so. A richer plate model
+   (SIP polynomials, differential refraction) is not fitted: with 20-100 stars on these frames its terms
+   would take up the attitude's own signal; the inflated sigma is the honest statement.
+
 Directions are the catalogue's astrometric places at ``epoch_utc`` (no aberration: the image's
 date is unknown, and the reference solutions are catalogue-frame plate solutions too). The
 boresight reported is the direction of the image centre.
@@ -32,7 +40,10 @@ from stellarframe.scenes.errors import DataError
 from stellarframe.scenes.rotations import unit_to_radec
 from stellarframe.scenes.timescales import parse_epoch_utc
 
-__all__ = ["solve_image", "roll_deg"]
+__all__ = ["solve_image", "roll_deg", "PLATE_TEST_ALPHA"]
+
+#: significance of the plate model's global chi-square test
+PLATE_TEST_ALPHA = 0.01
 
 
 
@@ -118,15 +129,30 @@ def solve_image(path, fov_deg: float, *, epoch_utc: str = "2020-01-01T00:00:00",
     ra, dec = unit_to_radec(R[2])
     ids = np.array([""] * len(cen.u_px), dtype=object)
     ids[d_idx] = [f"HIP {h}" for h in field.hip[c_idx]]
-    s = np.sqrt(np.diag(sol.cov_euler_rad2)) * ARCSEC_PER_RAD
+    # plate_solve's covariance carries m0^2; the stated one carries max(1, m0)^2: a fit better than its
+    # weights does not shrink the sigma, a rejected model's misfit widens it
+    scale2 = max(1.0, sol.m0**2) / sol.m0**2 if sol.m0 > 0 else 1.0
+    cov_euler = sol.cov_euler_rad2 * scale2
+    s = np.sqrt(np.diag(cov_euler)) * ARCSEC_PER_RAD
+    s_prior = np.sqrt(np.diag(sol.cov_euler_rad2)) / max(sol.m0, 1e-300) * ARCSEC_PER_RAD
+    rejected = bool(sol.chi2_pvalue < PLATE_TEST_ALPHA)
+    plate_model = {
+        "parameters": list(sol.param_names), "chi2": sol.chi2, "redundancy": sol.redundancy,
+        "pvalue": sol.chi2_pvalue, "alpha": PLATE_TEST_ALPHA, "rejected": rejected, "m0": sol.m0,
+        "sigma_boresight_a_priori_arcsec": float(np.hypot(s_prior[0] * np.cos(dec), s_prior[1])),
+        "note": ("the plate model is rejected by the chi-square test: the stated sigmas are the a-priori ones "
+                 f"times m0 = {sol.m0:.2f}, so they include the misfit (structured residuals the model does not "
+                 "take up: lens, compression, seeing)") if rejected else
+                "the plate model passes the chi-square test: the stated sigmas are the a-priori ones",
+    }
     rec = {
         "image": str(path), "ra_deg": float(np.degrees(ra)), "dec_deg": float(np.degrees(dec)),
         "swing_deg": float(np.degrees(sol.swing_rad)), "roll_deg": roll_deg(R, f, k1, k2, cx, cy),
         "fov_h_deg": float(2 * np.degrees(np.arctan(W / 2 / f))), "f_px": f, "k1": k1, "k2": k2,
         "sigma_arcsec": {"ra": s[0], "dec": s[1], "swing": s[2], "ra_cosdec": s[0] * np.cos(dec),
                          "boresight": float(np.hypot(s[0] * np.cos(dec), s[1]))},
-        "covariance": {"parameters": list(sol.param_names), "matrix": sol.cov_params},
-        "covariance_euler_rad2": sol.cov_euler_rad2, "m0": sol.m0, "n_stars": sol.n_stars,
+        "covariance": {"parameters": list(sol.param_names), "matrix": sol.cov_params * scale2},
+        "covariance_euler_rad2": cov_euler, "m0": sol.m0, "n_stars": sol.n_stars, "plate_model": plate_model,
         "redundancy": sol.redundancy, "chi2_pvalue": sol.chi2_pvalue,
         "residual_rms_px": float(np.sqrt(np.mean(sol.residuals_px**2))),
         "lost_in_space": {"source": lis_source, "matches": int(len(lis.hip)), "solver_time_ms": lis.time_ms,

@@ -64,3 +64,17 @@ def test_solve_command_writes_products(tmp_path, capsys):
     assert (out / "stars.csv").is_file() and (out / "solution.json").is_file()
     assert main(["solve", str(d / "jan1_g90_e50ms.jpg"), "--fov-deg", "0.1"]) == 2
     assert "--fov-deg" in capsys.readouterr().err
+
+
+def test_the_plate_model_verdict_and_a_sigma_that_includes_the_misfit(solutions):
+    """Each solution says whether the plate model passes its chi-square test; a rejected model's misfit
+    widens the stated sigma by m0, a passing one never narrows it."""
+    rejected = 0
+    for r, rec, _ in solutions:
+        pm = rec["plate_model"]
+        assert pm["rejected"] == (pm["pvalue"] < pm["alpha"]), r["file"]
+        prior = pm["sigma_boresight_a_priori_arcsec"]
+        assert rec["sigma_arcsec"]["boresight"] == pytest.approx(prior * max(1.0, pm["m0"]), rel=1e-6), r["file"]
+        rejected += pm["rejected"]
+    # JPEG star fields with seeing: the simple plate model cannot be right on all of them
+    assert rejected >= 1
