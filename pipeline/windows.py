@@ -1,8 +1,12 @@
 """Windowed campaign trials: a star tracker's windowed read-out (render/windows.py), measured with the
-Gaussian fit from the known window and adjusted (tracking mode: the identification is the window's).
-A trial costs milliseconds instead of seconds; detection and identification are what it does not exercise
-(the full-frame mode does). It measures with the known background, noise rms and PSF width
-(docs/architecture.md "Knowledge boundary").
+Gaussian fit and adjusted (tracking mode: the identification is the window's, as a tracker's windows
+follow identified stars). A trial costs milliseconds instead of seconds; detection and identification
+are what it does not exercise (the full-frame mode does).
+
+What the measurement knows comes from the windows themselves (docs/architecture.md "Knowledge
+boundary"): each window's background is the median of its border pixels, its noise the detector's
+calibrated noise model (bias, gain, read noise) at that level, the PSF width the median free-fit width of
+the bright stars (measure/psf_estimate.py), held for every star.
 """
 
 from __future__ import annotations
@@ -10,7 +14,8 @@ from __future__ import annotations
 import numpy as np
 
 from stellarframe.adjust.attitude import attitude_from_pixels
-from stellarframe.measure.centroid import measure_centroids
+from stellarframe.measure.centroid import extract_windows, measure_centroids
+from stellarframe.measure.psf_estimate import estimate_psf_width
 from stellarframe.render.windows import render_window_mosaic, window_field
 from stellarframe.scenes.catalog import Catalog
 from stellarframe.scenes.errors import SceneError, StellarframeInputError
@@ -18,7 +23,29 @@ from stellarframe.scenes.model import Scene
 
 from .stellar import centroid_scores, solution_record
 
-__all__ = ["simulate_windows"]
+__all__ = ["simulate_windows", "window_background"]
+
+
+def window_background(adu: np.ndarray, centre_u, centre_v, half: int, detector) -> tuple[np.ndarray, np.ndarray]:
+    """Background and noise maps (H, W) of a window mosaic: each window's background is the median of its
+    border pixels; the noise is the detector's calibrated noise model at the windows' median level (bias, gain
+    and read noise are the detector's calibration, as a team has them from dark and flat frames):
+    ``rms^2 = (sky_e + read_noise^2) / gain^2 + 1/12`` ADU^2, sky_e = (level - bias) gain. (The borders'
+    own scatter, tried instead, is either widened by the stars' wings or, from fewer pixels, noisy enough
+    per trial to broaden the global chi-square test.)"""
+    win = extract_windows(adu, centre_u, centre_v, half)
+    border = np.concatenate([win[:, 0, :], win[:, -1, :], win[:, 1:-1, 0], win[:, 1:-1, -1]], axis=1)
+    level = np.median(border, axis=1)
+    d = detector
+    bkg = np.full(adu.shape, float(np.median(level)))
+    rms = np.empty(adu.shape)
+    size = 2 * half + 1
+    for u, v, b in zip(np.asarray(centre_u, int), np.asarray(centre_v, int), level):
+        bkg[v - half:v - half + size, u - half:u - half + size] = b
+    # the noise at the median window's level: a bright star's wings raise its own border's median
+    sky_e = max(float(np.median(level)) - d.bias_adu, 0.0) * d.gain_e_per_adu
+    rms[:] = np.sqrt((sky_e + d.read_noise_e**2) / d.gain_e_per_adu**2 + 1.0 / 12.0)
+    return bkg, rms
 
 
 def simulate_windows(scene: Scene, catalog: Catalog, memo: dict | None = None) -> dict:
@@ -47,18 +74,19 @@ def simulate_windows(scene: Scene, catalog: Catalog, memo: dict | None = None) -
         srng = np.random.default_rng(np.random.SeedSequence([int(scene.scene.seed), 1]))
         u, v, _ = fm.project(fm.apparent(stars.perturbed(srng)))
     mosaic = render_window_mosaic(scene, field, u, v)
-    shape = mosaic.adu.shape
-    bkg = np.full(shape, d.sky_e_per_px / d.gain_e_per_adu + d.bias_adu)
-    # sky photon noise, read noise and the ADC's quantisation (1/12 ADU^2): what a measured rms holds
-    rms = np.full(shape, np.sqrt((d.sky_e_per_px + d.read_noise_e**2) / d.gain_e_per_adu**2 + 1.0 / 12.0))
-    c = measure_centroids(mosaic.adu, mosaic.centre_u_px, mosaic.centre_v_px, rms=rms, background=bkg,
-                          method="gaussian-fit", psf_sigma_px=field.sigma_px, gain_e_per_adu=d.gain_e_per_adu,
-                          fit_sigma=False)
+    bkg, rms = window_background(mosaic.adu, mosaic.centre_u_px, mosaic.centre_v_px, field.half_px, scene.detector)
+    cu, cv = mosaic.centre_u_px, mosaic.centre_v_px
+    free = measure_centroids(mosaic.adu, cu, cv, rms=rms, background=bkg, method="gaussian-fit",
+                             psf_sigma_px=field.sigma_px, gain_e_per_adu=d.gain_e_per_adu, fit_sigma=True)
+    psf = estimate_psf_width(free, np.zeros(n, np.int32), field.sigma_px)
+    c = measure_centroids(mosaic.adu, cu, cv, rms=rms, background=bkg, method="gaussian-fit",
+                          psf_sigma_px=psf.sigma_px, gain_e_per_adu=d.gain_e_per_adu, fit_sigma=False)
     ok = c.ok
     mu_fit = c.u_px - mosaic.centre_u_px + mosaic.frame_u0
     mv_fit = c.v_px - mosaic.centre_v_px + mosaic.frame_v0
     sol = attitude_from_pixels(fm, mu_fit[ok], mv_fit[ok], c.cov_px2[ok], stars.take(np.nonzero(ok)[0]))
     ids = np.array([f"HIP {h}" for h in stars.hip[ok]], dtype=object)
     rec = solution_record(sol, ids, scene)
+    rec["psf"] = psf.record()
     rec["truth"]["centroids"] = centroid_scores(mu_fit[ok], mv_fit[ok], c.sigma_u_px[ok], c.sigma_v_px[ok], u[ok], v[ok])
     return rec
