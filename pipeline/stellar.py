@@ -186,7 +186,7 @@ def write_render(stage: Path, scene: Scene, rendered: StarRender) -> None:
         "GAIN": (d.gain_e_per_adu, "[e-/adu]"), "RDNOISE": (d.read_noise_e, "[e-] read noise"),
         "BIASADU": (d.bias_adu, "[adu] bias"), "SKYE": (d.sky_e_per_px, "[e-/px] sky"),
         "SATURATE": (saturation_adu(d), "[adu]"),
-        "PSFSIGMA": (o.psf_sigma_um / scene.camera.pixel_pitch_um, "[px] PSF sigma"),
+        "PSFSIGMA": (design_sigma_px(scene), "[px] design PSF sigma (a start for the fits)"),
         "DATE-OBS": (scene.scene.epoch_utc, "UTC"), "SCENE": (scene.scene.name, "scene name"),
         "SCENEHSH": (scene_hash(scene)[:64], ""),
         "SEED": (scene.scene.seed, "noise seed"), "RENDERER": (scene.render.renderer, ""),
