@@ -79,6 +79,12 @@ SCENE_CASES = [
     ("prior sigma of the wrong length", None, ["--set", "attitude.prior_sigma_deg=[0.02, 0.02]"],
      ["--set", "[attitude] prior_sigma_deg", "3 numbers"]),
     ("oracle not a boolean", None, ["--set", "measure.oracle=1"], ["--set", "[measure] oracle", "true or false"]),
+    ("defocus on a Gaussian PSF", None, ["--set", "optics.defocus_waves=1.0"], ["[optics] defocus_waves", 'optics.psf = "airy"']),
+    ("obscuration out of range", None, ["--set", 'optics.psf="airy"', "--set", "optics.obscuration=0.95"],
+     ["--set", "[optics] obscuration"]),
+    ("fill factor out of range", None, ["--set", "detector.pixel_fill_factor=0.1"], ["--set", "[detector] pixel_fill_factor"]),
+    ("angular rate too high", None, ["--set", "attitude.rate_deg_s=[0.0, 20.0, 0.0]"], ["[attitude] rate_deg_s", "10 deg/s"]),
+    ("unknown centroid method", None, ["--set", 'measure.centroid="psf"'], ["--set", "[measure] centroid", "epsf-fit"]),
     ("terrain-only key in a stellar file", lambda t: _edit(t, "dec_deg = 25.0", "dec_deg = 25.0\nkappa_deg = 3.0"), [],
      ["[attitude] kappa_deg", "stellar scene", "terrain"]),
 ]
