@@ -96,6 +96,9 @@ class AttitudeSolution:
     w_max: np.ndarray
     calibration: dict | None = None
     notes: list = field(default_factory=list)
+    #: the part of both covariances above that the interior-orientation calibration's errors carry
+    #: (adjust/interior_calibration.py); None: a perfect calibration
+    cov_euler_calibration_rad2: np.ndarray | None = None
     #: the global (overall model) test of Baarda's procedure, on all input stars before data snooping:
     #: chi-square and its p-value (the snooped chi2 above is biased low, having lost its largest residuals)
     chi2_global: float = float("nan")
@@ -338,17 +341,23 @@ def catalog_covariance_mm2(R_cam_from_icrs, f_mm: float, stars: StarSet, directi
     return g_ra[:, :, None] * g_ra[:, None, :] + g_de[:, :, None] * g_de[:, None, :]
 
 
-def attitude_from_pixels(camera: ForwardModel, u, v, cov_px2, stars: StarSet, R0=None) -> AttitudeSolution:
+def attitude_from_pixels(camera: ForwardModel, u, v, cov_px2, stars: StarSet, R0=None, *,
+                         calibration_prior_mm=None) -> AttitudeSolution:
     """Least-squares attitude from identified stars: pixels (n,) with covariances (n, 2, 2) px^2 and
     their catalogue stars, through the camera interface (``camera.ideal_from_pixel``).
 
     The stars' apparent directions come from the camera's systematic models (aberration, deflection,
     refraction) applied to the catalogue places, taken as exact (docs/architecture.md "Knowledge
     boundary"); the catalogue's own errors are added to the weights. ``R0``: the starting attitude
-    (default: the camera's).
+    (default: the camera's). ``calibration_prior_mm``: (f, x0, y0) sigmas of the camera's calibrated
+    interior orientation; given, those three are adjusted too, constrained to the camera's values with
+    these sigmas (weighted unknowns), so the attitude's covariance carries the calibration's errors.
     """
     directions = camera.apparent(stars)
     x, y, cov = camera.ideal_from_pixel(u, v, cov_px2)
     R_start = camera.R_cam_from_icrs if R0 is None else np.asarray(R0, float)
     cov = cov + catalog_covariance_mm2(R_start, camera.intrinsics.focal_length_mm, stars, directions)
-    return solve_attitude(directions, x, y, cov, camera.intrinsics.focal_length_mm, R_start, snooping=True)
+    if calibration_prior_mm is None:
+        return solve_attitude(directions, x, y, cov, camera.intrinsics.focal_length_mm, R_start, snooping=True)
+    return solve_attitude(directions, x, y, cov, camera.intrinsics.focal_length_mm, R_start, snooping=True,
+                          self_calibrate=True, calibration_prior_mm=tuple(float(c) for c in calibration_prior_mm))

@@ -199,7 +199,9 @@ def cmd_measure(args) -> int:
         from stellarframe.scenes.forward import ForwardModel
 
         # the scene's attitude is the a-priori one, good to attitude.prior_sigma_deg: track from it
-        fi = identify_field(cen.u_px, cen.v_px, cen.flux, ForwardModel(scene), load_hipparcos(),
+        from stellarframe.adjust.interior_calibration import calibrated_scene
+
+        fi = identify_field(cen.u_px, cen.v_px, cen.flux, ForwardModel(calibrated_scene(scene)), load_hipparcos(),
                             prior_sigma_rad=np.radians(scene.attitude.prior_sigma_deg),
                             match_radius_px=scene.measure.match_radius_px, usable=cen.ok)
         if fi is not None:
@@ -216,8 +218,7 @@ def cmd_measure(args) -> int:
 def cmd_adjust(args) -> int:
     from stellarframe.scenes.catalog import load_hipparcos
     from stellarframe.scenes.forward import ForwardModel
-    from stellarframe.adjust.attitude import attitude_from_pixels
-
+    from stellarframe.adjust.interior_calibration import attitude_with_calibration, calibrated_scene
     from stellarframe.measure.star_table import StarTable
 
     from .stellar import solution_record
@@ -233,9 +234,9 @@ def cmd_adjust(args) -> int:
     if len(use) < 2:
         raise DataError(f"{path}: {len(use)} identified star(s) usable; the attitude needs at least 2 "
                         "(run 'stellarframe measure' with --scene to identify them)")
-    fm = ForwardModel(scene)
-    stars = load_hipparcos().by_hip(hips, fm.epoch)
-    sol = attitude_from_pixels(fm, table.u_px[use], table.v_px[use], table.cov_px2(use), stars)
+    team = calibrated_scene(scene)  # the team's calibrated camera (scenes' [calibration])
+    stars = load_hipparcos().by_hip(hips, ForwardModel(team).epoch)
+    sol = attitude_with_calibration(team, table.u_px[use], table.v_px[use], table.cov_px2(use), stars)
     truth = scene if (d / "truth.csv").is_file() else None
     rec = solution_record(sol, table.id[use], truth)
     with OutputDir(d) as stage:

@@ -17,6 +17,7 @@ import numpy as np
 
 from stellarframe.adjust.attitude import AttitudeSolution, attitude_from_pixels
 from stellarframe.adjust.consistency import TAIL_Z
+from stellarframe.adjust.interior_calibration import attitude_with_calibration, calibrated_scene
 from stellarframe.measure.centroid import Centroids, measure_centroids
 from stellarframe.render.detector import saturation_adu
 from stellarframe.measure.detect import Detections, detect_stars
@@ -160,6 +161,7 @@ def solution_record(sol: AttitudeSolution, ids, truth_scene: Scene | None) -> di
         "rejected": [{"id": str(ids[k]), "reason": "w-test (Baarda data snooping, alpha0 = 0.1 %)"}
                      for k in sol.rejected],
         "calibration": sol.calibration,
+        "covariance_interior_calibration_rad2": sol.cov_euler_calibration_rad2,
         "R_cam_from_icrs": sol.R_cam_from_icrs, "notes": sol.notes,
         "conventions": "Qian eq. (1) angles: ra = alpha0, dec = delta0, swing = kappa0; sigma_arcsec.ra is "
                        "M_alpha0 (not multiplied by cos delta0); covariance = Q m0^2 (Qian eq. 4)",
@@ -245,7 +247,8 @@ def simulate_stellar(scene: Scene, catalog: Catalog | None = None, *, epsf=None)
     else:
         # what a team knows: an a-priori attitude with its error; the stars are identified by tracking
         # from it and the adjustment starts from the identification's attitude
-        camera = ForwardModel(prior_attitude_scene(scene))
+        team = calibrated_scene(prior_attitude_scene(scene))  # what the team knows: prior attitude, calibrated camera
+        camera = ForwardModel(team)
         fi = identify_field(cen.u_px, cen.v_px, cen.flux, camera, catalog,
                             prior_sigma_rad=np.radians(scene.attitude.prior_sigma_deg),
                             match_radius_px=scene.measure.match_radius_px, usable=cen.ok)
@@ -265,7 +268,10 @@ def simulate_stellar(scene: Scene, catalog: Catalog | None = None, *, epsf=None)
         raise StellarframeInputError(
             f"{scene.source}: only {use.size} usable identified star(s) in the image (of {len(fs.stars)} "
             "catalogue stars in the field): raise sky.magnitude_limit, the exposure or the aperture")
-    sol = attitude_from_pixels(camera, cen.u_px[use], cen.v_px[use], cen.cov_px2[use], stars_use, R0=R0)
+    if scene.measure.oracle:
+        sol = attitude_from_pixels(camera, cen.u_px[use], cen.v_px[use], cen.cov_px2[use], stars_use, R0=R0)
+    else:
+        sol = attitude_with_calibration(team, cen.u_px[use], cen.v_px[use], cen.cov_px2[use], stars_use, R0=R0)
     t3 = time.perf_counter()
     rec = solution_record(sol, ids[use], scene)
     rec["knowledge"] = "oracle" if scene.measure.oracle else "instrument team"

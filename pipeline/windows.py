@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from stellarframe.adjust.attitude import attitude_from_pixels
+from stellarframe.adjust.interior_calibration import attitude_with_calibration, calibrated_scene
 from stellarframe.measure.centroid import extract_windows, measure_centroids
 from stellarframe.measure.psf_estimate import estimate_psf_width
 from stellarframe.render.windows import render_window_mosaic, window_field
@@ -84,7 +84,9 @@ def simulate_windows(scene: Scene, catalog: Catalog, memo: dict | None = None) -
     ok = c.ok
     mu_fit = c.u_px - mosaic.centre_u_px + mosaic.frame_u0
     mv_fit = c.v_px - mosaic.centre_v_px + mosaic.frame_v0
-    sol = attitude_from_pixels(fm, mu_fit[ok], mv_fit[ok], c.cov_px2[ok], stars.take(np.nonzero(ok)[0]))
+    # the team's calibrated camera (per trial draw); the windows stand where the true camera put the stars
+    sol = attitude_with_calibration(calibrated_scene(scene), mu_fit[ok], mv_fit[ok], c.cov_px2[ok],
+                                    stars.take(np.nonzero(ok)[0]), R0=fm.R_cam_from_icrs)
     ids = np.array([f"HIP {h}" for h in stars.hip[ok]], dtype=object)
     rec = solution_record(sol, ids, scene)
     rec["psf"] = psf.record()

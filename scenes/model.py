@@ -13,7 +13,8 @@ from typing import Any
 
 __all__ = [
     "REQUIRED", "spec", "SceneInfo", "Distortion", "Camera", "Attitude", "Platform", "Sky", "Optics",
-    "Detector", "Atmosphere", "Film", "Terrain", "Adjustment", "Effects", "RenderSettings", "MeasureSettings", "Scene",
+    "Detector", "Atmosphere", "Film", "Terrain", "Adjustment", "Effects", "RenderSettings", "MeasureSettings", "Calibration",
+    "Scene",
     "TABLES", "SUBTABLES", "TABLE_SCENES", "SCENE_KINDS",
 ]
 
@@ -182,6 +183,17 @@ class Detector:
 
 
 @dataclass(frozen=True, kw_only=True)
+class Calibration:
+    """The stellar camera team's interior-orientation calibration: the 1-sigma errors of the values it
+    works with (adjust/interior_calibration.py). Zero: a perfect calibration (the scene's own values)."""
+
+    sigma_focal_um: float = spec(0.0, ge=0, le=1e4, doc="calibrated principal distance")
+    sigma_principal_point_um: float = spec(0.0, ge=0, le=1e4, doc="calibrated principal point, per axis")
+    sigma_k1: float = spec(0.0, ge=0, le=1.0, doc="calibrated radial distortion k1")
+    sigma_k2: float = spec(0.0, ge=0, le=1.0, doc="calibrated radial distortion k2")
+
+
+@dataclass(frozen=True, kw_only=True)
 class Atmosphere:
     model: str = spec("none", kind="str", choices=("none", "standard"))
     pressure_hpa: float = spec(1013.25, ge=0, le=1200)
@@ -320,9 +332,11 @@ TABLES = MappingProxyType({
     "scene": SceneInfo, "camera": Camera, "attitude": Attitude, "platform": Platform, "sky": Sky,
     "optics": Optics, "detector": Detector, "atmosphere": Atmosphere, "film": Film, "terrain": Terrain,
     "adjustment": Adjustment, "effects": Effects, "render": RenderSettings, "measure": MeasureSettings,
+    "calibration": Calibration,
 })
 #: Tables that belong to one scene kind only (the others belong to both; their keys may still be of one kind).
-TABLE_SCENES = MappingProxyType({"sky": STELLAR, "film": TERRAIN, "terrain": TERRAIN, "adjustment": TERRAIN})
+TABLE_SCENES = MappingProxyType({"sky": STELLAR, "film": TERRAIN, "terrain": TERRAIN, "adjustment": TERRAIN,
+                                 "calibration": STELLAR})
 #: (table, key) -> dataclass of nested sub-tables.
 SUBTABLES = MappingProxyType({("camera", "distortion"): Distortion})
 REQUIRED_TABLES = ("scene", "camera", "attitude")
@@ -346,4 +360,5 @@ class Scene:
     effects: Effects = field(default_factory=Effects)
     render: RenderSettings = field(default_factory=RenderSettings)
     measure: MeasureSettings = field(default_factory=MeasureSettings)
+    calibration: Calibration = field(default_factory=Calibration)
     source: str = "<memory>"

@@ -1,0 +1,103 @@
+"""The stellar camera team's interior orientation: calibrated values that carry errors, and their effect on
+the attitude's covariance (docs/architecture.md "Knowledge boundary").
+
+A calibration delivers the principal distance, the principal point and the radial distortion with their
+covariance (``[calibration]``, 1 sigma each, independent). The team works with the calibrated values,
+which differ from the camera's true ones by one draw of those errors: drawn **per trial** from the scene
+seed's own stream (``SeedSequence([seed, 4])``), so that a campaign's scatter spans the calibration's
+errors as its predicted covariance does (an ensemble of calibrated cameras; a per-campaign draw would be a
+fixed bias that a sigma-ratio test cannot see).
+
+The principal distance and principal point enter the adjustment as weighted unknowns
+(``solve_attitude(self_calibrate=True)``: constrained to the calibrated values with the calibration's
+sigmas), so the attitude's covariance and the global chi-square test both carry their errors. The
+distortion coefficients' errors reach the attitude's covariance as ``G Sigma G^T``, G the attitude's
+sensitivity to k1, k2 by central differences of the whole adjustment (one sigma either way); their
+residual pattern is not in the chi-square test's model, which therefore flags a distortion
+miscalibration larger than the centroid noise.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from stellarframe.scenes.catalog import StarSet
+from stellarframe.scenes.forward import ForwardModel
+from stellarframe.scenes.model import Scene
+
+from .attitude import AttitudeSolution, attitude_from_pixels
+
+__all__ = ["CALIBRATION_PARAMETERS", "calibration_sigmas", "with_interior", "calibrated_scene",
+           "attitude_with_calibration", "EXACT_PRIOR_MM"]
+
+#: the calibrated parameters, in order: principal distance (um), principal point x0, y0 (um), k1, k2
+CALIBRATION_PARAMETERS = ("focal_um", "x0_um", "y0_um", "k1", "k2")
+
+
+def calibration_sigmas(scene: Scene) -> np.ndarray:
+    """(5,) the calibration's 1-sigma errors, in the order of :data:`CALIBRATION_PARAMETERS`."""
+    c = scene.calibration
+    return np.array([c.sigma_focal_um, c.sigma_principal_point_um, c.sigma_principal_point_um, c.sigma_k1, c.sigma_k2])
+
+
+def with_interior(scene: Scene, delta) -> Scene:
+    """The scene with its interior orientation moved by ``delta`` (5,) (units of CALIBRATION_PARAMETERS)."""
+    d = np.asarray(delta, float)
+    cam = scene.camera
+    dist = dataclasses.replace(cam.distortion, k1=cam.distortion.k1 + d[3], k2=cam.distortion.k2 + d[4])
+    cam = dataclasses.replace(cam, focal_length_mm=cam.focal_length_mm + d[0] * 1e-3,
+                              principal_point_mm=(cam.principal_point_mm[0] + d[1] * 1e-3,
+                                                  cam.principal_point_mm[1] + d[2] * 1e-3), distortion=dist)
+    return dataclasses.replace(scene, camera=cam)
+
+
+def calibrated_scene(scene: Scene) -> Scene:
+    """The scene as the team's calibration gives it: its interior orientation moved by one draw of the
+    calibration's errors (the scene itself when they are zero)."""
+    sig = calibration_sigmas(scene)
+    if not sig.any():
+        return scene
+    rng = np.random.default_rng(np.random.SeedSequence([int(scene.scene.seed), 4]))
+    return with_interior(scene, rng.standard_normal(sig.size) * sig)
+
+
+def _angles(sol: AttitudeSolution) -> np.ndarray:
+    return np.array([sol.ra_rad, sol.dec_rad, sol.swing_rad])
+
+
+#: a principal-distance or principal-point prior of zero (a perfect calibration of that parameter) is
+#: held at this sigma instead (mm, 1 nm): it fixes the parameter; 1e-9 mm made the normal matrix singular
+EXACT_PRIOR_MM = 1e-6
+
+
+def attitude_with_calibration(scene: Scene, u, v, cov_px2, stars: StarSet, R0=None) -> AttitudeSolution:
+    """The attitude from identified stars with the team's camera ``scene`` (already the calibrated one,
+    :func:`calibrated_scene`), its covariance carrying the calibration's errors (the distortion's part
+    also in ``cov_euler_calibration_rad2``)."""
+    sig = calibration_sigmas(scene)
+    if not sig.any():
+        return attitude_from_pixels(ForwardModel(scene), u, v, cov_px2, stars, R0=R0)
+    prior = tuple(max(s * 1e-3, EXACT_PRIOR_MM) for s in sig[:3]) if sig[:3].any() else None
+
+    def solve(sc, uu, vv, cc, ss, r0):
+        return attitude_from_pixels(ForwardModel(sc), uu, vv, cc, ss, R0=r0, calibration_prior_mm=prior)
+
+    sol = solve(scene, u, v, cov_px2, stars, R0)
+    if not sig[3:].any():
+        return sol
+    u, v, cov = np.asarray(u, float)[sol.used], np.asarray(v, float)[sol.used], np.asarray(cov_px2, float)[sol.used]
+    used = stars.take(sol.used)
+    G = np.zeros((3, sig.size))
+    for j in 3 + np.nonzero(sig[3:])[0]:
+        step = np.zeros(sig.size)
+        step[j] = sig[j]
+        hi = solve(with_interior(scene, step), u, v, cov, used, sol.R_cam_from_icrs)
+        lo = solve(with_interior(scene, -step), u, v, cov, used, sol.R_cam_from_icrs)
+        d = _angles(hi) - _angles(lo)
+        d[0] = (d[0] + np.pi) % (2 * np.pi) - np.pi
+        G[:, j] = d / (2 * sig[j])
+    C = G @ np.diag(sig**2) @ G.T
+    return dataclasses.replace(sol, cov_euler_rad2=sol.cov_euler_rad2 + C,
+                               cov_euler_apriori_rad2=sol.cov_euler_apriori_rad2 + C, cov_euler_calibration_rad2=C)

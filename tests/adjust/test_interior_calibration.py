@@ -1,0 +1,91 @@
+"""The team's calibrated interior orientation (adjust/interior_calibration.py): the per-trial draw, a
+perfect calibration changing nothing, and a calibration's errors reaching the attitude's covariance as the
+closed form says (a principal-point error is a boresight error of sigma / f per axis where the field cannot tell
+them apart)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from stellarframe.scenes.loader import load_scene
+
+from ..conftest import SCENES
+
+#: a narrow field (2 deg) cannot separate a principal-point shift from a rotation: the boresight's added
+#: variance is (sigma_pp / f)^2 within the few per cent the field's perspective still separates
+NARROW_FIELD_REL_TOL = 0.05
+
+
+def _scene(*extra):
+    return load_scene(SCENES / "qian-stellar.toml", ["sky.catalog_errors=false", *extra])
+
+
+def test_the_draw_is_per_seed_and_a_perfect_calibration_is_the_scene():
+    from stellarframe.adjust.interior_calibration import calibrated_scene
+
+    sc = _scene()
+    assert calibrated_scene(sc) is sc
+    cal = ["calibration.sigma_focal_um=5.0", "calibration.sigma_principal_point_um=2.0", "calibration.sigma_k1=1e-4"]
+    a, b = calibrated_scene(_scene(*cal)), calibrated_scene(_scene(*cal))
+    assert a.camera == b.camera and a.camera != sc.camera
+    c = calibrated_scene(_scene(*cal, "scene.seed=7"))
+    assert c.camera != a.camera  # a new trial, a new calibration
+    assert a.attitude == sc.attitude and a.optics == sc.optics
+
+
+def _synthetic_stars(sc, n=60, half_field_deg=1.0, seed=0):
+    """Stars on the camera's field at the true attitude: their exact pixels and catalogue records."""
+    from stellarframe.scenes.catalog import StarSet
+    from stellarframe.scenes.forward import ForwardModel
+
+    fm = ForwardModel(sc)
+    rng = np.random.default_rng(seed)
+    t = np.radians(half_field_deg)
+    xn, yn = rng.uniform(-t, t, n), rng.uniform(-t, t, n)
+    d_cam = np.stack([xn, yn, np.ones(n)], 1)
+    d_cam /= np.linalg.norm(d_cam, axis=1, keepdims=True)
+    d_icrs = d_cam @ fm.R_cam_from_icrs
+    ra = np.arctan2(d_icrs[:, 1], d_icrs[:, 0]) % (2 * np.pi)
+    dec = np.arcsin(d_icrs[:, 2])
+    z = np.zeros(n)
+    stars = StarSet(np.arange(1, n + 1), ra, dec, z + 1e-6, z + 1e-6, z, z + 5.0, z)  # near-exact places
+    u, v, _ = fm.project(fm.apparent(stars))
+    return fm, stars, u, v
+
+
+def test_a_principal_point_error_is_a_boresight_error_in_a_narrow_field():
+    from stellarframe.adjust.interior_calibration import attitude_with_calibration
+
+    sigma_um = 3.0
+    sc = _scene(f"calibration.sigma_principal_point_um={sigma_um}")
+    fm, stars, u, v = _synthetic_stars(sc)
+    cov = np.broadcast_to(np.eye(2) * 0.03**2, (len(u), 2, 2)).copy()
+    perfect = attitude_with_calibration(dataclasses.replace(sc, calibration=_scene().calibration), u, v, cov, stars)
+    cal = attitude_with_calibration(sc, u, v, cov, stars)
+    added = np.diag(cal.cov_euler_apriori_rad2 - perfect.cov_euler_apriori_rad2)
+    expected = 2 * (sigma_um * 1e-3 / sc.camera.focal_length_mm) ** 2  # x0 and y0, each sigma_um
+    dec = np.radians(sc.attitude.dec_deg)
+    assert added[0] * np.cos(dec) ** 2 + added[1] == pytest.approx(expected, rel=NARROW_FIELD_REL_TOL)
+
+
+def test_a_perfect_calibration_solves_as_before():
+    from stellarframe.adjust.attitude import attitude_from_pixels
+    from stellarframe.adjust.interior_calibration import attitude_with_calibration
+    from stellarframe.render.stars import render_star_field
+    from stellarframe.scenes.catalog import load_hipparcos
+    from stellarframe.scenes.forward import ForwardModel
+
+    sc = _scene("camera.width_px=1024", "camera.height_px=1024", "camera.pixel_pitch_um=41.0", "optics.psf_sigma_um=41.0")
+    r = render_star_field(sc, load_hipparcos(), noise=False)
+    f = r.field
+    cov = np.broadcast_to(np.eye(2) * 0.01**2, (len(f.u_px), 2, 2)).copy()
+    a = attitude_from_pixels(ForwardModel(sc), f.u_px, f.v_px, cov, f.stars)
+    b = attitude_with_calibration(sc, f.u_px, f.v_px, cov, f.stars)
+    assert np.allclose(a.cov_euler_apriori_rad2, b.cov_euler_apriori_rad2) and b.cov_euler_calibration_rad2 is None
+    # a focal-length calibration of 20 um: the attitude's covariance can only grow
+    c = attitude_with_calibration(_scene("camera.width_px=1024", "camera.height_px=1024", "camera.pixel_pitch_um=41.0",
+                                         "optics.psf_sigma_um=41.0", "calibration.sigma_focal_um=20.0"),
+                                  f.u_px, f.v_px, cov, f.stars)
+    assert np.all(np.linalg.eigvalsh(c.cov_euler_apriori_rad2 - a.cov_euler_apriori_rad2) > -1e-20)
+    assert c.calibration is not None
