@@ -31,12 +31,15 @@ __all__ = ["EffectivePsf", "EpsfFrame", "build_epsf", "fit_epsf", "EPSF_ITERATIO
            "EPSF_SNR_MIN", "EPSF_STARS_MIN", "EPSF_STARS_MAX", "EPSF_FINE_KNOTS_MIN"]
 
 #: ePSF knots and samples per pixel (Anderson & King use 4)
-EPSF_OVERSAMPLING = 3
+EPSF_OVERSAMPLING = 6
 #: build / refit rounds
 EPSF_ITERATIONS = 3
-#: stars needed for knots every 1 / EPSF_OVERSAMPLING px (fewer: every 1/2 px); each half of the
-#: split that measures the ePSF's own error must have enough too
+#: stars needed for the fine knots of the core (fewer: every 1/2 px); each half of the split that
+#: measures the ePSF's own error must have enough too
 EPSF_FINE_KNOTS_MIN = 200
+#: the core's knots: every 1 / EPSF_CORE_KNOTS_PER_PX px within EPSF_CORE_PX of the centre
+EPSF_CORE_KNOTS_PER_PX = 4
+EPSF_CORE_PX = 2.0
 #: stars brighter than this (Gaussian-fit SNR) build the ePSF
 EPSF_SNR_MIN = 30.0
 #: fewer than this: no ePSF (the frame has too few bright stars)
@@ -139,8 +142,15 @@ def build_epsf(frames, *, width_guess_px: float, snr_min: float = EPSF_SNR_MIN, 
     # interior knots inside the sampled square |dx|, |dy| < half - 1/2 (knots beyond the samples leave the
     # spline undetermined there); a single frame's few dozen stars get knots every 1/2 px
     reach = half - 0.5
-    step = 1.0 / EPSF_OVERSAMPLING if n >= EPSF_FINE_KNOTS_MIN else 0.5
-    knots = np.arange(-reach + step, reach - 1e-9, step)
+    if n >= EPSF_FINE_KNOTS_MIN:
+        # fine knots in the core, where the pixel-convolved profile bends sharply (knots every 1/3 px
+        # overshot a defocused core by 3 % even on exact samples, every 1/4 px by 1 %), coarse in the wings
+        # where the samples carry little signal and fine knots only fit noise
+        core = np.arange(-EPSF_CORE_PX, EPSF_CORE_PX + 1e-9, 1.0 / EPSF_CORE_KNOTS_PER_PX)
+        wing = np.arange(EPSF_CORE_PX + 0.5, reach - 1e-9, 0.5)
+        knots = np.r_[-wing[::-1], core, wing]
+    else:
+        knots = np.arange(-reach + 0.5, reach - 1e-9, 0.5)
     g = np.arange(-half, half + 1e-9, 1.0 / EPSF_OVERSAMPLING)
     r = np.maximum(np.abs(g[None, :]), np.abs(g[:, None]))
     ph = (np.arange(EPSF_OVERSAMPLING) + 0.5) / EPSF_OVERSAMPLING - 0.5

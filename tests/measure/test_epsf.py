@@ -2,8 +2,9 @@
 the bound against the Gaussian closed form, and the ePSF fit of a defocused PSF built from calibration
 exposures against the bound and its own stated errors (bands from the number of stars).
 
-(With a central obstruction of 0.3 the defocused image is a sub-pixel ring that the ePSF's knots every
-1/3 px do not resolve: the same check then gives 1.4-1.6x the stated errors for SNR > 50; docs/star-path.md.)"""
+(Not met yet, docs/star-path.md "PSF": with a central obstruction of 0.3 the defocused image is a sub-pixel
+ring the ePSF's knots do not resolve, mean z^2 1.83 and 1.21x the bound; a focused Airy pattern of
+lambda/D = 1.35 px gives mean z^2 1.41 and 1.09x the bound.)"""
 
 import numpy as np
 import pytest
@@ -84,7 +85,7 @@ def calibrated_fit():
         img = _frame(psf, 100 + seed)[0]
         det, free = _measure(img)
         frames.append(EpsfFrame(img, det.background, det.rms, 1.0, free, det.flags))
-    epsf = build_epsf(frames, width_guess_px=0.8)
+    epsf = build_epsf(frames, width_guess_px=float(np.median(free.sigma_psf_px[free.ok])))
     assert epsf is not None and epsf.n_stars >= 300
     z, err2, bound2 = [], [], []
     for seed in range(3):  # fresh exposures
@@ -116,8 +117,6 @@ def test_calibrated_epsf_fit_errors_are_unbiased(calibrated_fit):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="the ePSF's own error is under-stated: mean z^2 = 1.19 over 864 normalised "
-                                       "errors (band 0.85-1.17); docs/star-path.md \"PSF\" (not yet solved)")
 def test_calibrated_epsf_fit_states_its_errors(calibrated_fit):
     z = calibrated_fit[0]
     lo, hi = stats.chi2.ppf([ALPHA / 2, 1 - ALPHA / 2], z.size) / z.size
