@@ -22,6 +22,7 @@ from stellarframe.scenes.frame_geometry import frame_geometry
 from stellarframe.scenes.model import Scene
 from stellarframe.scenes.platform import kepler_state, orbit_elements
 from stellarframe.scenes.rotations import gopss_O, gopss_R
+from stellarframe.scenes.streams import stream
 from stellarframe.scenes.timescales import parse_epoch_utc
 from stellarframe.scenes.units import RAD_PER_ARCSEC
 
@@ -47,7 +48,7 @@ def design_from_scene(scene: Scene, seed: int | None = None) -> FrameDesign:
     file = scene.source
     if scene.scene.kind != "terrain":
         raise SceneError('triangulate needs a terrain scene (scene.kind = "terrain")', file=file, table="scene", key="kind")
-    rng = np.random.default_rng(np.random.SeedSequence([scene.scene.seed if seed is None else seed, 91]))
+    rng = stream(scene.scene.seed if seed is None else seed, "gopss_case")
     nf = frames_of(scene)
     geom = frame_geometry(scene)
     epoch = parse_epoch_utc(scene.scene.epoch_utc)

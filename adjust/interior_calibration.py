@@ -4,7 +4,7 @@ the attitude's covariance (docs/architecture.md "Knowledge boundary").
 A calibration delivers the principal distance, the principal point and the radial distortion with their
 covariance (``[calibration]``, 1 sigma each, independent). The team works with the calibrated values,
 which differ from the camera's true ones by one draw of those errors: drawn **per trial** from the scene
-seed's own stream (``SeedSequence([seed, 4])``), so that a campaign's scatter spans the calibration's
+seed's own stream (scenes/streams.py ``interior_calibration``), so that a campaign's scatter spans the calibration's
 errors as its predicted covariance does (an ensemble of calibrated cameras; a per-campaign draw would be a
 fixed bias that a sigma-ratio test cannot see).
 
@@ -26,6 +26,7 @@ import numpy as np
 from stellarframe.scenes.catalog import StarSet
 from stellarframe.scenes.forward import ForwardModel
 from stellarframe.scenes.model import Scene
+from stellarframe.scenes.streams import stream
 
 from .attitude import AttitudeSolution, attitude_from_pixels
 
@@ -59,7 +60,7 @@ def calibrated_scene(scene: Scene) -> Scene:
     sig = calibration_sigmas(scene)
     if not sig.any():
         return scene
-    rng = np.random.default_rng(np.random.SeedSequence([int(scene.scene.seed), 4]))
+    rng = stream(scene.scene.seed, "interior_calibration")
     return with_interior(scene, rng.standard_normal(sig.size) * sig)
 
 

@@ -45,6 +45,7 @@ from stellarframe.measure.systematic import (aberration_correction_mm, apply_com
 from stellarframe.scenes.errors import StellarframeInputError
 from stellarframe.scenes.frame_camera import FrameCamera
 from stellarframe.scenes.model import Scene
+from stellarframe.scenes.streams import stream_seed
 from stellarframe.scenes.terrain_frame import terrain_frame
 
 __all__ = ["TABLE_3_3_UM", "SPEC_UM", "run_budget", "spacing_study"]
@@ -249,7 +250,7 @@ def run_budget(scene: Scene, work: Path, *, trials: int = 20, mensuration_trials
     f = scene.film
     per: dict[str, list] = {k: [] for k in (*TABLE_3_3_UM, "mensuration")}
     for t in range(trials):
-        seed = int(np.random.SeedSequence([scene.scene.seed, 88, t]).generate_state(1)[0])
+        seed = stream_seed(scene.scene.seed, "budget", t)
         rng = np.random.default_rng(seed)
         per["film_distortion"].append(_film_like(scene, geom, seed, sigma_mark_px, method, rng, unflatness_um=0.0,
                                                  scanner_error_um=0.0, scanner_rotation_deg=0.0,
@@ -326,7 +327,7 @@ def spacing_study(scene: Scene, sigma_mark_um: float, *, pitches_mm=(5.0, 10.0, 
                                                                      random_correlation_mm=L, reseau_calibration_um=0.0))
             vals = []
             for t in range(trials):
-                seed = int(np.random.SeedSequence([scene.scene.seed, 89, t, int(p * 10), int(L * 10)]).generate_state(1)[0])
+                seed = stream_seed(scene.scene.seed, "budget_spacing", t, int(p * 10), int(L * 10))
                 rng = np.random.default_rng(seed)
                 vals.append(_film_like(sc, geom, seed, sigma_mark_um / scene.camera.pixel_pitch_um, method, rng,
                                        unflatness_um=0.0, scanner_error_um=0.0, scanner_rotation_deg=0.0)[1])

@@ -3,7 +3,7 @@
 A frame's own few dozen bright stars leave its ePSF noisy (measure/epsf.py), so the team calibrates it
 from ``measure.psf_calibration_frames`` exposures of the same camera at nearby pointings, as a star
 tracker's PSF is calibrated on the ground or in commissioning. Here those exposures are rendered: the
-same scene with seeds from the scene seed's own stream (``SeedSequence([seed, 3])``, so no trial's noise
+same scene with seeds from the scene seed's own stream (scenes/streams.py ``psf_calibration``, so no trial's noise
 is reused) and pointings drawn with the a-priori attitude error (new sub-pixel phases). Each is detected
 and fitted with a free-width Gaussian to choose the bright, isolated, unsaturated stars; the ePSF is
 built from all of them at once. Nothing of the frames' truth is read. A campaign calibrates once per
@@ -23,6 +23,7 @@ from stellarframe.render.detector import saturation_adu
 from stellarframe.render.stars import render_star_field
 from stellarframe.scenes.catalog import Catalog
 from stellarframe.scenes.model import Scene
+from stellarframe.scenes.streams import stream
 
 __all__ = ["calibration_scenes", "calibrate_psf"]
 
@@ -32,7 +33,7 @@ def calibration_scenes(scene: Scene) -> list[Scene]:
     from .stellar import prior_attitude_scene
 
     n = int(scene.measure.psf_calibration_frames)
-    seeds = np.random.default_rng(np.random.SeedSequence([int(scene.scene.seed), 3])).integers(0, 2**62, size=n)
+    seeds = stream(scene.scene.seed, "psf_calibration").integers(0, 2**62, size=n)
     return [prior_attitude_scene(dataclasses.replace(scene, scene=dataclasses.replace(scene.scene, seed=int(s))))
             for s in seeds]
 

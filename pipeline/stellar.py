@@ -34,6 +34,7 @@ from stellarframe.scenes.errors import StellarframeInputError
 from stellarframe.scenes.loader import scene_hash, scene_to_toml
 from stellarframe.scenes.forward import ForwardModel
 from stellarframe.scenes.model import Scene
+from stellarframe.scenes.streams import stream
 from .outputs import write_csv, write_json
 from .provenance import provenance
 
@@ -129,7 +130,7 @@ def prior_attitude_scene(scene: Scene) -> Scene:
     attitude drawn with ``attitude.prior_sigma_deg`` from the scene seed's own stream (the truth stays
     the scene's; the draw only stands in for the coarse sensor or the previous frame)."""
     a = scene.attitude
-    rng = np.random.default_rng(np.random.SeedSequence([int(scene.scene.seed), 2]))
+    rng = stream(scene.scene.seed, "prior_attitude")
     d_ra, d_dec, d_sw = rng.standard_normal(3) * np.asarray(a.prior_sigma_deg, float)
     dec = float(np.clip(a.dec_deg + d_dec, -90.0, 90.0))
     prior = dataclasses.replace(a, ra_deg=float((a.ra_deg + d_ra) % 360.0), dec_deg=dec,

@@ -9,6 +9,7 @@ import time
 
 import numpy as np
 
+from stellarframe.scenes.streams import stream
 from stellarframe.scenes.units import RAD_PER_ARCSEC
 
 from stellarframe.adjust.frame_adjustment import FrameDesign, build_and_solve, simulate_observations
@@ -34,7 +35,7 @@ def _axes(design: FrameDesign, X):
 def run_triangulation(scene: Scene, *, seed: int | None = None):
     """One simulated adjustment: (design, solution, landmark table columns, summary)."""
     design = design_from_scene(scene)
-    rng = np.random.default_rng(np.random.SeedSequence([scene.scene.seed if seed is None else seed, 92]))
+    rng = stream(scene.scene.seed if seed is None else seed, "triangulate_case")
     obs = simulate_observations(design, rng)
     t0 = time.perf_counter()
     sol = build_and_solve(design, obs)
@@ -78,7 +79,7 @@ def monte_carlo(scene: Scene, trials: int) -> dict:
     cov_g = cov_p = None
     t0 = time.perf_counter()
     for t in range(trials):
-        rng = np.random.default_rng(np.random.SeedSequence([scene.scene.seed, 93, t]))
+        rng = stream(scene.scene.seed, "triangulate_trial", t)
         obs = simulate_observations(design, rng)
         sol = build_and_solve(design, obs, covariance=(t == 0))
         if t == 0:

@@ -20,6 +20,7 @@ from stellarframe.render.windows import render_window_mosaic, window_field
 from stellarframe.scenes.catalog import Catalog
 from stellarframe.scenes.errors import SceneError, StellarframeInputError
 from stellarframe.scenes.model import Scene
+from stellarframe.scenes.streams import stream
 
 from .stellar import centroid_scores, solution_record
 
@@ -71,7 +72,7 @@ def simulate_windows(scene: Scene, catalog: Catalog, memo: dict | None = None) -
         raise StellarframeInputError(f"{scene.source}: {n} isolated star(s) in the field; a windowed trial needs 2")
     d = scene.detector
     if scene.sky.catalog_errors:  # the true sky, as the full-frame renderer draws it
-        srng = np.random.default_rng(np.random.SeedSequence([int(scene.scene.seed), 1]))
+        srng = stream(scene.scene.seed, "true_sky")
         u, v, _ = fm.project(fm.apparent(stars.perturbed(srng)))
     mosaic = render_window_mosaic(scene, field, u, v)
     bkg, rms = window_background(mosaic.adu, mosaic.centre_u_px, mosaic.centre_v_px, field.half_px, scene.detector)

@@ -22,6 +22,7 @@ from stellarframe.scenes.model import Scene
 from stellarframe.scenes.photometry import expected_electrons
 from stellarframe.scenes.psf_profile import PsfModel, gaussian_sigma_px, psf_model
 from stellarframe.scenes.smear import smear_length_px, smear_rotations
+from stellarframe.scenes.streams import stream
 from .detector import apply_detector
 from .psf import splat_gaussian, splat_table
 from .truth import star_truth
@@ -123,7 +124,7 @@ def render_star_field(scene: Scene, catalog: Catalog, *, noise: bool = True) -> 
     if scene.sky.catalog_errors and len(wide.stars):
         # the true sky: catalogue places moved by their stated errors (its own random stream, so the
         # detector noise of a seed does not change when this is switched)
-        srng = np.random.default_rng(np.random.SeedSequence([int(scene.scene.seed), 1]))
+        srng = stream(scene.scene.seed, "true_sky")
         true = wide.stars.perturbed(srng)
         app = fm.apparent(true)
         tu, tv, _ = fm.project(app)

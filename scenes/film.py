@@ -20,25 +20,21 @@ rms ``scanner_error_um`` (~0.5 um, GOPSS Table 3-3's comparator calibration), th
 
 from __future__ import annotations
 
-from types import MappingProxyType
 
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from . import streams
 from .model import Scene
 
 __all__ = ["RandomField", "FilmModel", "Scanner", "ReseauLayout", "reseau_layout", "stream"]
 
 #: sub-streams of the scene seed (numpy SeedSequence spawn keys), one per random part of a frame
-STREAMS = MappingProxyType({"film": 7, "scanner": 8, "reseau": 9, "landmarks": 10, "dem": 11, "albedo": 12, "noise": 13,
-           "unflatness": 14})
-
-
 def stream(scene: Scene, name: str, *extra: int) -> np.random.Generator:
-    """The generator of one random part of a terrain frame (independent of every other part)."""
-    return np.random.default_rng(np.random.SeedSequence([scene.scene.seed, STREAMS[name], *extra]))
+    """The generator of one random part of a terrain frame (scenes/streams.py)."""
+    return streams.stream(scene.scene.seed, name, *extra)
 
 
 @dataclass(frozen=True)
