@@ -1,9 +1,9 @@
 """The effective PSF (measure/epsf.py) and the numerical Cramer-Rao bound of a PSF table (measure/crlb.py):
-the bound against the Gaussian closed form, and the ePSF fit of a defocused PSF built from calibration
-exposures against the bound and its own stated errors (bands from the number of stars).
+the bound against the Gaussian closed form, and the ePSF fit of a defocused and of an Airy PSF, built from
+calibration exposures, against the bound and its own stated errors (bands from the number of stars).
 
 (Not met yet, docs/star-path.md "PSF": with a central obstruction of 0.3 the defocused image is a sub-pixel
-ring the ePSF's knots do not resolve, mean z^2 1.83 and 1.21x the bound; a focused Airy pattern of
+ring the ePSF's knots do not resolve, mean z^2 1.83 and 1.21x the bound; an undersampled Airy pattern of
 lambda/D = 1.35 px gives mean z^2 1.41 and 1.09x the bound.)"""
 
 import numpy as np
@@ -30,7 +30,7 @@ READ_E = 5.0
 def _psf(*extra):
     from stellarframe.scenes.psf_profile import psf_model
 
-    sc = load_scene(SCENES / "qian-stellar.toml", ['optics.psf="airy"', "optics.defocus_waves=0.6", *extra])
+    sc = load_scene(SCENES / "qian-stellar.toml", ['optics.psf="airy"', *extra])
     return psf_model(sc)
 
 
@@ -71,22 +71,27 @@ def test_numerical_fisher_matches_the_gaussian_closed_form():
         assert b == pytest.approx(a, rel=FISHER_REL_TOL)
 
 
-@pytest.fixture(scope="module")
-def calibrated_fit():
+#: the PSFs the ePSF fit is checked on: a star tracker's defocused lens (0.6 waves on the Qian camera, a
+#: 2.8 px disk) and a well-sampled focused Airy pattern (lambda/D = 2.25 px: a 3 mm aperture)
+PSFS = {"defocused": ["optics.defocus_waves=0.6"], "airy": ["optics.defocus_waves=0.0", "optics.aperture_mm=3.0"]}
+
+
+@pytest.fixture(scope="module", params=sorted(PSFS))
+def calibrated_fit(request):
     """Normalised centroid errors of every star of three fresh exposures fitted with the ePSF calibrated from
     four others, and the squared errors and true-PSF bounds of those with SNR >= SNR_MIN."""
     from stellarframe.measure.crlb import crlb_centroid_table
-    from stellarframe.measure.epsf import EpsfFrame, build_epsf, fit_epsf
+    from stellarframe.measure.epsf import EPSF_FINE_KNOTS_MIN, EpsfFrame, build_epsf, fit_epsf
     from stellarframe.measure.identify import match_nearest
 
-    psf = _psf()
+    psf = _psf(*PSFS[request.param])
     frames = []
     for seed in range(4):  # the calibration exposures
         img = _frame(psf, 100 + seed)[0]
         det, free = _measure(img)
         frames.append(EpsfFrame(img, det.background, det.rms, 1.0, free, det.flags))
     epsf = build_epsf(frames, width_guess_px=float(np.median(free.sigma_psf_px[free.ok])))
-    assert epsf is not None and epsf.n_stars >= 300
+    assert epsf is not None and epsf.n_stars >= EPSF_FINE_KNOTS_MIN
     z, err2, bound2 = [], [], []
     for seed in range(3):  # fresh exposures
         img, u, v, flux = _frame(psf, seed)
