@@ -94,6 +94,29 @@ def _row(rec: dict, trial: int, seed: int, point: dict, timings: dict) -> dict:
     c = tr.get("centroids", {})
     row.update({f"centroid_{k}": c.get(k, 0) for k in ("n", "sumsq_u", "sumsq_v", "beyond_u", "beyond_v")})
     row.update(timings)
+    row["failed"] = ""
+    return row
+
+
+#: the timing columns of a trial row, per mode (a failed trial's row carries them too, as NaN)
+TIMING_KEYS = {"frames": ("time_render_s", "time_measure_s", "time_adjust_s", "time_trial_s"),
+               "windows": ("time_trial_s",)}
+
+
+def _failed_row(trial: int, seed: int, point: dict, mode: str, reason: str) -> dict:
+    """The row of a trial the chain could not solve (too few stars identified, a degenerate adjustment):
+    every figure NaN, ``failed`` the reason; the summary counts it as a failure."""
+    nan = float("nan")
+    row = {"trial": trial, "seed": seed}
+    for k, v in point.items():
+        row[k.replace(".", "_")] = v
+    for a in ANGLES:
+        row.update({f"error_{a}_arcsec": nan, f"sigma_{a}_arcsec": nan, f"sigma_apriori_{a}_arcsec": nan})
+    row.update(error_ra_cosdec_arcsec=nan, sigma_apriori_ra_cosdec_arcsec=nan, ra_deg=nan, dec_deg=nan, swing_deg=nan,
+               m0_um=nan, n_stars=0, redundancy=0, chi2=nan, chi2_pvalue=nan, chi2_global_pvalue=nan, n_rejected=0)
+    row.update({f"centroid_{k}": 0 for k in ("n", "sumsq_u", "sumsq_v", "beyond_u", "beyond_v")})
+    row.update({k: nan for k in TIMING_KEYS[mode]})
+    row["failed"] = reason or "failed"
     return row
 
 
@@ -128,20 +151,28 @@ def run_batch(base: Scene, specs: list, mode: str, epsfs: dict | None = None) ->
     cat = load_hipparcos()
     memo: dict = {}  # the windowed mode's per-scene geometry, shared by this batch's trials
     rows = []
+    from stellarframe.adjust.attitude import AttitudeError
+    from stellarframe.scenes.errors import StellarframeInputError
+
     for point, trial, seed in specs:
         t0 = time.perf_counter()
         sc = _scene_for(base, point, seed)
-        if mode == "windows":
-            from .windows import simulate_windows
+        try:
+            if mode == "windows":
+                from .windows import simulate_windows
 
-            rec = simulate_windows(sc, cat, memo)
-            timings = {"time_trial_s": time.perf_counter() - t0}
-        else:
-            from .stellar import simulate_stellar
+                rec = simulate_windows(sc, cat, memo)
+                timings = {"time_trial_s": time.perf_counter() - t0}
+            else:
+                from .stellar import simulate_stellar
 
-            r = simulate_stellar(sc, cat, epsf=(epsfs or {}).get(_point_key(point)))
-            rec = r.record
-            timings = {**r.timings, "time_trial_s": time.perf_counter() - t0}
+                r = simulate_stellar(sc, cat, epsf=(epsfs or {}).get(_point_key(point)))
+                rec = r.record
+                timings = {**r.timings, "time_trial_s": time.perf_counter() - t0}
+        except (StellarframeInputError, AttitudeError) as exc:
+            # a frame the chain cannot solve is a result of the campaign, not the end of it
+            rows.append(_failed_row(trial, seed, point, mode, str(exc).splitlines()[0][:300]))
+            continue
         rows.append(_row(rec, trial, seed, point, timings))
     return rows
 
@@ -252,10 +283,26 @@ def summarise(out: Path, base: Scene, expected: int, keys: list[str], *, wall_s:
                "trials_run_now": ran, "wall_s": wall_s, "points": [],
                "camera": {"focal_length_mm": cam.focal_length_mm, "dec_deg": base.attitude.dec_deg,
                           "half_field_mm": 0.5 * min(cam.width_px, cam.height_px) * cam.pixel_pitch_um * 1e-3}}
-    for g, rs in groups.items():
+    for g, all_rs in groups.items():
+        failed = [r for r in all_rs if r.get("failed")]
+        rs = [r for r in all_rs if not r.get("failed")]
         n = len(rs)
-        pt = {"parameters": dict(zip(keys, g)), "trials": n, "angles": {}}
-        tests: list[TestResult] = []
+        pt = {"parameters": dict(zip(keys, g)), "trials": len(all_rs), "trials_failed": len(failed),
+              "failures": sorted({r["failed"] for r in failed})[:10], "angles": {}}
+        # every trial should be solved: one that is not is a failed test of the chain, not a skipped trial
+        tests: list[TestResult] = [TestResult("trials the chain could not solve", float(len(failed)), (0.0, 0.0),
+                                              len(all_rs), not failed)]
+        if n < 2:  # nothing to compare: every figure NaN, the failure test says why
+            nan = float("nan")
+            pt["angles"] = {a: {"empirical_over_predicted": nan, "band95": [nan, nan], "empirical_arcsec": nan,
+                                "predicted_arcsec": nan, "mean_error_arcsec": nan, "mean_error_standard_error_arcsec": nan,
+                                "bias_z": nan, "bias_z_max": 3.0} for a in ("ra_cosdec", "dec", "swing")}
+            pt.update(chi2_reject_rate_5pct=nan, chi2_global_reject_rate_5pct=nan, chi2_reject_band=[nan, nan],
+                      n_stars_median=nan, m0_um_median=nan, time_trial_s_median=nan)
+            pt["tests"] = {t.name: t.record() for t in tests}
+            pt["failed_tests"] = [t.describe() for t in tests if not t.passed]
+            summary["points"].append(pt)
+            continue
         for a, err_key, sig_key in (("ra_cosdec", "error_ra_cosdec_arcsec", "sigma_apriori_ra_cosdec_arcsec"),
                                     ("dec", "error_dec_arcsec", "sigma_apriori_dec_arcsec"),
                                     ("swing", "error_swing_arcsec", "sigma_apriori_swing_arcsec")):

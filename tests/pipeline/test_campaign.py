@@ -150,3 +150,19 @@ def test_bad_campaign_input(tmp_path, capsys, extra, words):
     err = capsys.readouterr().err
     assert code == 2 and words in err, err
     assert not out.exists()  # nothing half-written
+
+
+def test_a_trial_the_chain_cannot_solve_is_a_failed_test_not_an_abort(tmp_path):
+    """Magnitude limit 0.5: too few stars for any trial; the campaign finishes, records each trial as failed
+    with its reason, and fails its "trials the chain could not solve" test."""
+    import json
+
+    out = tmp_path / "c"
+    code = main(["campaign", SCENE, "--trials", "3", "--mode", "windows", "--workers", "1", "--out", str(out),
+                 "--set", "sky.magnitude_limit=0.5"])
+    assert code == 0  # the campaign ran: its failed tests are results (campaign.json, the report, the CLI)
+    summary = json.loads((out / "campaign.json").read_text())
+    (pt,) = summary["points"]
+    assert pt["trials_failed"] == 3 and pt["failures"]
+    assert any("could not solve" in t for t in summary["failed_tests"])
+    assert all(_trials(out)["failed"])
