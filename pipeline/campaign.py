@@ -21,6 +21,7 @@ import os
 import tempfile
 import time
 from pathlib import Path
+from types import MappingProxyType
 
 import numpy as np
 
@@ -99,8 +100,8 @@ def _row(rec: dict, trial: int, seed: int, point: dict, timings: dict) -> dict:
 
 
 #: the timing columns of a trial row, per mode (a failed trial's row carries them too, as NaN)
-TIMING_KEYS = {"frames": ("time_render_s", "time_measure_s", "time_adjust_s", "time_trial_s"),
-               "windows": ("time_trial_s",)}
+TIMING_KEYS = MappingProxyType({"frames": ("time_render_s", "time_measure_s", "time_adjust_s", "time_trial_s"),
+                                "windows": ("time_trial_s",)})
 
 
 def _failed_row(trial: int, seed: int, point: dict, mode: str, reason: str) -> dict:
