@@ -19,10 +19,11 @@ from stellarframe.measure.psf_estimate import estimate_psf_width
 from stellarframe.render.windows import render_window_mosaic, window_field
 from stellarframe.scenes.catalog import Catalog
 from stellarframe.scenes.errors import SceneError, StellarframeInputError
+from stellarframe.scenes.forward import ForwardModel
 from stellarframe.scenes.model import Scene
 from stellarframe.scenes.streams import stream
 
-from .stellar import centroid_scores, solution_record
+from .stellar import centroid_scores, prior_attitude_scene, solution_record
 
 __all__ = ["simulate_windows", "window_background"]
 
@@ -85,9 +86,11 @@ def simulate_windows(scene: Scene, catalog: Catalog, memo: dict | None = None) -
     ok = c.ok
     mu_fit = c.u_px - mosaic.centre_u_px + mosaic.frame_u0
     mv_fit = c.v_px - mosaic.centre_v_px + mosaic.frame_v0
-    # the team's calibrated camera (per trial draw); the windows stand where the true camera put the stars
+    # the team's calibrated camera (per trial draw), the iteration started from the a-priori attitude; the
+    # windows stand where the catalogue predicts the stars, as a tracker's do
     sol = attitude_with_calibration(calibrated_scene(scene), mu_fit[ok], mv_fit[ok], c.cov_px2[ok],
-                                    stars.take(np.nonzero(ok)[0]), R0=fm.R_cam_from_icrs)
+                                    stars.take(np.nonzero(ok)[0]),
+                                    R0=ForwardModel(prior_attitude_scene(scene)).R_cam_from_icrs)
     ids = np.array([f"HIP {h}" for h in stars.hip[ok]], dtype=object)
     rec = solution_record(sol, ids, scene)
     rec["psf"] = psf.record()

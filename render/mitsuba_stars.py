@@ -33,7 +33,7 @@ DISTANCE = 1000.0
 ANGULAR_RADIUS_PX = 0.01
 
 
-def sensor_config(scene: Scene, fm: ForwardModel) -> SensorConfig:
+def sensor_config(scene: Scene, fm: ForwardModel, psf="scene") -> SensorConfig:
     """The star sensor's configuration for a scene: intrinsics, effects, PSF, in the nominal camera frame."""
     cam = fm.intrinsics
     R = fm.R_cam_from_icrs
@@ -44,12 +44,13 @@ def sensor_config(scene: Scene, fm: ForwardModel) -> SensorConfig:
     return SensorConfig(
         f_px=cam.f_px, cx=cam.cx, cy=cam.cy, dist=tuple(float(c) for c in cam.dist), velocity_c=v,
         w2=float(fx["w2"]), zenith=z, refa=float(fx["refa"]), refb=float(fx["refb"]),
-        sigma_px=gaussian_sigma_px(scene), vignetting=o.vignetting == "cos4", psf=psf_model(scene),
+        sigma_px=gaussian_sigma_px(scene), vignetting=o.vignetting == "cos4",
+        psf=psf_model(scene) if isinstance(psf, str) else psf,
         rotations=smear_rotations(scene))
 
 
 def render_expected_mitsuba(scene: Scene, fm: ForwardModel, wide: FieldStars, flux_e, *, spp: int | None = None,
-                            crop: tuple | None = None, stars=None) -> tuple[np.ndarray, str]:
+                            crop: tuple | None = None, stars=None, psf="scene") -> tuple[np.ndarray, str]:
     """Expected star electrons per pixel (no sky, no noise), (H, W) float64, and the variant used.
 
     ``crop`` = (x0, y0, w, h) renders that pixel window only (tiles).
@@ -69,7 +70,7 @@ def render_expected_mitsuba(scene: Scene, fm: ForwardModel, wide: FieldStars, fl
     rfilter = {"type": "box"}  # the sensor samples the PSF; the box filter integrates over the pixel
     spp_ = int(spp or scene.render.spp)
     flux = np.asarray(flux_e, float)
-    cfg = sensor_config(scene, fm)
+    cfg = sensor_config(scene, fm, psf)  # psf: the scene's PSF model, when the caller has built it
     # a third coordinate only for a smeared frame: the unsmeared shifts stay what they were
     shifts = np.random.default_rng(scene.scene.seed).integers(0, 2**32, size=(len(flux), 3 if cfg.smeared else 2),
                                                               dtype=np.uint64).astype(np.uint32)

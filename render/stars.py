@@ -77,24 +77,25 @@ def psf_scale_px(scene: Scene, psf: PsfModel | None) -> float:
     return float(np.sqrt(psf.tables[0].second_moment_px2()))
 
 
-def render_expected(scene: Scene, fm: ForwardModel, wide: FieldStars, flux_e, true_stars=None
-                    ) -> tuple[np.ndarray, str | None]:
+def render_expected(scene: Scene, fm: ForwardModel, wide: FieldStars, flux_e, true_stars=None, *,
+                    psf: PsfModel | None | str = "scene") -> tuple[np.ndarray, str | None]:
     """Noise-free expected electrons per pixel (stars + sky), (H, W), and the Mitsuba variant (or None).
 
     ``wide.u_px, v_px`` are where the analytic renderer puts the stars; ``true_stars`` (default
     ``wide.stars``) are the places Mitsuba light-traces, which must be the same stars. The PSF is the
-    exact pixel-integrated Gaussian or a table of scenes/psf_profile.py; a smeared frame adds its
-    sub-exposures (scenes/smear.py)."""
+    exact pixel-integrated Gaussian or a table of scenes/psf_profile.py (``psf``: the scene's, built here
+    unless the caller has it); a smeared frame adds its sub-exposures (scenes/smear.py)."""
+    if isinstance(psf, str):
+        psf = psf_model(scene)
     cam = fm.intrinsics
     d = scene.detector
     shape = (cam.height_px, cam.width_px)
     if scene.render.renderer == "mitsuba":
         from .mitsuba_stars import render_expected_mitsuba
 
-        stars_e, variant = render_expected_mitsuba(scene, fm, wide, flux_e, stars=true_stars)
+        stars_e, variant = render_expected_mitsuba(scene, fm, wide, flux_e, stars=true_stars, psf=psf)
         return stars_e + float(d.sky_e_per_px), variant
     expected = np.full(shape, float(d.sky_e_per_px))
-    psf = psf_model(scene)
     uk, vk = sub_exposure_pixels(fm, wide, smear_rotations(scene))
     k = uk.shape[1]
     fk = np.repeat(np.asarray(flux_e, float) / k, k)
@@ -137,7 +138,7 @@ def render_star_field(scene: Scene, catalog: Catalog, *, noise: bool = True) -> 
         # cos^4 of the angle between the sensor-side ray and the axis (the sensor applies the same)
         rays = cam.rays(wide.u_px, wide.v_px)
         flux = flux * rays[:, 2] ** 4
-    expected, variant = render_expected(scene, fm, wide, flux, true_stars=true)
+    expected, variant = render_expected(scene, fm, wide, flux, true_stars=true, psf=psf)
     rng = np.random.default_rng(scene.scene.seed) if noise else None
     det = apply_detector(expected, d, rng, noise=noise)
     inside = cam.inside(wide.u_px, wide.v_px)
