@@ -24,13 +24,13 @@ the station alone (distance to the osculating sphere minus the terrain height at
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from stellarframe.scenes.errors import StellarframeInputError
-from stellarframe.scenes.rotations import gopss_R
+from stellarframe.scenes.frame_geometry import collinearity_plate_mm
+from stellarframe.scenes.rotations import gopss_R, gopss_angles, rotvec_matrix
 from .gauss_helmert import ConditionBlock, Prior, Solution, solve
 
 __all__ = ["FrameDesign", "Observations", "build_and_solve", "assemble", "simulate_observations", "angles_jacobian_rotvec"]
@@ -107,10 +107,8 @@ def _project(design: FrameDesign, x1, frames, pts):
     out = np.empty((len(frames), 2))
     for j in np.unique(frames):
         sel = frames == j
-        M = gopss_R(*ang[j]) @ design.O_frames[j]
-        UVW = (pts[sel] - S[j]) @ M.T
-        out[sel, 0] = x0 - f * UVW[:, 0] / UVW[:, 2]
-        out[sel, 1] = y0 - f * UVW[:, 1] / UVW[:, 2]
+        out[sel, 0], out[sel, 1], _ = collinearity_plate_mm(pts[sel], S[j], gopss_R(*ang[j]) @ design.O_frames[j],
+                                                            x0, y0, f)
     return out
 
 
@@ -147,25 +145,14 @@ def _truth_x1(design: FrameDesign):
 def angles_jacobian_rotvec(angles) -> np.ndarray:
     """d(omega, phi, kappa) / d(theta) for a small rotation theta applied on the object side,
     R_j <- R_j exp([theta]x) (eq. 3.7); forward difference, 3 x 3."""
-    from stellarframe.scenes.rotations import rotvec_matrix
-
     R0 = gopss_R(*angles)
     J = np.zeros((3, 3))
     for k in range(3):
         th = np.zeros(3)
         th[k] = 1e-7
         Rp = R0 @ rotvec_matrix(th)
-        J[:, k] = (_angles_of(Rp, angles) - np.asarray(angles)) / 1e-7
+        J[:, k] = (gopss_angles(Rp, angles) - np.asarray(angles)) / 1e-7
     return J
-
-
-def _angles_of(R, near):
-    """(omega, phi, kappa) of R_j = R(kappa) R(phi) R(omega) (eq. 3.7), near a guess."""
-    phi = math.asin(max(-1.0, min(1.0, R[2, 0])))
-    omega = math.atan2(-R[2, 1], R[2, 2])
-    kappa = math.atan2(-R[1, 0], R[0, 0])
-    out = np.array([omega, phi, kappa])
-    return near + (out - near + math.pi) % (2 * math.pi) - math.pi
 
 
 def build_and_solve(design: FrameDesign, obs: Observations, *, dense: bool = False, covariance: bool = True) -> Solution:

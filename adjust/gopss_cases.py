@@ -18,7 +18,7 @@ import erfa
 import numpy as np
 
 from stellarframe.scenes.errors import SceneError
-from stellarframe.scenes.frame_geometry import frame_geometry
+from stellarframe.scenes.frame_geometry import collinearity_plate_mm, frame_geometry
 from stellarframe.scenes.model import Scene
 from stellarframe.scenes.platform import kepler_state, orbit_elements
 from stellarframe.scenes.rotations import gopss_O, gopss_R
@@ -119,11 +119,8 @@ def design_from_scene(scene: Scene, seed: int | None = None) -> FrameDesign:
     # which frames see each point
     vis = []
     for j in range(nf):
-        M = gopss_R(*ang[j]) @ O[j]
-        UVW = (P - st[j]) @ M.T
-        x = cam.principal_point_mm[0] - f * UVW[:, 0] / UVW[:, 2]
-        y = cam.principal_point_mm[1] - f * UVW[:, 1] / UVW[:, 2]
-        for i in np.where((np.abs(x) < 0.49 * W) & (np.abs(y) < 0.49 * H) & (UVW[:, 2] < 0))[0]:
+        x, y, depth = collinearity_plate_mm(P, st[j], gopss_R(*ang[j]) @ O[j], *cam.principal_point_mm, f)
+        for i in np.where((np.abs(x) < 0.49 * W) & (np.abs(y) < 0.49 * H) & (depth < 0))[0]:
             vis.append((j, int(i)))
     # the stellar attitude prior: two stellar cameras, each through a calibrated relative orientation
     ns = a.stellar_cameras

@@ -13,6 +13,7 @@ import math
 import numpy as np
 
 from stellarframe.scenes.units import SPEED_OF_LIGHT_M_S
+from .centroid import moment_centre
 from scipy.optimize import least_squares
 
 __all__ = ["distort_plate", "undistort_plate", "calibrate_distortion", "aberration_correction_mm",
@@ -124,11 +125,12 @@ def target_centroid(img: np.ndarray, u0: float, v0: float, radius_px: float) -> 
         level = float(np.median(sub[ring]))
         noise = float(np.median(np.abs(sub[ring] - level))) * 1.4826
         ap = rr <= 1.5 * radius_px
-        w = np.where(ap, sub - level, 0.0)
-        flux = float(w.sum())
+        # the circular aperture: pixels outside it are set to the level, so they add nothing to the moments
+        _, F, du, dv = moment_centre(np.where(ap, sub, level)[None], level, R)
+        flux = float(F[0])
         if not flux > 0:
             return math.nan, math.nan, math.nan
-        nu, nv = float((w * U).sum() / flux), float((w * V).sum() / flux)
+        nu, nv = iu + float(du[0]), iv + float(dv[0])
         # moment centroid noise: sqrt(sum (x - xc)^2 sigma^2) / flux per axis
         sig = noise * math.sqrt(float(np.sum(((U - nu) ** 2)[ap]))) / flux
         done = math.hypot(nu - cu, nv - cv) < 1e-4

@@ -33,7 +33,7 @@ from .platform import earth_state, orbit_state
 from .rotations import gopss_O, gopss_R
 from .timescales import parse_epoch_utc
 
-__all__ = ["FrameGeometry", "frame_geometry"]
+__all__ = ["FrameGeometry", "frame_geometry", "collinearity_plate_mm"]
 
 @dataclass(frozen=True)
 class FrameGeometry:
@@ -147,3 +147,30 @@ def frame_geometry(scene: Scene) -> FrameGeometry:
                          R_local_from_ecef=O, camera_local_m=O @ (r - origin),
                          earth_centre_local_m=O @ (-origin), velocity_local_m_s=O @ v, R_cam_from_local=R_cam,
                          sun_local=O @ sun_ecef, azimuth_rad=A0, lat0_rad=phi0, lon0_rad=lam0)
+
+
+def collinearity_plate_mm(points_m, station_m, M, x0_mm: float, y0_mm: float, f_mm: float):
+    """The collinearity equations of GOPSS eqs. (3.9)-(3.11), written once: ideal plate coordinates of
+    ground points seen from a station.
+
+    Parameters
+    ----------
+    points_m : ndarray (N, 3)
+        Ground points, local frame, m.
+    station_m : ndarray (3,)
+        The perspective centre X0_j, same frame, m.
+    M : ndarray (3, 3)
+        ``R_j O_j`` (eq. 3.9): local axes -> the photo system (x right, y up, z out of the plate).
+    x0_mm, y0_mm, f_mm : float
+        Principal point and principal distance, mm.
+
+    Returns
+    -------
+    x_mm, y_mm : ndarray (N,)
+        ``x = x0 - f U/W``, ``y = y0 - f V/W`` with ``(U, V, W) = M (X - X0)`` (eqs. 3.10-3.11).
+    W_m : ndarray (N,)
+        The depth component; a point in front of the camera has W < 0.
+    """
+    UVW = (np.asarray(points_m, float) - np.asarray(station_m, float)) @ np.asarray(M, float).T
+    W = UVW[:, 2]
+    return x0_mm - f_mm * UVW[:, 0] / W, y0_mm - f_mm * UVW[:, 1] / W, W

@@ -18,6 +18,7 @@ import numpy as np
 __all__ = [
     "R1", "R3", "dR3", "qian_M", "R_cam_from_icrs_qian", "qian_angles", "attitude_from_R_cam_from_icrs",
     "radec_to_unit", "unit_to_radec", "rotvec_matrix", "FLIP_XY", "gopss_R", "gopss_O",
+    "gopss_angles",
 ]
 
 #: diag(-1, -1, 1): a 180-degree turn about the line of sight (Qian's frame -> canonical frame).
@@ -51,6 +52,16 @@ def gopss_R(omega: float, phi: float, kappa: float) -> np.ndarray:
     Rp = np.array([[cp, 0, -sp], [0, 1.0, 0], [sp, 0, cp]])
     Ro = np.array([[1.0, 0, 0], [0, co, so], [0, -so, co]])
     return Rk @ Rp @ Ro
+
+
+def gopss_angles(R: np.ndarray, near=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """The inverse of :func:`gopss_R`: (omega, phi, kappa) of R = R(kappa) R(phi) R(omega) (GOPSS eq. 3.7),
+    radians, each taken within pi of ``near`` (the branch an adjustment iterates on); |phi| < pi / 2."""
+    phi = math.asin(max(-1.0, min(1.0, float(R[2, 0]))))
+    omega = math.atan2(-float(R[2, 1]), float(R[2, 2]))
+    kappa = math.atan2(-float(R[1, 0]), float(R[0, 0]))
+    near = np.asarray(near, float)
+    return near + (np.array([omega, phi, kappa]) - near + math.pi) % (2 * math.pi) - math.pi
 
 
 def gopss_O(A0: float, phi0: float, lambda0: float) -> np.ndarray:
