@@ -60,6 +60,10 @@ class EffectivePsf:
     width_px: float  # rms width along an axis (px), from the samples
     n_frames: int = 1
     model_sigma_px: tuple = (0.0, 0.0)  # the ePSF's own error as a centroid error (u, v), px, by halves
+    #: the error the halves do not see (what the spline cannot represent), px, by the repeatability of the
+    #: centroids between exposures (measure/epsf_repeatability.py); None: not measured
+    floor_px: tuple | None = None
+    floor_residuals: int = 0
 
     @property
     def half_px(self) -> float:
@@ -74,7 +78,14 @@ class EffectivePsf:
         return {"method": f"effective PSF (Anderson & King, spline knots every 1/{self.oversampling} px) of "
                           f"{self.n_stars} stars in {self.n_frames} exposure(s)", "n_stars": self.n_stars,
                 "n_frames": self.n_frames, "converged": self.converged, "width_px": self.width_px,
-                "model_sigma_px": list(self.model_sigma_px)}
+                "model_sigma_px": list(self.model_sigma_px),
+                "repeatability_floor_px": None if self.floor_px is None else list(self.floor_px),
+                "repeatability_residuals": self.floor_residuals}
+
+    def centroid_sigma_px(self) -> np.ndarray:
+        """The ePSF's whole error as a centroid error (u, v), px: its noise and its floor in quadrature."""
+        floor = np.zeros(2) if self.floor_px is None else np.asarray(self.floor_px, float)
+        return np.hypot(np.asarray(self.model_sigma_px, float), floor)
 
 
 @dataclass(frozen=True, eq=False)
@@ -114,8 +125,8 @@ def build_epsf(frames, *, width_guess_px: float, snr_min: float = EPSF_SNR_MIN, 
     Anderson & King's (2000) iteration: every pixel of every chosen star is a sample of the ePSF at its
     offset from the star, ``(pixel - B) / F``; the ePSF is the weighted least-squares cubic B-spline
     surface through all samples (knots every 1 / EPSF_OVERSAMPLING px, SciPy's ``LSQBivariateSpline``;
-    weights from the background noise and the star's photon noise), recentred so that its pixel-sampled
-    centre of light is at zero; the stars are refitted with it (:func:`fit_epsf`) and the samples redrawn.
+    weights from the background noise and the star's photon noise), recentred so that its centre of point
+    symmetry is at zero (:func:`_symmetry_centred`); the stars are refitted with it (:func:`fit_epsf`) and the samples redrawn.
     Written here rather than taken from photutils' ``EPSFBuilder``: on these frames its smoothing
     kernels sharpened a defocused core by 10-25 % even at SNR 1000, and unsmoothed it left bright stars'
     centroids 1.5-3x their stated errors (docs/star-path.md "PSF").
@@ -153,7 +164,6 @@ def build_epsf(frames, *, width_guess_px: float, snr_min: float = EPSF_SNR_MIN, 
         knots = np.arange(-reach + 0.5, reach - 1e-9, 0.5)
     g = np.arange(-half, half + 1e-9, 1.0 / EPSF_OVERSAMPLING)
     r = np.maximum(np.abs(g[None, :]), np.abs(g[:, None]))
-    ph = (np.arange(EPSF_OVERSAMPLING) + 0.5) / EPSF_OVERSAMPLING - 0.5
 
     def surface(take) -> EffectivePsf:
         """The spline ePSF through the samples of the stars ``take`` (a boolean array per frame), recentred."""
@@ -174,16 +184,7 @@ def build_epsf(frames, *, width_guess_px: float, snr_min: float = EPSF_SNR_MIN, 
             warnings.simplefilter("ignore")  # FITPACK's rank warning: the cut's corners hold few samples
             spl = LSQBivariateSpline(y, x, z, knots, knots, w=w, kx=3, ky=3)
         e = _normalised(np.where(r <= reach, spl(g, g), 0.0), len(chosen))
-        # the centre: the pixel-sampled centre of light, averaged over the sub-pixel phases
-        sp = e.spline()
-        cx = cy = 0.0
-        for a in ph:
-            for b in ph:
-                vals = sp(off - b, off - a)  # rows: y offsets, columns: x offsets
-                cx += (vals.sum(axis=0) * (off - a)).sum() / vals.sum() / ph.size**2
-                cy += (vals.sum(axis=1) * (off - b)).sum() / vals.sum() / ph.size**2
-        shifted = RectBivariateSpline(g, g, e.data, kx=3, ky=3)(g + cy, g + cx)
-        return _normalised(np.where(r <= reach, shifted, 0.0), len(chosen))
+        return _symmetry_centred(e, r <= reach, min(EPSF_CORE_PX + 0.5, reach))
 
     def refit(e: EffectivePsf) -> list:
         out = []
@@ -220,21 +221,35 @@ def build_epsf(frames, *, width_guess_px: float, snr_min: float = EPSF_SNR_MIN, 
             # robust: the median of d^2 over chi^2_1's median (0.4549), so that a star one half-ePSF fit
             # lost does not set every star's error
             model = np.sqrt(np.median(d**2, axis=0) / stats.chi2.ppf(0.5, 1) / 4.0)
-    epsf, fits = iterate([np.ones(len(k), bool) for _, k in chosen])
-    # The zero of the ePSF: the sample-based centring above rests on the noisy wings; instead the ePSF is
-    # shifted so that its fits agree, on the inverse-variance-weighted mean, with the first Gaussian fits
-    # (unbiased for a symmetric PSF averaged over the sub-pixel phases). A common offset of every centroid
-    # would otherwise bias every attitude the calibration serves.
-    num, den = np.zeros(2), np.zeros(2)
-    for (fr, k), s0, (p, ok) in zip(chosen, start, fits):
-        var = np.stack([fr.centroids.cov_px2[k, 0, 0], fr.centroids.cov_px2[k, 1, 1]], 1)
-        w = np.where(ok[:, None] & np.isfinite(var) & (var > 0), 1.0 / np.where(var > 0, var, 1.0), 0.0)
-        num += (w * (p[:, :2] - s0[:, :2])).sum(axis=0)
-        den += w.sum(axis=0)
-    du, dv = num / np.maximum(den, 1e-30)
-    shifted = RectBivariateSpline(g, g, epsf.data, kx=3, ky=3)(g - dv, g - du)
-    epsf = _normalised(np.where(r <= reach, shifted, 0.0), len(chosen))
+    epsf, _ = iterate([np.ones(len(k), bool) for _, k in chosen])
     return dataclasses.replace(epsf, n_stars=int(n), model_sigma_px=(float(model[0]), float(model[1])))
+
+
+def _symmetry_centred(e: EffectivePsf, keep: np.ndarray, core_px: float) -> EffectivePsf:
+    """The ePSF shifted so that its centre of point symmetry is at zero: the (du, dv) that minimise
+    ``sum (E(d + x) - E(d - x))^2`` over the core |x|, |y| <= core_px (SciPy's ``least_squares``).
+
+    The optical PSFs a stellar camera has (Airy, obstructed, defocused, jittered, smeared along a line) and
+    the pixel's response are symmetric under a half turn, and a symmetric image's centre of symmetry is
+    its centre of light: so this zero is the star's place. It rests on the steep core, which every sample
+    of every star constrains; the centre of light of the samples rests on the noisy wings, and the mean
+    offset from Gaussian fits on their phase-dependent biases (a common shift of every centroid, ~1e-3 px
+    from 600 stars, that biases every attitude the calibration serves). A comatic PSF (asymmetric) would
+    need the centre-of-light definition instead.
+    """
+    from scipy.optimize import least_squares
+
+    g = (np.arange(e.data.shape[0]) - 0.5 * (e.data.shape[0] - 1)) / e.oversampling
+    sp = RectBivariateSpline(g, g, e.data, kx=3, ky=3)
+    x = g[np.abs(g) <= core_px]
+    X, Y = np.meshgrid(x, x)
+    X, Y = X.ravel(), Y.ravel()
+
+    def odd(d):
+        return sp.ev(d[1] + Y, d[0] + X) - sp.ev(d[1] - Y, d[0] - X)
+
+    du, dv = least_squares(odd, np.zeros(2), x_scale=0.01, xtol=1e-12, ftol=1e-14).x
+    return _normalised(np.where(keep, sp(g + dv, g + du), 0.0), e.n_frames)
 
 
 def _normalised(data: np.ndarray, n_frames: int) -> EffectivePsf:
@@ -303,5 +318,5 @@ def fit_epsf(image: np.ndarray, u0, v0, epsf: EffectivePsf, *, rms: np.ndarray, 
     snr = flux / np.sqrt(np.where(np.isfinite(cov[:, 2, 2]) & (cov[:, 2, 2] > 0), cov[:, 2, 2], np.inf))
     # the ePSF's own error adds to every centroid's (it is common to the stars, so the pixel noise's
     # covariance alone would overstate what a bright star's centroid is worth)
-    cov_uv = cov[:, :2, :2] + np.diag(np.square(epsf.model_sigma_px))[None]
+    cov_uv = cov[:, :2, :2] + np.diag(np.square(epsf.centroid_sigma_px()))[None]
     return Centroids(u0 + p[:, 0], v0 + p[:, 1], cov_uv, flux, snr, p[:, 3], np.full(n, epsf.width_px), ok)

@@ -65,7 +65,10 @@ def _scene_for(base: Scene, point: dict, seed: int) -> Scene:
     raw = scene_to_dict(base)
     raw = apply_overrides(raw, [f"{k}={json.dumps(v) if isinstance(v, str) else _toml_value(v)}" for k, v in point.items()])
     sc = parse_scene(raw, source=base.source)
-    return dataclasses.replace(sc, scene=dataclasses.replace(sc.scene, seed=seed))
+    from .stellar import pointing_scene
+
+    sc = dataclasses.replace(sc, scene=dataclasses.replace(sc.scene, seed=seed))
+    return pointing_scene(sc) if sc.scene.kind == "stellar" else sc
 
 
 def _toml_value(v) -> str:
@@ -209,7 +212,11 @@ def run_campaign(base: Scene, out: Path, trials: int, sweeps: list, *, scheduler
         raise StellarframeInputError(f"--mode must be frames or windows, got {mode!r}")
     points = [dict(zip([k for k, _ in sweeps], combo)) for combo in itertools.product(*[v for _, v in sweeps])] or [{}]
     for p in points:  # validate every sweep point before any work
-        _scene_for(base, p, base.scene.seed)
+        sc = _scene_for(base, p, base.scene.seed)
+        if mode == "windows":
+            from .windows import check_windowed
+
+            check_windowed(sc)
     specs = [(p, t, trial_seed(base.scene.seed, t)) for p in points for t in range(trials)]
     batches = [specs[i:i + batch_size] for i in range(0, len(specs), batch_size)]
     manifest = {"version": _CAMPAIGN_VERSION, "scene_hash": scene_hash(base), "trials": trials,

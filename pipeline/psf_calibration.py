@@ -16,7 +16,8 @@ import dataclasses
 
 import numpy as np
 
-from stellarframe.measure.epsf import EffectivePsf, EpsfFrame, build_epsf
+from stellarframe.measure.epsf import EffectivePsf, EpsfFrame
+from stellarframe.measure.epsf_repeatability import calibrated_epsf
 from stellarframe.measure.image_io import MeasuredImage
 from stellarframe.measure.psf_estimate import estimate_psf_width
 from stellarframe.render.detector import saturation_adu
@@ -53,4 +54,4 @@ def calibrate_psf(scene: Scene, catalog: Catalog) -> EffectivePsf | None:
         frames.append(EpsfFrame(img.data, det.background, det.rms, img.gain_e_per_adu, free, det.flags))
     if not frames:
         return None
-    return build_epsf(frames, width_guess_px=float(np.median(widths)))
+    return calibrated_epsf(frames, width_guess_px=float(np.median(widths)))

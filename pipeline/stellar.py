@@ -38,7 +38,8 @@ from stellarframe.scenes.streams import stream
 from .outputs import write_csv, write_json
 from .provenance import provenance
 
-__all__ = ["StellarRun", "simulate_stellar", "measure_image", "measure_frame", "centroid_method", "design_sigma_px",
+__all__ = ["StellarRun", "simulate_stellar", "pointing_scene", "measure_image", "measure_frame", "centroid_method",
+           "design_sigma_px",
            "centroid_scores", "prior_attitude_scene",
            "solution_record", "write_render", "run_stellar"]
 
@@ -125,17 +126,31 @@ def centroid_scores(u_px, v_px, sigma_u_px, sigma_v_px, u_true_px, v_true_px) ->
             "beyond_u": int(np.sum(np.abs(zu) > TAIL_Z)), "beyond_v": int(np.sum(np.abs(zv) > TAIL_Z))}
 
 
+def _drawn_attitude(scene: Scene, stream_name: str, sigma_deg) -> Scene:
+    """The scene with its attitude moved by a draw of N(0, sigma_deg) (ra, dec, swing) from the scene
+    seed's stream ``stream_name``."""
+    a = scene.attitude
+    d_ra, d_dec, d_sw = stream(scene.scene.seed, stream_name).standard_normal(3) * np.asarray(sigma_deg, float)
+    dec = float(np.clip(a.dec_deg + d_dec, -90.0, 90.0))
+    moved = dataclasses.replace(a, ra_deg=float((a.ra_deg + d_ra) % 360.0), dec_deg=dec,
+                                swing_deg=float((a.swing_deg + d_sw + 180.0) % 360.0 - 180.0))
+    return dataclasses.replace(scene, attitude=moved)
+
+
 def prior_attitude_scene(scene: Scene) -> Scene:
     """The scene as the team knows it before the frame is solved: its attitude replaced by an a-priori
     attitude drawn with ``attitude.prior_sigma_deg`` from the scene seed's own stream (the truth stays
     the scene's; the draw only stands in for the coarse sensor or the previous frame)."""
-    a = scene.attitude
-    rng = stream(scene.scene.seed, "prior_attitude")
-    d_ra, d_dec, d_sw = rng.standard_normal(3) * np.asarray(a.prior_sigma_deg, float)
-    dec = float(np.clip(a.dec_deg + d_dec, -90.0, 90.0))
-    prior = dataclasses.replace(a, ra_deg=float((a.ra_deg + d_ra) % 360.0), dec_deg=dec,
-                                swing_deg=float((a.swing_deg + d_sw + 180.0) % 360.0 - 180.0))
-    return dataclasses.replace(scene, attitude=prior)
+    return _drawn_attitude(scene, "prior_attitude", scene.attitude.prior_sigma_deg)
+
+
+def pointing_scene(scene: Scene) -> Scene:
+    """The exposure's true pointing: the scene's attitude moved by a draw of ``attitude.pointing_sigma_deg``
+    (the seed's ``pointing`` stream), so that successive exposures (a campaign's trials) see the sky at new
+    sub-pixel phases as a tracker's sequence does; the scene itself when the sigmas are zero."""
+    if not any(scene.attitude.pointing_sigma_deg):
+        return scene
+    return _drawn_attitude(scene, "pointing", scene.attitude.pointing_sigma_deg)
 
 
 def _wrap_arcsec(d_rad: float) -> float:
@@ -301,6 +316,7 @@ def run_stellar(scene: Scene, stage: Path, *, catalog: Catalog | None = None, co
     """
     from .report import write_run_report
 
+    scene = pointing_scene(scene)
     r = simulate_stellar(scene, catalog)
     write_render(stage, scene, r.rendered)
     r.table.write_csv(stage / "stars.csv")

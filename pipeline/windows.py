@@ -25,7 +25,7 @@ from stellarframe.scenes.streams import stream
 
 from .stellar import centroid_scores, prior_attitude_scene, solution_record
 
-__all__ = ["simulate_windows", "window_background"]
+__all__ = ["simulate_windows", "window_background", "check_windowed"]
 
 
 def window_background(adu: np.ndarray, centre_u, centre_v, half: int, detector) -> tuple[np.ndarray, np.ndarray]:
@@ -50,6 +50,17 @@ def window_background(adu: np.ndarray, centre_u, centre_v, half: int, detector) 
     return bkg, rms
 
 
+def check_windowed(scene: Scene) -> None:
+    """Refuse (SceneError, exit 2) a scene that windowed trials cannot simulate as the full frame would."""
+    if scene.optics.psf != "gaussian" or scene.render.renderer != "analytic":
+        raise SceneError('windowed campaigns use the analytic renderer with a Gaussian PSF',
+                         file=scene.source, table="render", key="renderer")
+    if any(scene.attitude.pointing_sigma_deg):
+        raise SceneError("windowed campaigns lay their windows out once for the scene's attitude: set "
+                         "attitude.pointing_sigma_deg = [0, 0, 0] or use --mode frames", file=scene.source,
+                         table="attitude", key="pointing_sigma_deg")
+
+
 def simulate_windows(scene: Scene, catalog: Catalog, memo: dict | None = None) -> dict:
     """One trial in windowed mode; returns the solution record (with truth and errors).
 
@@ -59,9 +70,7 @@ def simulate_windows(scene: Scene, catalog: Catalog, memo: dict | None = None) -
 
     from stellarframe.scenes.loader import scene_hash
 
-    if scene.optics.psf != "gaussian" or scene.render.renderer != "analytic":
-        raise SceneError('windowed campaigns use the analytic renderer with a Gaussian PSF',
-                         file=scene.source, table="render", key="renderer")
+    check_windowed(scene)
     memo = {} if memo is None else memo
     key = scene_hash(dataclasses.replace(scene, scene=dataclasses.replace(scene.scene, seed=0)))
     if key not in memo:

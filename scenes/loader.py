@@ -164,6 +164,10 @@ def _validate_stellar(scene: Scene) -> None:
         raise SceneError(f"{list(scene.attitude.prior_sigma_deg)}: expected three sigmas in [0, 10] deg (tracking "
                          "identification needs an a-priori attitude within a few degrees)", file=file, table="attitude",
                          key="prior_sigma_deg")
+    if not all(0.0 <= s <= 10.0 for s in scene.attitude.pointing_sigma_deg):
+        raise SceneError(f"{list(scene.attitude.pointing_sigma_deg)}: expected three sigmas in [0, 10] deg (the "
+                         "exposure's pointing about the scene's attitude)", file=file, table="attitude",
+                         key="pointing_sigma_deg")
     if not all(abs(w) <= 10.0 for w in scene.attitude.rate_deg_s):
         raise SceneError(f"{list(scene.attitude.rate_deg_s)}: expected three angular rates within +-10 deg/s "
                          "(a star tracker's tracking range)", file=file, table="attitude", key="rate_deg_s")

@@ -110,6 +110,10 @@ class Attitude:
     prior_sigma_deg: tuple = spec((0.02, 0.02, 0.1), kind="floats", length=3, scenes=STELLAR,
                                   doc="error of the a-priori attitude (ra, dec, swing) the chain starts from: it "
                                       "identifies the stars by tracking from an attitude drawn with this error")
+    pointing_sigma_deg: tuple = spec((0.0, 0.0, 0.0), kind="floats", length=3, scenes=STELLAR,
+                                     doc="the exposure's true pointing drawn about (ra, dec, swing) with these sigmas "
+                                         "(each campaign trial, each run): every frame sees the sky at new sub-pixel "
+                                         "phases, as a tracker's sequence of exposures does; 0: the attitude itself")
     azimuth_deg: float | None = spec(optional=True, ge=-360, le=360, scenes=TERRAIN,
                                      doc="terrain: GOPSS eq. 3.8's A0 (local x axis azimuth from North to East); "
                                          "absent: the ground-track azimuth for an orbit, else 90 (film x East, y North)")

@@ -22,6 +22,7 @@ STREAMS = MappingProxyType({
     "prior_attitude": 2,        # the a-priori attitude the chain starts from (pipeline/stellar.py)
     "psf_calibration": 3,       # the seeds of the PSF calibration exposures (pipeline/psf_calibration.py)
     "interior_calibration": 4,  # the calibrated interior orientation's errors (adjust/interior_calibration.py)
+    "pointing": 5,              # the exposure's true pointing about the scene's attitude (pipeline/stellar.py)
     # the terrain frame (terrain scenes)
     "film": 7, "scanner": 8, "reseau": 9, "landmarks": 10, "dem": 11, "albedo": 12, "noise": 13, "unflatness": 14,
     # studies

@@ -84,6 +84,8 @@ SCENE_CASES = [
      ["--set", "[optics] obscuration"]),
     ("fill factor out of range", None, ["--set", "detector.pixel_fill_factor=0.1"], ["--set", "[detector] pixel_fill_factor"]),
     ("angular rate too high", None, ["--set", "attitude.rate_deg_s=[0.0, 20.0, 0.0]"], ["[attitude] rate_deg_s", "10 deg/s"]),
+    ("negative pointing sigma", None, ["--set", "attitude.pointing_sigma_deg=[0.05, -0.05, 0.2]"],
+     ["[attitude] pointing_sigma_deg", "[0, 10]"]),
     ("unknown centroid method", None, ["--set", 'measure.centroid="psf"'], ["--set", "[measure] centroid", "epsf-fit"]),
     ("terrain-only key in a stellar file", lambda t: _edit(t, "dec_deg = 25.0", "dec_deg = 25.0\nkappa_deg = 3.0"), [],
      ["[attitude] kappa_deg", "stellar scene", "terrain"]),

@@ -143,6 +143,7 @@ def test_predicted_and_actual_precision_agree_in_a_short_campaign(tmp_path):
     (["--trials", "3", "--scheduler", "nonsense"], "--scheduler"),
     (["--trials", "3", "--scheduler", "tcp://127.0.0.1:1"], "cannot reach"),
     (["--trials", "3", "--batch-size", "0"], "--batch-size"),
+    (["--trials", "3", "--set", "attitude.pointing_sigma_deg=[0.05, 0.05, 0.2]"], "[attitude] pointing_sigma_deg"),
 ])
 def test_bad_campaign_input(tmp_path, capsys, extra, words):
     out = tmp_path / "c"

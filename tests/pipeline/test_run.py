@@ -208,3 +208,41 @@ def test_psf_width_is_estimated_from_the_frame(tmp_path, qian_runs):
     for ang in ("ra", "dec", "swing"):
         r = out["narrow"]["sigma_arcsec"][ang] / out["design"]["sigma_arcsec"][ang]
         assert abs(r - 1) < STATED_SIGMA_AGREEMENT, (ang, r)
+
+
+#: trials of the pointing draw, and the two-sided 99.9 % bands they set on its mean and its sigma
+POINTING_DRAWS = 400
+POINTING_Z = 3.29
+
+
+def test_pointing_draw_is_the_stated_gaussian_and_leaves_the_prior_its_own():
+    """Each exposure's true pointing is a draw of attitude.pointing_sigma_deg about the scene's attitude
+    (its own stream): the offsets' mean within 3.29 standard errors of zero, their std within the chi-square
+    band of the stated sigma; a zero sigma returns the scene; the a-priori attitude is drawn about the
+    drawn pointing, so the prior error keeps its own sigma."""
+    import dataclasses
+
+    from scipy import stats
+
+    from stellarframe.pipeline.stellar import pointing_scene, prior_attitude_scene
+    from stellarframe.scenes.loader import load_scene
+
+    base = load_scene(SCENES / "qian-stellar.toml", ["attitude.pointing_sigma_deg=[0.05, 0.03, 0.2]"])
+    plain = load_scene(SCENES / "qian-stellar.toml")
+    assert pointing_scene(plain) is plain
+    a0 = base.attitude
+    d, prior = [], []
+    for seed in range(POINTING_DRAWS):
+        sc = pointing_scene(dataclasses.replace(base, scene=dataclasses.replace(base.scene, seed=seed)))
+        a = sc.attitude
+        d.append([(a.ra_deg - a0.ra_deg + 180) % 360 - 180, a.dec_deg - a0.dec_deg,
+                  (a.swing_deg - a0.swing_deg + 180) % 360 - 180])
+        p = prior_attitude_scene(sc).attitude
+        prior.append(p.dec_deg - a.dec_deg)
+    d = np.array(d)
+    n = POINTING_DRAWS
+    lo, hi = (np.sqrt(stats.chi2.ppf(q, n - 1) / (n - 1)) for q in (0.0005, 0.9995))
+    for k, s in enumerate((0.05, 0.03, 0.2)):
+        assert abs(d[:, k].mean()) < POINTING_Z * s / np.sqrt(n)
+        assert lo < d[:, k].std(ddof=1) / s < hi
+    assert lo < np.std(prior, ddof=1) / a0.prior_sigma_deg[1] < hi

@@ -1,0 +1,175 @@
+"""The calibrated ePSF's whole error, from the repeatability of its centroids between exposures.
+
+Two ePSFs built from independent halves of the stars (measure/epsf.py) disagree by the ePSF's noise only:
+both share what the spline cannot represent (its knots smooth a sharp core the same way in both), and that
+error, a centroid bias that depends on the star's sub-pixel phase, grows relative to the photon noise as
+the star brightens. A calibration team sees it the way this module does: the same star imaged in two
+exposures at different pointings has different phases, so its two centroids, carried into one frame by the
+smooth map between the exposures, differ by the noise the fit states plus the ePSF's error at both phases.
+
+``repeatability_floor``:
+
+1. the ePSF built from one half of the exposures fits the other half's stars and vice versa, so no star's
+   centroid comes from an ePSF that saw its pixels (out of sample);
+2. each pair of exposures, one from each half, is matched (nearest star within ``MATCH_PX`` after the median
+   shift) and related by a 2-D polynomial of order ``MAP_ORDER`` per axis (the pointing change and the
+   differential distortion it brings: exact to 2e-6 px on the Qian camera's field);
+3. per axis, each displacement's variance is its two stated variances plus ``2 s^2``; the map is fitted by
+   weighted least squares with those variances, and ``s^2`` is the root of the likelihood's score over every
+   pair (SciPy's ``brentq``), each residual compared with what the fit expects of it, ``var (1 - h)`` with
+   ``h`` its leverage; residuals beyond ``CLIP_SIGMA`` of that are dropped (blends, mismatches). The fit is
+   written here rather than taken from scikit-image's ``PolynomialTransform``: the map must be weighted (the
+   faint stars' noise, ~0.02 px, would otherwise move it by ~0.007 px at every star) and the leverages must
+   be known, which the library does not return.
+
+The floor (u, v) is the half-ePSFs' extra error over what their own halves state; the calibrated ePSF from
+all the exposures (:func:`calibrated_epsf`) carries it scaled to its own star count and adds it to its model
+error in quadrature (pipeline/psf_calibration.py).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from scipy.optimize import brentq
+from scipy.spatial import cKDTree
+
+from .centroid import Centroids
+from .detect import FLAG_BLEND, FLAG_EDGE, FLAG_SATURATED
+from .epsf import EffectivePsf, EpsfFrame, build_epsf, fit_epsf
+
+__all__ = ["repeatability_floor", "calibrated_epsf", "MATCH_PX", "MAP_ORDER", "CLIP_SIGMA", "PAIRS_MIN"]
+
+#: a star's match in the other exposure: within this many px after the median shift (the calibration
+#: pointings differ by a few px; stars of a star-tracker field are hundreds of px apart)
+MATCH_PX = 3.0
+#: the polynomial relating two exposures: the pointing change (a rotation) and the distortion's change
+#: over a few px (quadratic for k1, cubic with k2): order 3
+MAP_ORDER = 3
+#: residuals beyond this many stated sigmas are not the ePSF's error (blends, mismatches)
+CLIP_SIGMA = 5.0
+#: fewer matched stars than this in all pairs: no floor is measured
+PAIRS_MIN = 40
+
+
+def _monomials(p: np.ndarray) -> np.ndarray:
+    """The design matrix (n, terms) of a 2-D polynomial of order MAP_ORDER in normalised coordinates."""
+    q = (p - p.mean(axis=0)) / max(float(np.ptp(p, axis=0).max()), 1.0)
+    return np.stack([q[:, 0] ** i * q[:, 1] ** j for i in range(MAP_ORDER + 1) for j in range(MAP_ORDER + 1 - i)], 1)
+
+
+def _matched(a: Centroids, b: Centroids, ok_a: np.ndarray, ok_b: np.ndarray):
+    """The stars of exposure a found again in b: (design matrix (n, terms), displacement b - a (n, 2),
+    stated variances of the displacement (n, 2)), or None when too few repeat."""
+    ia, ib = np.nonzero(ok_a)[0], np.nonzero(ok_b)[0]
+    if len(ia) < 4 or len(ib) < 4:
+        return None
+    pa = np.c_[a.u_px[ia], a.v_px[ia]]
+    pb = np.c_[b.u_px[ib], b.v_px[ib]]
+    tree = cKDTree(pb)
+    # the pointing change: the median offset of each star's nearest neighbour
+    _, k0 = tree.query(pa, k=1)
+    d, k = tree.query(pa + np.median(pb[k0] - pa, axis=0), k=1)
+    m = d < MATCH_PX
+    X = _monomials(pa[m])
+    if m.sum() <= 2 * X.shape[1]:
+        return None
+    var = np.c_[a.cov_px2[ia[m], 0, 0] + b.cov_px2[ib[k[m]], 0, 0], a.cov_px2[ia[m], 1, 1] + b.cov_px2[ib[k[m]], 1, 1]]
+    return X, pb[k[m]] - pa[m], var
+
+
+def _residuals(X: np.ndarray, y: np.ndarray, var: np.ndarray):
+    """Weighted least-squares residuals of y (n,) on X (n, p) with variances var (n,), and their
+    expected squares diag((I - H) Sigma (I - H)^T) = var (1 - h) for the weighted hat matrix H."""
+    w = 1.0 / var
+    A = X * np.sqrt(w)[:, None]
+    Q, _ = np.linalg.qr(A)
+    h = np.sum(Q * Q, axis=1)  # leverages of the weighted fit
+    r = y - X @ np.linalg.lstsq(A, y * np.sqrt(w), rcond=None)[0]
+    return r, var * (1.0 - h)
+
+
+def _floor_axis(pairs: list, axis: int) -> float:
+    """s^2 >= 0 (px^2) with which every exposure pair's residuals along ``axis`` have the variances their fit
+    expects: the root of the likelihood's score sum (r^2 - e) / e^2 over s^2 (SciPy's ``brentq``); the map is
+    refitted with the weights of each s^2 and residuals beyond CLIP_SIGMA of their expectation are dropped."""
+    def parts(s2):
+        out = []
+        for X, dxy, var in pairs:
+            keep = np.ones(len(X), bool)
+            for _ in range(3):
+                r, e = _residuals(X[keep], dxy[keep, axis], var[keep, axis] + 2.0 * s2)
+                bad = np.abs(r) > CLIP_SIGMA * np.sqrt(e)
+                if not bad.any():
+                    break
+                keep[np.nonzero(keep)[0][bad]] = False
+            out.append((r, e))
+        return out
+
+    def score(s2):
+        return float(sum(np.sum((r * r - e) / (e * e)) for r, e in parts(s2)))
+
+    if score(0.0) <= 0.0:
+        return 0.0
+    hi = max(float(np.max([np.max(v[:, axis]) for _, _, v in pairs])), 1e-10)
+    while score(hi) > 0.0:
+        hi *= 4.0
+    return brentq(score, 0.0, hi, xtol=1e-14, rtol=1e-8)
+
+
+def repeatability_floor(fits_a: list[tuple[Centroids, np.ndarray]], fits_b: list[tuple[Centroids, np.ndarray]]
+                        ) -> tuple[tuple[float, float], int] | None:
+    """The ePSF's error not stated by its fits (u, v), px, and the number of residuals that measured it.
+
+    Parameters
+    ----------
+    fits_a, fits_b : list of (Centroids, ok)
+        Each exposure of one half fitted with the other half's ePSF (out of sample), and the stars that may
+        take part (bright, isolated, unsaturated, fitted).
+
+    Returns None when too few stars repeat (fewer than ``PAIRS_MIN``).
+    """
+    pairs = [m for ca, oka in fits_a for cb, okb in fits_b if (m := _matched(ca, cb, oka, okb)) is not None]
+    n = sum(len(X) for X, _, _ in pairs)
+    if n < PAIRS_MIN:
+        return None
+    s = tuple(float(np.sqrt(_floor_axis(pairs, k))) for k in range(2))
+    return (s[0], s[1]), int(n)
+
+
+def _fit_out_of_sample(frames: list[EpsfFrame], epsf: EffectivePsf) -> list[tuple[Centroids, np.ndarray]]:
+    out = []
+    for fr in frames:
+        c = fr.centroids
+        u0, v0 = np.rint(c.u_px).astype(np.int64), np.rint(c.v_px).astype(np.int64)
+        cen = fit_epsf(fr.image, u0, v0, epsf, rms=fr.rms, background=fr.background, gain_e_per_adu=fr.gain_e_per_adu)
+        clean = (np.asarray(fr.flags) & (FLAG_SATURATED | FLAG_EDGE | FLAG_BLEND)) == 0
+        out.append((cen, cen.ok & c.ok & clean))
+    return out
+
+
+def calibrated_epsf(frames: list[EpsfFrame], *, width_guess_px: float) -> EffectivePsf | None:
+    """The ePSF of all the exposures with its whole error: its noise by halves of the stars
+    (:func:`~.epsf.build_epsf`) and, with two exposures or more, the floor the halves do not see, measured
+    by the repeatability of out-of-sample centroids between exposures (alternate exposures build the two
+    ePSFs). None when the exposures hold too few bright stars."""
+    epsf = build_epsf(frames, width_guess_px=width_guess_px)
+    if epsf is None or len(frames) < 2:
+        return epsf
+    half_a, half_b = frames[0::2], frames[1::2]
+    ea = build_epsf(half_a, width_guess_px=width_guess_px)
+    eb = build_epsf(half_b, width_guess_px=width_guess_px)
+    if ea is None or eb is None:
+        return epsf
+    got = repeatability_floor(_fit_out_of_sample(half_a, eb), _fit_out_of_sample(half_b, ea))
+    if got is None:
+        return epsf
+    (fu, fv), n = got
+    # The half-ePSFs' unstated error is taken to be their noise that the halves' median does not state (the
+    # bright stars' share: their fits weight the core, where the ePSF is noisiest): it scales as 1 / stars,
+    # so the ePSF of all the exposures carries it in the ratio of the star counts. (A smoothing error of the
+    # spline would not scale; a 100-trial defocus campaign with the unscaled floor stated the centroid errors
+    # 3-6 % too large, docs/star-path.md "PSF".)
+    scale = float(np.sqrt(0.5 * (ea.n_stars + eb.n_stars) / epsf.n_stars))
+    return dataclasses.replace(epsf, floor_px=(fu * scale, fv * scale), floor_residuals=n)
