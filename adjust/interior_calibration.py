@@ -1,8 +1,11 @@
-"""The stellar camera team's interior orientation: calibrated values that carry errors, and their effect on
-the attitude's covariance (docs/architecture.md "Knowledge boundary").
+"""The stellar camera team's calibrated parameters: values that carry errors, and their effect on the
+attitude's covariance (docs/architecture.md "Knowledge boundary").
 
 A calibration delivers the principal distance, the principal point and the radial distortion with their
-covariance (``[calibration]``, 1 sigma each, independent). The team works with the calibrated values,
+covariance (``[calibration]``, 1 sigma each, independent); a ground site's barometer and thermometer give
+the pressure and temperature the refraction correction uses (ERFA ``refco``), with theirs. The velocity
+that aberration needs is not among them: an orbit's ephemeris gives it to ~1 m/s (0.7 mas of aberration)
+and the Earth's to mm/s, far below any centroid's error. The team works with the calibrated values,
 which differ from the camera's true ones by one draw of those errors: drawn **per trial** from the scene
 seed's own stream (scenes/streams.py ``interior_calibration``), so that a campaign's scatter spans the calibration's
 errors as its predicted covariance does (an ensemble of calibrated cameras; a per-campaign draw would be a
@@ -11,10 +14,10 @@ fixed bias that a sigma-ratio test cannot see).
 The principal distance and principal point enter the adjustment as weighted unknowns
 (``solve_attitude(self_calibrate=True)``: constrained to the calibrated values with the calibration's
 sigmas), so the attitude's covariance and the global chi-square test both carry their errors. The
-distortion coefficients' errors reach the attitude's covariance as ``G Sigma G^T``, G the attitude's
-sensitivity to k1, k2 by central differences of the whole adjustment (one sigma either way); their
-residual pattern is not in the chi-square test's model, which therefore flags a distortion
-miscalibration larger than the centroid noise.
+distortion coefficients' and the weather's errors reach the attitude's covariance as ``G Sigma G^T``, G the
+attitude's sensitivity to k1, k2, pressure and temperature by central differences of the whole adjustment
+(one sigma either way); their residual pattern is not in the chi-square test's model, which therefore
+flags a miscalibration larger than the centroid noise.
 """
 
 from __future__ import annotations
@@ -33,19 +36,25 @@ from .attitude import AttitudeSolution, attitude_from_pixels
 __all__ = ["CALIBRATION_PARAMETERS", "calibration_sigmas", "with_interior", "calibrated_scene",
            "attitude_with_calibration", "EXACT_PRIOR_MM"]
 
-#: the calibrated parameters, in order: principal distance (um), principal point x0, y0 (um), k1, k2
-CALIBRATION_PARAMETERS = ("focal_um", "x0_um", "y0_um", "k1", "k2")
+#: the calibrated parameters, in order: principal distance (um), principal point x0, y0 (um), k1, k2, the
+#: site's pressure (hPa) and temperature (C); new ones go at the end (a trial's draws keep their order)
+CALIBRATION_PARAMETERS = ("focal_um", "x0_um", "y0_um", "k1", "k2", "pressure_hpa", "temperature_c")
 
 
 def calibration_sigmas(scene: Scene) -> np.ndarray:
-    """(5,) the calibration's 1-sigma errors, in the order of :data:`CALIBRATION_PARAMETERS`."""
+    """(7,) the calibration's 1-sigma errors, in the order of :data:`CALIBRATION_PARAMETERS`."""
     c = scene.calibration
-    return np.array([c.sigma_focal_um, c.sigma_principal_point_um, c.sigma_principal_point_um, c.sigma_k1, c.sigma_k2])
+    return np.array([c.sigma_focal_um, c.sigma_principal_point_um, c.sigma_principal_point_um, c.sigma_k1, c.sigma_k2,
+                     c.sigma_pressure_hpa, c.sigma_temperature_c])
 
 
 def with_interior(scene: Scene, delta) -> Scene:
-    """The scene with its interior orientation moved by ``delta`` (5,) (units of CALIBRATION_PARAMETERS)."""
+    """The scene with its calibrated parameters moved by ``delta`` (7,) (units of CALIBRATION_PARAMETERS)."""
     d = np.asarray(delta, float)
+    a = scene.atmosphere
+    if d[5] or d[6]:
+        scene = dataclasses.replace(scene, atmosphere=dataclasses.replace(
+            a, pressure_hpa=max(a.pressure_hpa + d[5], 0.0), temperature_c=a.temperature_c + d[6]))
     cam = scene.camera
     dist = dataclasses.replace(cam.distortion, k1=cam.distortion.k1 + d[3], k2=cam.distortion.k2 + d[4])
     cam = dataclasses.replace(cam, focal_length_mm=cam.focal_length_mm + d[0] * 1e-3,
@@ -55,7 +64,7 @@ def with_interior(scene: Scene, delta) -> Scene:
 
 
 def calibrated_scene(scene: Scene) -> Scene:
-    """The scene as the team's calibration gives it: its interior orientation moved by one draw of the
+    """The scene as the team's calibration gives it: its calibrated parameters moved by one draw of the
     calibration's errors (the scene itself when they are zero)."""
     sig = calibration_sigmas(scene)
     if not sig.any():

@@ -171,6 +171,11 @@ def _validate_stellar(scene: Scene) -> None:
     if not all(abs(w) <= 10.0 for w in scene.attitude.rate_deg_s):
         raise SceneError(f"{list(scene.attitude.rate_deg_s)}: expected three angular rates within +-10 deg/s "
                          "(a star tracker's tracking range)", file=file, table="attitude", key="rate_deg_s")
+    c = scene.calibration
+    for key in ("sigma_pressure_hpa", "sigma_temperature_c"):
+        if getattr(c, key) and not scene.effects.refraction:
+            raise SceneError("the weather's error reaches the chain through the refraction correction: it needs "
+                             "effects.refraction = true (a ground site)", file=file, table="calibration", key=key)
     o = scene.optics
     if o.psf != "airy":
         for key in ("obscuration", "defocus_waves", "field_defocus_waves"):

@@ -188,13 +188,17 @@ class Detector:
 
 @dataclass(frozen=True, kw_only=True)
 class Calibration:
-    """The stellar camera team's interior-orientation calibration: the 1-sigma errors of the values it
-    works with (adjust/interior_calibration.py). Zero: a perfect calibration (the scene's own values)."""
+    """The stellar camera team's calibrated parameters: the 1-sigma errors of the values it works with
+    (adjust/interior_calibration.py): the interior orientation and, for a ground site, the weather the
+    refraction correction uses. Zero: a perfect calibration (the scene's own values)."""
 
     sigma_focal_um: float = spec(0.0, ge=0, le=1e4, doc="calibrated principal distance")
     sigma_principal_point_um: float = spec(0.0, ge=0, le=1e4, doc="calibrated principal point, per axis")
     sigma_k1: float = spec(0.0, ge=0, le=1.0, doc="calibrated radial distortion k1")
     sigma_k2: float = spec(0.0, ge=0, le=1.0, doc="calibrated radial distortion k2")
+    sigma_pressure_hpa: float = spec(0.0, ge=0, le=200, doc="the site's barometer, for the refraction correction "
+                                                             "(effects.refraction, a ground site)")
+    sigma_temperature_c: float = spec(0.0, ge=0, le=50, doc="the site's thermometer, for the refraction correction")
 
 
 @dataclass(frozen=True, kw_only=True)

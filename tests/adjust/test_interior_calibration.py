@@ -89,3 +89,39 @@ def test_a_perfect_calibration_solves_as_before():
                                   f.u_px, f.v_px, cov, f.stars)
     assert np.all(np.linalg.eigvalsh(c.cov_euler_apriori_rad2 - a.cov_euler_apriori_rad2) > -1e-20)
     assert c.calibration is not None
+
+
+#: draws of the site's weather in the propagation check, and the two-sided 99.9 % bands they set
+WEATHER_DRAWS = 60
+ALPHA = 1e-3
+
+
+def test_the_weathers_error_reaches_the_covariance_as_a_monte_carlo_of_it_shows():
+    """A ground site's barometer (5 hPa) and thermometer (2 C) errors, propagated (G Sigma G^T) into the
+    attitude's covariance, against a Monte Carlo of the adjustment over the weather's draws with exact centroids
+    (only the refraction correction errs): per angle, the empirical variance within the chi-square band of
+    the predicted one and the mean error within 3.29 standard errors of zero."""
+    from scipy import stats
+
+    from stellarframe.adjust.interior_calibration import attitude_with_calibration, calibrated_scene
+    from stellarframe.scenes.rotations import qian_angles
+
+    extra = ["calibration.sigma_pressure_hpa=5.0", "calibration.sigma_temperature_c=2.0", "sky.catalog_errors=false"]
+    sc = load_scene(SCENES / "ground-calibration.toml", extra)
+    fm, stars, u, v = _synthetic_stars(sc, n=80, half_field_deg=4.0)
+    cov = np.broadcast_to(np.eye(2) * 0.03**2, (len(u), 2, 2)).copy()
+    truth = qian_angles(fm.R_cam_from_icrs)
+    err, pred = [], []
+    for k in range(WEATHER_DRAWS):
+        team = calibrated_scene(dataclasses.replace(sc, scene=dataclasses.replace(sc.scene, seed=1000 + k)))
+        assert team.atmosphere != sc.atmosphere and team.camera == sc.camera
+        sol = attitude_with_calibration(team, u, v, cov, stars, R0=fm.R_cam_from_icrs)
+        d = np.array([sol.ra_rad, sol.dec_rad, sol.swing_rad]) - truth
+        err.append((d + np.pi) % (2 * np.pi) - np.pi)
+        pred.append(np.diag(sol.cov_euler_calibration_rad2))
+    err, pred = np.array(err), np.mean(pred, axis=0)
+    lo, hi = stats.chi2.ppf([ALPHA / 2, 1 - ALPHA / 2], WEATHER_DRAWS) / WEATHER_DRAWS
+    for k in range(3):
+        ratio = np.mean(err[:, k] ** 2) / pred[k]  # the truth is known: no mean is fitted
+        assert lo <= ratio <= hi, (k, ratio, lo, hi)
+        assert abs(err[:, k].mean()) <= stats.norm.ppf(1 - ALPHA / 2) * np.sqrt(pred[k] / WEATHER_DRAWS)

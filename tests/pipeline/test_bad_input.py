@@ -84,6 +84,8 @@ SCENE_CASES = [
      ["--set", "[optics] obscuration"]),
     ("fill factor out of range", None, ["--set", "detector.pixel_fill_factor=0.1"], ["--set", "[detector] pixel_fill_factor"]),
     ("angular rate too high", None, ["--set", "attitude.rate_deg_s=[0.0, 20.0, 0.0]"], ["[attitude] rate_deg_s", "10 deg/s"]),
+    ("weather error without refraction", None, ["--set", "calibration.sigma_pressure_hpa=2.0"],
+     ["[calibration] sigma_pressure_hpa", "effects.refraction"]),
     ("negative pointing sigma", None, ["--set", "attitude.pointing_sigma_deg=[0.05, -0.05, 0.2]"],
      ["[attitude] pointing_sigma_deg", "[0, 10]"]),
     ("unknown centroid method", None, ["--set", 'measure.centroid="psf"'], ["--set", "[measure] centroid", "epsf-fit"]),
