@@ -184,25 +184,35 @@ def _check_inputs(s, x, y, C):
                             "origin): the rotation about it is undetermined")
 
 
-def _adjust(s, x, y, W, f_mm, R, calib, prior, max_iter, tol_rad):
-    """Gauss-Newton on the stars given; returns R, calibration, N, residuals, A, iterations."""
+def _adjust(s, x, y, W, f_mm, R, calib, prior, max_iter, tol_rad, G=None):
+    """Gauss-Newton on the stars given; returns R, calibration, N, residuals, A, iterations.
+
+    ``G`` (n, 2, 3): d(measured ideal x, y) / d(f, x0, y0) at the stars' pixels (the camera's
+    ``interior_jacobian``); the model is then ``x = pinhole(f + df) - G (df, x0, y0)``: a calibration error
+    moves the measured coordinates through the undistortion, not only the pinhole. Default: 0 for f and -I
+    for the principal point (the plain collinearity equations, x = x0 + f X / Z)."""
     n = len(s)
     npar = 6 if calib is not None else 3
     it = 0
     cal = np.zeros(3) if calib is None else np.array(calib, float)  # (df, x0, y0)
+    if npar == 6 and G is None:
+        G = np.zeros((n, 2, 3))
+        G[:, 0, 1] = G[:, 1, 2] = -1.0
 
     def linearise(R, cal):
         f = f_mm + cal[0]
         X, xc, yc = _project(R, s, f)
         if np.any(X[:, 2] <= 0):
             raise AttitudeError("a star lies behind the camera for the approximate attitude")
-        r = np.stack([x - (cal[1] + xc), y - (cal[2] + yc)], 1)
+        model = np.stack([xc, yc], 1)
         A = np.zeros((n, 2, npar))
         A[:, :, :3] = design_rotvec(X, f)
         if npar == 6:
-            A[:, 0, 3], A[:, 1, 3] = X[:, 0] / X[:, 2], X[:, 1] / X[:, 2]
-            A[:, 0, 4] = 1.0
-            A[:, 1, 5] = 1.0
+            model = model - np.einsum("nij,j->ni", G, cal)
+            A[:, :, 3:] = -G
+            A[:, 0, 3] += X[:, 0] / X[:, 2]
+            A[:, 1, 3] += X[:, 1] / X[:, 2]
+        r = np.stack([x, y], 1) - model
         N = np.einsum("nki,nkl,nlj->ij", A, W, A)
         if npar == 6:  # calibration priors as weighted pseudo-observations
             N[3:, 3:] += np.diag(1.0 / np.asarray(prior, float) ** 2)
@@ -243,7 +253,7 @@ def _w_statistics(A, W, N, r):
 def solve_attitude(directions_icrs, x_mm, y_mm, cov_mm2, f_mm: float, R0: np.ndarray, *,
                    max_iter: int = 20, tol_rad: float = 1e-13, snooping: bool = False,
                    w_critical: float = W_CRITICAL_0001, self_calibrate: bool = False,
-                   calibration_prior_mm=(1.0, 1.0, 1.0)) -> AttitudeSolution:
+                   calibration_prior_mm=(1.0, 1.0, 1.0), interior_jacobian=None) -> AttitudeSolution:
     """Solve the attitude from identified stars.
 
     Parameters
@@ -264,6 +274,9 @@ def solve_attitude(directions_icrs, x_mm, y_mm, cov_mm2, f_mm: float, R0: np.nda
     self_calibrate : bool
         Also estimate f, x0, y0, constrained to their nominal values (f_mm, 0, 0) with the prior
         sigmas ``calibration_prior_mm`` (needs a wide, well-spread field to be worth it).
+    interior_jacobian : ndarray (n, 2, 3), optional
+        With ``self_calibrate``: d(x, y) / d(f, x0, y0) of the measured coordinates at their pixels
+        (``ForwardModel.interior_jacobian``); default: the plain shift and scale.
     """
     s = np.asarray(directions_icrs, float)
     x = np.asarray(x_mm, float)
@@ -277,8 +290,9 @@ def solve_attitude(directions_icrs, x_mm, y_mm, cov_mm2, f_mm: float, R0: np.nda
     npar = 6 if self_calibrate else 3
     while True:
         W = np.linalg.inv(C[keep])
+        G = None if interior_jacobian is None else np.asarray(interior_jacobian, float)[keep]
         R, cal, N, r, A, it, n_con = _adjust(s[keep], x[keep], y[keep], W, f_mm, np.array(R0, float),
-                                             calib0, calibration_prior_mm, max_iter, tol_rad)
+                                             calib0, calibration_prior_mm, max_iter, tol_rad, G)
         red = 2 * len(keep) + n_con - npar
         w = _w_statistics(A, W, N, r) if red > 0 else np.zeros((len(keep), 2))
         wmax = np.max(np.abs(w), axis=1)
@@ -360,4 +374,5 @@ def attitude_from_pixels(camera: ForwardModel, u, v, cov_px2, stars: StarSet, R0
     if calibration_prior_mm is None:
         return solve_attitude(directions, x, y, cov, camera.intrinsics.focal_length_mm, R_start, snooping=True)
     return solve_attitude(directions, x, y, cov, camera.intrinsics.focal_length_mm, R_start, snooping=True,
-                          self_calibrate=True, calibration_prior_mm=tuple(float(c) for c in calibration_prior_mm))
+                          self_calibrate=True, calibration_prior_mm=tuple(float(c) for c in calibration_prior_mm),
+                          interior_jacobian=camera.interior_jacobian(u, v))

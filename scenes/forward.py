@@ -158,14 +158,40 @@ class ForwardModel:
         docs/conventions.md) and, given the pixel covariance (N, 2, 2) px^2, theirs (mm^2), carried by
         the inverse of the distortion's Jacobian (exact, by the complex step)."""
         cam = self.intrinsics
-        r = cam.rays(u_px, v_px)
-        xn, yn = r[:, 0] / r[:, 2], r[:, 1] / r[:, 2]
+        xn, yn = self._normalised(u_px, v_px)
         f = cam.focal_length_mm
         if cov_px2 is None:
             return f * xn, f * yn, None
-        Jinv = np.linalg.inv(complex_step_jacobian_2x2(lambda x, y: distort_xy(x, y, cam.dist), xn, yn))
+        Jinv = self._undistortion_jacobian(xn, yn)
         cov_mm2 = Jinv @ np.asarray(cov_px2, float) @ np.transpose(Jinv, (0, 2, 1)) * cam.pixel_pitch_mm**2
         return f * xn, f * yn, cov_mm2
+
+    def _normalised(self, u_px, v_px):
+        r = self.intrinsics.rays(u_px, v_px)
+        return r[:, 0] / r[:, 2], r[:, 1] / r[:, 2]
+
+    def _undistortion_jacobian(self, xn, yn) -> np.ndarray:
+        """d(undistorted) / d(distorted) normalised coordinates at undistorted (xn, yn): (N, 2, 2), the
+        inverse of the distortion's Jacobian (exact, by the complex step)."""
+        dist = self.intrinsics.dist
+        return np.linalg.inv(complex_step_jacobian_2x2(lambda x, y: distort_xy(x, y, dist), xn, yn))
+
+    def interior_jacobian(self, u_px, v_px) -> np.ndarray:
+        """d(ideal x, y) / d(f, x0, y0) at fixed pixels: (N, 2, 3), mm per mm, in Qian's frame.
+
+        The ideal coordinates are ``f undistort((u - cx) / f_px)``: the principal point is the distortion's
+        centre and the principal distance scales the distorted coordinates, so a calibration error of either
+        moves a star's ideal coordinates by the undistortion's Jacobian J^-1, not uniformly:
+        ``d/d(x0, y0) = -J^-1`` (x0, y0 as offsets along Qian's x, y) and ``d/df = x_n - J^-1 x_d``. Without
+        distortion these are ``-I`` and 0, the plain shift and scale of the collinearity equations."""
+        xn, yn = self._normalised(u_px, v_px)
+        Jinv = self._undistortion_jacobian(xn, yn)
+        cam = self.intrinsics
+        xd = np.stack([(np.asarray(u_px, float) - cam.cx) / cam.f_px, (np.asarray(v_px, float) - cam.cy) / cam.f_px], -1)
+        G = np.empty((len(xn), 2, 3))
+        G[:, :, 0] = np.stack([xn, yn], -1) - np.einsum("nij,nj->ni", Jinv, xd)
+        G[:, :, 1:] = -Jinv
+        return G
 
     def jacobian(self, directions_icrs) -> np.ndarray:
         """d(u, v) / d(direction) at apparent directions (N, 3), ICRS axes: (N, 2, 3) px per unit.

@@ -125,3 +125,41 @@ def test_the_weathers_error_reaches_the_covariance_as_a_monte_carlo_of_it_shows(
         ratio = np.mean(err[:, k] ** 2) / pred[k]  # the truth is known: no mean is fitted
         assert lo <= ratio <= hi, (k, ratio, lo, hi)
         assert abs(err[:, k].mean()) <= stats.norm.ppf(1 - ALPHA / 2) * np.sqrt(pred[k] / WEATHER_DRAWS)
+
+
+#: trials of the self-calibration check (centroid noise and a calibration drawn per trial)
+SELF_CAL_TRIALS = 400
+
+
+def test_a_miscalibrated_principal_point_and_distance_move_the_stars_through_the_undistortion():
+    """The principal point is the distortion's centre and the principal distance scales the distorted
+    coordinates: with a strong k1 (-0.08 on an 8-degree half-field), 10 um errors of both move each star's
+    ideal coordinates by the undistortion's Jacobian. Adjusted as weighted unknowns with that Jacobian
+    (ForwardModel.interior_jacobian), the attitude's stated covariance matches a Monte Carlo over noise and
+    calibration draws (a plain shift and scale understated it by 30 %): per angle the rms error over the
+    stated sigma within the chi-square band of the trials, and the mean error within 3.29 standard errors."""
+    from scipy import stats
+
+    from stellarframe.adjust.interior_calibration import attitude_with_calibration, calibrated_scene
+    from stellarframe.scenes.rotations import qian_angles
+
+    sc = _scene("calibration.sigma_principal_point_um=10.0", "calibration.sigma_focal_um=10.0",
+                "camera.distortion.k1=-0.08")
+    fm, stars, u, v = _synthetic_stars(sc, n=100, half_field_deg=8.0)
+    sigma_px = 0.03
+    cov = np.broadcast_to(np.eye(2) * sigma_px**2, (len(u), 2, 2)).copy()
+    truth = qian_angles(fm.R_cam_from_icrs)
+    rng = np.random.default_rng(5)
+    err, pred = [], []
+    for k in range(SELF_CAL_TRIALS):
+        team = calibrated_scene(dataclasses.replace(sc, scene=dataclasses.replace(sc.scene, seed=1000 + k)))
+        sol = attitude_with_calibration(team, u + rng.normal(0, sigma_px, len(u)), v + rng.normal(0, sigma_px, len(v)),
+                                        cov, stars, R0=fm.R_cam_from_icrs)
+        d = np.array([sol.ra_rad, sol.dec_rad, sol.swing_rad]) - truth
+        err.append((d + np.pi) % (2 * np.pi) - np.pi)
+        pred.append(np.diag(sol.cov_euler_apriori_rad2))
+    err, pred = np.array(err), np.mean(pred, axis=0)
+    lo, hi = stats.chi2.ppf([ALPHA / 2, 1 - ALPHA / 2], SELF_CAL_TRIALS) / SELF_CAL_TRIALS
+    for k in range(3):
+        assert lo <= np.mean(err[:, k] ** 2) / pred[k] <= hi, (k, np.sqrt(np.mean(err[:, k] ** 2) / pred[k]))
+        assert abs(err[:, k].mean()) <= stats.norm.ppf(1 - ALPHA / 2) * np.sqrt(pred[k] / SELF_CAL_TRIALS)
