@@ -91,6 +91,27 @@ def test_a_perfect_calibration_solves_as_before():
     assert c.calibration is not None
 
 
+def _calibration_monte_carlo(sc, fm, stars, u, v, trials, noise_px, which):
+    """Attitude errors (trials, 3) over per-trial calibration draws (and centroid noise of ``noise_px``,
+    stated as the centroids' sigma, 0.03 px when there is none), and the mean stated variance ``which`` (3,)."""
+    from stellarframe.adjust.interior_calibration import attitude_with_calibration, calibrated_scene
+    from stellarframe.scenes.rotations import qian_angles
+
+    sigma = noise_px or 0.03
+    cov = np.broadcast_to(np.eye(2) * sigma**2, (len(u), 2, 2)).copy()
+    truth = qian_angles(fm.R_cam_from_icrs)
+    rng = np.random.default_rng(5)
+    err, pred = [], []
+    for k in range(trials):
+        team = calibrated_scene(dataclasses.replace(sc, scene=dataclasses.replace(sc.scene, seed=1000 + k)))
+        sol = attitude_with_calibration(team, u + rng.normal(0, 1, len(u)) * noise_px,
+                                        v + rng.normal(0, 1, len(v)) * noise_px, cov, stars, R0=fm.R_cam_from_icrs)
+        d = np.array([sol.ra_rad, sol.dec_rad, sol.swing_rad]) - truth
+        err.append((d + np.pi) % (2 * np.pi) - np.pi)
+        pred.append(np.diag(getattr(sol, which)))
+    return np.array(err), np.mean(pred, axis=0)
+
+
 #: draws of the site's weather in the propagation check, and the two-sided 99.9 % bands they set
 WEATHER_DRAWS = 60
 ALPHA = 1e-3
@@ -103,23 +124,14 @@ def test_the_weathers_error_reaches_the_covariance_as_a_monte_carlo_of_it_shows(
     the predicted one and the mean error within 3.29 standard errors of zero."""
     from scipy import stats
 
-    from stellarframe.adjust.interior_calibration import attitude_with_calibration, calibrated_scene
-    from stellarframe.scenes.rotations import qian_angles
+    from stellarframe.adjust.interior_calibration import calibrated_scene
 
     extra = ["calibration.sigma_pressure_hpa=5.0", "calibration.sigma_temperature_c=2.0", "sky.catalog_errors=false"]
     sc = load_scene(SCENES / "ground-calibration.toml", extra)
     fm, stars, u, v = _synthetic_stars(sc, n=80, half_field_deg=4.0)
-    cov = np.broadcast_to(np.eye(2) * 0.03**2, (len(u), 2, 2)).copy()
-    truth = qian_angles(fm.R_cam_from_icrs)
-    err, pred = [], []
-    for k in range(WEATHER_DRAWS):
-        team = calibrated_scene(dataclasses.replace(sc, scene=dataclasses.replace(sc.scene, seed=1000 + k)))
-        assert team.atmosphere != sc.atmosphere and team.camera == sc.camera
-        sol = attitude_with_calibration(team, u, v, cov, stars, R0=fm.R_cam_from_icrs)
-        d = np.array([sol.ra_rad, sol.dec_rad, sol.swing_rad]) - truth
-        err.append((d + np.pi) % (2 * np.pi) - np.pi)
-        pred.append(np.diag(sol.cov_euler_calibration_rad2))
-    err, pred = np.array(err), np.mean(pred, axis=0)
+    team = calibrated_scene(dataclasses.replace(sc, scene=dataclasses.replace(sc.scene, seed=1000)))
+    assert team.atmosphere != sc.atmosphere and team.camera == sc.camera
+    err, pred = _calibration_monte_carlo(sc, fm, stars, u, v, WEATHER_DRAWS, 0.0, "cov_euler_calibration_rad2")
     lo, hi = stats.chi2.ppf([ALPHA / 2, 1 - ALPHA / 2], WEATHER_DRAWS) / WEATHER_DRAWS
     for k in range(3):
         ratio = np.mean(err[:, k] ** 2) / pred[k]  # the truth is known: no mean is fitted
@@ -140,25 +152,10 @@ def test_a_miscalibrated_principal_point_and_distance_move_the_stars_through_the
     stated sigma within the chi-square band of the trials, and the mean error within 3.29 standard errors."""
     from scipy import stats
 
-    from stellarframe.adjust.interior_calibration import attitude_with_calibration, calibrated_scene
-    from stellarframe.scenes.rotations import qian_angles
-
     sc = _scene("calibration.sigma_principal_point_um=10.0", "calibration.sigma_focal_um=10.0",
                 "camera.distortion.k1=-0.08")
     fm, stars, u, v = _synthetic_stars(sc, n=100, half_field_deg=8.0)
-    sigma_px = 0.03
-    cov = np.broadcast_to(np.eye(2) * sigma_px**2, (len(u), 2, 2)).copy()
-    truth = qian_angles(fm.R_cam_from_icrs)
-    rng = np.random.default_rng(5)
-    err, pred = [], []
-    for k in range(SELF_CAL_TRIALS):
-        team = calibrated_scene(dataclasses.replace(sc, scene=dataclasses.replace(sc.scene, seed=1000 + k)))
-        sol = attitude_with_calibration(team, u + rng.normal(0, sigma_px, len(u)), v + rng.normal(0, sigma_px, len(v)),
-                                        cov, stars, R0=fm.R_cam_from_icrs)
-        d = np.array([sol.ra_rad, sol.dec_rad, sol.swing_rad]) - truth
-        err.append((d + np.pi) % (2 * np.pi) - np.pi)
-        pred.append(np.diag(sol.cov_euler_apriori_rad2))
-    err, pred = np.array(err), np.mean(pred, axis=0)
+    err, pred = _calibration_monte_carlo(sc, fm, stars, u, v, SELF_CAL_TRIALS, 0.03, "cov_euler_apriori_rad2")
     lo, hi = stats.chi2.ppf([ALPHA / 2, 1 - ALPHA / 2], SELF_CAL_TRIALS) / SELF_CAL_TRIALS
     for k in range(3):
         assert lo <= np.mean(err[:, k] ** 2) / pred[k] <= hi, (k, np.sqrt(np.mean(err[:, k] ** 2) / pred[k]))
