@@ -1,11 +1,13 @@
 """The calibrated ePSF's whole error, from the repeatability of its centroids between exposures.
 
-Two ePSFs built from independent halves of the stars (measure/epsf.py) disagree by the ePSF's noise only:
-both share what the spline cannot represent (its knots smooth a sharp core the same way in both), and that
-error, a centroid bias that depends on the star's sub-pixel phase, grows relative to the photon noise as
-the star brightens. A calibration team sees it the way this module does: the same star imaged in two
-exposures at different pointings has different phases, so its two centroids, carried into one frame by the
-smooth map between the exposures, differ by the noise the fit states plus the ePSF's error at both phases.
+Two ePSFs built from independent halves of the stars (measure/epsf.py) state the ePSF's noise as the median
+star sees it. A bright star's fit weights the core, where the ePSF is least certain, so its centroid error
+from the ePSF is larger than that; and what the spline cannot represent (both halves smooth a sharp core the
+same way) the halves do not see at all. Either is a centroid bias that depends on the star's sub-pixel
+phase and grows relative to the photon noise as the star brightens. A calibration team measures it the way
+this module does: the same star imaged in two exposures at different pointings has different phases, so its
+two centroids, carried into one frame by the smooth map between the exposures, differ by the noise the fits
+state plus the ePSF's error at both phases.
 
 ``repeatability_floor``:
 
