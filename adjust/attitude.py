@@ -73,7 +73,9 @@ class AttitudeSolution:
     w_max : ndarray (n_input,)
         Largest |w| of each input star's two coordinates in the final adjustment (NaN if rejected).
     calibration : dict or None
-        Self-calibrated ``f_mm``, ``x0_mm``, ``y0_mm`` with their sigmas.
+        Self-calibrated ``f_mm``, ``x0_mm``, ``y0_mm`` (offsets along Qian's x, y) with their sigmas; with
+        the distortion adjusted also ``dk1``, ``dk2`` (corrections to the camera's values), their sigmas and
+        the 5 x 5 ``covariance`` of (df, x0, y0, dk1, dk2).
     """
 
     R_cam_from_icrs: np.ndarray
@@ -192,9 +194,9 @@ def _adjust(s, x, y, W, f_mm, R, calib, prior, max_iter, tol_rad, G=None):
     moves the measured coordinates through the undistortion, not only the pinhole. Default: 0 for f and -I
     for the principal point (the plain collinearity equations, x = x0 + f X / Z)."""
     n = len(s)
-    npar = 6 if calib is not None else 3
+    npar = 3 if calib is None else 3 + len(calib)
     it = 0
-    cal = np.zeros(3) if calib is None else np.array(calib, float)  # (df, x0, y0)
+    cal = np.zeros(3) if calib is None else np.array(calib, float)  # (df, x0, y0[, dk1, dk2])
     if npar == 6 and G is None:
         G = np.zeros((n, 2, 3))
         G[:, 0, 1] = G[:, 1, 2] = -1.0
@@ -207,21 +209,21 @@ def _adjust(s, x, y, W, f_mm, R, calib, prior, max_iter, tol_rad, G=None):
         model = np.stack([xc, yc], 1)
         A = np.zeros((n, 2, npar))
         A[:, :, :3] = design_rotvec(X, f)
-        if npar == 6:
+        if npar > 3:
             model = model - np.einsum("nij,j->ni", G, cal)
             A[:, :, 3:] = -G
             A[:, 0, 3] += X[:, 0] / X[:, 2]
             A[:, 1, 3] += X[:, 1] / X[:, 2]
         r = np.stack([x, y], 1) - model
         N = np.einsum("nki,nkl,nlj->ij", A, W, A)
-        if npar == 6:  # calibration priors as weighted pseudo-observations
+        if npar > 3:  # calibration priors as weighted pseudo-observations
             N[3:, 3:] += np.diag(1.0 / np.asarray(prior, float) ** 2)
         return r, A, N
 
     for it in range(1, max_iter + 1):
         r, A, N = linearise(R, cal)
         b = np.einsum("nki,nkl,nl->i", A, W, r)
-        if npar == 6:
+        if npar > 3:
             b[3:] += (np.array(calib, float) - cal) / np.asarray(prior, float) ** 2
         ev = np.linalg.eigvalsh(N)
         if not ev[0] > 1e-12 * ev[-1]:
@@ -229,12 +231,12 @@ def _adjust(s, x, y, W, f_mm, R, calib, prior, max_iter, tol_rad, G=None):
                                 f"{ev[-1] / max(ev[0], 1e-300):.2g}")
         step = np.linalg.solve(N, b)
         R = rotvec_matrix(step[:3]) @ R
-        if npar == 6:
+        if npar > 3:
             cal = cal + step[3:]
         if np.linalg.norm(step[:3]) < tol_rad and (npar == 3 or np.max(np.abs(step[3:])) < 1e-12):
             break
     r, A, N = linearise(R, cal)
-    n_con = 3 if npar == 6 else 0
+    n_con = npar - 3
     return R, cal, N, r, A, it, n_con
 
 
@@ -253,7 +255,8 @@ def _w_statistics(A, W, N, r):
 def solve_attitude(directions_icrs, x_mm, y_mm, cov_mm2, f_mm: float, R0: np.ndarray, *,
                    max_iter: int = 20, tol_rad: float = 1e-13, snooping: bool = False,
                    w_critical: float = W_CRITICAL_0001, self_calibrate: bool = False,
-                   calibration_prior_mm=(1.0, 1.0, 1.0), interior_jacobian=None) -> AttitudeSolution:
+                   calibration_prior_mm=(1.0, 1.0, 1.0), interior_jacobian=None,
+                   distortion_prior=None) -> AttitudeSolution:
     """Solve the attitude from identified stars.
 
     Parameters
@@ -274,9 +277,12 @@ def solve_attitude(directions_icrs, x_mm, y_mm, cov_mm2, f_mm: float, R0: np.nda
     self_calibrate : bool
         Also estimate f, x0, y0, constrained to their nominal values (f_mm, 0, 0) with the prior
         sigmas ``calibration_prior_mm`` (needs a wide, well-spread field to be worth it).
-    interior_jacobian : ndarray (n, 2, 3), optional
-        With ``self_calibrate``: d(x, y) / d(f, x0, y0) of the measured coordinates at their pixels
+    interior_jacobian : ndarray (n, 2, 3) or (n, 2, 5), optional
+        With ``self_calibrate``: d(x, y) / d(f, x0, y0[, k1, k2]) of the measured coordinates at their pixels
         (``ForwardModel.interior_jacobian``); default: the plain shift and scale.
+    distortion_prior : (float, float), optional
+        With ``self_calibrate`` and a 5-column ``interior_jacobian``: also adjust k1, k2, constrained to the
+        camera's values with these sigmas (an in-flight calibration from a star field, GOPSS 3.2.3).
     """
     s = np.asarray(directions_icrs, float)
     x = np.asarray(x_mm, float)
@@ -286,20 +292,27 @@ def solve_attitude(directions_icrs, x_mm, y_mm, cov_mm2, f_mm: float, R0: np.nda
     n_in = len(s)
     keep = np.arange(n_in)
     rejected = []
-    calib0 = (0.0, 0.0, 0.0) if self_calibrate else None
-    npar = 6 if self_calibrate else 3
+    prior_all = tuple(calibration_prior_mm)
+    if self_calibrate and distortion_prior is not None:
+        if interior_jacobian is None or np.shape(interior_jacobian)[-1] != 5:
+            raise ValueError("distortion_prior needs the 5-column interior_jacobian (f, x0, y0, k1, k2)")
+        prior_all = prior_all + tuple(distortion_prior)
+    elif interior_jacobian is not None:
+        interior_jacobian = np.asarray(interior_jacobian, float)[:, :, :3]
+    calib0 = (0.0,) * len(prior_all) if self_calibrate else None
+    npar = 3 + len(prior_all) if self_calibrate else 3
     while True:
         W = np.linalg.inv(C[keep])
         G = None if interior_jacobian is None else np.asarray(interior_jacobian, float)[keep]
         R, cal, N, r, A, it, n_con = _adjust(s[keep], x[keep], y[keep], W, f_mm, np.array(R0, float),
-                                             calib0, calibration_prior_mm, max_iter, tol_rad, G)
+                                             calib0, prior_all, max_iter, tol_rad, G)
         red = 2 * len(keep) + n_con - npar
         w = _w_statistics(A, W, N, r) if red > 0 else np.zeros((len(keep), 2))
         wmax = np.max(np.abs(w), axis=1)
         if not rejected:  # the global test, before any star is removed
             chi2_0 = float(np.einsum("nk,nkl,nl->", r, W, r))
             if self_calibrate:
-                chi2_0 += float(np.sum((cal / np.asarray(calibration_prior_mm)) ** 2))
+                chi2_0 += float(np.sum((cal / np.asarray(prior_all)) ** 2))
             p_0 = float(stats.chi2.sf(chi2_0, red)) if red > 0 else float("nan")
         if not snooping or red <= 1 or wmax.max() <= w_critical or len(keep) <= 3:
             break
@@ -309,7 +322,7 @@ def solve_attitude(directions_icrs, x_mm, y_mm, cov_mm2, f_mm: float, R0: np.nda
         R0 = R  # restart from the current solution
     chi2 = float(np.einsum("nk,nkl,nl->", r, W, r))
     if self_calibrate:  # the prior pseudo-observations' residuals count too
-        chi2 += float(np.sum((cal / np.asarray(calibration_prior_mm)) ** 2))
+        chi2 += float(np.sum((cal / np.asarray(prior_all)) ** 2))
     Ninv = np.linalg.inv(N)
     sigma_ref_mm = float(np.sqrt(np.mean(np.trace(C[keep], axis1=1, axis2=2) / 2)))
     vf = chi2 / red if red > 0 else 1.0  # a-posteriori variance factor
@@ -329,6 +342,9 @@ def solve_attitude(directions_icrs, x_mm, y_mm, cov_mm2, f_mm: float, R0: np.nda
         sc = np.sqrt(np.diag(Ninv[3:, 3:]) * vf)
         calibration = {"f_mm": f_mm + cal[0], "x0_mm": cal[1], "y0_mm": cal[2],
                        "sigma_f_mm": sc[0], "sigma_x0_mm": sc[1], "sigma_y0_mm": sc[2]}
+        if len(cal) == 5:  # corrections to the camera's k1, k2
+            calibration.update({"dk1": cal[3], "dk2": cal[4], "sigma_k1": sc[3], "sigma_k2": sc[4],
+                                "covariance": (Ninv[3:, 3:] * vf).tolist()})
     return AttitudeSolution(
         R_cam_from_icrs=R, ra_rad=alpha, dec_rad=delta, swing_rad=kappa,
         cov_euler_rad2=J @ Nrv @ J.T * vf, cov_euler_apriori_rad2=J @ Nrv @ J.T, cov_rotvec_rad2=Nrv * vf,
@@ -356,7 +372,7 @@ def catalog_covariance_mm2(R_cam_from_icrs, f_mm: float, stars: StarSet, directi
 
 
 def attitude_from_pixels(camera: ForwardModel, u, v, cov_px2, stars: StarSet, R0=None, *,
-                         calibration_prior_mm=None) -> AttitudeSolution:
+                         calibration_prior_mm=None, distortion_prior=None) -> AttitudeSolution:
     """Least-squares attitude from identified stars: pixels (n,) with covariances (n, 2, 2) px^2 and
     their catalogue stars, through the camera interface (``camera.ideal_from_pixel``).
 
@@ -365,7 +381,8 @@ def attitude_from_pixels(camera: ForwardModel, u, v, cov_px2, stars: StarSet, R0
     boundary"); the catalogue's own errors are added to the weights. ``R0``: the starting attitude
     (default: the camera's). ``calibration_prior_mm``: (f, x0, y0) sigmas of the camera's calibrated
     interior orientation; given, those three are adjusted too, constrained to the camera's values with
-    these sigmas (weighted unknowns), so the attitude's covariance carries the calibration's errors.
+    these sigmas (weighted unknowns), so the attitude's covariance carries the calibration's errors;
+    ``distortion_prior`` (k1, k2 sigmas) adjusts those two as well (an in-flight calibration).
     """
     directions = camera.apparent(stars)
     x, y, cov = camera.ideal_from_pixel(u, v, cov_px2)
@@ -375,4 +392,5 @@ def attitude_from_pixels(camera: ForwardModel, u, v, cov_px2, stars: StarSet, R0
         return solve_attitude(directions, x, y, cov, camera.intrinsics.focal_length_mm, R_start, snooping=True)
     return solve_attitude(directions, x, y, cov, camera.intrinsics.focal_length_mm, R_start, snooping=True,
                           self_calibrate=True, calibration_prior_mm=tuple(float(c) for c in calibration_prior_mm),
-                          interior_jacobian=camera.interior_jacobian(u, v))
+                          interior_jacobian=camera.interior_jacobian(u, v, distortion=distortion_prior is not None),
+                          distortion_prior=distortion_prior)

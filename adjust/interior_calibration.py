@@ -34,7 +34,7 @@ from stellarframe.scenes.streams import stream
 from .attitude import AttitudeSolution, attitude_from_pixels
 
 __all__ = ["CALIBRATION_PARAMETERS", "calibration_sigmas", "with_interior", "calibrated_scene",
-           "attitude_with_calibration", "EXACT_PRIOR_MM"]
+           "attitude_with_calibration", "EXACT_PRIOR_MM", "InFlightCalibration", "calibrate_in_flight"]
 
 #: the calibrated parameters, in order: principal distance (um), principal point x0, y0 (um), k1, k2, the
 #: site's pressure (hPa) and temperature (C); new ones go at the end (a trial's draws keep their order)
@@ -111,3 +111,35 @@ def attitude_with_calibration(scene: Scene, u, v, cov_px2, stars: StarSet, R0=No
     C = G @ np.diag(sig**2) @ G.T
     return dataclasses.replace(sol, cov_euler_rad2=sol.cov_euler_rad2 + C,
                                cov_euler_apriori_rad2=sol.cov_euler_apriori_rad2 + C, cov_euler_calibration_rad2=C)
+
+
+@dataclasses.dataclass(frozen=True)
+class InFlightCalibration:
+    """A camera's interior orientation recovered from a star field (GOPSS 3.2.3): the solution (attitude and
+    calibration with covariance), the camera scene with the recovered values, and the recovered values'
+    covariance (5, 5) in the units of CALIBRATION_PARAMETERS[:5] (um, um, um, 1, 1; y0 up, as the scene's)."""
+
+    solution: AttitudeSolution
+    scene: Scene
+    covariance: np.ndarray
+
+
+def calibrate_in_flight(scene: Scene, u, v, cov_px2, stars: StarSet, R0=None) -> InFlightCalibration:
+    """Recover principal distance, principal point and k1, k2 from identified stars of one frame, starting
+    from the camera's pre-flight values in ``scene`` with the pre-flight calibration's sigmas
+    (``[calibration]``; a zero sigma holds that value) as weighted constraints.
+
+    Every parameter moves the measured coordinates through the undistortion
+    (``ForwardModel.interior_jacobian``), so the recovered values and their covariance are the adjustment's
+    (Qian's collinearity with the interior orientation unknown); the attitude comes with them."""
+    sig = calibration_sigmas(scene)
+    prior = tuple(max(s_ * 1e-3, EXACT_PRIOR_MM) for s_ in sig[:3])
+    dist_prior = tuple(max(float(s_), 1e-12) for s_ in sig[3:5])
+    sol = attitude_from_pixels(ForwardModel(scene), u, v, cov_px2, stars, R0=R0, calibration_prior_mm=prior,
+                               distortion_prior=dist_prior)
+    c = sol.calibration
+    # the adjustment's x0, y0 are offsets along Qian's x (right) and y (down); the scene's y0 is up
+    delta = np.array([(c["f_mm"] - scene.camera.focal_length_mm) * 1e3, c["x0_mm"] * 1e3, -c["y0_mm"] * 1e3,
+                      c["dk1"], c["dk2"], 0.0, 0.0])
+    T = np.diag([1e3, 1e3, -1e3, 1.0, 1.0])
+    return InFlightCalibration(sol, with_interior(scene, delta), T @ np.asarray(c["covariance"]) @ T.T)

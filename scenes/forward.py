@@ -176,21 +176,32 @@ class ForwardModel:
         dist = self.intrinsics.dist
         return np.linalg.inv(complex_step_jacobian_2x2(lambda x, y: distort_xy(x, y, dist), xn, yn))
 
-    def interior_jacobian(self, u_px, v_px) -> np.ndarray:
-        """d(ideal x, y) / d(f, x0, y0) at fixed pixels: (N, 2, 3), mm per mm, in Qian's frame.
+    def interior_jacobian(self, u_px, v_px, *, distortion: bool = False) -> np.ndarray:
+        """d(ideal x, y) / d(f, x0, y0) at fixed pixels: (N, 2, 3), mm per mm, in Qian's frame; with
+        ``distortion`` also d / d(k1, k2) (mm per unit): (N, 2, 5).
 
         The ideal coordinates are ``f undistort((u - cx) / f_px)``: the principal point is the distortion's
         centre and the principal distance scales the distorted coordinates, so a calibration error of either
         moves a star's ideal coordinates by the undistortion's Jacobian J^-1, not uniformly:
         ``d/d(x0, y0) = -J^-1`` (x0, y0 as offsets along Qian's x, y) and ``d/df = x_n - J^-1 x_d``. Without
-        distortion these are ``-I`` and 0, the plain shift and scale of the collinearity equations."""
+        distortion these are ``-I`` and 0, the plain shift and scale of the collinearity equations. A
+        distortion coefficient k moves them by ``-f J^-1 d(distort)/dk`` (the undistorted point must still
+        distort onto the same pixel), its derivative by the complex step."""
         xn, yn = self._normalised(u_px, v_px)
         Jinv = self._undistortion_jacobian(xn, yn)
         cam = self.intrinsics
         xd = np.stack([(np.asarray(u_px, float) - cam.cx) / cam.f_px, (np.asarray(v_px, float) - cam.cy) / cam.f_px], -1)
-        G = np.empty((len(xn), 2, 3))
+        G = np.empty((len(xn), 2, 5 if distortion else 3))
         G[:, :, 0] = np.stack([xn, yn], -1) - np.einsum("nij,nj->ni", Jinv, xd)
-        G[:, :, 1:] = -Jinv
+        G[:, :, 1:3] = -Jinv
+        if distortion:
+            h = 1e-20
+            for j, k in enumerate((0, 1)):  # k1, k2 in OpenCV's order
+                c = [complex(x) for x in cam.dist]
+                c[k] += 1j * h
+                px, py = distort_xy(xn + 0j, yn + 0j, tuple(c))
+                dk = np.stack([np.imag(px), np.imag(py)], -1) / h
+                G[:, :, 3 + j] = -cam.focal_length_mm * np.einsum("nij,nj->ni", Jinv, dk)
         return G
 
     def jacobian(self, directions_icrs) -> np.ndarray:

@@ -160,3 +160,46 @@ def test_a_miscalibrated_principal_point_and_distance_move_the_stars_through_the
     for k in range(3):
         assert lo <= np.mean(err[:, k] ** 2) / pred[k] <= hi, (k, np.sqrt(np.mean(err[:, k] ** 2) / pred[k]))
         assert abs(err[:, k].mean()) <= stats.norm.ppf(1 - ALPHA / 2) * np.sqrt(pred[k] / SELF_CAL_TRIALS)
+
+
+#: trials of the in-flight calibration check
+IN_FLIGHT_TRIALS = 200
+#: the pre-flight calibration's sigmas (um, um, 1, 1): f, the principal point per axis, k1, k2
+PRE_FLIGHT_SIGMAS = ("calibration.sigma_focal_um=30.0", "calibration.sigma_principal_point_um=15.0",
+                     "calibration.sigma_k1=0.004", "calibration.sigma_k2=0.002")
+
+
+def test_an_in_flight_calibration_recovers_the_interior_orientation_with_its_covariance():
+    """GOPSS 3.2.3: the camera sees a star field; its principal distance, principal point and k1, k2 are
+    recovered from that frame, starting from pre-flight values that err by a draw of the pre-flight sigmas
+    (held as weighted constraints). Over trials (a new pre-flight draw and new centroid noise each), each
+    recovered parameter's error over its stated sigma has zero mean (3.29 standard errors) and unit mean
+    square (chi-square 99.9 % band): values and covariance are both right; the scene it returns holds the
+    recovered values (the sign of y0 included)."""
+    from scipy import stats
+
+    from stellarframe.adjust.interior_calibration import calibrate_in_flight, calibrated_scene
+
+    truth = _scene("camera.distortion.k2=0.005", *PRE_FLIGHT_SIGMAS)
+    fm, stars, u, v = _synthetic_stars(truth, n=150, half_field_deg=8.0)
+    sigma_px = 0.03
+    cov = np.broadcast_to(np.eye(2) * sigma_px**2, (len(u), 2, 2)).copy()
+
+    def values(c):
+        return np.array([c.focal_length_mm * 1e3, c.principal_point_mm[0] * 1e3, c.principal_point_mm[1] * 1e3,
+                         c.distortion.k1, c.distortion.k2])
+
+    true_values = values(truth.camera)
+    rng = np.random.default_rng(11)
+    z = []
+    for k in range(IN_FLIGHT_TRIALS):
+        pre = calibrated_scene(dataclasses.replace(truth, scene=dataclasses.replace(truth.scene, seed=2000 + k)))
+        cal = calibrate_in_flight(pre, u + rng.normal(0, sigma_px, len(u)), v + rng.normal(0, sigma_px, len(v)), cov,
+                                  stars, R0=fm.R_cam_from_icrs)
+        z.append((values(cal.scene.camera) - true_values) / np.sqrt(np.diag(cal.covariance)))
+    z = np.array(z)
+    lo, hi = stats.chi2.ppf([ALPHA / 2, 1 - ALPHA / 2], IN_FLIGHT_TRIALS) / IN_FLIGHT_TRIALS
+    zq = stats.norm.ppf(1 - ALPHA / 2)
+    for k in range(5):
+        assert abs(z[:, k].mean()) <= zq / np.sqrt(IN_FLIGHT_TRIALS), (k, z[:, k].mean())
+        assert lo <= np.mean(z[:, k] ** 2) <= hi, (k, np.mean(z[:, k] ** 2))
