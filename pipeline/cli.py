@@ -41,6 +41,9 @@ def build_parser() -> argparse.ArgumentParser:
     scene_opts(m)
     a = sub.add_parser("adjust", help="least-squares attitude from DIR/stars.csv: solution.json")
     a.add_argument("dir"); a.add_argument("--scene", required=True); scene_opts(a)
+    ca = sub.add_parser("calibrate", help="in-flight calibration of f, principal point, k1, k2 from DIR/stars.csv: "
+                                          "calibration.json")
+    ca.add_argument("dir"); ca.add_argument("--scene", required=True); scene_opts(ca)
     rn = sub.add_parser("run", help="render + measure + adjust + report")
     rn.add_argument("scene"); rn.add_argument("--out", required=True); scene_opts(rn)
     pr = sub.add_parser("precision", help="predicted attitude precision (Qian eqs. 4-9, MoP eq. 7)")

@@ -215,25 +215,37 @@ def cmd_measure(args) -> int:
     return 0
 
 
-def cmd_adjust(args) -> int:
-    from stellarframe.scenes.catalog import load_hipparcos
-    from stellarframe.scenes.forward import ForwardModel
-    from stellarframe.adjust.interior_calibration import attitude_with_calibration, calibrated_scene
-    from stellarframe.measure.star_table import StarTable
-
-    from .stellar import solution_record
-
+def _measured_dir(args) -> Path:
     d = Path(args.dir)
     if not d.is_dir():
         raise DataError(f"{d}: not a folder (expected the output folder of 'stellarframe measure' or 'run')")
-    scene = _scene(args)
+    return d
+
+
+def _identified_stars(d: Path, n_min: int, what: str):
+    """DIR/stars.csv's stars usable for an adjustment: (table, indices, catalogue numbers)."""
+    from stellarframe.measure.star_table import StarTable
+
     path = d / "stars.csv"
     table = StarTable.read_csv(path)
     use = table.for_adjustment()
     hips = table.hip_numbers(use, source=str(path))
-    if len(use) < 2:
-        raise DataError(f"{path}: {len(use)} identified star(s) usable; the attitude needs at least 2 "
+    if len(use) < n_min:
+        raise DataError(f"{path}: {len(use)} identified star(s) usable; {what} needs at least {n_min} "
                         "(run 'stellarframe measure' with --scene to identify them)")
+    return table, use, hips
+
+
+def cmd_adjust(args) -> int:
+    from stellarframe.scenes.catalog import load_hipparcos
+    from stellarframe.scenes.forward import ForwardModel
+    from stellarframe.adjust.interior_calibration import attitude_with_calibration, calibrated_scene
+
+    from .stellar import solution_record
+
+    d = _measured_dir(args)
+    scene = _scene(args)
+    table, use, hips = _identified_stars(d, 2, "the attitude")
     team = calibrated_scene(scene)  # the team's calibrated camera (scenes' [calibration])
     stars = load_hipparcos().by_hip(hips, ForwardModel(team).epoch)
     sol = attitude_with_calibration(team, table.u_px[use], table.v_px[use], table.cov_px2(use), stars)
@@ -244,6 +256,52 @@ def cmd_adjust(args) -> int:
     s = rec["sigma_arcsec"]
     print(f"attitude ra {rec['ra_deg']:.6f} dec {rec['dec_deg']:.6f} swing {rec['swing_deg']:.6f} deg "
           f"(sigma {s['ra']:.2f}\", {s['dec']:.2f}\", {s['swing']:.2f}\") from {rec['n_stars']} stars -> {d / 'solution.json'}")
+    return 0
+
+
+def cmd_calibrate(args) -> int:
+    """In-flight calibration (GOPSS 3.2.3) from a measured, identified star frame: calibration.json."""
+    from stellarframe.adjust.interior_calibration import calibrate_in_flight, calibrated_scene
+    from stellarframe.scenes.catalog import load_hipparcos
+    from stellarframe.scenes.forward import ForwardModel
+
+    d = _measured_dir(args)
+    scene = _scene(args)
+    c = scene.calibration
+    if not any((c.sigma_focal_um, c.sigma_principal_point_um, c.sigma_k1, c.sigma_k2)):
+        raise StellarframeInputError(f"{scene.source}: [calibration] sigma_focal_um, sigma_principal_point_um, sigma_k1 "
+                                     "and sigma_k2 are all 0: nothing to calibrate (give the pre-flight calibration's "
+                                     "sigmas; a zero one holds that value)")
+    table, use, hips = _identified_stars(d, 6, "an in-flight calibration")
+    pre = calibrated_scene(scene)  # the team's pre-flight values: the scene's camera plus a draw of their sigmas
+    stars = load_hipparcos().by_hip(hips, ForwardModel(pre).epoch)
+    cal = calibrate_in_flight(pre, table.u_px[use], table.v_px[use], table.cov_px2(use), stars)
+
+    def camera_values(cam):
+        return {"focal_length_mm": cam.focal_length_mm, "principal_point_mm": list(cam.principal_point_mm),
+                "k1": cam.distortion.k1, "k2": cam.distortion.k2}
+
+    sig = np.sqrt(np.diag(cal.covariance))
+    rec = {"knowledge": "instrument team", "method": "in-flight calibration from a star field (GOPSS 3.2.3): f, "
+           "x0, y0, k1, k2 as weighted unknowns of the attitude adjustment, constrained to the pre-flight values",
+           "pre_flight": camera_values(pre.camera), "recovered": camera_values(cal.scene.camera),
+           "sigma": {"focal_length_um": sig[0], "principal_point_um": [sig[1], sig[2]], "k1": sig[3], "k2": sig[4]},
+           "covariance": cal.covariance.tolist(),
+           "covariance_order": ["focal_length_um", "x0_um", "y0_um (up)", "k1", "k2"],
+           "n_stars": int(cal.solution.n_stars), "chi2": cal.solution.chi2, "chi2_pvalue": cal.solution.chi2_pvalue}
+    if (d / "truth.csv").is_file():  # a rendered frame: the scene's camera rendered it (scoring only)
+        t, r = scene.camera, cal.scene.camera
+        err = np.array([(r.focal_length_mm - t.focal_length_mm) * 1e3, (r.principal_point_mm[0] - t.principal_point_mm[0]) * 1e3,
+                        (r.principal_point_mm[1] - t.principal_point_mm[1]) * 1e3, r.distortion.k1 - t.distortion.k1,
+                        r.distortion.k2 - t.distortion.k2])
+        rec["truth"] = {"error": err.tolist(), "normalised_error": (err / sig).tolist()}
+    with OutputDir(d) as stage:
+        write_json(stage / "calibration.json", rec)
+    r = cal.scene.camera
+    print(f"in-flight calibration from {rec['n_stars']} stars: f {r.focal_length_mm:.5f} mm (+-{sig[0]:.2f} um), "
+          f"principal point {r.principal_point_mm[0] * 1e3:+.2f}, {r.principal_point_mm[1] * 1e3:+.2f} um "
+          f"(+-{sig[1]:.2f}, {sig[2]:.2f}), k1 {r.distortion.k1:.6f} (+-{sig[3]:.2g}), k2 {r.distortion.k2:.6f} "
+          f"(+-{sig[4]:.2g}) -> {d / 'calibration.json'}")
     return 0
 
 

@@ -246,3 +246,36 @@ def test_pointing_draw_is_the_stated_gaussian_and_leaves_the_prior_its_own():
         assert abs(d[:, k].mean()) < POINTING_Z * s / np.sqrt(n)
         assert lo < d[:, k].std(ddof=1) / s < hi
     assert lo < np.std(prior, ddof=1) / a0.prior_sigma_deg[1] < hi
+
+
+#: k2's stated sigma may exceed its pre-flight one by the a-posteriori factor m0 (a chi-square of ~240 degrees
+#: of freedom: m0 below 1.15 but for 0.05 % of frames)
+K2_M0_MAX = 1.15
+#: the pre-flight calibration the in-flight check starts from (sigmas: um, um, 1, 1)
+PRE_FLIGHT = ["calibration.sigma_focal_um=30.0", "calibration.sigma_principal_point_um=15.0",
+              "calibration.sigma_k1=0.004", "calibration.sigma_k2=0.002"]
+
+
+def test_calibrate_recovers_the_camera_from_the_measured_frame(tmp_path, qian_runs, capsys):
+    """`calibrate` on a run's measured, identified stars: the pre-flight values (a draw of PRE_FLIGHT's sigmas
+    about the camera that rendered the frame) are improved, each recovered value within N_SIGMA of the truth;
+    f, the principal point and k1 with sigmas below the pre-flight ones, k2 (r^4 <= 0.03 on this field: the
+    frame barely sees it) held at its pre-flight sigma within the a-posteriori factor m0 (K2_M0_MAX); without
+    pre-flight sigmas it refuses (exit 2, one line)."""
+    import shutil
+
+    d = tmp_path / "run"
+    shutil.copytree(qian_runs[0], d)
+    sets = [x for s in PRE_FLIGHT for x in ("--set", s)]
+    assert main(["calibrate", str(d), "--scene", str(SCENES / "qian-stellar.toml"), *sets]) == 0
+    rec = json.loads((d / "calibration.json").read_text())
+    assert rec["knowledge"] == "instrument team" and rec["n_stars"] >= 100
+    assert all(abs(z) < N_SIGMA for z in rec["truth"]["normalised_error"]), rec["truth"]
+    pre = (30.0, 15.0, 15.0, 0.004, 0.002)
+    got = (rec["sigma"]["focal_length_um"], *rec["sigma"]["principal_point_um"], rec["sigma"]["k1"], rec["sigma"]["k2"])
+    assert all(g < p for g, p in zip(got[:4], pre[:4])), got
+    assert got[4] <= K2_M0_MAX * pre[4]
+    capsys.readouterr()
+    assert main(["calibrate", str(d), "--scene", str(SCENES / "qian-stellar.toml")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "nothing to calibrate" in err[0]
