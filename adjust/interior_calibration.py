@@ -131,7 +131,9 @@ def calibrate_in_flight(scene: Scene, u, v, cov_px2, stars: StarSet, R0=None) ->
 
     Every parameter moves the measured coordinates through the undistortion
     (``ForwardModel.interior_jacobian``), so the recovered values and their covariance are the adjustment's
-    (Qian's collinearity with the interior orientation unknown); the attitude comes with them."""
+    (Qian's collinearity with the interior orientation unknown); the attitude comes with them. The catalogue's
+    errors are in the weights (:func:`~.attitude.attitude_from_pixels`); a ground site's weather errors
+    (``sigma_pressure_hpa``, ``sigma_temperature_c``) are not propagated here."""
     sig = calibration_sigmas(scene)
     prior = tuple(max(s_ * 1e-3, EXACT_PRIOR_MM) for s_ in sig[:3])
     dist_prior = tuple(max(float(s_), 1e-12) for s_ in sig[3:5])
