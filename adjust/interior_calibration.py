@@ -65,9 +65,10 @@ def with_interior(scene: Scene, delta) -> Scene:
 
 def calibrated_scene(scene: Scene) -> Scene:
     """The scene as the team's calibration gives it: its calibrated parameters moved by one draw of the
-    calibration's errors (the scene itself when they are zero)."""
+    calibration's errors (the scene itself when they are zero, or when ``calibration.values = "given"``: the
+    scene's values are then the team's own, as for a real frame)."""
     sig = calibration_sigmas(scene)
-    if not sig.any():
+    if not sig.any() or scene.calibration.values == "given":
         return scene
     rng = stream(scene.scene.seed, "interior_calibration")
     return with_interior(scene, rng.standard_normal(sig.size) * sig)

@@ -199,6 +199,10 @@ class Calibration:
     sigma_pressure_hpa: float = spec(0.0, ge=0, le=200, doc="the site's barometer, for the refraction correction "
                                                              "(effects.refraction, a ground site)")
     sigma_temperature_c: float = spec(0.0, ge=0, le=50, doc="the site's thermometer, for the refraction correction")
+    values: str = spec("drawn", kind="str", choices=("drawn", "given"),
+                       doc="drawn: the team's values are the scene's (the truth) plus one draw of these sigmas per "
+                           "trial (a simulation); given: the scene's values are the team's own (a real frame), "
+                           "the sigmas only their uncertainty")
 
 
 @dataclass(frozen=True, kw_only=True)

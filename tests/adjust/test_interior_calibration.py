@@ -32,6 +32,8 @@ def test_the_draw_is_per_seed_and_a_perfect_calibration_is_the_scene():
     c = calibrated_scene(_scene(*cal, "scene.seed=7"))
     assert c.camera != a.camera  # a new trial, a new calibration
     assert a.attitude == sc.attitude and a.optics == sc.optics
+    given = _scene(*cal, 'calibration.values="given"')  # a real frame: the scene's values are the team's
+    assert calibrated_scene(given) is given
 
 
 def _synthetic_stars(sc, n=60, half_field_deg=1.0, seed=0):

@@ -275,6 +275,12 @@ def test_calibrate_recovers_the_camera_from_the_measured_frame(tmp_path, qian_ru
     got = (rec["sigma"]["focal_length_um"], *rec["sigma"]["principal_point_um"], rec["sigma"]["k1"], rec["sigma"]["k2"])
     assert all(g < p for g, p in zip(got[:4], pre[:4])), got
     assert got[4] <= K2_M0_MAX * pre[4]
+    # a real frame's scene holds the team's own pre-flight values: taken as given, not drawn about
+    assert main(["calibrate", str(d), "--scene", str(SCENES / "qian-stellar.toml"), *sets,
+                 "--set", 'calibration.values="given"']) == 0
+    given = json.loads((d / "calibration.json").read_text())
+    assert given["pre_flight"]["focal_length_mm"] == 125.63 and given["pre_flight"]["k1"] == -0.02
+    assert given["pre_flight"] != rec["pre_flight"]
     capsys.readouterr()
     assert main(["calibrate", str(d), "--scene", str(SCENES / "qian-stellar.toml")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
