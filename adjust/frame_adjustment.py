@@ -32,12 +32,11 @@ from stellarframe.scenes.errors import StellarframeInputError
 from stellarframe.scenes.frame_geometry import collinearity_plate_mm
 from stellarframe.scenes.rotations import gopss_R, gopss_angles, rotvec_matrix
 from .gauss_helmert import ConditionBlock, Prior, Solution, solve
+from .orbit import ELEMENT_STEPS
 
 __all__ = ["FrameDesign", "Observations", "build_and_solve", "assemble", "simulate_observations", "angles_jacobian_rotvec"]
 
 _I1, _I2 = np.eye(1), np.eye(2)
-#: central-difference steps of the orbit elements (a m, ex, ey, i, raan, u0 rad)
-_ORBIT_STEPS = (1e-2, 1e-9, 1e-9, 1e-10, 1e-10, 1e-10)
 
 
 @dataclass
@@ -89,6 +88,9 @@ class Observations:
     angle_prior: np.ndarray       # (nf, 3)
     control_prior: np.ndarray     # (n, 3) (rows of control points used)
     altimeter_m: np.ndarray | None = None
+    #: (n_obs, 2, 2) mm^2: each photo coordinate pair's own covariance (measured points); None: the
+    #: design's ``sigma_image_mm`` for all
+    photo_cov_mm2: np.ndarray | None = None
 
 
 def station_positions(design: FrameDesign, x1):
@@ -183,7 +185,7 @@ def assemble(design: FrameDesign, obs: Observations) -> dict:
         a0 = _altitude(design, x1)
         G = np.zeros((design.n_frames, n1))
         for k in range(st.start, st.stop):
-            h = 1e-2 if design.orbit is None else _ORBIT_STEPS[k - st.start]
+            h = 1e-2 if design.orbit is None else ELEMENT_STEPS[k - st.start]
             xp_, xm_ = x1.copy(), x1.copy()
             xp_[k] += h
             xm_[k] -= h
@@ -198,7 +200,7 @@ def assemble(design: FrameDesign, obs: Observations) -> dict:
             if ii.start <= k < ii.stop:
                 h = 1e-6
             elif st.start <= k < st.stop:
-                h = _ORBIT_STEPS[k - st.start] if design.orbit is not None else 1e-2
+                h = ELEMENT_STEPS[k - st.start] if design.orbit is not None else 1e-2
             else:
                 h = 1e-8
             xp, xm = x1.copy(), x1.copy()
@@ -216,8 +218,9 @@ def assemble(design: FrameDesign, obs: Observations) -> dict:
             out += [(np.atleast_1d(l_hats[n_obs + j] - a0[j]), _I1, G[j:j + 1], None) for j in range(design.n_frames)]
         return out
 
-    cov_img = np.eye(2) * design.sigma_image_mm**2
-    blocks = [ConditionBlock(obs.photo_mm[k], cov_img, None, point=int(pt[k]),
+    cov_img = np.broadcast_to(np.eye(2) * design.sigma_image_mm**2, (n_obs, 2, 2)) if obs.photo_cov_mm2 is None \
+        else np.asarray(obs.photo_cov_mm2, float)
+    blocks = [ConditionBlock(obs.photo_mm[k], cov_img[k], None, point=int(pt[k]),
                              name=f"{design.point_ids[pt[k]]} in frame {fr[k]}") for k in range(n_obs)]
     if obs.altimeter_m is not None:
         blocks += [ConditionBlock(np.atleast_1d(obs.altimeter_m[j]), np.eye(1) * design.altimeter_sigma_m**2, None,

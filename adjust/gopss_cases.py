@@ -19,6 +19,7 @@ import numpy as np
 
 from stellarframe.scenes.errors import SceneError
 from stellarframe.scenes.frame_geometry import collinearity_plate_mm, frame_geometry
+from stellarframe.scenes.mission import frames_of
 from stellarframe.scenes.model import Scene
 from stellarframe.scenes.platform import kepler_state, orbit_elements
 from stellarframe.scenes.rotations import gopss_O, gopss_R
@@ -27,19 +28,9 @@ from stellarframe.scenes.timescales import parse_epoch_utc
 from stellarframe.scenes.units import RAD_PER_ARCSEC
 
 from .frame_adjustment import FrameDesign, angles_jacobian_rotvec
-from .orbit import OrbitArc, elements_from_state, kepler_positions
+from .orbit import OrbitArc, elements_covariance, elements_from_state
 
-__all__ = ["design_from_scene", "frames_of"]
-
-
-def frames_of(scene: Scene) -> int:
-    a = scene.adjustment
-    n = a.frames if a.frames is not None else {"resection": 1, "three-photo": 3, "strip": 9}[a.case]
-    if a.case == "three-photo" and n != 3:
-        raise SceneError("the three-photo model has 3 frames", file=scene.source, table="adjustment", key="frames")
-    if a.case == "strip" and n < 3:
-        raise SceneError("a strip needs at least 3 frames", file=scene.source, table="adjustment", key="frames")
-    return n
+__all__ = ["design_from_scene"]
 
 
 def design_from_scene(scene: Scene, seed: int | None = None) -> FrameDesign:
@@ -137,18 +128,7 @@ def design_from_scene(scene: Scene, seed: int | None = None) -> FrameDesign:
     # the ephemeris prior on the elements: position and velocity errors at the epoch
     el_cov = None
     if a.orbit:
-        Jst = np.zeros((6, 6))
-        steps = (1e-2, 1e-9, 1e-9, 1e-10, 1e-10, 1e-10)
-        for k in range(6):
-            d = np.zeros(6)
-            d[k] = steps[k]
-            sp = _state(el_true + d)
-            sm = _state(el_true - d)
-            Jst[:, k] = (sp - sm) / (2 * steps[k])
-        S_state = np.diag([a.sigma_orbit_position_m**2] * 3 + [a.sigma_orbit_velocity_m_s**2] * 3)
-        Ji = np.linalg.inv(Jst)
-        el_cov = Ji @ S_state @ Ji.T
-        el_cov = 0.5 * (el_cov + el_cov.T)
+        el_cov = elements_covariance(el_true, a.sigma_orbit_position_m, a.sigma_orbit_velocity_m_s)
     else:
         design_kw["station_cov"] = np.eye(3) * a.sigma_orbit_position_m**2
     nadir_h = np.full(nf, h0)
@@ -162,8 +142,3 @@ def design_from_scene(scene: Scene, seed: int | None = None) -> FrameDesign:
         meta={"geometry": geom, "height_m": height, "base_m": base_m, "heading_local": geom.velocity_local_m_s /
               np.linalg.norm(geom.velocity_local_m_s)}, **design_kw)
 
-
-def _state(el):
-    """GCRS position and velocity at the epoch (velocity by a central difference of the arc)."""
-    p = kepler_positions(el, np.array([-0.5, 0.0, 0.5]))
-    return np.concatenate([p[1], (p[2] - p[0])])

@@ -19,7 +19,7 @@ import numpy as np
 from stellarframe.scenes.earth import GM_EARTH_M3_S2, OMEGA_EARTH_RAD_S
 from stellarframe.scenes.platform import kepler_ab
 
-__all__ = ["kepler_positions", "OrbitArc", "elements_from_state"]
+__all__ = ["kepler_positions", "OrbitArc", "elements_from_state", "elements_covariance"]
 
 def _solve_kepler(M, e):
     E = M + e * np.sin(M)
@@ -79,3 +79,26 @@ class OrbitArc:
         y = -s * q[:, 0] + c * q[:, 1]
         itrs = np.stack([x, y, q[:, 2]], axis=1)
         return (itrs - self.o) @ self.R.T
+
+
+#: central-difference steps of the elements (a m, ex, ey, i, raan, u0 rad)
+ELEMENT_STEPS = (1e-2, 1e-9, 1e-9, 1e-10, 1e-10, 1e-10)
+
+
+def _state(el):
+    """GCRS position and velocity at the epoch (velocity by a central difference of the arc)."""
+    p = kepler_positions(el, np.array([-0.5, 0.0, 0.5]))
+    return np.concatenate([p[1], (p[2] - p[0])])
+
+
+def elements_covariance(el, sigma_position_m: float, sigma_velocity_m_s: float) -> np.ndarray:
+    """The ephemeris prior on the elements (6, 6): position and velocity errors at the epoch, per axis,
+    mapped through the inverse of d(state)/d(elements) (central differences)."""
+    J = np.zeros((6, 6))
+    for k, h in enumerate(ELEMENT_STEPS):
+        d = np.zeros(6)
+        d[k] = h
+        J[:, k] = (_state(np.asarray(el) + d) - _state(np.asarray(el) - d)) / (2 * h)
+    Ji = np.linalg.inv(J)
+    cov = Ji @ np.diag([sigma_position_m**2] * 3 + [sigma_velocity_m_s**2] * 3) @ Ji.T
+    return 0.5 * (cov + cov.T)

@@ -29,6 +29,7 @@ fit failed), 4 too close to the image border to measure.
 from __future__ import annotations
 
 import math
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -36,7 +37,8 @@ from scipy.optimize import least_squares
 
 from stellarframe.scenes.errors import StellarframeInputError
 
-__all__ = ["ReseauResult", "CrossFit", "measure_reseau", "cross_model", "fit_cross", "FLAG_OUTLIER", "FLAG_MISSING",
+__all__ = ["ReseauResult", "CrossFit", "measure_reseau", "measure_cross_near", "cross_model", "fit_cross",
+           "FLAG_OUTLIER", "FLAG_MISSING",
            "FLAG_EDGE"]
 
 FLAG_OUTLIER, FLAG_MISSING, FLAG_EDGE = 1, 2, 4
@@ -225,6 +227,46 @@ def _grow(cands: np.ndarray, start: int, pitch: float, rot: float, max_nodes: in
     return A, inl
 
 
+def _ground_under_lines(img: np.ndarray, half: float) -> np.ndarray:
+    """The ground under the lines: a grey closing removes the dark lines; a light blur averages the grain
+    the closing picked up (a closing is a max-then-min filter: it takes the bright noise)."""
+    import cv2
+
+    k_close = 2 * int(math.ceil(2 * half)) + 1
+    return cv2.GaussianBlur(cv2.morphologyEx(img, cv2.MORPH_CLOSE, np.ones((k_close, k_close), np.uint8)), (0, 0), 1.0)
+
+
+def _fit_node(img, uu, vv, arm, half, background, min_depth_snr) -> CrossFit:
+    """A plane under the cross first (its sigma is honest on grain: normalised errors ~1); on textured
+    ground where the plane fit is not significant, the closing background."""
+    res = fit_cross(img, uu, vv, arm, half)
+    if not (res.ok and res.depth_snr >= min_depth_snr):
+        res = fit_cross(img, uu, vv, arm, half, background=background)
+    return res
+
+
+def measure_cross_near(img: np.ndarray, u0: float, v0: float, arm_px: float, half_px: float, *, search_px: int = 3,
+                       threshold: float = 0.15, min_depth_snr: float = 8.0) -> CrossFit:
+    """One cross near its predicted position (u0, v0) of ``img`` (a window of the scan): the correlation
+    maximum with the cross template within ``search_px``, checked to be a cross (four dark arms), then
+    fitted as :func:`measure_reseau` fits every node (plane, else the closing background). A cross not
+    found or not significant comes back with ``ok`` False."""
+    img = np.asarray(img, dtype=np.float32)
+    tpl = _template(arm_px, half_px)
+    off = tpl.shape[0] // 2
+    ncc = cv2_match(img, tpl)
+    r0, c0 = int(round(v0)) - off - search_px, int(round(u0)) - off - search_px
+    win = ncc[max(r0, 0):r0 + 2 * search_px + 1, max(c0, 0):c0 + 2 * search_px + 1]
+    if win.size == 0 or float(win.max()) < threshold:
+        return _NO_FIT
+    wr, wc = np.unravel_index(int(np.argmax(win)), win.shape)
+    uu, vv = float(max(c0, 0) + wc + off), float(max(r0, 0) + wr + off)
+    if not _four_arms(img, uu, vv, arm_px, half_px, k_sigma=2.0, need=3):
+        return _NO_FIT
+    res = _fit_node(img, uu, vv, arm_px, half_px, _ground_under_lines(img, half_px), min_depth_snr)
+    return res if res.depth_snr >= min_depth_snr else dataclasses.replace(res, ok=False)
+
+
 def measure_reseau(image: np.ndarray, rows: int, cols: int, pitch_px: float, *, arm_px: float | None = None,
                    line_px: float | None = None, threshold: float = 0.5, guided_threshold: float = 0.15,
                    search_frac: float = 0.06, min_depth_snr: float = 8.0, max_rotation_deg: float = 3.0,
@@ -321,13 +363,7 @@ def measure_reseau(image: np.ndarray, rows: int, cols: int, pitch_px: float, *, 
                 shapes.append((res.arm_px, res.half_px))
         if shapes:
             arm, half = (float(x) for x in np.median(np.array(shapes), axis=0))
-    import cv2
-
-    k_close = 2 * int(math.ceil(2 * half)) + 1
-    # the ground under the lines: a grey closing removes the dark lines; a light blur averages the
-    # grain the closing picked up (a closing is a max-then-min filter: it takes the bright noise)
-    background = cv2.GaussianBlur(cv2.morphologyEx(img, cv2.MORPH_CLOSE, np.ones((k_close, k_close), np.uint8)),
-                                  (0, 0), 1.0)
+    background = _ground_under_lines(img, half)
     margin = int(math.ceil(arm)) + 3
     for idx in range(n):
         key = (int(cols_all[idx]), int(rows_all[idx]))
@@ -348,11 +384,7 @@ def measure_reseau(image: np.ndarray, rows: int, cols: int, pitch_px: float, *, 
             uu, vv = float(max(c0, 0) + wc + off), float(max(r0, 0) + wr + off)
             if not _four_arms(img, uu, vv, arm, half, k_sigma=2.0, need=3):
                 continue
-        # a plane under the cross first (its sigma is honest on grain: normalised errors ~1); on
-        # textured ground where the plane fit is not significant, the closing background
-        res = fit_cross(img, uu, vv, arm, half)
-        if not (res.ok and res.depth_snr >= min_depth_snr):
-            res = fit_cross(img, uu, vv, arm, half, background=background)
+        res = _fit_node(img, uu, vv, arm, half, background, min_depth_snr)
         if res.ok and res.depth_snr >= min_depth_snr:
             u[idx], v[idx] = res.u_px, res.v_px
             sig[idx] = math.hypot(res.sigma_u_px, res.sigma_v_px) / math.sqrt(2)

@@ -16,7 +16,7 @@ from stellarframe.adjust.frame_adjustment import FrameDesign, build_and_solve, s
 from stellarframe.adjust.gopss_cases import design_from_scene
 from stellarframe.scenes.model import Scene
 
-__all__ = ["run_triangulation", "monte_carlo", "solution_record"]
+__all__ = ["run_triangulation", "monte_carlo", "solution_record", "landmark_columns"]
 
 FT = 0.3048
 
@@ -32,14 +32,9 @@ def _axes(design: FrameDesign, X):
     return np.stack([along, cross, up], axis=1)
 
 
-def run_triangulation(scene: Scene, *, seed: int | None = None):
-    """One simulated adjustment: (design, solution, landmark table columns, summary)."""
-    design = design_from_scene(scene)
-    rng = stream(scene.scene.seed if seed is None else seed, "triangulate_case")
-    obs = simulate_observations(design, rng)
-    t0 = time.perf_counter()
-    sol = build_and_solve(design, obs)
-    t_solve = time.perf_counter() - t0
+def landmark_columns(design: FrameDesign, sol) -> dict:
+    """``landmarks.csv``'s columns: each point's adjusted ECEF place, its sigmas along track, across and
+    up, the truth (scoring) and the errors in those axes, and how many images saw it."""
     ax = _axes(design, sol.points)
     cov_acu = np.einsum("pij,pjk,plk->pil", ax, sol.cov_points, ax)
     err = sol.points - design.points_true
@@ -55,6 +50,18 @@ def run_triangulation(scene: Scene, *, seed: int | None = None):
             "true_x_m": ecef_true[:, 0], "true_y_m": ecef_true[:, 1], "true_z_m": ecef_true[:, 2],
             "error_along_m": err_acu[:, 0], "error_cross_m": err_acu[:, 1], "error_up_m": err_acu[:, 2],
             "n_images": np.bincount([v[1] for v in design.visible], minlength=len(design.point_ids))}
+    return cols
+
+
+def run_triangulation(scene: Scene, *, seed: int | None = None):
+    """One simulated adjustment: (design, solution, landmark table columns, summary)."""
+    design = design_from_scene(scene)
+    rng = stream(scene.scene.seed if seed is None else seed, "triangulate_case")
+    obs = simulate_observations(design, rng)
+    t0 = time.perf_counter()
+    sol = build_and_solve(design, obs)
+    t_solve = time.perf_counter() - t0
+    cols = landmark_columns(design, sol)
     lm = ~design.control
     summary = {
         "case": scene.adjustment.case, "frames": design.n_frames, "points": len(design.point_ids),

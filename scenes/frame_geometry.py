@@ -33,7 +33,7 @@ from .platform import earth_state, orbit_state
 from .rotations import gopss_O, gopss_R
 from .timescales import parse_epoch_utc
 
-__all__ = ["FrameGeometry", "frame_geometry", "collinearity_plate_mm"]
+__all__ = ["FrameGeometry", "frame_geometry", "local_system", "osculating_sphere", "collinearity_plate_mm"]
 
 @dataclass(frozen=True)
 class FrameGeometry:
@@ -93,6 +93,38 @@ class FrameGeometry:
         return np.stack([math.cos(a) * n + math.sin(a) * e, math.sin(a) * n - math.cos(a) * e, u], axis=-1)
 
 
+def local_system(r_itrs_m, v_itrs_m_s, azimuth_rad: float | None = None):
+    """GOPSS eq. (3.8)'s local system O_j of a camera at ITRS position ``r_itrs_m`` (3,) moving with
+    Earth-fixed velocity ``v_itrs_m_s`` (3,): ``(O, origin_ecef_m, A0, phi0, lambda0)``, with A0 the
+    ground-track azimuth unless ``azimuth_rad`` is given, phi0 and lambda0 the geocentric latitude and
+    longitude (eqs. 3.4-3.6), and the origin where the geocentric radial meets the WGS84 ellipsoid."""
+    r = np.asarray(r_itrs_m, float)
+    v = np.asarray(v_itrs_m_s, float)
+    lam0 = math.atan2(r[1], r[0])
+    phi0 = math.atan2(r[2], math.hypot(r[0], r[1]))
+    # East and North at the geocentric nadir, for A0
+    east, north, _ = enu_basis(phi0, lam0)
+    up = r / np.linalg.norm(r)
+    A0 = math.atan2(float(v @ east), float(v @ north)) if azimuth_rad is None else float(azimuth_rad)
+    # the geocentric radial meets the ellipsoid at r = 1 / sqrt((x^2 + y^2) / a^2 + z^2 / b^2)
+    a, b = WGS84_A_M, WGS84_B_M
+    rho = 1.0 / math.sqrt((up[0] ** 2 + up[1] ** 2) / a**2 + up[2] ** 2 / b**2)
+    return gopss_O(A0, phi0, lam0), rho * up, A0, phi0, lam0
+
+
+def osculating_sphere(origin_ecef_m) -> tuple[np.ndarray, float]:
+    """The sphere that osculates the WGS84 ellipsoid at a point on it: (centre, ITRS m; radius m), the
+    Gaussian mean radius sqrt(M N) along the geodetic normal (:class:`FrameGeometry`)."""
+    origin = np.asarray(origin_ecef_m, float)
+    lat_g, lon_g, _ = geodetic_from_ecef(origin)
+    e2 = WGS84_F * (2 - WGS84_F)
+    w = 1.0 - e2 * math.sin(float(lat_g)) ** 2
+    N = WGS84_A_M / math.sqrt(w)
+    M = WGS84_A_M * (1 - e2) / w**1.5
+    R = math.sqrt(M * N)
+    return origin - R * enu_basis(float(lat_g), float(lon_g))[2], R
+
+
 def frame_geometry(scene: Scene) -> FrameGeometry:
     """The :class:`FrameGeometry` of a terrain scene (its platform must be an orbit)."""
     p, file = scene.platform, scene.source
@@ -105,20 +137,10 @@ def frame_geometry(scene: Scene) -> FrameGeometry:
     r = c2t @ r_gcrs
     omega = np.array([0.0, 0.0, OMEGA_EARTH_RAD_S])
     v = c2t @ v_gcrs - np.cross(omega, r)
-    lam0 = math.atan2(r[1], r[0])
-    phi0 = math.atan2(r[2], math.hypot(r[0], r[1]))
-    # East and North at the geocentric nadir, for A0 and the Sun
+    az = None if scene.attitude.azimuth_deg is None else math.radians(scene.attitude.azimuth_deg)
+    O, origin, A0, phi0, lam0 = local_system(r, v, az)
     east, north, _ = enu_basis(phi0, lam0)
     up = r / np.linalg.norm(r)
-    if scene.attitude.azimuth_deg is not None:
-        A0 = math.radians(scene.attitude.azimuth_deg)
-    else:
-        A0 = math.atan2(float(v @ east), float(v @ north))  # the ground-track azimuth
-    O = gopss_O(A0, phi0, lam0)
-    # the geocentric radial meets the ellipsoid at r = 1 / sqrt((x^2 + y^2) / a^2 + z^2 / b^2)
-    a, b = WGS84_A_M, WGS84_B_M
-    rho = 1.0 / math.sqrt((up[0] ** 2 + up[1] ** 2) / a**2 + up[2] ** 2 / b**2)
-    origin = rho * up
     att = scene.attitude
     Rj = gopss_R(math.radians(att.omega_deg), math.radians(att.phi_deg), math.radians(att.kappa_deg))
     R_cam = np.diag([1.0, -1.0, -1.0]) @ Rj
@@ -135,14 +157,7 @@ def frame_geometry(scene: Scene) -> FrameGeometry:
             raise SceneError(f"the Sun is {el:.1f} deg above the horizon at the nadir at this epoch (at least 5 "
                              "needed); pick another epoch or set terrain.sun_elevation_deg", file=file,
                              table="terrain", key="sun_elevation_deg")
-    lat_g, lon_g, _ = geodetic_from_ecef(origin)
-    e2 = WGS84_F * (2 - WGS84_F)
-    w = 1.0 - e2 * math.sin(float(lat_g)) ** 2
-    N = a / math.sqrt(w)
-    M = a * (1 - e2) / w**1.5
-    R = math.sqrt(M * N)
-    n_geod = enu_basis(float(lat_g), float(lon_g))[2]
-    centre = origin - R * n_geod
+    centre, R = osculating_sphere(origin)
     return FrameGeometry(origin_ecef_m=origin, sphere_centre_local_m=O @ (centre - origin), r_surface_m=R,
                          R_local_from_ecef=O, camera_local_m=O @ (r - origin),
                          earth_centre_local_m=O @ (-origin), velocity_local_m_s=O @ v, R_cam_from_local=R_cam,

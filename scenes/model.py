@@ -298,6 +298,30 @@ class Adjustment:
 
 
 @dataclass(frozen=True, kw_only=True)
+class Mission:
+    """The GOPSS system flown (`stellarframe mission`, docs/mission.md): the terrain camera of this scene
+    at each exposure of [adjustment]'s case, and two stellar cameras fixed to it through a calibrated
+    relative orientation (GOPSS 3.3.2)."""
+
+    stellar_scene: str = spec("gopss-stellar.toml", kind="str",
+                              doc="the stellar cameras' optics, detector, sky and measurement (a stellar scene file, "
+                                  "relative to this file); its attitude, epoch and platform are replaced by the mission's")
+    stellar_azimuth_deg: tuple = spec((90.0, 270.0), kind="floats", length=2,
+                                      doc="each stellar camera's boresight azimuth in the terrain camera's frame, from its "
+                                          "+x (along track) towards +y")
+    stellar_elevation_deg: float = spec(30.0, ge=0.0, le=90.0,
+                                        doc="boresight elevation above the terrain camera's focal plane, away from the "
+                                            "ground (the Earth's limb is 17 deg below the horizontal at 296 km)")
+    sigma_systematic_um: float = spec(2.3, ge=0.0, le=1000.0,
+                                      doc="the photo coordinates' residual systematic errors after correction, per axis "
+                                          "(refraction, calibration, comparator, mechanisms: GOPSS Table 3-3 without film "
+                                          "distortion, which the reseau correction propagates per point; `stellarframe "
+                                          "budget` measures them for a scene)")
+    window_spp: int = spec(256, kind="int", ge=1, le=1_000_000,
+                           doc="Mitsuba samples per pixel of the windowed read-out (stratified)")
+
+
+@dataclass(frozen=True, kw_only=True)
 class Effects:
     aberration: bool = spec(True, kind="bool")
     refraction: bool = spec(False, kind="bool")
@@ -344,11 +368,11 @@ TABLES = MappingProxyType({
     "scene": SceneInfo, "camera": Camera, "attitude": Attitude, "platform": Platform, "sky": Sky,
     "optics": Optics, "detector": Detector, "atmosphere": Atmosphere, "film": Film, "terrain": Terrain,
     "adjustment": Adjustment, "effects": Effects, "render": RenderSettings, "measure": MeasureSettings,
-    "calibration": Calibration,
+    "calibration": Calibration, "mission": Mission,
 })
 #: Tables that belong to one scene kind only (the others belong to both; their keys may still be of one kind).
 TABLE_SCENES = MappingProxyType({"sky": STELLAR, "film": TERRAIN, "terrain": TERRAIN, "adjustment": TERRAIN,
-                                 "calibration": STELLAR})
+                                 "calibration": STELLAR, "mission": TERRAIN})
 #: (table, key) -> dataclass of nested sub-tables.
 SUBTABLES = MappingProxyType({("camera", "distortion"): Distortion})
 REQUIRED_TABLES = ("scene", "camera", "attitude")
@@ -373,4 +397,5 @@ class Scene:
     render: RenderSettings = field(default_factory=RenderSettings)
     measure: MeasureSettings = field(default_factory=MeasureSettings)
     calibration: Calibration = field(default_factory=Calibration)
+    mission: Mission = field(default_factory=Mission)
     source: str = "<memory>"

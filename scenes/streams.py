@@ -25,6 +25,9 @@ STREAMS = MappingProxyType({
     "pointing": 5,              # the exposure's true pointing about the scene's attitude (pipeline/stellar.py)
     # the terrain frame (terrain scenes)
     "film": 7, "scanner": 8, "reseau": 9, "landmarks": 10, "dem": 11, "albedo": 12, "noise": 13, "unflatness": 14,
+    # the mission (scenes/mission.py, pipeline/mission.py)
+    "mission_landmarks": 20, "relative_orientation": 21, "mission_stellar": 22, "mission_windows": 23,
+    "mission_calibration": 24, "mission_ephemeris": 25, "mission_trial": 26,
     # studies
     "budget": 88, "budget_spacing": 89, "gopss_case": 91, "triangulate_case": 92, "triangulate_trial": 93,
 })

@@ -21,7 +21,8 @@ from .frame_geometry import frame_geometry
 from .model import Scene
 from .terrain import TerrainSource, terrain_source
 
-__all__ = ["Landmarks", "TerrainFrame", "terrain_frame", "height_bounds", "TOP_MARGIN_M"]
+__all__ = ["Landmarks", "TerrainFrame", "terrain_frame", "landmarks_at", "ground_of_plate", "frame_footprint_deg",
+           "height_bounds", "TOP_MARGIN_M"]
 
 #: rays are handed to the renderer this far above the highest ground (landmark targets included)
 TOP_MARGIN_M = 50.0
@@ -92,6 +93,15 @@ def _ground(cam: FrameCamera, u, v, h_m: float, t: float = 0.5) -> np.ndarray:
     return straight_to_radius(og, np.stack(d, axis=-1), cam.geom.r_surface_m + h_m) + e
 
 
+def ground_of_plate(cam: FrameCamera, x_mm, y_mm, h_m: float) -> np.ndarray:
+    """Local points (n, 3) at height ``h_m`` on the mid-exposure rays of plate points (n,) mm of the
+    *nominal* camera (no refraction, aberration, distortion or film): where a target placed at that
+    plate position lies, whichever effects a scene turns on."""
+    nom = _nominal(cam)
+    u, v = nom.pixel_from_plate(np.asarray(x_mm, float), np.asarray(y_mm, float))
+    return _ground(nom, u, v, h_m)
+
+
 def _nominal(cam: FrameCamera) -> FrameCamera:
     from dataclasses import replace
 
@@ -146,7 +156,16 @@ def _landmarks(scene: Scene, frame_pixels, cam: FrameCamera, src: TerrainSource)
     # stay on the same ground whichever effects a scene turns on
     ground = _ground(_nominal(cam), u, v, t.mean_height_m)
     lat_r, lon_r, _ = geodetic_from_ecef(cam.geom.ecef_from_local(ground))
-    lat, lon = np.degrees(lat_r), np.degrees(lon_r)
+    return landmarks_at(scene, cam, src, np.degrees(lat_r), np.degrees(lon_r), [f"gcp {i + 1}" for i in range(n)])
+
+
+def landmarks_at(scene: Scene, cam: FrameCamera, src: TerrainSource, lat_deg, lon_deg, ids: list) -> Landmarks:
+    """Targets at geodetic places (n,) deg on the ground of ``src``, in the frame of ``cam``: each floats
+    :data:`TARGET_LIFT_M` above the highest DEM node under it and its surround (the same ground whichever
+    frame sees it, so that several exposures can share one set)."""
+    t = scene.terrain
+    lat, lon = np.asarray(lat_deg, float), np.asarray(lon_deg, float)
+    n = len(lat)
     dem = src.dem
     half = 1.6 * t.landmark_size_m  # beyond the black surround's radius (1.5 diameters), with room
     h = np.empty(n)
@@ -163,22 +182,40 @@ def _landmarks(scene: Scene, frame_pixels, cam: FrameCamera, src: TerrainSource)
     local = g.local_from_ecef(ecef)
     east_e, north_e, _ = enu_basis(la, lo)
     R = g.R_local_from_ecef
-    return Landmarks([f"gcp {i + 1}" for i in range(n)], lat, lon, h, ecef, local, east_e @ R.T, north_e @ R.T,
-                     t.landmark_size_m)
+    return Landmarks(list(ids), lat, lon, h, ecef, local, east_e @ R.T, north_e @ R.T, t.landmark_size_m)
 
 
-def terrain_frame(scene: Scene) -> TerrainFrame:
-    """Assemble the frame of a terrain scene (camera, ground over the footprint, landmarks)."""
-    h_lo, h_hi = height_bounds(scene)
+def _camera(scene: Scene) -> FrameCamera:
+    _, h_hi = height_bounds(scene)
     geom = frame_geometry(scene)
-    h_top = h_hi + TOP_MARGIN_M
     try:
-        cam = FrameCamera(scene, h_top, geom)
+        return FrameCamera(scene, h_hi + TOP_MARGIN_M, geom)
     except ValueError as exc:
         raise SceneError(f"degenerate geometry: {exc}", file=scene.source, table="attitude", key="omega_deg") from None
+
+
+def frame_footprint_deg(scene: Scene) -> tuple:
+    """(lat_min, lat_max, lon_min, lon_max) deg of the ground a terrain scene's whole frame sees (with the
+    margin its terrain source is given)."""
+    h_lo, h_hi = height_bounds(scene)
     c = scene.camera
-    whole = (0, 0, c.width_px, c.height_px)
-    fp = _footprint(cam, h_lo, h_hi, whole, 1000.0)
-    src = terrain_source(scene, fp)
+    return _footprint(_camera(scene), h_lo, h_hi, (0, 0, c.width_px, c.height_px), 1000.0)
+
+
+def terrain_frame(scene: Scene, *, ground_footprint_deg: tuple | None = None) -> TerrainFrame:
+    """Assemble the frame of a terrain scene (camera, ground over the footprint, landmarks).
+
+    ``ground_footprint_deg``: the extent of the ground grid (it must hold the frame's footprint); frames
+    that share it see the same DEM and albedo nodes (a fractal grid is anchored at its extent's corner),
+    as the exposures of one mission must."""
+    cam = _camera(scene)
+    c = scene.camera
+    h_lo, h_hi = height_bounds(scene)
+    fp = _footprint(cam, h_lo, h_hi, (0, 0, c.width_px, c.height_px), 1000.0)
+    if ground_footprint_deg is not None:
+        g = ground_footprint_deg
+        if not (g[0] <= fp[0] and g[1] >= fp[1] and g[2] <= fp[2] and g[3] >= fp[3]):
+            raise ValueError(f"the ground extent {g} does not hold the frame's footprint {fp}")
+    src = terrain_source(scene, fp if ground_footprint_deg is None else tuple(ground_footprint_deg))
     lm = _landmarks(scene, (c.width_px, c.height_px), cam, src)
     return TerrainFrame(scene, cam, src, lm, fp)
