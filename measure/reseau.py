@@ -76,6 +76,35 @@ class CrossFit:
 _NO_FIT = CrossFit(math.nan, math.nan, math.nan, math.nan, math.nan, math.nan, math.nan, False, 0.0)
 
 
+#: residual lags (px) over which the cross fit's covariance sums the residuals' correlation
+CORRELATION_LAG_PX = 8
+
+
+def _sandwich_covariance(J: np.ndarray, res: np.ndarray, shape: tuple, lag_px: int = CORRELATION_LAG_PX) -> np.ndarray:
+    """Covariance of a least-squares fit whose residuals are spatially correlated (ground texture that the
+    model's background cannot follow, film grain blurred by the scan): the sandwich
+    ``B (sum_l w_l C(l) M(l)) B`` with ``B = (J^T J)^-1``, ``C(l)`` the residuals' autocovariance at lag l,
+    ``M(l) = sum_p J(p) J(p + l)^T`` and Bartlett weights ``w_l`` over lags up to ``lag_px`` (the spatial
+    form of Newey and West's estimator; with white residuals it is the usual ``s^2 (J^T J)^-1``, scaled by
+    n / (n - p) for the parameters fitted). Why by hand: no library computes it on an image grid."""
+    n, p = J.shape
+    H, W = shape
+    R = res.reshape(H, W)
+    Ji = J.T.reshape(p, H, W)
+    B = np.linalg.inv(J.T @ J)
+    meat = np.zeros((p, p))
+    for dy in range(-lag_px, lag_px + 1):
+        for dx in range(-lag_px, lag_px + 1):
+            ys, yd = slice(max(0, -dy), H - max(0, dy)), slice(max(0, dy), H - max(0, -dy) if dy < 0 else H)
+            xs, xd = slice(max(0, -dx), W - max(0, dx)), slice(max(0, dx), W - max(0, -dx) if dx < 0 else W)
+            w = (1 - abs(dx) / (lag_px + 1)) * (1 - abs(dy) / (lag_px + 1))
+            c = float(np.sum(R[ys, xs] * R[yd, xd])) / n
+            M = np.einsum("aij,bij->ab", Ji[:, ys, xs], Ji[:, yd, xd])
+            meat += w * c * M
+    meat = 0.5 * (meat + meat.T)
+    return B @ meat @ B * n / max(n - p, 1)
+
+
 def fit_cross(img: np.ndarray, u0: float, v0: float, arm_px: float, half_px: float, *, free_shape: bool = False,
               background: np.ndarray | None = None) -> CrossFit:
     """Least-squares centre of a dark cross near (u0, v0), a :class:`CrossFit`.
@@ -119,14 +148,17 @@ def fit_cross(img: np.ndarray, u0: float, v0: float, arm_px: float, half_px: flo
     dof = max(J.shape[0] - J.shape[1], 1)
     s2 = float(np.sum(r.fun**2)) / dof
     try:
-        cov = np.linalg.inv(J.T @ J) * s2
+        cov_white = np.linalg.inv(J.T @ J) * s2
+        # the centre's sigmas count the residuals' correlation; the line's detection (its depth's SNR, which
+        # picks the background model and accepts the mark) stays the white-noise test it was tuned as
+        cov = _sandwich_covariance(J, r.fun, sub.shape)
     except np.linalg.LinAlgError:
         return _NO_FIT
     su, sv = math.sqrt(max(cov[0, 0], 0)), math.sqrt(max(cov[1, 1], 0))
     uc, vc, depth = r.x[:3]
     arm, half = (r.x[6], r.x[7]) if free_shape else (arm_px, half_px)
     ok = bool(r.success) and depth > 0.05 and abs(uc - u0) < 2.5 and abs(vc - v0) < 2.5
-    snr = float(depth / math.sqrt(max(cov[2, 2], 1e-30)))
+    snr = float(depth / math.sqrt(max(cov_white[2, 2], 1e-30)))
     return CrossFit(float(uc), float(vc), su, sv, float(depth), float(arm), float(half), ok, snr)
 
 

@@ -48,7 +48,8 @@ from stellarframe.scenes.model import Scene
 from stellarframe.scenes.streams import stream_seed
 from stellarframe.scenes.terrain_frame import terrain_frame
 
-__all__ = ["TABLE_3_3_UM", "SPEC_UM", "run_budget", "spacing_study"]
+__all__ = ["TABLE_3_3_UM", "SPEC_UM", "run_budget", "spacing_study", "residual_systematics_um",
+           "simulated_distortion_calibration"]
 
 #: GOPSS Table 3-3, residual errors after correction, microns
 TABLE_3_3_UM = MappingProxyType({"film_distortion": 1.5, "refraction": 0.6, "camera_calibration": 1.5, "aberration": 0.0,
@@ -130,6 +131,24 @@ def _ray_source(scene: Scene, fr, seed: int, effect: str) -> tuple[float, float]
     return _rms_um(mx - x, my - y), _rms_um(cx - x, cy - y)
 
 
+def simulated_distortion_calibration(scene: Scene, rng, n_points: int, sigma_um: float) -> np.ndarray:
+    """The lens-distortion coefficients (k1, k2, p1, p2) of a simulated pre-flight calibration: ``n_points``
+    points of known direction anywhere in the format, read with ``sigma_um`` per axis."""
+    cam = scene.camera
+    coeffs = np.array(cam.distortion.coefficients(), float)
+    f = cam.focal_length_mm
+    from stellarframe.measure.systematic import distort_plate
+
+    w = cam.width_px * cam.pixel_pitch_um * 1e-3 / 2
+    h = cam.height_px * cam.pixel_pitch_um * 1e-3 / 2
+    cx_, cy_ = rng.uniform(-w, w, n_points), rng.uniform(-h, h, n_points)
+    dx, dy = distort_plate(cx_, cy_, coeffs, f, cam.principal_point_mm)
+    dx = dx + rng.normal(0, sigma_um * 1e-3, n_points)
+    dy = dy + rng.normal(0, sigma_um * 1e-3, n_points)
+    est, _ = calibrate_distortion(cx_, cy_, dx, dy, f, n_coeffs=4, pp_mm=cam.principal_point_mm)
+    return est
+
+
 def _calibration(scene: Scene, rng, n_points: int, sigma_um: float) -> tuple[float, float]:
     cam = scene.camera
     coeffs = np.array(cam.distortion.coefficients(), float)
@@ -138,16 +157,45 @@ def _calibration(scene: Scene, rng, n_points: int, sigma_um: float) -> tuple[flo
 
     x, y = _grid(scene)
     mx, my = distort_plate(x, y, coeffs, f, cam.principal_point_mm)
-    # the calibration: points of known direction anywhere in the format, read with noise
-    w = cam.width_px * cam.pixel_pitch_um * 1e-3 / 2
-    h = cam.height_px * cam.pixel_pitch_um * 1e-3 / 2
-    cx_, cy_ = rng.uniform(-w, w, n_points), rng.uniform(-h, h, n_points)
-    dx, dy = distort_plate(cx_, cy_, coeffs, f, cam.principal_point_mm)
-    dx = dx + rng.normal(0, sigma_um * 1e-3, n_points)
-    dy = dy + rng.normal(0, sigma_um * 1e-3, n_points)
-    est, _ = calibrate_distortion(cx_, cy_, dx, dy, f, n_coeffs=4, pp_mm=cam.principal_point_mm)
+    est = simulated_distortion_calibration(scene, rng, n_points, sigma_um)
     ux, uy = undistort_plate(mx, my, est, f, cam.principal_point_mm)
     return _rms_um(mx - x, my - y), _rms_um(ux - x, uy - y)
+
+
+def residual_systematics_um(scene: Scene, *, trials: int = 8, calibration_points: int = 200,
+                            calibration_sigma_um: float = 1.0, mensuration_targets: int = 0) -> dict:
+    """What the operational corrections leave in a measured photo coordinate besides the errors measurement
+    propagates point by point (the marks' and the point's own): per source the rms per axis (um) over
+    ``trials`` draws, and their root sum square ``total_um``. Film: the reseau interpolation of the film's
+    deformation with perfect marks; mechanisms: film unflatness after the reseau correction; calibration:
+    the simulated pre-flight distortion calibration; refraction and aberration: the models against the ray
+    traced truth; mensuration (with ``mensuration_targets`` > 0): rendered targets centroided against their
+    truth (:func:`mensuration_um`: the target centroid's own error, which its stated sigma, from the pixel
+    noise alone, leaves out). The budget of the camera design, the same for every trial."""
+    fr = terrain_frame(scene)
+    geom = fr.camera.geom
+    method = "bilinear" if scene.measure.reseau_correction == "local" else "poly10"
+    per: dict[str, list] = {k: [] for k in ("film_interpolation", "camera_mechanisms", "camera_calibration",
+                                            "refraction", "aberration")}
+    for t in range(trials):
+        seed = stream_seed(scene.scene.seed, "budget", t)
+        rng = np.random.default_rng(seed)
+        per["film_interpolation"].append(_film_like(scene, geom, seed, 0.0, method, rng, unflatness_um=0.0,
+                                                    reseau_calibration_um=0.0, image_motion_um=(0.0, 0.0))[1])
+        per["camera_mechanisms"].append(_film_like(
+            scene, geom, seed, 0.0, method, rng, shrinkage_ppm=0.0, copy_shrinkage_ppm=0.0,
+            shrinkage_anisotropy_ppm=0.0, thermal_delta_f=0.0, humidity_delta_pct=0.0, random_distortion_um=0.0,
+            scanner_error_um=0.0, scanner_rotation_deg=0.0, reseau_error_um=0.0, reseau_calibration_um=0.0)[1])
+        per["camera_calibration"].append(_calibration(scene, rng, calibration_points, calibration_sigma_um)[1])
+    if scene.effects.refraction:
+        per["refraction"].append(_ray_source(scene, fr, scene.scene.seed, "refraction")[1])
+    if scene.effects.aberration:
+        per["aberration"].append(_ray_source(scene, fr, scene.scene.seed, "aberration")[1])
+    if mensuration_targets > 0:
+        per["mensuration"] = [mensuration_um(scene, stream_seed(scene.scene.seed, "budget", 0), mensuration_targets,
+                                             flat=False)]
+    rms = {k: float(np.sqrt(np.mean(np.square(v)))) if v else 0.0 for k, v in per.items()}
+    return {"sources_um": rms, "total_um": float(math.sqrt(sum(v**2 for v in rms.values()))), "trials": trials}
 
 
 def _comparator(scene: Scene, geom, seed: int, rng, sigma_um: float) -> tuple[float, float]:
@@ -197,14 +245,15 @@ def measured_mark_sigma_px(scene: Scene, work: Path) -> tuple[float, dict]:
                                              "rms_error_per_axis_px": float(np.sqrt(np.mean(err**2)))}
 
 
-def mensuration_um(scene: Scene, seed: int, n_targets: int) -> float:
-    """Render landmark windows (film grain on, every effect on) and centroid them against the truth."""
+def mensuration_um(scene: Scene, seed: int, n_targets: int, *, flat: bool = True) -> float:
+    """Render landmark windows (film grain on, every effect on) and centroid them against the truth; on flat
+    ground (the budget's mensuration) or on the scene's own relief (``flat`` False)."""
     from stellarframe.render.mitsuba_frame import render_tile
     from stellarframe.render.tiles import finish_tile
     from .terrain import terrain_truth
 
     sc = dataclasses.replace(scene, scene=dataclasses.replace(scene.scene, seed=seed),
-                             terrain=dataclasses.replace(scene.terrain, flat=True))
+                             terrain=dataclasses.replace(scene.terrain, flat=flat or scene.terrain.flat))
     fr = terrain_frame(sc)
     tr = terrain_truth(fr)
     pitch_mm = sc.camera.pixel_pitch_um * 1e-3

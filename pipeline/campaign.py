@@ -30,6 +30,7 @@ from stellarframe.scenes.errors import SceneError, StellarframeInputError
 from stellarframe.scenes.loader import apply_overrides, parse_override, parse_scene, scene_hash, scene_to_dict
 from stellarframe.scenes.model import Scene
 
+from .outputs import write_parquet
 from .scheduling import dask_client, progress_bar
 
 __all__ = ["parse_sweeps", "trial_seed", "run_campaign", "run_batch", "summarise", "ANGLES"]
@@ -188,21 +189,6 @@ def _write_json_atomic(path: Path, obj) -> None:
     os.replace(tmp, path)
 
 
-def _write_parquet(path: Path, rows: list[dict]) -> None:
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    cols = {k: [r[k] for r in rows] for k in rows[0]}
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        pq.write_table(pa.table(cols), tmp)
-        os.replace(tmp, path)  # atomic: a reader sees the whole batch or nothing
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
 def run_campaign(base: Scene, out: Path, trials: int, sweeps: list, *, scheduler: str | None = None,
                  batch_size: int = 20, mode: str = "frames", workers: int | None = None) -> dict:
     """Run (or resume) a campaign into ``out``; returns the summary."""
@@ -253,7 +239,7 @@ def run_campaign(base: Scene, out: Path, trials: int, sweeps: list, *, scheduler
             for fut in as_completed(futs):
                 i = futs[fut]
                 rows = fut.result()
-                _write_parquet(bdir / f"batch-{i:05d}.parquet", rows)
+                write_parquet(bdir / f"batch-{i:05d}.parquet", rows)
                 done_trials += len(rows)
                 progress_bar(done_trials, len(specs))
         finally:

@@ -96,6 +96,14 @@ def build_parser() -> argparse.ArgumentParser:
     tg.add_argument("scene"); tg.add_argument("--out", required=True)
     tg.add_argument("--trials", type=int, default=None, help="Monte Carlo trials (default: adjustment.trials)")
     scene_opts(tg)
+    mi = sub.add_parser("mission", help="the GOPSS system from pixels: terrain and stellar frames rendered, measured and "
+                                        "adjusted together: solution.json, landmarks.csv, report.html")
+    mi.add_argument("scene"); mi.add_argument("--out", required=True)
+    mi.add_argument("--trials", type=int, default=None, help="Monte Carlo trials (resumable): trials.parquet, "
+                                                            "campaign.json")
+    mi.add_argument("--workers", type=int, default=None, help="local Dask worker processes (default 2)")
+    mi.add_argument("--scheduler", default=None, help="a Dask scheduler address instead of a local cluster")
+    scene_opts(mi)
     rs = sub.add_parser("reseau", help="find and measure the reseau crosses of a scan: reseau.csv, reseau.json")
     rs.add_argument("image", help="a scan (TIFF, PNG, FITS) or a rendered frame.zarr")
     rs.add_argument("--rows", type=int, required=True, help="cross rows (along v)")

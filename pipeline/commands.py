@@ -18,7 +18,7 @@ from stellarframe.render.detector import saturation_adu
 
 __all__ = ["cmd_render", "cmd_triangulate", "cmd_budget", "cmd_reseau", "cmd_measure", "cmd_adjust", "cmd_run",
            "cmd_precision", "cmd_solve", "cmd_centroid_test",
-           "cmd_campaign"]
+           "cmd_campaign", "cmd_mission"]
 
 
 def _scene(args, path=None):
@@ -481,4 +481,61 @@ def cmd_campaign(args) -> int:
         print(f"FAILED {t}")
     print(f"{'all tests pass' if summary['all_tests_pass'] else str(len(summary['failed_tests'])) + ' test(s) fail'}; "
           f"outputs in {out.resolve()}")
+    return 0
+
+
+def cmd_mission(args) -> int:
+    from .mission import fly
+    from .mission_campaign import COORDS, FT_PER_M, run_mission_campaign
+    from .mission_report import write_mission_report
+    from .triangulate import run_triangulation, solution_record
+
+    scene = _scene(args)
+    if args.trials is not None and args.trials < 2:
+        raise StellarframeInputError(f"--trials must be >= 2 for a Monte Carlo campaign, got {args.trials}")
+    out = OutputDir(args.out)  # checks the target before any work
+    run = fly(scene)
+    _, _, _, geo = run_triangulation(scene)
+    campaign = None
+    if args.trials:
+        campaign = run_mission_campaign(scene, Path(args.out), args.trials, scheduler=args.scheduler,
+                                        workers=args.workers)
+    rec = run.record
+    summary = {"case": rec["case"], "frames": rec["frames"], "points": rec["landmarks"], "landmarks": rec["landmarks"],
+               "control_points": 0, "observations": rec["observations"], "sigma0_sq": rec["sigma0_sq"],
+               "redundancy": rec["redundancy"], "chi2_pvalue": rec["chi2_pvalue"], "iterations": rec["iterations"]}
+    sol_rec = solution_record(run.design, run.solution, summary, None)
+    sol_rec["mission"] = rec
+    sol_rec["knowledge"] = rec["knowledge"]
+    sol_rec["geometric_simulation"] = {"command": "stellarframe triangulate", "landmark_sigma_m": geo["landmark_sigma_m"],
+                                       "sigma_image_um": scene.adjustment.sigma_image_um,
+                                       "sigma_stellar_arcsec": scene.adjustment.sigma_stellar_arcsec}
+    with out as stage:
+        write_json(stage / "solution.json", sol_rec)
+        write_csv(stage / "landmarks.csv", run.landmarks)
+        if campaign is not None:
+            from .outputs import write_parquet
+
+            write_parquet(stage / "trials.parquet", campaign["rows"])
+            write_json(stage / "campaign.json", campaign["summary"])
+        write_json(stage / "provenance.json", provenance(scene, command="mission", renderer="mitsuba",
+                                                         inputs={"trials": args.trials or 0,
+                                                                 "knowledge": rec["knowledge"]}))
+        write_mission_report(stage, scene, rec, run.landmarks, None if campaign is None else campaign["summary"],
+                             geo["landmark_sigma_m"])
+    c = run.landmarks
+    print(f"{scene.scene.name}: {rec['case']}, {rec['frames']} frames, {rec['landmarks']} landmarks from pixels; "
+          f"s0^2 {rec['sigma0_sq']:.3f} (redundancy {rec['redundancy']}, chi2 p {rec['chi2_pvalue']:.3f})")
+    for k in COORDS:
+        print(f"  {k:6s} rms error {np.sqrt(np.mean(c[f'error_{k}_m'] ** 2)):7.2f} m, predicted sigma "
+              f"{np.sqrt(np.mean(c[f'sigma_{k}_m'] ** 2)):7.2f} m ({np.sqrt(np.mean(c[f'sigma_{k}_m'] ** 2)) * FT_PER_M:.1f} ft)")
+    if campaign is not None:
+        sm = campaign["summary"]
+        print(f"Monte Carlo: {sm['trials_ok']} of {sm['trials']} trials")
+        for k in COORDS:
+            p = sm["landmarks"][k]["pooled"]
+            print(f"  {k:6s} pooled sigma ratio {p['sigma_ratio']['value']:.3f} (band {p['sigma_ratio']['band'][0]:.3f}-"
+                  f"{p['sigma_ratio']['band'][1]:.3f}), bias z {p['bias_z']['value']:+.2f}")
+        print(f"  {len(sm['failures'])} failed tests" + (": " + "; ".join(sm["failures"][:6]) if sm["failures"] else ""))
+    print(f"outputs in {Path(args.out).resolve()}")
     return 0

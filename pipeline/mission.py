@@ -38,7 +38,6 @@ import numpy as np
 from stellarframe.adjust.attitude import euler_jacobian
 from stellarframe.adjust.frame_adjustment import FrameDesign, Observations, build_and_solve
 from stellarframe.adjust.orbit import OrbitArc, elements_covariance, elements_from_state
-from stellarframe.measure.systematic import calibrate_distortion, distort_plate
 from stellarframe.measure.terrain_points import (PlateCorrections, cell_corners, film_corrected_mm, ideal_photo_mm,
                                                  measure_cross, measure_target)
 from stellarframe.render.terrain_windows import render_window
@@ -53,22 +52,26 @@ from stellarframe.scenes.streams import stream
 from stellarframe.scenes.timescales import parse_epoch_utc
 from stellarframe.scenes.units import RAD_PER_ARCSEC
 
+from .budget import residual_systematics_um, simulated_distortion_calibration
 from .stellar import simulate_stellar
 from .triangulate import landmark_columns
 
-__all__ = ["LocalDatum", "TeamAttitude", "MissionRun", "fly", "stellar_attitudes", "CALIBRATION_POINTS",
+__all__ = ["LocalDatum", "TeamAttitude", "MissionRun", "fly", "systematic_sigma_um", "stellar_attitudes", "CALIBRATION_POINTS",
            "CALIBRATION_SIGMA_UM", "POINTING_PX"]
 
 #: the pre-flight distortion calibration the team holds: points of known direction over the format, read
 #: to this sigma (a collimator bank; GOPSS 3.2.3: "calibration data")
 CALIBRATION_POINTS = 200
 CALIBRATION_SIGMA_UM = 1.0
+#: targets rendered and centroided against their truth for the mensuration term of the systematics budget
+MENSURATION_TARGETS = 8
 #: the operator points at a target to within this many pixels (uniform, per axis)
 POINTING_PX = 1.5
 #: window margins beyond the target's surround and the cross's arm, px
 _MARGIN_PX = 4
-#: a cross window holds the template (arm + 2) and its search (3 px) about the nominal place, with room
-_CROSS_MARGIN_PX = 8
+#: the crosses are searched this far (mm) about their nominal scan places: the film's shrinkage (500 + 200 ppm,
+#: docs/conventions.md "Physics") moves the format's edge crosses by up to 0.16 mm
+CROSS_SEARCH_MM = 0.3
 _D = np.diag([1.0, -1.0, -1.0])
 
 
@@ -186,21 +189,6 @@ def _angles_jacobian(R_cam_from_L: np.ndarray, O: np.ndarray, step: float = 1e-7
     return J
 
 
-def _team_distortion(scene: Scene, rng) -> np.ndarray:
-    """The distortion coefficients of the team's pre-flight calibration: :data:`CALIBRATION_POINTS` points of
-    known direction anywhere in the format, read with :data:`CALIBRATION_SIGMA_UM` (as budget.py does)."""
-    cam = scene.camera
-    coeffs = np.array(cam.distortion.coefficients(), float)
-    f = cam.focal_length_mm
-    w = cam.width_px * cam.pixel_pitch_um * 1e-3 / 2
-    h = cam.height_px * cam.pixel_pitch_um * 1e-3 / 2
-    x, y = rng.uniform(-w, w, CALIBRATION_POINTS), rng.uniform(-h, h, CALIBRATION_POINTS)
-    dx, dy = distort_plate(x, y, coeffs, f, cam.principal_point_mm)
-    noise = rng.normal(0, CALIBRATION_SIGMA_UM * 1e-3, (2, CALIBRATION_POINTS))
-    est, _ = calibrate_distortion(x, y, dx + noise[0], dy + noise[1], f, n_coeffs=4, pp_mm=cam.principal_point_mm)
-    return est
-
-
 def _ephemeris(truth: MissionTruth, rng) -> dict:
     """The team's ephemeris and the frames it defines: elements (true and as known), their covariance,
     the datum L, the arc, and per exposure the stations, Earth-fixed velocities and systems O_j in L."""
@@ -236,7 +224,7 @@ def _window_half(radius_px: float) -> int:
 
 
 def _measure_frame(truth: MissionTruth, j: int, corr: PlateCorrections, scene: Scene, points: list,
-                   rng, timings: dict) -> list:
+                   rng, timings: dict, sigma_sys_um: float) -> list:
     """Measure exposure j's landmark targets ``points`` (indices) and their cells' crosses: per point
     (index, ideal x, y mm, covariance (2, 2) mm^2, record)."""
     e = truth.exposures[j]
@@ -251,6 +239,9 @@ def _measure_frame(truth: MissionTruth, j: int, corr: PlateCorrections, scene: S
     calibration = {(int(r), int(c)): (float(x), float(y), film.reseau_calibration_um * 1e-3)
                    for r, c, (x, y) in zip(reseau.rows, reseau.cols, reseau.calibrated_mm)}
     arm_px = film.reseau_arm_mm / pitch_mm
+    search_px = int(math.ceil(CROSS_SEARCH_MM / pitch_mm))
+    # a cross window holds the template (arm + 2 px) at every place of the search, with 2 px to spare
+    cross_half_px = int(math.ceil(arm_px)) + 4 + search_px
     half_line_px = 0.5 * film.reseau_line_um * 1e-3 / pitch_mm
     # where the targets are (truth): only to place the operator's windows
     u_t, v_t, _ = fr.camera.project(fr.landmarks.local_m[points])
@@ -279,10 +270,10 @@ def _measure_frame(truth: MissionTruth, j: int, corr: PlateCorrections, scene: S
                 un = cu + reseau.nominal_mm[m, 0] / pitch_mm
                 vn = cv - reseau.nominal_mm[m, 1] / pitch_mm
                 t0 = time.perf_counter()
-                w = render_window(fr, int(round(un)), int(round(vn)), int(math.ceil(arm_px)) + _CROSS_MARGIN_PX,
-                                  10_000 + int(m), spp=spp)
+                w = render_window(fr, int(round(un)), int(round(vn)), cross_half_px, 10_000 + int(m),
+                                  spp=scene.mission.reseau_window_spp)
                 timings["render_s"] += time.perf_counter() - t0
-                crosses[key] = measure_cross(w, un, vn, arm_px, half_line_px)
+                crosses[key] = measure_cross(w, un, vn, arm_px, half_line_px, search_px=search_px)
             fits.append(crosses[key])
         if sum(c.ok for c in fits) < 3:
             rec["flag"] = "fewer than 3 reseau crosses measured in the cell"
@@ -290,7 +281,7 @@ def _measure_frame(truth: MissionTruth, j: int, corr: PlateCorrections, scene: S
             continue
         c = film_corrected_mm(tm, fits, reseau.rows[q], reseau.cols[q], calibration)
         x, y = ideal_photo_mm(c.x_mm, c.y_mm, corr)
-        s2 = scene.mission.sigma_systematic_um**2 * 1e-6
+        s2 = sigma_sys_um**2 * 1e-6
         cov = np.diag([c.sigma_x_mm[0] ** 2 + s2, c.sigma_y_mm[0] ** 2 + s2])
         rec.update({"x_mm": float(x[0]), "y_mm": float(y[0]), "sigma_film_um": [float(c.sigma_x_mm[0] * 1e3),
                                                                               float(c.sigma_y_mm[0] * 1e3)],
@@ -307,8 +298,24 @@ def _measure_frame(truth: MissionTruth, j: int, corr: PlateCorrections, scene: S
     return out
 
 
-def fly(scene: Scene, *, catalog: Catalog | None = None) -> MissionRun:
-    """One mission trial from pixels (the module docstring); the scene's seed draws every random part."""
+def systematic_sigma_um(scene: Scene) -> tuple[float, dict | None]:
+    """The residual systematic sigma per photo coordinate (um) the team books: ``mission.sigma_systematic_um``
+    when the scene gives it, else the camera design's budget (:func:`~.budget.residual_systematics_um`,
+    with the same pre-flight calibration as the trials); with that budget's record."""
+    if scene.mission.sigma_systematic_um is not None:
+        return float(scene.mission.sigma_systematic_um), None
+    b = residual_systematics_um(scene, calibration_points=CALIBRATION_POINTS, calibration_sigma_um=CALIBRATION_SIGMA_UM,
+                                mensuration_targets=MENSURATION_TARGETS)
+    return b["total_um"], b
+
+
+def fly(scene: Scene, *, catalog: Catalog | None = None, sigma_systematic_um: float | None = None) -> MissionRun:
+    """One mission trial from pixels (the module docstring); the scene's seed draws every random part.
+    ``sigma_systematic_um``: the booked residual systematics (:func:`systematic_sigma_um` of the scene when
+    None; a campaign computes it once)."""
+    budget = None
+    if sigma_systematic_um is None:
+        sigma_systematic_um, budget = systematic_sigma_um(scene)
     t_start = time.perf_counter()
     catalog = catalog or load_hipparcos()
     a = scene.adjustment
@@ -324,7 +331,7 @@ def fly(scene: Scene, *, catalog: Catalog | None = None) -> MissionRun:
     cam = scene.camera
     pp_team = np.asarray(cam.principal_point_mm) + cal_rng.normal(0, a.sigma_principal_point_um * 1e-3, 2)
     f_team = cam.focal_length_mm + cal_rng.normal(0, a.sigma_focal_um * 1e-3)
-    dist_team = _team_distortion(scene, cal_rng)
+    dist_team = simulated_distortion_calibration(scene, cal_rng, CALIBRATION_POINTS, CALIBRATION_SIGMA_UM)
     # 2. the stellar cameras
     att = stellar_attitudes(truth, catalog, a.sigma_relative_arcsec * RAD_PER_ARCSEC)
     t_stellar = time.perf_counter()
@@ -354,7 +361,8 @@ def fly(scene: Scene, *, catalog: Catalog | None = None) -> MissionRun:
             v_cam_m_s=R_team_L[j] @ eph["velocity_local_m_s"][j], distortion_on=eff.distortion,
             aberration_on=eff.aberration, refraction_on=eff.refraction)
         seen = [i for i in range(len(truth.landmark_ids)) if abs(int(truth.model_of_landmark[i]) - j) <= 1]
-        for i, x, y, c, rec in _measure_frame(truth, j, corr, scene, seen, win_rng, timings):
+        for i, x, y, c, rec in _measure_frame(truth, j, corr, scene, seen, win_rng, timings,
+                                                  sigma_systematic_um):
             point_recs.append(rec)
             if c is None:
                 continue
@@ -415,7 +423,7 @@ def fly(scene: Scene, *, catalog: Catalog | None = None) -> MissionRun:
         "team": {"principal_point_error_um": ((pp_team - cam.principal_point_mm) * 1e3).tolist(),
                  "focal_error_um": float((f_team - cam.focal_length_mm) * 1e3),
                  "distortion": dist_team.tolist(), "distortion_true": list(cam.distortion.coefficients())[:4],
-                 "sigma_systematic_um": scene.mission.sigma_systematic_um,
+                 "sigma_systematic_um": sigma_systematic_um, "systematics_budget": budget,
                  "sigma_relative_arcsec": a.sigma_relative_arcsec},
         "timings": {"truth_s": t_truth - t_start, "stellar_s": t_stellar - t_truth, "terrain_s": t_terrain - t_stellar,
                     "terrain_render_s": timings["render_s"], "solve_s": t_solve,

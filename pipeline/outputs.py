@@ -20,7 +20,7 @@ from stellarframe.scenes.errors import StellarframeInputError
 from stellarframe.scenes.tables import read_csv, write_csv
 
 # write_csv and read_csv are scenes/tables.py's, named here too for the stages' callers
-__all__ = ["OutputDir", "write_csv", "write_json", "read_csv", "to_jsonable"]
+__all__ = ["OutputDir", "write_csv", "write_json", "write_parquet", "read_csv", "to_jsonable"]
 
 
 class OutputDir:
@@ -83,3 +83,21 @@ def to_jsonable(obj):
 
 def write_json(path: Path, obj) -> None:
     Path(path).write_text(json.dumps(to_jsonable(obj), indent=2, sort_keys=True) + "\n", encoding="utf-8")
+
+
+def write_parquet(path: Path, rows: list[dict]) -> None:
+    """Rows (dicts with the same keys) as one Parquet table, atomically: a reader sees the whole file or
+    nothing (a campaign's batches)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    path = Path(path)
+    cols = {k: [r[k] for r in rows] for k in rows[0]}
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        pq.write_table(pa.table(cols), tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)

@@ -312,13 +312,18 @@ class Mission:
     stellar_elevation_deg: float = spec(30.0, ge=0.0, le=90.0,
                                         doc="boresight elevation above the terrain camera's focal plane, away from the "
                                             "ground (the Earth's limb is 17 deg below the horizontal at 296 km)")
-    sigma_systematic_um: float = spec(2.3, ge=0.0, le=1000.0,
-                                      doc="the photo coordinates' residual systematic errors after correction, per axis "
-                                          "(refraction, calibration, comparator, mechanisms: GOPSS Table 3-3 without film "
-                                          "distortion, which the reseau correction propagates per point; `stellarframe "
-                                          "budget` measures them for a scene)")
-    window_spp: int = spec(256, kind="int", ge=1, le=1_000_000,
-                           doc="Mitsuba samples per pixel of the windowed read-out (stratified)")
+    sigma_systematic_um: float | None = spec(optional=True, ge=0.0, le=1000.0,
+                                             doc="the photo coordinates' residual systematic errors after correction, "
+                                                 "per axis, besides what the reseau correction propagates per point; "
+                                                 "default: the camera design's own budget (pipeline/budget.py "
+                                                 "residual_systematics_um: film interpolation, mechanisms, calibration, "
+                                                 "refraction, aberration); GOPSS Table 3-3's hardware: 2.3")
+    window_spp: int = spec(1024, kind="int", ge=1, le=1_000_000,
+                           doc="Mitsuba samples per pixel of the targets' windows (stratified: the targets' edges need "
+                               "them, 16 leave 0.6 um of sampling noise in a centroid, 1024 about 0.1)")
+    reseau_window_spp: int = spec(16, kind="int", ge=1, le=1_000_000,
+                                  doc="the same for the crosses' windows (the reseau's shadow is integrated over each "
+                                      "pixel analytically: more samples change a cross's fit by < 0.01 um)")
 
 
 @dataclass(frozen=True, kw_only=True)

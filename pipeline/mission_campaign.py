@@ -1,0 +1,210 @@
+"""``stellarframe mission --trials N``: a Monte Carlo campaign of missions flown from pixels (pipeline/mission.py).
+
+Trial t flies the mission with the seed ``SeedSequence([seed, t])`` (pipeline/campaign.py ``trial_seed``): new
+ground, landmarks, film, reseau errors, grain, stellar noise, calibration, mounts and ephemeris. Trials run in
+batches on Dask (a local cluster of processes or any scheduler); each finished batch is written atomically to
+``DIR/batches/batch-NNNNN.parquet`` and a rerun of the same command skips the batches on disk. The summary
+(``campaign.json``) tests, per landmark coordinate (along track, across, up) and per orientation angle, the
+sigma ratio (rms of error / predicted sigma) and the bias (mean error over its standard error), each against
+the band its trial count allows (adjust/consistency.py), and the chi-square rejection rate of the adjustment.
+
+Pooled figures: the landmarks of one trial share the attitude and orbit errors, so they are not independent
+samples. The pooled sigma ratio is sqrt(mean z^2) over trials and landmarks; its band comes from the
+trial-to-trial spread of each trial's mean z^2 (the trials are independent); the pooled bias is the t-test of
+each trial's mean z.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy import stats
+
+from stellarframe.adjust.consistency import TestResult, bias_test, rate_test, sigma_ratio_test
+from stellarframe.scenes.errors import StellarframeInputError
+from stellarframe.scenes.loader import scene_hash
+from stellarframe.scenes.model import Scene
+
+from .campaign import trial_seed
+from .mission import fly, systematic_sigma_um, with_seed
+from .outputs import write_json, write_parquet
+from .scheduling import dask_client, progress_bar
+
+__all__ = ["run_mission_campaign", "summarise_rows", "trial_row", "COORDS", "ANGLES", "FT_PER_M"]
+
+COORDS = ("along", "cross", "up")
+ANGLES = ("omega", "phi", "kappa")
+FT_PER_M = 1.0 / 0.3048
+_VERSION = 1
+
+
+def trial_row(run, trial: int, seed: int) -> dict:
+    """One trial's row: per landmark and coordinate the error and predicted sigma (m), per frame and angle
+    the same (arcsec), the camera constants' errors, the adjustment's test and timings."""
+    c, rec = run.landmarks, run.record
+    row: dict = {"trial": trial, "seed": seed, "ok": True, "reason": "", "chi2_pvalue": float(rec["chi2_pvalue"]),
+                 "sigma0_sq": float(rec["sigma0_sq"]), "time_s": float(rec["timings"]["total_s"])}
+    for i in range(len(c["id"])):
+        for k in COORDS:
+            row[f"lm{i}_{k}_error_m"] = float(c[f"error_{k}_m"][i])
+            row[f"lm{i}_{k}_sigma_m"] = float(c[f"sigma_{k}_m"][i])
+    for o in rec["orientation"]:
+        for a in ANGLES:
+            row[f"f{o['frame']}_{a}_error_arcsec"] = float(o["error_arcsec"][a])
+            row[f"f{o['frame']}_{a}_sigma_arcsec"] = float(o["sigma_arcsec"][a])
+    for name, e, s in zip(rec["camera"]["parameters"], rec["camera"]["error_um"], rec["camera"]["sigma_um"]):
+        row[f"camera_{name}_error_um"] = float(e)
+        row[f"camera_{name}_sigma_um"] = float(s)
+    pts = [p for p in rec["points"] if "x_mm" in p]
+    row["points_measured"] = len(pts)
+    row["target_error_rms_px"] = float(np.sqrt(np.mean([p["error_u_px"] ** 2 + p["error_v_px"] ** 2 for p in pts]) / 2))
+    cr = [x for x in rec["crosses"] if x["ok"]]
+    row["cross_z_rms"] = float(np.sqrt(np.mean([(e / s) ** 2 for x in cr for e, s in zip(x["error_px"], x["sigma_px"])])))
+    return row
+
+
+def _run_batch(base: Scene, specs: list, sigma_sys_um: float, template: dict) -> list[dict]:
+    """A batch of trials on a worker; a trial that fails is a row that says why (the campaign reports it)."""
+    from stellarframe.scenes.catalog import load_hipparcos
+
+    catalog = load_hipparcos()
+    rows = []
+    for trial, seed in specs:
+        try:
+            run = fly(with_seed(base, seed), catalog=catalog, sigma_systematic_um=sigma_sys_um)
+            rows.append(trial_row(run, trial, seed))
+        except StellarframeInputError as exc:
+            row = {k: (math.nan if isinstance(v, float) else v) for k, v in template.items()}
+            row.update({"trial": trial, "seed": seed, "ok": False, "reason": str(exc)[:500]})
+            rows.append(row)
+    return rows
+
+
+def _pooled(z: np.ndarray, name: str) -> dict:
+    """Pooled sigma ratio and bias of normalised errors z (trials, items) (module docstring)."""
+    n = z.shape[0]
+    q = np.mean(z**2, axis=1)
+    r2 = float(np.mean(q))
+    se = float(np.std(q, ddof=1) / math.sqrt(n)) if n > 1 else math.nan
+    t = stats.t.ppf(0.975, max(n - 1, 1))
+    lo, hi = math.sqrt(max(1 - t * se, 0.0)), math.sqrt(1 + t * se)
+    ratio = TestResult(f"{name} pooled sigma ratio", math.sqrt(r2), (lo, hi), n, bool(lo <= math.sqrt(r2) <= hi))
+    bias, _, _ = bias_test(np.mean(z, axis=1), name=f"{name} pooled bias z")
+    return {"sigma_ratio": ratio.record(), "bias_z": bias.record(), "items": int(z.shape[1])}
+
+
+def summarise_rows(rows: list[dict]) -> dict:
+    """The campaign's tests from its rows (the module docstring); every failed test is listed."""
+    ok = [r for r in rows if r["ok"]]
+    n = len(ok)
+    out: dict = {"trials": len(rows), "trials_ok": n, "failed_trials": [{"trial": r["trial"], "reason": r["reason"]}
+                                                                        for r in rows if not r["ok"]]}
+    if n < 2:
+        out["failures"] = ["fewer than 2 successful trials"]
+        return out
+    failures: list[str] = []
+    n_lm = len({k.split("_")[0] for k in ok[0] if k.startswith("lm")})
+    n_f = len({k.split("_")[0] for k in ok[0] if k.startswith("f") and k.endswith("_error_arcsec")})
+    lm: dict = {}
+    for k in COORDS:
+        e = np.array([[r[f"lm{i}_{k}_error_m"] for i in range(n_lm)] for r in ok])
+        s = np.array([[r[f"lm{i}_{k}_sigma_m"] for i in range(n_lm)] for r in ok])
+        z = e / s
+        per = []
+        for i in range(n_lm):
+            rt = sigma_ratio_test(z[:, i], name=f"lm{i} {k} sigma ratio")
+            bt, mean, se = bias_test(e[:, i], name=f"lm{i} {k} bias z")
+            per.append({"sigma_ratio": rt.record(), "bias_z": bt.record(), "mean_error_m": mean, "standard_error_m": se,
+                        "empirical_sigma_m": float(np.std(e[:, i], ddof=1)),
+                        "predicted_sigma_m": float(np.sqrt(np.mean(s[:, i] ** 2)))})
+            failures += [t.describe() for t in (rt, bt) if not t.passed]
+        pooled = _pooled(z, f"landmark {k}")
+        failures += [f"{pooled_name} {v['value']:.4g} outside {v['band']}" for pooled_name, v in
+                     ((f"landmark {k} pooled sigma ratio", pooled["sigma_ratio"]),
+                      (f"landmark {k} pooled bias z", pooled["bias_z"])) if not v["passed"]]
+        emp = float(np.sqrt(np.mean(np.var(e, axis=0, ddof=1))))
+        pred = float(np.sqrt(np.mean(s**2)))
+        lm[k] = {"per_landmark": per, "pooled": pooled, "empirical_sigma_m": emp, "predicted_sigma_m": pred,
+                 "empirical_sigma_ft": emp * FT_PER_M, "predicted_sigma_ft": pred * FT_PER_M}
+    ori: dict = {}
+    for a in ANGLES:
+        e = np.array([[r[f"f{j}_{a}_error_arcsec"] for j in range(n_f)] for r in ok])
+        s = np.array([[r[f"f{j}_{a}_sigma_arcsec"] for j in range(n_f)] for r in ok])
+        per = []
+        for j in range(n_f):
+            rt = sigma_ratio_test(e[:, j] / s[:, j], name=f"frame {j} {a} sigma ratio")
+            bt, mean, se = bias_test(e[:, j], name=f"frame {j} {a} bias z")
+            per.append({"sigma_ratio": rt.record(), "bias_z": bt.record(), "mean_error_arcsec": mean,
+                        "standard_error_arcsec": se, "empirical_sigma_arcsec": float(np.std(e[:, j], ddof=1)),
+                        "predicted_sigma_arcsec": float(np.sqrt(np.mean(s[:, j] ** 2)))})
+            failures += [t.describe() for t in (rt, bt) if not t.passed]
+        ori[a] = {"per_frame": per, "pooled": _pooled(e / s, f"orientation {a}")}
+    chi = rate_test(int(sum(r["chi2_pvalue"] < 0.05 for r in ok)), n, 0.05, name="chi-square rejection rate")
+    if not chi.passed:
+        failures.append(chi.describe())
+    out.update({"landmarks": lm, "orientation": ori, "chi2_rejection": chi.record(),
+                "cross_z_rms_median": float(np.median([r["cross_z_rms"] for r in ok])),
+                "target_error_rms_px_median": float(np.median([r["target_error_rms_px"] for r in ok])),
+                "time_per_trial_s_median": float(np.median([r["time_s"] for r in ok])),
+                "failures": failures})
+    return out
+
+
+def run_mission_campaign(base: Scene, out: Path, trials: int, *, scheduler: str | None = None,
+                         workers: int | None = None, batch_size: int = 4) -> dict:
+    """Run (or resume) ``trials`` missions into ``out/batches``; returns the rows and the summary record."""
+    if trials < 2:
+        raise StellarframeInputError(f"--trials must be >= 2 for a Monte Carlo campaign, got {trials}")
+    out = Path(out)
+    sigma_sys_um, budget = systematic_sigma_um(base)
+    specs = [(t, trial_seed(base.scene.seed, t)) for t in range(trials)]
+    batches = [specs[i:i + batch_size] for i in range(0, len(specs), batch_size)]
+    manifest = {"version": _VERSION, "scene_hash": scene_hash(base), "trials": trials, "batch_size": batch_size}
+    bdir = out / "batches"
+    mpath = out / "mission-manifest.json"
+    if mpath.is_file() and json.loads(mpath.read_text()) != manifest:
+        raise StellarframeInputError(f"{out}: holds a different mission campaign (scene, trials or batch size differ); "
+                                     "choose another --out")
+    todo = [i for i in range(len(batches)) if not (bdir / f"batch-{i:05d}.parquet").is_file()]
+    t0 = time.perf_counter()
+    if todo:
+        from distributed import as_completed
+
+        # one trial here first: its row is the template of a failed trial's, and a scene that cannot fly
+        # fails before a cluster starts
+        template = trial_row(fly(with_seed(base, specs[0][1]), sigma_systematic_um=sigma_sys_um), 0, specs[0][1])
+        client, cluster = dask_client(scheduler, workers or min(2, os.cpu_count() or 1))
+        try:
+            bdir.mkdir(parents=True, exist_ok=True)
+            if not mpath.is_file():
+                write_json(mpath, manifest)
+            base_f = client.scatter(base, broadcast=True)
+            tag = manifest["scene_hash"][:8]
+            futs = {client.submit(_run_batch, base_f, batches[i], sigma_sys_um, template,
+                                  key=f"stellarframe-mission-{tag}-{i}", retries=2, pure=False): i for i in todo}
+            done = trials - sum(len(batches[i]) for i in todo)
+            for fut in as_completed(futs):
+                i = futs[fut]
+                rows = fut.result()
+                write_parquet(bdir / f"batch-{i:05d}.parquet", rows)
+                done += len(rows)
+                progress_bar(done, trials)
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    import pyarrow.parquet as pq
+
+    rows = []
+    for i in range(len(batches)):
+        rows += pq.read_table(bdir / f"batch-{i:05d}.parquet").to_pylist()
+    rows.sort(key=lambda r: r["trial"])
+    summary = summarise_rows(rows)
+    summary.update({"sigma_systematic_um": sigma_sys_um, "systematics_budget": budget,
+                    "wall_s": time.perf_counter() - t0, "batch_size": batch_size})
+    return {"rows": rows, "summary": summary}

@@ -1,0 +1,97 @@
+"""``report.html`` of ``stellarframe mission``: the flight's landmarks and orientation against their predicted
+sigmas, the stellar solutions, the measured points, and with a campaign its tests and the side-by-side table
+with GOPSS 3.4.2's single-model figures and the geometric simulation of ``stellarframe triangulate``."""
+
+from __future__ import annotations
+
+import html
+from pathlib import Path
+
+import numpy as np
+
+from .mission_campaign import COORDS, FT_PER_M
+from .report import pyplot
+
+__all__ = ["write_mission_report", "GOPSS_THREE_PHOTO_FT"]
+
+#: GOPSS 3.4.2's three-photo model, landmarks with respect to the orbit: +-42 ft in-track, +-39 ft cross-track
+GOPSS_THREE_PHOTO_FT = {"along": 42.0, "cross": 39.0}
+
+
+def _table(head: list[str], rows: list[list]) -> str:
+    def cell(v):
+        if isinstance(v, float):
+            return f"{v:.3g}" if abs(v) < 1e4 else f"{v:.0f}"
+        return html.escape(str(v))
+
+    h = "".join(f"<th>{html.escape(x)}</th>" for x in head)
+    b = "".join("<tr>" + "".join(f"<td>{cell(v)}</td>" for v in r) + "</tr>" for r in rows)
+    return f"<table border=1 cellpadding=3><tr>{h}</tr>{b}</table>"
+
+
+def _landmark_plot(path: Path, cols: dict) -> None:
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    x = np.arange(len(cols["id"]))
+    for k, m in zip(COORDS, ("o", "s", "^")):
+        ax.errorbar(x + 0.1 * COORDS.index(k), cols[f"error_{k}_m"], yerr=cols[f"sigma_{k}_m"], fmt=m, label=k, capsize=3)
+    ax.axhline(0, color="k", lw=0.5)
+    ax.set_xticks(x, [str(i) for i in cols["id"]], rotation=45)
+    ax.set_ylabel("error, m (bars: predicted 1 sigma)")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def write_mission_report(stage: Path, scene, record: dict, cols: dict, campaign: dict | None,
+                         geometric: dict | None) -> None:
+    """Write ``report.html`` (and its figure) into ``stage``."""
+    _landmark_plot(stage / "landmarks.png", cols)
+    lm_rows = [[str(cols["id"][i])] + [float(cols[f"error_{k}_m"][i]) for k in COORDS] +
+               [float(cols[f"sigma_{k}_m"][i]) for k in COORDS] + [int(cols["n_images"][i])] for i in range(len(cols["id"]))]
+    parts = [f"<html><head><meta charset='utf-8'><title>{html.escape(scene.scene.name)} mission</title></head><body>",
+             f"<h1>{html.escape(scene.scene.name)}: the GOPSS system from pixels</h1>",
+             f"<p>{record['case']}, {record['frames']} frames, {record['landmarks']} landmarks, {record['observations']} "
+             f"measured image points; variance factor {record['sigma0_sq']:.3f} (redundancy {record['redundancy']}, "
+             f"chi-square p {record['chi2_pvalue']:.3f}); knowledge: {record['knowledge']}.</p>",
+             "<h2>Landmarks (this flight)</h2><img src='landmarks.png'>",
+             _table(["id", "error along m", "error cross m", "error up m", "sigma along m", "sigma cross m", "sigma up m",
+                     "images"], lm_rows),
+             "<h2>Orientation (this flight)</h2>",
+             _table(["frame"] + [f"{a} error / sigma \"" for a in ("omega", "phi", "kappa")] +
+                    [f"stellar prior {a} error / sigma \"" for a in ("omega", "phi", "kappa")],
+                    [[o["frame"]] + [f"{o['error_arcsec'][a]:.2f} / {o['sigma_arcsec'][a]:.2f}"
+                                     for a in ("omega", "phi", "kappa")]
+                     + [f"{o['stellar_prior_error_arcsec'][a]:.2f} / {o['stellar_prior_sigma_arcsec'][a]:.2f}"
+                        for a in ("omega", "phi", "kappa")] for o in record["orientation"]]),
+             "<h2>Stellar cameras</h2>",
+             _table(["exposure", "camera", "stars", "sigma ra/dec/swing \"", "chi2 p"],
+                    [[s["exposure"], s["camera"], s["n_stars"],
+                      "/".join(f"{s['sigma_arcsec'][a]:.3f}" for a in ("ra", "dec", "swing")), s["chi2_pvalue"]]
+                     for s in record["stellar"]])]
+    if campaign is not None:
+        sm = campaign
+        parts.append(f"<h2>Monte Carlo: {sm['trials_ok']} of {sm['trials']} trials</h2>")
+        if "landmarks" in sm:
+            rows = []
+            for k in COORDS:
+                p = sm["landmarks"][k]["pooled"]
+                rows.append([k, sm["landmarks"][k]["empirical_sigma_m"], sm["landmarks"][k]["predicted_sigma_m"],
+                             p["sigma_ratio"]["value"], f"{p['sigma_ratio']['band'][0]:.3f}-{p['sigma_ratio']['band'][1]:.3f}",
+                             p["bias_z"]["value"]])
+            parts.append(_table(["coordinate", "empirical sigma m", "predicted sigma m", "pooled ratio", "95 % band",
+                                 "pooled bias z"], rows))
+            g_rows = []
+            for k in COORDS:
+                g = GOPSS_THREE_PHOTO_FT.get(k)
+                geo = geometric.get(k) if geometric else None
+                g_rows.append([k, sm["landmarks"][k]["empirical_sigma_ft"], sm["landmarks"][k]["predicted_sigma_ft"],
+                               "" if geo is None else geo * FT_PER_M, "" if g is None else g])
+            parts.append("<h3>Side by side (feet)</h3>" + _table(
+                ["coordinate", "from pixels, empirical", "from pixels, predicted", "geometric simulation (triangulate), "
+                 "predicted", "GOPSS 3.4.2"], g_rows))
+            parts.append("<h3>Failed tests</h3><ul>" + "".join(f"<li>{html.escape(f)}</li>" for f in sm["failures"])
+                         + "</ul>" if sm["failures"] else "<p>Every test passed.</p>")
+    parts.append("</body></html>")
+    (stage / "report.html").write_text("\n".join(parts), encoding="utf-8")

@@ -1,0 +1,74 @@
+"""The windowed read-out is the same model as the full frame (render/terrain_windows.py).
+
+A window around a landmark target and around a reseau cross is rendered on its own and as part of a larger
+tile; without the grain (the only part drawn per window) the two renders of the same pixels must agree, and
+so must the positions measured on them.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from stellarframe.measure.terrain_points import measure_cross, measure_target
+from stellarframe.render.mitsuba_frame import render_tile
+from stellarframe.render.terrain_windows import ScanWindow
+from stellarframe.scenes.loader import load_scene
+from stellarframe.scenes.mission import mission_truth
+
+from ..conftest import SCENES
+
+pytestmark = [pytest.mark.mitsuba, pytest.mark.slow]
+
+#: the issue's bound for a window against the same part of a full frame, in the measured positions
+POSITION_TOL_PX = 0.01
+#: stratified samples per pixel of both renders: their coverage noise on a target's edge ~0.002 px
+SPP = 1024
+
+
+@pytest.fixture(scope="module")
+def frame():
+    truth = mission_truth(load_scene(SCENES / "gopss-mission.toml", ["film.rms_granularity=0.0"]))
+    return truth.exposures[1].frame
+
+
+def _part(fr, big: tuple, small: tuple) -> tuple[ScanWindow, ScanWindow]:
+    bu, bv, bw, bh = big
+    su, sv, sw, sh = small
+    a, _ = render_tile(fr, big, spp=SPP, seed=1, sampler="stratified")
+    b, _ = render_tile(fr, small, spp=SPP, seed=2, sampler="stratified")
+    cut = a[sv - bv:sv - bv + sh, su - bu:su - bu + sw]
+    return ScanWindow(su, sv, cut), ScanWindow(su, sv, b)
+
+
+def test_target_window_equals_the_full_frame(frame):
+    u, v, _ = frame.camera.project(frame.landmarks.local_m[:1])
+    cu, cv = int(round(u[0])), int(round(v[0]))
+    rad = 0.5 * frame.scene.terrain.landmark_size_m / (
+        float(frame.camera.geom.camera_local_m[2]) / frame.scene.camera.focal_length_mm * frame.scene.camera.pixel_pitch_um * 1e-3)
+    h = int(math.ceil(1.6 * rad)) + 4
+    full, win = _part(frame, (cu - 3 * h, cv - 2 * h, 6 * h, 4 * h), (cu - h, cv - h, 2 * h + 1, 2 * h + 1))
+    peak = float(full.pixels.max())
+    assert np.max(np.abs(full.pixels - win.pixels)) < 0.02 * peak  # edge pixels differ by their coverage noise only
+    a, b = measure_target(full, rad), measure_target(win, rad)
+    assert a.ok and b.ok
+    assert math.hypot(a.u_px - b.u_px, a.v_px - b.v_px) < POSITION_TOL_PX
+
+
+def test_cross_window_equals_the_full_frame(frame):
+    r = frame.camera.reseau
+    s = frame.scene
+    pitch = s.camera.pixel_pitch_um * 1e-3
+    k = int(np.argmin(np.hypot(*(r.nominal_mm - [20.0, 15.0]).T)))
+    un = (s.camera.width_px - 1) / 2 + r.nominal_mm[k, 0] / pitch
+    vn = (s.camera.height_px - 1) / 2 - r.nominal_mm[k, 1] / pitch
+    arm, half = s.film.reseau_arm_mm / pitch, 0.5 * s.film.reseau_line_um * 1e-3 / pitch
+    h = int(math.ceil(arm)) + 10
+    cu, cv = int(round(un)), int(round(vn))
+    full, win = _part(frame, (cu - 2 * h, cv - 2 * h, 4 * h, 4 * h), (cu - h, cv - h, 2 * h + 1, 2 * h + 1))
+    a = measure_cross(full, un, vn, arm, half, search_px=6)
+    b = measure_cross(win, un, vn, arm, half, search_px=6)
+    assert a.ok and b.ok
+    assert math.hypot(a.u_px - b.u_px, a.v_px - b.v_px) < POSITION_TOL_PX
