@@ -501,8 +501,9 @@ def cmd_mission(args) -> int:
         campaign = run_mission_campaign(scene, Path(args.out), args.trials, scheduler=args.scheduler,
                                         workers=args.workers)
     rec = run.record
-    summary = {"case": rec["case"], "frames": rec["frames"], "points": rec["landmarks"], "landmarks": rec["landmarks"],
-               "control_points": 0, "observations": rec["observations"], "sigma0_sq": rec["sigma0_sq"],
+    summary = {"case": rec["case"], "frames": rec["frames"], "points": rec["landmarks"] + rec["control_points"],
+               "landmarks": rec["landmarks"], "control_points": rec["control_points"], "observations": rec["observations"],
+               "sigma0_sq": rec["sigma0_sq"],
                "redundancy": rec["redundancy"], "chi2_pvalue": rec["chi2_pvalue"], "iterations": rec["iterations"]}
     sol_rec = solution_record(run.design, run.solution, summary, None)
     sol_rec["mission"] = rec
@@ -523,8 +524,9 @@ def cmd_mission(args) -> int:
                                                                  "knowledge": rec["knowledge"]}))
         write_mission_report(stage, scene, rec, run.landmarks, None if campaign is None else campaign["summary"],
                              geo["landmark_sigma_m"])
-    c = run.landmarks
-    print(f"{scene.scene.name}: {rec['case']}, {rec['frames']} frames, {rec['landmarks']} landmarks from pixels; "
+    c = {k: np.asarray(v)[np.asarray(run.landmarks["kind"]) == "landmark"] for k, v in run.landmarks.items()}
+    print(f"{scene.scene.name}: {rec['case']}, {rec['frames']} frames, {rec['landmarks']} landmarks and "
+          f"{rec['control_points']} control points from pixels; "
           f"s0^2 {rec['sigma0_sq']:.3f} (redundancy {rec['redundancy']}, chi2 p {rec['chi2_pvalue']:.3f})")
     for k in COORDS:
         print(f"  {k:6s} rms error {np.sqrt(np.mean(c[f'error_{k}_m'] ** 2)):7.2f} m, predicted sigma "

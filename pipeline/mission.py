@@ -381,7 +381,7 @@ def fly(scene: Scene, *, catalog: Catalog | None = None, sigma_systematic_um: fl
     design = FrameDesign(
         f_mm=cam.focal_length_mm, pp_mm=tuple(cam.principal_point_mm), O_frames=O, angles_true=ang_true,
         dt_s=eph["dt_s"], stations_true=S_true, points_true=datum.local_from_ecef(truth.landmarks_ecef_m),
-        point_ids=list(truth.landmark_ids), control=np.zeros(n_pts, bool), visible=visible,
+        point_ids=list(truth.landmark_ids), control=truth.control.copy(), visible=visible,
         sigma_image_mm=float(np.sqrt(np.mean([np.trace(c) / 2 for c in cov]))), sigma_pp_mm=a.sigma_principal_point_um * 1e-3,
         sigma_f_mm=a.sigma_focal_um * 1e-3, sigma_control_m=a.sigma_control_m, angle_cov=angle_cov, orbit=eph["arc"],
         elements_true=eph["el_true"], elements_cov=eph["el_cov"], sphere_centre=eph["sphere_centre"],
@@ -391,12 +391,18 @@ def fly(scene: Scene, *, catalog: Catalog | None = None, sigma_systematic_um: fl
                                                    - eph["sphere_radius_m"]),
               "base_m": float(np.linalg.norm(eph["stations"][-1] - eph["stations"][0]) / max(nf - 1, 1)),
               "heading_local": eph["velocity_local_m_s"][nf // 2] / np.linalg.norm(eph["velocity_local_m_s"][nf // 2])})
+    # the survey of the control targets (the truth plus its error); the landmarks have none
+    survey = design.points_true + stream(scene.scene.seed, "mission_control").normal(0, a.sigma_control_m, (n_pts, 3))
+    survey[~truth.control] = 0.0
     obs = Observations(np.array(photo), np.array([pp_team[0], pp_team[1], f_team]), eph["el_team"], ang_team,
-                       np.zeros((n_pts, 3)), photo_cov_mm2=np.array(cov))
+                       survey, photo_cov_mm2=np.array(cov))
     t0 = time.perf_counter()
     sol = build_and_solve(design, obs)
     t_solve = time.perf_counter() - t0
     cols = landmark_columns(design, sol)
+    # where each point lies along the track, from the first station (the strip's plot)
+    heading = design.meta["heading_local"]
+    cols["along_track_km"] = (sol.points - eph["stations"][0]) @ heading / 1e3
     ii, st, an = design.layout()
     sig_g = np.sqrt(np.diag(sol.cov_global))
     ang_err = (sol.x_global[an].reshape(-1, 3) - ang_true) / RAD_PER_ARCSEC
@@ -404,7 +410,8 @@ def fly(scene: Scene, *, catalog: Catalog | None = None, sigma_systematic_um: fl
     prior_err = (ang_team - ang_true) / RAD_PER_ARCSEC
     record = {
         "knowledge": "instrument team",
-        "case": a.case, "frames": nf, "landmarks": n_pts, "observations": len(visible),
+        "case": a.case, "frames": nf, "landmarks": int((~truth.control).sum()), "control_points": int(truth.control.sum()),
+        "observations": len(visible),
         "sigma0_sq": sol.sigma0_sq, "redundancy": sol.redundancy, "chi2_pvalue": sol.chi2_pvalue,
         "iterations": sol.iterations,
         "orientation": [{"frame": j, "error_arcsec": dict(zip(("omega", "phi", "kappa"), ang_err[j].tolist())),

@@ -49,10 +49,11 @@ def trial_row(run, trial: int, seed: int) -> dict:
     c, rec = run.landmarks, run.record
     row: dict = {"trial": trial, "seed": seed, "ok": True, "reason": "", "chi2_pvalue": float(rec["chi2_pvalue"]),
                  "sigma0_sq": float(rec["sigma0_sq"]), "time_s": float(rec["timings"]["total_s"])}
-    for i in range(len(c["id"])):
+    # the points located (not ground control), numbered in order
+    for n, i in enumerate(np.nonzero(np.asarray(c["kind"]) == "landmark")[0]):
         for k in COORDS:
-            row[f"lm{i}_{k}_error_m"] = float(c[f"error_{k}_m"][i])
-            row[f"lm{i}_{k}_sigma_m"] = float(c[f"sigma_{k}_m"][i])
+            row[f"lm{n}_{k}_error_m"] = float(c[f"error_{k}_m"][i])
+            row[f"lm{n}_{k}_sigma_m"] = float(c[f"sigma_{k}_m"][i])
     for o in rec["orientation"]:
         for a in ANGLES:
             row[f"f{o['frame']}_{a}_error_arcsec"] = float(o["error_arcsec"][a])

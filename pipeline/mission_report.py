@@ -5,6 +5,7 @@ with GOPSS 3.4.2's single-model figures and the geometric simulation of ``stella
 from __future__ import annotations
 
 import html
+from types import MappingProxyType
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +16,7 @@ from .report import pyplot
 __all__ = ["write_mission_report", "GOPSS_THREE_PHOTO_FT"]
 
 #: GOPSS 3.4.2's three-photo model, landmarks with respect to the orbit: +-42 ft in-track, +-39 ft cross-track
-GOPSS_THREE_PHOTO_FT = {"along": 42.0, "cross": 39.0}
+GOPSS_THREE_PHOTO_FT = MappingProxyType({"along": 42.0, "cross": 39.0})
 
 
 def _table(head: list[str], rows: list[list]) -> str:
@@ -29,16 +30,36 @@ def _table(head: list[str], rows: list[list]) -> str:
     return f"<table border=1 cellpadding=3><tr>{h}</tr>{b}</table>"
 
 
-def _landmark_plot(path: Path, cols: dict) -> None:
+def _landmark_plot(path: Path, cols: dict, strip: bool) -> None:
+    """Each point's error with its predicted 1 sigma: by point, or for a strip against the distance along it
+    (ground control grey)."""
     plt = pyplot()
-    fig, ax = plt.subplots(figsize=(7, 3.5))
-    x = np.arange(len(cols["id"]))
-    for k, m in zip(COORDS, ("o", "s", "^")):
-        ax.errorbar(x + 0.1 * COORDS.index(k), cols[f"error_{k}_m"], yerr=cols[f"sigma_{k}_m"], fmt=m, label=k, capsize=3)
-    ax.axhline(0, color="k", lw=0.5)
-    ax.set_xticks(x, [str(i) for i in cols["id"]], rotation=45)
-    ax.set_ylabel("error, m (bars: predicted 1 sigma)")
-    ax.legend()
+    kind = np.asarray(cols["kind"])
+    if strip:
+        fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+        x = np.asarray(cols["along_track_km"], float)
+        order = np.argsort(x)
+        for ax, k in zip(axes, COORDS):
+            e, s = np.asarray(cols[f"error_{k}_m"], float), np.asarray(cols[f"sigma_{k}_m"], float)
+            lm = kind == "landmark"
+            ax.errorbar(x[lm], e[lm], yerr=s[lm], fmt="o", capsize=2, label="landmark (1 sigma)")
+            if (~lm).any():
+                ax.plot(x[~lm], e[~lm], "s", color="0.5", label="ground control")
+            ax.fill_between(x[order], -s[order], s[order], color="C0", alpha=0.15, label="predicted sigma")
+            ax.axhline(0, color="k", lw=0.5)
+            ax.set_ylabel(f"{k} error, m")
+        axes[0].legend(fontsize=7)
+        axes[-1].set_xlabel("distance along the strip, km")
+    else:
+        fig, ax = plt.subplots(figsize=(7, 3.5))
+        x = np.arange(len(cols["id"]))
+        for k, m in zip(COORDS, ("o", "s", "^")):
+            ax.errorbar(x + 0.1 * COORDS.index(k), cols[f"error_{k}_m"], yerr=cols[f"sigma_{k}_m"], fmt=m, label=k,
+                        capsize=3)
+        ax.axhline(0, color="k", lw=0.5)
+        ax.set_xticks(x, [str(i) for i in cols["id"]], rotation=45)
+        ax.set_ylabel("error, m (bars: predicted 1 sigma)")
+        ax.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
@@ -47,12 +68,13 @@ def _landmark_plot(path: Path, cols: dict) -> None:
 def write_mission_report(stage: Path, scene, record: dict, cols: dict, campaign: dict | None,
                          geometric: dict | None) -> None:
     """Write ``report.html`` (and its figure) into ``stage``."""
-    _landmark_plot(stage / "landmarks.png", cols)
+    _landmark_plot(stage / "landmarks.png", cols, record["frames"] > 3)
     lm_rows = [[str(cols["id"][i])] + [float(cols[f"error_{k}_m"][i]) for k in COORDS] +
                [float(cols[f"sigma_{k}_m"][i]) for k in COORDS] + [int(cols["n_images"][i])] for i in range(len(cols["id"]))]
     parts = [f"<html><head><meta charset='utf-8'><title>{html.escape(scene.scene.name)} mission</title></head><body>",
              f"<h1>{html.escape(scene.scene.name)}: the GOPSS system from pixels</h1>",
-             f"<p>{record['case']}, {record['frames']} frames, {record['landmarks']} landmarks, {record['observations']} "
+             f"<p>{record['case']}, {record['frames']} frames, {record['landmarks']} landmarks, "
+             f"{record['control_points']} ground control points, {record['observations']} "
              f"measured image points; variance factor {record['sigma0_sq']:.3f} (redundancy {record['redundancy']}, "
              f"chi-square p {record['chi2_pvalue']:.3f}); knowledge: {record['knowledge']}.</p>",
              "<h2>Landmarks (this flight)</h2><img src='landmarks.png'>",

@@ -116,6 +116,7 @@ class MissionTruth:
     landmark_ids: list
     landmarks_ecef_m: np.ndarray   # (n, 3)
     model_of_landmark: np.ndarray  # (n,) the frame whose triple overlap holds each landmark
+    control: np.ndarray            # (n,) ground control (surveyed) rather than a landmark to locate
 
 
 def _iso(epoch: _dt.datetime) -> str:
@@ -216,9 +217,6 @@ def mission_truth(scene: Scene) -> MissionTruth:
     if scene.adjustment.case == "resection":
         raise SceneError("a mission locates landmarks on overlapping frames: adjustment.case must be three-photo or "
                          "strip", file=scene.source, table="adjustment", key="case")
-    if scene.adjustment.control != "none":
-        raise SceneError("the mission flies landmarks without ground control (adjustment.control = \"none\")",
-                         file=scene.source, table="adjustment", key="control")
     mi = scene.mission
     template = _stellar_template(scene)
     dts = exposure_times_s(scene, frame_geometry(scene))
@@ -233,14 +231,25 @@ def mission_truth(scene: Scene) -> MissionTruth:
     ground = (float(fps[:, 0].min()), float(fps[:, 1].max()), float(fps[:, 2].min()), float(fps[:, 3].max()))
     frames = [terrain_frame(sc, ground_footprint_deg=ground) for sc in scenes]
     rng = stream(scene.scene.seed, "mission_landmarks")
-    places, model_of = [], []
-    for j in range(1, len(frames) - 1):
-        got = _place_landmarks(scene, frames, j, scene.adjustment.landmarks, rng, places)
+    a = scene.adjustment
+    nf = len(frames)
+    places, model_of, control = [], [], []
+    for j in range(1, nf - 1):
+        got = _place_landmarks(scene, frames, j, a.landmarks, rng, places)
         places += got
         model_of += [j] * len(got)
+        control += [False] * len(got)
+        # ground control targets in the controlled models (GOPSS 3.4.3: a bridge between the end models, an
+        # extension from the first), surveyed to adjustment.sigma_control_m
+        if a.control == "all" or (a.control == "ends" and j in (1, nf - 2)) or (a.control == "first" and j == 1):
+            got = _place_landmarks(scene, frames, j, a.control_points, rng, places)
+            places += got
+            model_of += [j] * len(got)
+            control += [True] * len(got)
+    ids = [f"gcp {int(np.sum(control[:i + 1]))}" if c else f"lm {i + 1 - int(np.sum(control[:i]))}"
+           for i, c in enumerate(control)]
     lat = np.array([p[0] for p in places])
     lon = np.array([p[1] for p in places])
-    ids = [f"lm {i + 1}" for i in range(len(places))]
     nominal = tuple(stellar_mount(az, mi.stellar_elevation_deg) for az in mi.stellar_azimuth_deg)
     sig = scene.adjustment.sigma_relative_arcsec * RAD_PER_ARCSEC
     true = tuple(rotvec_matrix(stream(scene.scene.seed, "relative_orientation", s).standard_normal(3) * sig) @ R
@@ -255,4 +264,5 @@ def mission_truth(scene: Scene) -> MissionTruth:
                                        f"{scene.scene.name} exposure {j} stellar {s + 1}")
                         for s, Rs in enumerate(true))
         exposures.append(Exposure(j, used[j], sc, fr, Rt, stellar))
-    return MissionTruth(scene, tuple(exposures), nominal, true, ids, np.asarray(ecef), np.array(model_of))
+    return MissionTruth(scene, tuple(exposures), nominal, true, ids, np.asarray(ecef), np.array(model_of),
+                        np.array(control, bool))

@@ -27,7 +27,7 @@ STREAMS = MappingProxyType({
     "film": 7, "scanner": 8, "reseau": 9, "landmarks": 10, "dem": 11, "albedo": 12, "noise": 13, "unflatness": 14,
     # the mission (scenes/mission.py, pipeline/mission.py)
     "mission_landmarks": 20, "relative_orientation": 21, "mission_stellar": 22, "mission_windows": 23,
-    "mission_calibration": 24, "mission_ephemeris": 25, "mission_trial": 26,
+    "mission_calibration": 24, "mission_ephemeris": 25, "mission_control": 26,
     # studies
     "budget": 88, "budget_spacing": 89, "gopss_case": 91, "triangulate_case": 92, "triangulate_trial": 93,
 })

@@ -46,14 +46,15 @@ def _part(fr, big: tuple, small: tuple) -> tuple[ScanWindow, ScanWindow]:
 def test_target_window_equals_the_full_frame(frame):
     u, v, _ = frame.camera.project(frame.landmarks.local_m[:1])
     cu, cv = int(round(u[0])), int(round(v[0]))
-    rad = 0.5 * frame.scene.terrain.landmark_size_m / (
-        float(frame.camera.geom.camera_local_m[2]) / frame.scene.camera.focal_length_mm * frame.scene.camera.pixel_pitch_um * 1e-3)
+    cam = frame.scene.camera
+    scale_m_per_px = float(frame.camera.geom.camera_local_m[2]) / cam.focal_length_mm * cam.pixel_pitch_um * 1e-3
+    rad = 0.5 * frame.scene.terrain.landmark_size_m / scale_m_per_px
     h = int(math.ceil(1.6 * rad)) + 4
     full, win = _part(frame, (cu - 3 * h, cv - 2 * h, 6 * h, 4 * h), (cu - h, cv - h, 2 * h + 1, 2 * h + 1))
     peak = float(full.pixels.max())
     assert np.max(np.abs(full.pixels - win.pixels)) < 0.02 * peak  # edge pixels differ by their coverage noise only
     a, b = measure_target(full, rad), measure_target(win, rad)
-    assert a.ok and b.ok
+    assert np.isfinite([a.u_px, a.v_px, b.u_px, b.v_px]).all()  # no grain here: the stated sigmas are 0
     assert math.hypot(a.u_px - b.u_px, a.v_px - b.v_px) < POSITION_TOL_PX
 
 

@@ -1,0 +1,178 @@
+"""The GOPSS system from pixels (scenes/mission.py, pipeline/mission.py, ``stellarframe mission``).
+
+- The mission's truth is one consistent world: every exposure's camera on the team's Keplerian arc, one
+  ground under every frame, the stellar cameras turned from the terrain camera by their mounts.
+- One flight from rendered pixels locates its landmarks within their predicted sigmas, and every measured
+  point and cross agrees with the truth it never read.
+- The campaign's tests can fail: they pass on draws with the stated sigmas and flag a bias and a wrong sigma.
+- Bad input: one line, exit 2.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import erfa
+import numpy as np
+import pytest
+
+from stellarframe.adjust.orbit import OrbitArc, elements_from_state
+from stellarframe.pipeline.cli import main
+from stellarframe.pipeline.mission_campaign import summarise_rows
+from stellarframe.scenes.loader import load_scene
+from stellarframe.scenes.mission import mission_truth
+from stellarframe.scenes.platform import orbit_state
+from stellarframe.scenes.rotations import R_cam_from_icrs_qian
+from stellarframe.scenes.terrain_frame import landmarks_at
+from stellarframe.scenes.timescales import parse_epoch_utc
+
+from ..conftest import SCENES
+
+MISSION = SCENES / "gopss-mission.toml"
+#: every exposure's camera lies on the two-body arc the adjustment models (GOPSS eqs. 3.1-3.2) to this
+#: (the renderer's own ERFA rotation at each epoch against the arc's Earth rotation rate: ~1e-4 m)
+ARC_TOL_M = 0.01
+#: the stellar scenes' attitude (degrees in TOML, to 1e-12) reproduces mount x terrain attitude to this
+ATTITUDE_TOL_RAD = 1e-9
+#: a flight's landmark errors lie within this many predicted sigmas (0.6 % false alarms over 15 coordinates)
+Z_MAX = 3.5
+#: a cross measured on the 50 um scan, against its true scan position
+CROSS_TOL_PX = 0.3
+
+
+@pytest.fixture(scope="module")
+def truth():
+    return mission_truth(load_scene(MISSION))
+
+
+def test_exposures_lie_on_one_arc(truth):
+    mid = truth.exposures[1]
+    g = mid.frame.camera.geom
+    ep = parse_epoch_utc(mid.terrain.scene.epoch_utc)
+    arc = OrbitArc(erfa.c2t06a(ep.tt1, ep.tt2, ep.utc1, ep.utc2, 0.0, 0.0), g.R_local_from_ecef, g.origin_ecef_m)
+    el = elements_from_state(*orbit_state(mid.terrain.platform))
+    st = arc.stations_local(el, np.array([e.dt_s for e in truth.exposures]))
+    for e, s in zip(truth.exposures, st):
+        ge = e.frame.camera.geom
+        assert np.linalg.norm(g.ecef_from_local(s) - ge.ecef_from_local(ge.camera_local_m)) < ARC_TOL_M
+    assert truth.exposures[0].dt_s < 0 < truth.exposures[2].dt_s
+
+
+def test_one_ground_and_landmarks_seen_by_every_frame(truth):
+    lat, lon = truth.exposures[0].frame.landmarks.lat_deg, truth.exposures[0].frame.landmarks.lon_deg
+    heights = []
+    for e in truth.exposures:
+        fr = e.frame
+        heights.append(landmarks_at(fr.scene, fr.camera, fr.source, lat, lon, truth.landmark_ids).h_m)
+        u, v, _ = fr.camera.project(fr.landmarks.local_m)
+        c = fr.scene.camera
+        assert np.all((u > 0) & (u < c.width_px - 1) & (v > 0) & (v < c.height_px - 1))
+    # the same DEM nodes under every exposure: the same target heights, to the metre's last bit
+    assert np.ptp(np.array(heights), axis=0).max() < 1e-6
+    assert len(truth.landmark_ids) == truth.scene.adjustment.landmarks
+
+
+def test_stellar_cameras_follow_their_mounts(truth):
+    for e in truth.exposures:
+        for sc, N in zip(e.stellar, truth.mounts_true):
+            a = sc.attitude
+            R = R_cam_from_icrs_qian(*np.radians([a.ra_deg, a.dec_deg, a.swing_deg]))
+            assert np.abs(R - N @ e.R_terrain_from_gcrs).max() < ATTITUDE_TOL_RAD
+            assert sc.scene.epoch_utc == e.terrain.scene.epoch_utc
+    # the true mounts differ from the calibrated ones by the calibration error (2" per axis)
+    d = [math.degrees(math.acos((np.trace(T @ N.T) - 1) / 2)) * 3600 for T, N in zip(truth.mounts_true, truth.mounts_nominal)]
+    assert all(0.01 < x < 15 for x in d)
+
+
+@pytest.mark.mitsuba
+@pytest.mark.slow
+def test_one_flight_from_pixels():
+    from stellarframe.pipeline.mission import fly
+
+    run = fly(load_scene(MISSION))
+    rec, c = run.record, run.landmarks
+    assert rec["knowledge"] == "instrument team"
+    assert rec["observations"] == 3 * len(c["id"])  # every target measured on every frame
+    assert rec["chi2_pvalue"] > 1e-3
+    for k in ("along", "cross", "up"):
+        z = np.asarray(c[f"error_{k}_m"], float) / np.asarray(c[f"sigma_{k}_m"], float)
+        assert np.all(np.abs(z) < Z_MAX), (k, z)
+    for x in rec["crosses"]:
+        assert x["ok"] and max(abs(e) for e in x["error_px"]) < CROSS_TOL_PX
+    for s in rec["stellar"]:
+        assert s["n_stars"] >= 20 and s["chi2_pvalue"] > 1e-3
+
+
+def _rows(n: int, rng, *, bias_m: float = 0.0, sigma_scale: float = 1.0) -> list[dict]:
+    rows = []
+    for t in range(n):
+        r = {"trial": t, "seed": t, "ok": True, "reason": "", "chi2_pvalue": float(rng.uniform()), "sigma0_sq": 1.0,
+             "time_s": 1.0, "cross_z_rms": 1.0, "target_error_rms_px": 0.01}
+        common = rng.normal(0, 8.0)  # the landmarks of one trial share an orbit error
+        for i in range(5):
+            for k in ("along", "cross", "up"):
+                r[f"lm{i}_{k}_sigma_m"] = 10.0
+                r[f"lm{i}_{k}_error_m"] = sigma_scale * (common + rng.normal(0, 6.0)) + bias_m
+        for j in range(3):
+            for a in ("omega", "phi", "kappa"):
+                r[f"f{j}_{a}_sigma_arcsec"] = 1.4
+                r[f"f{j}_{a}_error_arcsec"] = rng.normal(0, 1.4)
+        rows.append(r)
+    return rows
+
+
+def test_campaign_tests_can_fail():
+    rng = np.random.default_rng(5)
+    good = summarise_rows(_rows(200, rng))
+    # 24 per-item tests at 0.27 % false alarms each, correlated through the common error: at most one may
+    # fail by chance; the pooled tests and the chi-square rate none
+    assert not [f for f in good["failures"] if "pooled" in f or "chi-square" in f], good["failures"]
+    assert len(good["failures"]) <= 1, good["failures"]
+    assert abs(good["landmarks"]["up"]["pooled"]["sigma_ratio"]["value"] - 1.0) < 0.1
+    biased = summarise_rows(_rows(200, rng, bias_m=3.0))
+    assert any("bias" in f for f in biased["failures"])
+    wide = summarise_rows(_rows(200, rng, sigma_scale=1.3))
+    assert any("pooled sigma ratio" in f for f in wide["failures"])
+
+
+@pytest.mark.parametrize("override,needle", [
+    (['mission.stellar_scene="no-such.toml"'], "[mission] stellar_scene"),
+    (['mission.stellar_scene="gopss-terrain.toml"'], "stellar one"),
+    (['adjustment.case="resection"'], "[adjustment] case"),
+])
+def test_refusals(tmp_path, capsys, override, needle):
+    args = ["mission", str(MISSION), "--out", str(tmp_path / "o")]
+    for o in override:
+        args += ["--set", o]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert needle in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "o").exists()
+
+
+def test_refuses_a_stellar_scene_and_one_trial(tmp_path, capsys):
+    assert main(["mission", str(SCENES / "qian-stellar.toml"), "--out", str(tmp_path / "o")]) == 2
+    assert "terrain" in capsys.readouterr().err
+    assert main(["mission", str(MISSION), "--out", str(tmp_path / "o"), "--trials", "1"]) == 2
+    assert "--trials" in capsys.readouterr().err
+
+
+@pytest.mark.mitsuba
+@pytest.mark.slow
+def test_mission_command_campaign_resumes(tmp_path, capsys):
+    out = tmp_path / "m"
+    assert main(["mission", str(MISSION), "--out", str(out), "--trials", "2", "--workers", "1"]) == 0
+    first = capsys.readouterr().out
+    assert "Monte Carlo: 2 of 2 trials" in first
+    for f in ("solution.json", "landmarks.csv", "provenance.json", "report.html", "trials.parquet", "campaign.json"):
+        assert (out / f).is_file(), f
+    sol = json.loads((out / "solution.json").read_text())
+    assert sol["knowledge"] == "instrument team" and sol["mission"]["frames"] == 3
+    camp = json.loads((out / "campaign.json").read_text())
+    assert camp["trials_ok"] == 2 and "landmarks" in camp
+    batches = sorted((out / "batches").iterdir())
+    stamp = [b.stat().st_mtime_ns for b in batches]
+    # the same command again: the batches on disk are kept, none is run again
+    assert main(["mission", str(MISSION), "--out", str(out), "--trials", "2", "--workers", "1"]) == 0
+    assert [b.stat().st_mtime_ns for b in sorted((out / "batches").iterdir())] == stamp
