@@ -34,7 +34,8 @@ from stellarframe.scenes.rotations import gopss_R, gopss_angles, rotvec_matrix
 from .gauss_helmert import ConditionBlock, Prior, Solution, solve
 from .orbit import ELEMENT_STEPS
 
-__all__ = ["FrameDesign", "Observations", "build_and_solve", "assemble", "simulate_observations", "angles_jacobian_rotvec"]
+__all__ = ["FrameDesign", "Observations", "build_and_solve", "assemble", "simulate_observations", "angles_jacobian_rotvec",
+           "SOURCES"]
 
 _I1, _I2 = np.eye(1), np.eye(2)
 
@@ -68,6 +69,9 @@ class FrameDesign:
     nadir_height_m: np.ndarray | None = None
     format_mm: tuple = (457.2, 228.6)
     meta: dict = field(default_factory=dict)
+    #: (3, 3) mm^2 prior covariance of (x0, y0, f) when the calibration gives one (an in-flight calibration);
+    #: None: diag(sigma_pp^2, sigma_pp^2, sigma_f^2)
+    interior_cov_mm2: np.ndarray | None = None
 
     @property
     def n_frames(self):
@@ -119,24 +123,48 @@ def _altitude(design: FrameDesign, x1):
     return np.linalg.norm(S - design.sphere_centre, axis=1) - design.sphere_radius_m - design.nadir_height_m
 
 
-def simulate_observations(design: FrameDesign, rng: np.random.Generator) -> Observations:
-    """Image observations and constraints: the truth plus their stated noise."""
+#: the error sources of :func:`simulate_observations`
+SOURCES = ("image", "calibration", "orbit", "attitude", "control", "altimeter")
+
+
+def simulate_observations(design: FrameDesign, rng: np.random.Generator, *, sources=SOURCES,
+                          photo_cov_mm2=None) -> Observations:
+    """Image observations and constraints: the truth plus their stated noise; only the ``sources`` named (of
+    :data:`SOURCES`) err, the others are exact (GOPSS 3.4.2's single-model analysis switches them on one at a
+    time). ``photo_cov_mm2`` (n_obs, 2, 2): each image point's own covariance (measured points), else the
+    design's ``sigma_image_mm``."""
+    unknown = set(sources) - set(SOURCES)
+    if unknown:
+        raise StellarframeInputError(f"unknown error sources {sorted(unknown)}; expected some of {', '.join(SOURCES)}")
     fr = np.array([v[0] for v in design.visible])
     pt = np.array([v[1] for v in design.visible])
     x1 = _truth_x1(design)
-    photo = _project(design, x1, fr, design.points_true[pt]) + rng.normal(0, design.sigma_image_mm, (len(fr), 2))
-    ip = np.array([design.pp_mm[0], design.pp_mm[1], design.f_mm]) + rng.normal(0, 1, 3) * [design.sigma_pp_mm,
-                                                                                         design.sigma_pp_mm, design.sigma_f_mm]
+    photo = _project(design, x1, fr, design.points_true[pt])
+    if "image" in sources:
+        if photo_cov_mm2 is None:
+            photo = photo + rng.normal(0, design.sigma_image_mm, (len(fr), 2))
+        else:
+            L = np.linalg.cholesky(np.asarray(photo_cov_mm2, float))
+            photo = photo + np.einsum("nij,nj->ni", L, rng.standard_normal((len(fr), 2)))
+    ip = np.array([design.pp_mm[0], design.pp_mm[1], design.f_mm])
+    if "calibration" in sources:
+        ip = (ip + rng.normal(0, 1, 3) * [design.sigma_pp_mm, design.sigma_pp_mm, design.sigma_f_mm]
+              if design.interior_cov_mm2 is None else rng.multivariate_normal(ip, design.interior_cov_mm2))
     if design.orbit is not None:
-        sp = rng.multivariate_normal(design.elements_true, design.elements_cov)
+        sp = rng.multivariate_normal(design.elements_true, design.elements_cov) if "orbit" in sources \
+            else np.array(design.elements_true, float)
     else:
-        sp = design.stations_true + rng.multivariate_normal(np.zeros(3), design.station_cov, design.n_frames)
-    ap = design.angles_true + rng.multivariate_normal(np.zeros(3 * design.n_frames), design.angle_cov).reshape(-1, 3)
-    cp = design.points_true + rng.normal(0, design.sigma_control_m, design.points_true.shape)
+        sp = design.stations_true + (rng.multivariate_normal(np.zeros(3), design.station_cov, design.n_frames)
+                                     if "orbit" in sources else 0.0)
+    ap = design.angles_true + (rng.multivariate_normal(np.zeros(3 * design.n_frames), design.angle_cov).reshape(-1, 3)
+                               if "attitude" in sources else 0.0)
+    cp = design.points_true + (rng.normal(0, design.sigma_control_m, design.points_true.shape)
+                               if "control" in sources else 0.0)
     alt = None
     if design.altimeter_sigma_m:
-        alt = _altitude(design, x1) + rng.normal(0, design.altimeter_sigma_m, design.n_frames)
-    return Observations(photo, ip, sp, ap, cp, alt)
+        alt = _altitude(design, x1) + (rng.normal(0, design.altimeter_sigma_m, design.n_frames)
+                                       if "altimeter" in sources else 0.0)
+    return Observations(photo, ip, sp, ap, cp, alt, photo_cov_mm2=photo_cov_mm2)
 
 
 def _truth_x1(design: FrameDesign):
@@ -225,7 +253,9 @@ def assemble(design: FrameDesign, obs: Observations) -> dict:
     if obs.altimeter_m is not None:
         blocks += [ConditionBlock(np.atleast_1d(obs.altimeter_m[j]), np.eye(1) * design.altimeter_sigma_m**2, None,
                                   None, name=f"altimeter frame {j}") for j in range(design.n_frames)]
-    priors = [Prior(obs.interior_prior, np.diag([design.sigma_pp_mm**2, design.sigma_pp_mm**2, design.sigma_f_mm**2]),
+    icov = (np.diag([design.sigma_pp_mm**2, design.sigma_pp_mm**2, design.sigma_f_mm**2])
+            if design.interior_cov_mm2 is None else np.asarray(design.interior_cov_mm2, float))
+    priors = [Prior(obs.interior_prior, icov,
                     np.arange(ii.start, ii.stop), name="camera calibration")]
     if design.orbit is not None:
         priors.append(Prior(np.asarray(obs.station_prior, float), design.elements_cov, np.arange(st.start, st.stop),

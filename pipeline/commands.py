@@ -485,7 +485,7 @@ def cmd_campaign(args) -> int:
 
 
 def cmd_mission(args) -> int:
-    from .mission import fly
+    from .mission import fly, single_model_analysis
     from .mission_campaign import COORDS, FT_PER_M, run_mission_campaign
     from .mission_report import write_mission_report
     from .triangulate import run_triangulation, solution_record
@@ -508,6 +508,7 @@ def cmd_mission(args) -> int:
     sol_rec = solution_record(run.design, run.solution, summary, None)
     sol_rec["mission"] = rec
     sol_rec["knowledge"] = rec["knowledge"]
+    sol_rec["single_model"] = single_model_analysis(run)
     sol_rec["geometric_simulation"] = {"command": "stellarframe triangulate", "landmark_sigma_m": geo["landmark_sigma_m"],
                                        "sigma_image_um": scene.adjustment.sigma_image_um,
                                        "sigma_stellar_arcsec": scene.adjustment.sigma_stellar_arcsec}
@@ -523,7 +524,7 @@ def cmd_mission(args) -> int:
                                                          inputs={"trials": args.trials or 0,
                                                                  "knowledge": rec["knowledge"]}))
         write_mission_report(stage, scene, rec, run.landmarks, None if campaign is None else campaign["summary"],
-                             geo["landmark_sigma_m"])
+                             geo["landmark_sigma_m"], sol_rec["single_model"])
     c = {k: np.asarray(v)[np.asarray(run.landmarks["kind"]) == "landmark"] for k, v in run.landmarks.items()}
     print(f"{scene.scene.name}: {rec['case']}, {rec['frames']} frames, {rec['landmarks']} landmarks and "
           f"{rec['control_points']} control points from pixels; "
@@ -531,6 +532,9 @@ def cmd_mission(args) -> int:
     for k in COORDS:
         print(f"  {k:6s} rms error {np.sqrt(np.mean(c[f'error_{k}_m'] ** 2)):7.2f} m, predicted sigma "
               f"{np.sqrt(np.mean(c[f'sigma_{k}_m'] ** 2)):7.2f} m ({np.sqrt(np.mean(c[f'sigma_{k}_m'] ** 2)) * FT_PER_M:.1f} ft)")
+    print("single-model analysis (rms landmark error, m / ft): " + "; ".join(
+        f"{g}: " + ", ".join(f"{k} {v['rms_m'][k]:.1f} / {v['rms_ft'][k]:.0f}" for k in COORDS)
+        for g, v in sol_rec["single_model"]["groups"].items()))
     if campaign is not None:
         sm = campaign["summary"]
         print(f"Monte Carlo: {sm['trials_ok']} of {sm['trials']} trials")

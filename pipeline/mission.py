@@ -31,6 +31,7 @@ import dataclasses
 import math
 import time
 from dataclasses import dataclass
+from types import MappingProxyType
 
 import erfa
 import numpy as np
@@ -56,8 +57,9 @@ from .budget import residual_systematics_um, simulated_distortion_calibration
 from .stellar import simulate_stellar
 from .triangulate import landmark_columns
 
-__all__ = ["LocalDatum", "TeamAttitude", "MissionRun", "fly", "systematic_sigma_um", "stellar_attitudes", "CALIBRATION_POINTS",
-           "CALIBRATION_SIGMA_UM", "POINTING_PX"]
+__all__ = ["LocalDatum", "TeamAttitude", "MissionRun", "fly", "systematic_sigma_um", "in_flight_calibration",
+           "pre_flight_distortion_sigma", "single_model_analysis", "SINGLE_MODEL_SOURCES", "stellar_attitudes",
+           "CALIBRATION_POINTS", "CALIBRATION_SIGMA_UM", "POINTING_PX"]
 
 #: the pre-flight distortion calibration the team holds: points of known direction over the format, read
 #: to this sigma (a collimator bank; GOPSS 3.2.3: "calibration data")
@@ -65,6 +67,8 @@ CALIBRATION_POINTS = 200
 CALIBRATION_SIGMA_UM = 1.0
 #: targets rendered and centroided against their truth for the mensuration term of the systematics budget
 MENSURATION_TARGETS = 8
+#: draws per error group of the single-model analysis
+SINGLE_MODEL_DRAWS = 200
 #: the operator points at a target to within this many pixels (uniform, per axis)
 POINTING_PX = 1.5
 #: window margins beyond the target's surround and the cross's arm, px
@@ -298,6 +302,57 @@ def _measure_frame(truth: MissionTruth, j: int, corr: PlateCorrections, scene: S
     return out
 
 
+def in_flight_calibration(truth: MissionTruth, catalog: Catalog, pp_mm, f_mm: float, distortion) -> dict:
+    """The terrain camera's interior orientation recovered in flight (GOPSS 3.2.3): its star frame
+    (scenes/mission.py ``calibration_star_scene``) rendered, measured and identified from its pixels, then f,
+    x0, y0, k1, k2 adjusted from the team's pre-flight values (``pp_mm``, ``f_mm``, ``distortion``) with the
+    pre-flight sigmas (adjust/interior_calibration.py ``calibrate_in_flight``). Returns the recovered camera,
+    the covariance (5, 5) (um, um, um (y0 up), 1, 1), the rms per axis over the format of the photo
+    displacement the k1, k2 covariance leaves (um), the stars used and, for scoring, the errors."""
+    from stellarframe.adjust.interior_calibration import calibrate_in_flight, with_interior
+    from stellarframe.scenes.forward import ForwardModel
+    from stellarframe.scenes.mission import calibration_star_scene
+
+    sc = calibration_star_scene(truth)
+    run = simulate_stellar(sc, catalog)
+    c = sc.camera
+    k1, k2 = c.distortion.k1, c.distortion.k2
+    # the team's pre-flight camera; the pre-flight k1, k2 sigmas are those of the simulated calibration
+    delta = [(f_mm - c.focal_length_mm) * 1e3, (pp_mm[0] - c.principal_point_mm[0]) * 1e3,
+             (pp_mm[1] - c.principal_point_mm[1]) * 1e3, distortion[0] - k1, distortion[1] - k2, 0.0, 0.0]
+    sig_k = pre_flight_distortion_sigma(truth.scene)
+    pre = with_interior(dataclasses.replace(sc, calibration=dataclasses.replace(
+        sc.calibration, sigma_k1=sig_k[0], sigma_k2=sig_k[1], values="given")), delta)
+    use = run.used
+    hips = [int(str(i).split()[1]) for i in np.asarray(run.table.id)[use]]
+    stars = catalog.by_hip(hips, ForwardModel(pre).epoch)
+    cal = calibrate_in_flight(pre, run.centroids.u_px[use], run.centroids.v_px[use], run.centroids.cov_px2[use], stars)
+    r = cal.scene.camera
+    err = np.array([(r.focal_length_mm - c.focal_length_mm) * 1e3, (r.principal_point_mm[0] - c.principal_point_mm[0]) * 1e3,
+                    (r.principal_point_mm[1] - c.principal_point_mm[1]) * 1e3, r.distortion.k1 - k1, r.distortion.k2 - k2])
+    sig = np.sqrt(np.diag(cal.covariance))
+    # the photo displacement of dk1, dk2 over the format: f x_n (dk1 r^2 + dk2 r^4), rms per axis
+    W = c.width_px * c.pixel_pitch_um * 1e-3 / 2
+    H = c.height_px * c.pixel_pitch_um * 1e-3 / 2
+    x, y = (g.ravel() / c.focal_length_mm for g in np.meshgrid(np.linspace(-W, W, 21), np.linspace(-H, H, 11)))
+    r2 = x * x + y * y
+    G = np.concatenate([np.c_[x * r2, x * r2 * r2], np.c_[y * r2, y * r2 * r2]]) * c.focal_length_mm * 1e3
+    rms = float(np.sqrt(np.mean(np.einsum("ij,jk,ik->i", G, cal.covariance[3:5, 3:5], G))))
+    return {"camera": r, "covariance": cal.covariance.tolist(), "distortion_rms_um": rms, "n_stars": int(use.size),
+            "chi2_pvalue": float(cal.solution.chi2_pvalue), "sigma": sig.tolist(),
+            "truth": {"error": err.tolist(), "normalised_error": (err / sig).tolist()}}
+
+
+def pre_flight_distortion_sigma(scene: Scene, draws: int = 40) -> tuple[float, float]:
+    """The pre-flight calibration's sigmas of k1, k2: the scatter of :data:`CALIBRATION_POINTS`-point simulated
+    calibrations (:func:`~.budget.simulated_distortion_calibration`) of the scene's design."""
+    rng = stream(scene.scene.seed, "mission_calibration", 1)
+    est = np.array([simulated_distortion_calibration(scene, rng, CALIBRATION_POINTS, CALIBRATION_SIGMA_UM)[:2]
+                    for _ in range(draws)])
+    s = np.std(est, axis=0, ddof=1)
+    return float(s[0]), float(s[1])
+
+
 def systematic_sigma_um(scene: Scene) -> tuple[float, dict | None]:
     """The residual systematic sigma per photo coordinate (um) the team books: ``mission.sigma_systematic_um``
     when the scene gives it, else the camera design's budget (:func:`~.budget.residual_systematics_um`,
@@ -332,6 +387,16 @@ def fly(scene: Scene, *, catalog: Catalog | None = None, sigma_systematic_um: fl
     pp_team = np.asarray(cam.principal_point_mm) + cal_rng.normal(0, a.sigma_principal_point_um * 1e-3, 2)
     f_team = cam.focal_length_mm + cal_rng.normal(0, a.sigma_focal_um * 1e-3)
     dist_team = simulated_distortion_calibration(scene, cal_rng, CALIBRATION_POINTS, CALIBRATION_SIGMA_UM)
+    interior_cov, in_flight = None, None
+    if scene.mission.interior == "in-flight":
+        in_flight = in_flight_calibration(truth, catalog, pp_team, f_team, dist_team)
+        r = in_flight["camera"]
+        pp_team, f_team = np.array(r.principal_point_mm), r.focal_length_mm
+        dist_team = np.array([r.distortion.k1, r.distortion.k2, r.distortion.p1, r.distortion.p2])
+        # (f, x0, y0) um^2 -> (x0, y0, f) mm^2
+        C = np.asarray(in_flight["covariance"])[np.ix_([1, 2, 0], [1, 2, 0])] * 1e-6
+        interior_cov = 0.5 * (C + C.T)
+        sigma_systematic_um = math.hypot(sigma_systematic_um, in_flight["distortion_rms_um"])
     # 2. the stellar cameras
     att = stellar_attitudes(truth, catalog, a.sigma_relative_arcsec * RAD_PER_ARCSEC)
     t_stellar = time.perf_counter()
@@ -386,9 +451,10 @@ def fly(scene: Scene, *, catalog: Catalog | None = None, sigma_systematic_um: fl
         sigma_f_mm=a.sigma_focal_um * 1e-3, sigma_control_m=a.sigma_control_m, angle_cov=angle_cov, orbit=eph["arc"],
         elements_true=eph["el_true"], elements_cov=eph["el_cov"], sphere_centre=eph["sphere_centre"],
         sphere_radius_m=eph["sphere_radius_m"], nadir_height_m=np.full(nf, scene.terrain.mean_height_m),
+        interior_cov_mm2=interior_cov,
         format_mm=(cam.width_px * cam.pixel_pitch_um * 1e-3, cam.height_px * cam.pixel_pitch_um * 1e-3),
-        meta={"geometry": datum, "height_m": float(np.linalg.norm(eph["stations"][nf // 2] - eph["sphere_centre"])
-                                                   - eph["sphere_radius_m"]),
+        meta={"seed": scene.scene.seed, "geometry": datum,
+              "height_m": float(np.linalg.norm(eph["stations"][nf // 2] - eph["sphere_centre"]) - eph["sphere_radius_m"]),
               "base_m": float(np.linalg.norm(eph["stations"][-1] - eph["stations"][0]) / max(nf - 1, 1)),
               "heading_local": eph["velocity_local_m_s"][nf // 2] / np.linalg.norm(eph["velocity_local_m_s"][nf // 2])})
     # the survey of the control targets (the truth plus its error); the landmarks have none
@@ -431,12 +497,57 @@ def fly(scene: Scene, *, catalog: Catalog | None = None, sigma_systematic_um: fl
                  "focal_error_um": float((f_team - cam.focal_length_mm) * 1e3),
                  "distortion": dist_team.tolist(), "distortion_true": list(cam.distortion.coefficients())[:4],
                  "sigma_systematic_um": sigma_systematic_um, "systematics_budget": budget,
-                 "sigma_relative_arcsec": a.sigma_relative_arcsec},
+                 "sigma_relative_arcsec": a.sigma_relative_arcsec, "interior": scene.mission.interior,
+                 "in_flight_calibration": None if in_flight is None else
+                 {k: v for k, v in in_flight.items() if k != "camera"}},
         "timings": {"truth_s": t_truth - t_start, "stellar_s": t_stellar - t_truth, "terrain_s": t_terrain - t_stellar,
                     "terrain_render_s": timings["render_s"], "solve_s": t_solve,
                     "total_s": time.perf_counter() - t_start},
     }
     return MissionRun(design, obs, sol, cols, record)
+
+
+#: GOPSS 3.4.2's single-model groups: which of the adjustment's error sources each switches on
+SINGLE_MODEL_SOURCES = MappingProxyType({
+    "photogrammetric": ("image", "calibration"),  # the measured photo coordinates and the camera constants
+    "orbital": ("orbit",),                          # the ephemeris
+    "relative": ("attitude",),                      # the stellar cameras through their calibrated mounts
+})
+
+
+def single_model_analysis(run: MissionRun, draws: int = SINGLE_MODEL_DRAWS) -> dict:
+    """GOPSS 3.4.2's single-model analysis of one flight: each error group of :data:`SINGLE_MODEL_SOURCES` switched
+    on alone, at the covariances this flight measured from its pixels (the photo coordinates' own, the stellar
+    attitude prior's, the ephemeris'), ``draws`` times through the combined adjustment; per group the rms
+    landmark error along track, across and up (m, ft), and all groups together (the same draws summed, so the
+    groups' squares add up to the whole as far as the adjustment is linear). The groups are propagated
+    through the adjustment, not re-rendered: a source's pixels cannot be switched off alone."""
+    from stellarframe.adjust.frame_adjustment import simulate_observations
+    from .triangulate import landmark_errors_acu
+
+    design, cov = run.design, run.observations.photo_cov_mm2
+    lm = ~design.control
+    seed = int(design.meta.get("seed", 0))
+    exact = simulate_observations(design, np.random.default_rng(0), sources=(), photo_cov_mm2=cov)
+    fields = ("photo_mm", "interior_prior", "station_prior", "angle_prior", "control_prior")
+    errs: dict = {g: [] for g in (*SINGLE_MODEL_SOURCES, "all")}
+    for d in range(draws):
+        total = {f: np.array(getattr(exact, f), float) for f in fields}
+        for k, (name, sources) in enumerate(SINGLE_MODEL_SOURCES.items()):
+            obs = simulate_observations(design, stream(seed, "mission_single_model", k, d), sources=sources,
+                                        photo_cov_mm2=cov)
+            errs[name].append(landmark_errors_acu(design, build_and_solve(design, obs, covariance=False).points)[lm])
+            for f in fields:
+                total[f] += np.asarray(getattr(obs, f), float) - np.asarray(getattr(exact, f), float)
+        obs = dataclasses.replace(exact, **total)
+        errs["all"].append(landmark_errors_acu(design, build_and_solve(design, obs, covariance=False).points)[lm])
+    out: dict = {"draws": draws, "groups": {}}
+    for name, e in errs.items():
+        rms = np.sqrt(np.mean(np.array(e) ** 2, axis=(0, 1)))
+        sources = SINGLE_MODEL_SOURCES.get(name, tuple(x for v in SINGLE_MODEL_SOURCES.values() for x in v))
+        out["groups"][name] = {"sources": list(sources), "rms_m": dict(zip(("along", "cross", "up"), rms.tolist())),
+                               "rms_ft": dict(zip(("along", "cross", "up"), (rms / 0.3048).tolist()))}
+    return out
 
 
 def with_seed(scene: Scene, seed: int) -> Scene:

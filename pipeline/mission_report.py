@@ -66,7 +66,7 @@ def _landmark_plot(path: Path, cols: dict, strip: bool) -> None:
 
 
 def write_mission_report(stage: Path, scene, record: dict, cols: dict, campaign: dict | None,
-                         geometric: dict | None) -> None:
+                         geometric: dict | None, single_model: dict | None = None) -> None:
     """Write ``report.html`` (and its figure) into ``stage``."""
     _landmark_plot(stage / "landmarks.png", cols, record["frames"] > 3)
     lm_rows = [[str(cols["id"][i])] + [float(cols[f"error_{k}_m"][i]) for k in COORDS] +
@@ -92,6 +92,14 @@ def write_mission_report(stage: Path, scene, record: dict, cols: dict, campaign:
                     [[s["exposure"], s["camera"], s["n_stars"],
                       "/".join(f"{s['sigma_arcsec'][a]:.3f}" for a in ("ra", "dec", "swing")), s["chi2_pvalue"]]
                      for s in record["stellar"]])]
+    if single_model is not None:
+        rows = [[g] + [v["rms_m"][k] for k in COORDS] + [v["rms_ft"][k] for k in COORDS] + [", ".join(v["sources"])]
+                for g, v in single_model["groups"].items()]
+        rows.append(["GOPSS 3.4.2 (three-photo, all)", "", "", "", GOPSS_THREE_PHOTO_FT["along"],
+                     GOPSS_THREE_PHOTO_FT["cross"], "", "the report's figures"])
+        parts.append(f"<h2>Single-model analysis (GOPSS 3.4.2)</h2><p>Each error group alone at this flight's measured "
+                     f"covariances, {single_model['draws']} draws through the combined adjustment.</p>" + _table(
+                         ["group", "along m", "cross m", "up m", "along ft", "cross ft", "up ft", "sources"], rows))
     if campaign is not None:
         sm = campaign
         parts.append(f"<h2>Monte Carlo: {sm['trials_ok']} of {sm['trials']} trials</h2>")

@@ -16,7 +16,8 @@ from stellarframe.adjust.frame_adjustment import FrameDesign, build_and_solve, s
 from stellarframe.adjust.gopss_cases import design_from_scene
 from stellarframe.scenes.model import Scene
 
-__all__ = ["run_triangulation", "monte_carlo", "solution_record", "landmark_columns"]
+__all__ = ["run_triangulation", "monte_carlo", "solution_record", "landmark_columns",
+           "landmark_errors_acu"]
 
 FT = 0.3048
 
@@ -32,13 +33,17 @@ def _axes(design: FrameDesign, X):
     return np.stack([along, cross, up], axis=1)
 
 
+def landmark_errors_acu(design: FrameDesign, points) -> np.ndarray:
+    """Errors (n, 3) m of estimated points (n, 3) along track, across and up."""
+    return np.einsum("pij,pj->pi", _axes(design, points), np.asarray(points) - design.points_true)
+
+
 def landmark_columns(design: FrameDesign, sol) -> dict:
     """``landmarks.csv``'s columns: each point's adjusted ECEF place, its sigmas along track, across and
     up, the truth (scoring) and the errors in those axes, and how many images saw it."""
     ax = _axes(design, sol.points)
     cov_acu = np.einsum("pij,pjk,plk->pil", ax, sol.cov_points, ax)
-    err = sol.points - design.points_true
-    err_acu = np.einsum("pij,pj->pi", ax, err)
+    err_acu = landmark_errors_acu(design, sol.points)
     g = design.meta["geometry"]
     ecef = g.ecef_from_local(sol.points)
     ecef_true = g.ecef_from_local(design.points_true)

@@ -41,7 +41,7 @@ from .timescales import parse_epoch_utc
 from .units import RAD_PER_ARCSEC
 
 __all__ = ["Exposure", "MissionTruth", "mission_truth", "frames_of", "exposure_times_s", "stellar_mount",
-           "R_cam_from_gcrs"]
+           "R_cam_from_gcrs", "calibration_star_scene"]
 
 #: a landmark's black surround keeps this far (px) beyond a cross's arm from every reseau cross, in every frame
 CROSS_CLEARANCE_PX = 2.0
@@ -266,3 +266,28 @@ def mission_truth(scene: Scene) -> MissionTruth:
         exposures.append(Exposure(j, used[j], sc, fr, Rt, stellar))
     return MissionTruth(scene, tuple(exposures), nominal, true, ids, np.asarray(ecef), np.array(model_of),
                         np.array(control, bool))
+
+
+def calibration_star_scene(truth: MissionTruth, template: Scene | None = None) -> Scene:
+    """The in-flight calibration frame (GOPSS 3.2.3): the terrain camera (its true interior orientation and
+    distortion, its scan's pixels) turned to the zenith at the middle exposure, photographing the stars with
+    ``mission.star_psf_sigma_um`` images down to ``mission.star_magnitude_limit``; the light and detector are
+    the stellar cameras' (``mission.stellar_scene``: the film's response to starlight is not modelled). Its
+    ``[calibration]`` states the pre-flight calibration's sigmas of the principal point and distance."""
+    sc = truth.scene
+    template = template or _stellar_template(sc)
+    mid = truth.exposures[len(truth.exposures) // 2]
+    # the camera's boresight from the nadir to the zenith: a half turn about its x axis
+    R = np.diag([1.0, -1.0, -1.0]) @ mid.R_terrain_from_gcrs
+    c = sc.camera
+    cam = dataclasses.replace(template.camera, focal_length_mm=c.focal_length_mm, pixel_pitch_um=c.pixel_pitch_um,
+                              width_px=c.width_px, height_px=c.height_px, principal_point_mm=c.principal_point_mm,
+                              distortion=c.distortion)
+    a = sc.adjustment
+    out = _stellar_scene(template, mid.terrain, R, stream_seed(sc.scene.seed, "mission_stellar", 10_000),
+                         f"{sc.scene.name} in-flight calibration")
+    return dataclasses.replace(
+        out, camera=cam, optics=dataclasses.replace(template.optics, psf_sigma_um=sc.mission.star_psf_sigma_um),
+        sky=dataclasses.replace(template.sky, magnitude_limit=sc.mission.star_magnitude_limit),
+        calibration=dataclasses.replace(template.calibration, sigma_focal_um=a.sigma_focal_um,
+                                        sigma_principal_point_um=a.sigma_principal_point_um, values="drawn"))

@@ -321,6 +321,14 @@ class Mission:
     window_spp: int = spec(1024, kind="int", ge=1, le=1_000_000,
                            doc="Mitsuba samples per pixel of the targets' windows (stratified: the targets' edges need "
                                "them, 16 leave 0.6 um of sampling noise in a centroid, 1024 about 0.1)")
+    interior: str = spec("pre-flight", kind="str", choices=("pre-flight", "in-flight"),
+                         doc="the terrain camera's principal distance, principal point and distortion: the pre-flight "
+                             "calibration, or recovered in flight from a star field the camera photographs when the "
+                             "vehicle turns it to the zenith (GOPSS 3.2.3)")
+    star_psf_sigma_um: float = spec(25.0, gt=0.0, le=1000.0,
+                                    doc="the terrain camera's star image (Gaussian sigma) on the in-flight calibration frame")
+    star_magnitude_limit: float = spec(6.5, gt=-2.0, le=12.0,
+                                       doc="the faintest catalogue stars rendered on the in-flight calibration frame")
     reseau_window_spp: int = spec(16, kind="int", ge=1, le=1_000_000,
                                   doc="the same for the crosses' windows (the reseau's shadow is integrated over each "
                                       "pixel analytically: more samples change a cross's fit by < 0.01 um)")

@@ -176,3 +176,37 @@ def test_mission_command_campaign_resumes(tmp_path, capsys):
     # the same command again: the batches on disk are kept, none is run again
     assert main(["mission", str(MISSION), "--out", str(out), "--trials", "2", "--workers", "1"]) == 0
     assert [b.stat().st_mtime_ns for b in sorted((out / "batches").iterdir())] == stamp
+
+
+#: draws of the single-model analysis in the test (the landmarks of one draw share its orbit error: the rms over
+#: 200 draws has a standard error of about 1 / sqrt(2 x 200) = 5 %)
+SINGLE_MODEL_TEST_DRAWS = 200
+#: the whole's rms against the adjustment's predicted sigma: 4 standard errors of the draws' rms
+SINGLE_MODEL_TOL = 0.2
+#: the groups' squares add up to the whole's (the same draws summed, so only the cross terms of independent
+#: groups, zero in expectation, separate them: about 3 % in rms over 200 draws; 4 of their standard errors)
+ADDITIVITY_TOL = 0.12
+
+
+@pytest.mark.mitsuba
+@pytest.mark.slow
+def test_in_flight_calibration_and_single_model():
+    from stellarframe.pipeline.mission import fly, single_model_analysis
+
+    run = fly(load_scene(MISSION, ['mission.interior="in-flight"']))
+    cal = run.record["team"]["in_flight_calibration"]
+    assert cal["n_stars"] > 200 and cal["chi2_pvalue"] > 1e-3
+    # f, x0, y0, k1, k2 recovered within 4 sigma (one frame; the Monte Carlo is the campaign's business)
+    assert np.all(np.abs(cal["truth"]["normalised_error"]) < 4.0), cal["truth"]
+    # the in-flight calibration is far better than the pre-flight one (5 um): the camera constants' sigmas
+    assert max(run.record["camera"]["sigma_um"]) < 1.0
+    c = run.landmarks
+    for k in ("along", "cross", "up"):
+        assert np.all(np.abs(np.asarray(c[f"error_{k}_m"], float) / np.asarray(c[f"sigma_{k}_m"], float)) < Z_MAX)
+    sm = single_model_analysis(run, draws=SINGLE_MODEL_TEST_DRAWS)["groups"]
+    assert set(sm) == {"photogrammetric", "orbital", "relative", "all"}
+    for k in ("along", "cross", "up"):
+        parts = math.sqrt(sum(sm[g]["rms_m"][k] ** 2 for g in ("photogrammetric", "orbital", "relative")))
+        assert abs(parts / sm["all"]["rms_m"][k] - 1) < ADDITIVITY_TOL
+        predicted = float(np.sqrt(np.mean(np.asarray(c[f"sigma_{k}_m"], float) ** 2)))
+        assert abs(sm["all"]["rms_m"][k] / predicted - 1) < SINGLE_MODEL_TOL
