@@ -542,6 +542,12 @@ def cmd_mission(args) -> int:
             p = sm["landmarks"][k]["pooled"]
             print(f"  {k:6s} pooled sigma ratio {p['sigma_ratio']['value']:.3f} (band {p['sigma_ratio']['band'][0]:.3f}-"
                   f"{p['sigma_ratio']['band'][1]:.3f}), bias z {p['bias_z']['value']:+.2f}")
+        for name, v in (sm.get("in_flight_calibration") or {}).items():
+            if isinstance(v, dict):
+                print(f"  in-flight {name:5s} sigma ratio {v['sigma_ratio']['value']:.3f} (band "
+                      f"{v['sigma_ratio']['band'][0]:.3f}-{v['sigma_ratio']['band'][1]:.3f}), bias z "
+                      f"{v['bias_z']['value']:+.2f}, beyond 3 sigma {v['beyond_3_sigma']['value']:.1%}, max |z| "
+                      f"{v['max_abs_z']:.2f}")
         print(f"  {len(sm['failures'])} failed tests" + (": " + "; ".join(sm["failures"][:6]) if sm["failures"] else ""))
     print(f"outputs in {Path(args.out).resolve()}")
     return 0

@@ -38,6 +38,11 @@ from .scheduling import dask_client, progress_bar
 __all__ = ["run_mission_campaign", "summarise_rows", "trial_row", "COORDS", "ANGLES", "FT_PER_M"]
 
 COORDS = ("along", "cross", "up")
+#: the in-flight calibration's parameters in pipeline/mission.py ``in_flight_calibration``'s order (units: um
+#: for the principal distance and point, y0 up; 1 for the radial distortion coefficients)
+CALIBRATION_PARAMETERS = ("f_um", "x0_um", "y0_um", "k1", "k2")
+#: the two-sided normal tail beyond 3 sigma: the rate of in-flight calibration errors beyond 3 of their sigmas
+TAIL_3_SIGMA = float(2 * stats.norm.sf(3.0))
 ANGLES = ("omega", "phi", "kappa")
 FT_PER_M = 1.0 / 0.3048
 _VERSION = 1
@@ -64,6 +69,13 @@ def trial_row(run, trial: int, seed: int) -> dict:
     pts = [p for p in rec["points"] if "x_mm" in p]
     row["points_measured"] = len(pts)
     row["target_error_rms_px"] = float(np.sqrt(np.mean([p["error_u_px"] ** 2 + p["error_v_px"] ** 2 for p in pts]) / 2))
+    cal = rec["team"].get("in_flight_calibration")
+    if cal is not None:  # the in-flight calibration (GOPSS 3.2.3) against the true interior orientation
+        for name, e, s in zip(CALIBRATION_PARAMETERS, cal["truth"]["error"], cal["sigma"]):
+            row[f"in_flight_{name}_error"] = float(e)
+            row[f"in_flight_{name}_sigma"] = float(s)
+        row["in_flight_stars"] = int(cal["n_stars"])
+        row["in_flight_chi2_pvalue"] = float(cal["chi2_pvalue"])
     cr = [x for x in rec["crosses"] if x["ok"]]
     row["cross_z_rms"] = float(np.sqrt(np.mean([(e / s) ** 2 for x in cr for e, s in zip(x["error_px"], x["sigma_px"])])))
     return row
@@ -97,6 +109,27 @@ def _pooled(z: np.ndarray, name: str) -> dict:
     ratio = TestResult(f"{name} pooled sigma ratio", math.sqrt(r2), (lo, hi), n, bool(lo <= math.sqrt(r2) <= hi))
     bias, _, _ = bias_test(np.mean(z, axis=1), name=f"{name} pooled bias z")
     return {"sigma_ratio": ratio.record(), "bias_z": bias.record(), "items": int(z.shape[1])}
+
+
+def _in_flight_summary(ok: list[dict]) -> dict | None:
+    """Per in-flight calibration parameter: the sigma ratio, the bias z of the normalised errors (the sigmas
+    vary little between trials, so the normalised mean is the test) and the rate of errors beyond 3 sigma
+    against the normal tail; ``failed`` lists the failed tests. None when the trials were flown pre-flight."""
+    if "in_flight_f_um_error" not in ok[0]:
+        return None
+    out: dict = {"failed": [], "stars_median": float(np.median([r["in_flight_stars"] for r in ok]))}
+    for name in CALIBRATION_PARAMETERS:
+        e = np.array([r[f"in_flight_{name}_error"] for r in ok])
+        s = np.array([r[f"in_flight_{name}_sigma"] for r in ok])
+        z = e / s
+        rt = sigma_ratio_test(z, name=f"in-flight {name} sigma ratio")
+        bt, mean, se = bias_test(z, name=f"in-flight {name} bias z")
+        tail = rate_test(int(np.sum(np.abs(z) > 3.0)), len(z), TAIL_3_SIGMA, name=f"in-flight {name} beyond 3 sigma")
+        out[name] = {"sigma_ratio": rt.record(), "bias_z": bt.record(), "beyond_3_sigma": tail.record(),
+                     "max_abs_z": float(np.max(np.abs(z))), "empirical_sigma": float(np.std(e, ddof=1)),
+                     "predicted_sigma": float(np.sqrt(np.mean(s**2)))}
+        out["failed"] += [t.describe() for t in (rt, bt, tail) if not t.passed]
+    return out
 
 
 def summarise_rows(rows: list[dict]) -> dict:
@@ -145,10 +178,13 @@ def summarise_rows(rows: list[dict]) -> dict:
                         "predicted_sigma_arcsec": float(np.sqrt(np.mean(s[:, j] ** 2)))})
             failures += [t.describe() for t in (rt, bt) if not t.passed]
         ori[a] = {"per_frame": per, "pooled": _pooled(e / s, f"orientation {a}")}
+    in_flight = _in_flight_summary(ok)
+    if in_flight is not None:
+        failures += in_flight.pop("failed")
     chi = rate_test(int(sum(r["chi2_pvalue"] < 0.05 for r in ok)), n, 0.05, name="chi-square rejection rate")
     if not chi.passed:
         failures.append(chi.describe())
-    out.update({"landmarks": lm, "orientation": ori, "chi2_rejection": chi.record(),
+    out.update({"landmarks": lm, "orientation": ori, "chi2_rejection": chi.record(), "in_flight_calibration": in_flight,
                 "cross_z_rms_median": float(np.median([r["cross_z_rms"] for r in ok])),
                 "target_error_rms_px_median": float(np.median([r["target_error_rms_px"] for r in ok])),
                 "time_per_trial_s_median": float(np.median([r["time_s"] for r in ok])),

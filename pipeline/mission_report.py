@@ -121,6 +121,14 @@ def write_mission_report(stage: Path, scene, record: dict, cols: dict, campaign:
             parts.append("<h3>Side by side (feet)</h3>" + _table(
                 ["coordinate", "from pixels, empirical", "from pixels, predicted", "geometric simulation (triangulate), "
                  "predicted", "GOPSS 3.4.2"], g_rows))
+            cal = sm.get("in_flight_calibration")
+            if cal:
+                c_rows = [[name, v["empirical_sigma"], v["predicted_sigma"], v["sigma_ratio"]["value"],
+                           f"{v['sigma_ratio']['band'][0]:.3f}-{v['sigma_ratio']['band'][1]:.3f}", v["bias_z"]["value"],
+                           v["beyond_3_sigma"]["value"], v["max_abs_z"]] for name, v in cal.items() if isinstance(v, dict)]
+                parts.append(f"<h3>In-flight calibration (GOPSS 3.2.3), median {cal['stars_median']:.0f} stars</h3>"
+                             + _table(["parameter (um or 1)", "empirical sigma", "predicted sigma", "sigma ratio",
+                                       "95 % band", "bias z", "beyond 3 sigma", "max |z|"], c_rows))
             parts.append("<h3>Failed tests</h3><ul>" + "".join(f"<li>{html.escape(f)}</li>" for f in sm["failures"])
                          + "</ul>" if sm["failures"] else "<p>Every test passed.</p>")
     parts.append("</body></html>")

@@ -19,7 +19,7 @@ import pytest
 
 from stellarframe.adjust.orbit import OrbitArc, elements_from_state
 from stellarframe.pipeline.cli import main
-from stellarframe.pipeline.mission_campaign import summarise_rows
+from stellarframe.pipeline.mission_campaign import CALIBRATION_PARAMETERS, summarise_rows
 from stellarframe.scenes.loader import load_scene
 from stellarframe.scenes.mission import mission_truth
 from stellarframe.scenes.platform import orbit_state
@@ -134,6 +134,25 @@ def test_campaign_tests_can_fail():
     assert any("bias" in f for f in biased["failures"])
     wide = summarise_rows(_rows(200, rng, sigma_scale=1.3))
     assert any("pooled sigma ratio" in f for f in wide["failures"])
+
+
+def _with_in_flight(rows: list[dict], rng, *, sigma_scale: float = 1.0) -> list[dict]:
+    for r in rows:
+        for name, s in zip(CALIBRATION_PARAMETERS, (0.066, 0.054, 0.087, 1.4e-6, 2.0e-6)):
+            r[f"in_flight_{name}_sigma"] = s
+            r[f"in_flight_{name}_error"] = sigma_scale * rng.normal(0, s)
+        r["in_flight_stars"], r["in_flight_chi2_pvalue"] = 522, 0.5
+    return rows
+
+
+def test_in_flight_campaign_tests_can_fail():
+    rng = np.random.default_rng(11)
+    good = summarise_rows(_with_in_flight(_rows(120, rng), rng))["in_flight_calibration"]
+    assert all(good[n]["sigma_ratio"]["passed"] and good[n]["bias_z"]["passed"] for n in CALIBRATION_PARAMETERS)
+    # covariance 1.3x optimistic (what 24 trials seemed to show): the ratio and the 3-sigma tail both fail
+    wide = summarise_rows(_with_in_flight(_rows(120, rng), rng, sigma_scale=1.3))
+    assert sum("in-flight" in f and "sigma ratio" in f for f in wide["failures"]) >= 3, wide["failures"]
+    assert summarise_rows(_rows(20, rng))["in_flight_calibration"] is None  # pre-flight trials: no such section
 
 
 @pytest.mark.parametrize("override,needle", [
