@@ -17,7 +17,10 @@ import numpy as np
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--trials", type=int, default=2000)
+    ap.add_argument("--smoke", action="store_true", help="the smallest sizes (the test suite's run)")
     args = ap.parse_args(argv)
+    if args.smoke:
+        args.trials = 20
     from stellarframe.adjust import precision as P
     from stellarframe.adjust.attitude import solve_attitude
     from stellarframe.adjust.batch import solve_attitude_batch
@@ -40,7 +43,7 @@ def main(argv=None):
         solve_attitude(s, xy[:, 0], xy[:, 1], cov, f, R0)
         ts.append(time.perf_counter() - t0)
     single = statistics.median(ts)
-    T = 10_000
+    T = 200 if args.smoke else 10_000
     obs = xy[None] + rng.normal(0, 5e-3, (T, 25, 2))
     R0b = rotvec_matrix(rng.normal(0, 1e-3, (T, 3))) @ R
     tb = []
@@ -48,9 +51,11 @@ def main(argv=None):
         t0 = time.perf_counter()
         solve_attitude_batch(s, obs, 5e-3, f, R0b)
         tb.append(time.perf_counter() - t0)
+    rows = [{"work": "one solve, 25 stars", "median_s": single},
+            {"work": f"{T} trials x 25 stars, batched", "median_s": statistics.median(tb)}]
     print(f"{'speed':48s} {'median':>10s}  target")
     print(f"{'one solve, 25 stars, with covariance':48s} {single * 1e3:8.3f} ms  <= 1 ms")
-    print(f"{'10^4 trials x 25 stars, batched, with covariance':48s} {statistics.median(tb):8.3f} s   <= 2 s")
+    print(f"{f'{T} trials x 25 stars, batched, with covariance':48s} {statistics.median(tb):8.3f} s   <= 2 s for 10000")
     print()
     print(f"Monte Carlo consistency, {args.trials} trials per cell, m0 = 5 um, f = {f} mm, d = f/6")
     print(f"{'n':>3s} {'dec0':>5s} | {'a cos d':>7s} {'delta':>7s} {'kappa':>7s} (+- {1 / np.sqrt(2 * (args.trials - 1)):.3f})"
@@ -62,9 +67,12 @@ def main(argv=None):
                             seed=n + int(dec * 10))
             q = r.ratio
             p = r.predicted_arcsec
+            rows.append({"stars": n, "dec_deg": dec, "trials": args.trials, "ratio": dict(q),
+                         "chi2_reject_rate": r.chi2_reject_rate, "predicted_arcsec": dict(p)})
             print(f"{n:3d} {dec:5.1f} | {q['ra_cosdec']:7.3f} {q['dec']:7.3f} {q['swing']:7.3f}          "
                   f" | {100 * r.chi2_reject_rate:5.2f} % +- {100 * r.chi2_reject_sigma:.2f}  "
                   f" | {p['ra_cosdec']:.3f} {p['dec']:.3f} {p['swing']:.2f}")
+    return rows
 
 
 if __name__ == "__main__":

@@ -33,17 +33,28 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--trials", type=int, default=2000)
     ap.add_argument("--frames-trials", type=int, default=60)
+    ap.add_argument("--smoke", action="store_true", help="the smallest sizes (the test suite's run): one worker, "
+                    "a few trials, no precision campaign")
     a = ap.parse_args(argv)
+    sizes = {"windows": 4, "frames": 2} if a.smoke else {"windows": 400, "frames": 12}
+    workers = (1,) if a.smoke else (1, 2)
+    if a.smoke:
+        a.trials = a.frames_trials = 0
+    rows = []
     with tempfile.TemporaryDirectory() as tmp:
         print("Throughput (qian-stellar, analytic renderer; wall time of the whole command incl. cluster start)")
         print(f"{'mode':8s} {'workers':>7s} {'trials':>6s} {'wall s':>8s} {'trials/s':>9s} {'in-worker s/trial':>18s}")
         rates = {}
-        for mode, n in (("windows", 400), ("frames", 12)):
-            for w in (1, 2):
+        for mode, n in sizes.items():
+            for w in workers:
                 wall, s = _campaign("qian-stellar.toml", n, mode, w, max(1, n // (4 * w)), Path(tmp) / f"t-{mode}-{w}")
                 per = s["points"][0]["time_trial_s_median"]
                 rates[(mode, w)] = n / wall
                 print(f"{mode:8s} {w:7d} {n:6d} {wall:8.2f} {n / wall:9.2f} {per:18.4f}")
+                rows.append({"mode": mode, "workers": w, "trials": n, "wall_s": wall, "trials_per_s": n / wall,
+                             "in_worker_s_per_trial": per})
+            if len(workers) < 2:
+                continue
             eff = rates[(mode, 2)] / (2 * rates[(mode, 1)])
             print(f"{mode:8s} scaling 1 -> 2 workers: efficiency {eff:.2f}; 100 workers (at that efficiency, "
                   f"cluster start excluded) ~ {100 * eff * 1 / per:.0f} trials/s")
@@ -55,9 +66,11 @@ def main(argv=None):
             wall, s = _campaign(scene, n, mode, 2, max(1, n // 20), Path(tmp) / f"p-{scene}-{mode}")
             p = s["points"][0]
             ang = p["angles"]
+            rows.append({"scene": scene, "mode": mode, "trials": n, "angles": ang, "wall_s": wall})
             print(f"{scene:20s} {mode:8s} {n:5d} trials  " + "  ".join(
                 f"{k} {v['empirical_over_predicted']:.3f} [{v['band95'][0]:.3f}, {v['band95'][1]:.3f}]" for k, v in ang.items())
                 + f"  chi2 rejects {100 * p['chi2_reject_rate_5pct']:.1f} %  ({wall:.0f} s)")
+    return rows
 
 
 if __name__ == "__main__":

@@ -17,6 +17,7 @@ import statistics
 import time
 
 import numpy as np
+from peers import have, missing_note
 
 
 def _sep_winpos(img_sub, u0, v0, sigma):
@@ -43,18 +44,25 @@ def _photutils_2dg(img_sub, u0, v0, sigma):
     return uu, vv
 
 
-def accuracy(stars):
+def accuracy(stars, sigmas=(0.5, 0.7, 1.0, 1.5), snrs=(10, 20, 50, 100, 300)):
     from stellarframe.pipeline.centroid_test import accuracy_cell, phase_bias
 
-    extra = {"SEP winpos": _sep_winpos, "photutils 2dg": _photutils_2dg}
-    names = ("gaussian-fit", "gaussian-fit-known-sigma", "windowed", "moments", "SEP winpos", "photutils 2dg")
+    extra = {}
+    for name, fn, module in (("SEP winpos", _sep_winpos, "sep"), ("photutils 2dg", _photutils_2dg, "photutils")):
+        if have(module):
+            extra[name] = fn
+        else:
+            print(missing_note(module))
+    names = ("gaussian-fit", "gaussian-fit-known-sigma", "windowed", "moments") + tuple(extra)
+    rows = []
     print(f"Accuracy: rms / CRLB, {stars} spots per cell (ratio noise ~ {1 / np.sqrt(4 * stars):.3f}), "
           "sky 100 e-, read 5 e-; S-curve = noise-free phase bias (px)")
     print(f"{'sigma':>5s} {'SNR':>4s} " + " ".join(f"{n[:14]:>14s}" for n in names) + "  normalised std (gaussian-fit)")
     worst = 0.0
-    for s in (0.5, 0.7, 1.0, 1.5):
-        for snr in (10, 20, 50, 100, 300):
+    for s in sigmas:
+        for snr in snrs:
             cell = accuracy_cell(s, snr, stars, seed=int(100 * s) + snr, extra=extra)
+            rows.append({"sigma_px": s, "snr": snr, "stars": stars, "rms_over_crlb": {n: cell[n]["ratio"] for n in names}})
             worst = max(worst, min(cell["gaussian-fit"]["ratio"], cell["gaussian-fit-known-sigma"]["ratio"]))
             print(f"{s:5.1f} {snr:4d} " + " ".join(f"{cell[n]['ratio']:14.3f}" for n in names)
                   + f"  {cell['gaussian-fit']['normalised_std']:.3f}")
@@ -62,17 +70,15 @@ def accuracy(stars):
                                                                        "windowed", "moments")}
         print(f"{s:5.1f}  S-curve " + " ".join(f"{m} {v:.1e}" for m, v in sc.items()))
     print(f"worst best-estimator rms/CRLB: {worst:.3f} (goal <= 1.05)")
+    return rows
 
 
-def throughput(repeat):
-    import sep
-
+def throughput(repeat, N=1000, S=4096):
     from stellarframe.measure.centroid import measure_centroids
     from stellarframe.measure.detect import detect_stars
     from stellarframe.render.psf import splat_gaussian
 
     rng = np.random.default_rng(0)
-    N, S = 1000, 4096
     u = rng.uniform(20, S - 20, N)
     v = rng.uniform(20, S - 20, N)
     flux = 10 ** rng.uniform(3, 5, N)
@@ -86,6 +92,8 @@ def throughput(repeat):
         return len(c.u_px)
 
     def theirs():
+        import sep
+
         data = img.astype(np.float64)
         b = sep.Background(data)
         sub = data - b
@@ -94,7 +102,12 @@ def throughput(repeat):
         return len(obj)
 
     res = {}
-    for name, fn in (("stellarframe (bkg + detect + gaussian-fit)", ours), ("SEP (bkg + extract + winpos)", theirs)):
+    runs = [("stellarframe (bkg + detect + gaussian-fit)", ours)]
+    if have("sep"):
+        runs.append(("SEP (bkg + extract + winpos)", theirs))
+    else:
+        print(missing_note("sep"))
+    for name, fn in runs:
         n = fn()
         ts = []
         for _ in range(repeat):
@@ -103,18 +116,21 @@ def throughput(repeat):
             ts.append(time.perf_counter() - t0)
         res[name] = (statistics.median(ts), n)
     print(f"\nThroughput: {S}^2, {N} stars, sigma 1 px; median of {repeat}")
-    base = res["SEP (bkg + extract + winpos)"][0]
+    base = res.get("SEP (bkg + extract + winpos)", (float("nan"),))[0]
     for k, (t, n) in res.items():
         print(f"{k:44s} {t:7.3f} s  ({n} objects)  x SEP {t / base:.2f}")
+    return [{"work": k, "median_s": t, "objects": n, "x_sep": t / base} for k, (t, n) in res.items()]
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--stars", type=int, default=400)
     ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--smoke", action="store_true", help="the smallest sizes (the test suite's run)")
     a = ap.parse_args(argv)
-    accuracy(a.stars)
-    throughput(a.repeat)
+    if a.smoke:
+        return {"accuracy": accuracy(20, (1.0,), (20,)), "throughput": throughput(1, 50, 512)}
+    return {"accuracy": accuracy(a.stars), "throughput": throughput(a.repeat)}
 
 
 if __name__ == "__main__":

@@ -33,7 +33,10 @@ def _median_time(fn, repeat):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--smoke", action="store_true", help="the smallest sizes (the test suite's run)")
     args = ap.parse_args(argv)
+    if args.smoke:
+        args.repeat = 1
     from stellarframe.scenes.catalog import load_hipparcos
     from stellarframe.scenes.forward import ForwardModel
     from stellarframe.scenes.loader import load_scene
@@ -53,11 +56,12 @@ def main(argv=None):
     centres = rng.normal(size=(200, 3))
     centres /= np.linalg.norm(centres, axis=1, keepdims=True)
     it = iter(centres)
-    cone, _ = _median_time(lambda: cat.cone(next(it), np.radians(10.0), epoch, 7.0), 100)
-    rows.append(("cone search, 10 deg radius, Hp <= 7, with pmsafe", f"{cone * 1e3:.2f} ms", "median of 100"))
+    cone, _ = _median_time(lambda: cat.cone(next(it), np.radians(10.0), epoch, 7.0), 10 if args.smoke else 100)
+    rows.append(("cone search, 10 deg radius, Hp <= 7, with pmsafe", f"{cone * 1e3:.2f} ms",
+                 f"median of {10 if args.smoke else 100}"))
     scene = load_scene(ROOT / "scenes" / "qian-stellar.toml")
     fm = ForwardModel(scene)
-    n = 1_000_000
+    n = 10_000 if args.smoke else 1_000_000
     stars = cat.by_hip(cat.hip[:n], epoch)
     k = len(stars)
     t_app, _ = _median_time(lambda: fm.apparent(stars), args.repeat)
@@ -69,7 +73,7 @@ def main(argv=None):
     rows.append(("forward model: camera + distortion -> pixel", f"{k / t_proj / 1e6:.2f} M points/s", ""))
     rows.append(("inverse: pixel -> direction (Newton undistortion)", f"{k / t_inv / 1e6:.2f} M points/s", ""))
     walls, mems = [], []
-    for i in range(max(3, args.repeat // 2)):
+    for i in range(1 if args.smoke else max(3, args.repeat // 2)):
         with tempfile.TemporaryDirectory() as out:
             t0 = time.perf_counter()
             r = subprocess.run([sys.executable, "-m", "stellarframe.pipeline", "run", str(ROOT / "scenes" / "qian-stellar.toml"),
@@ -84,6 +88,7 @@ def main(argv=None):
     print(f"{'benchmark':{w}s}  {'result':>20s}  notes")
     for a, b, c in rows:
         print(f"{a:{w}s}  {b:>20s}  {c}")
+    return [{"benchmark": a, "result": b, "notes": c} for a, b, c in rows]
 
 
 if __name__ == "__main__":

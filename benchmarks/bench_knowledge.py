@@ -22,7 +22,10 @@ def main(argv=None):
     ap.add_argument("--scene", default=str(ROOT / "scenes" / "gopss-stellar.toml"))
     ap.add_argument("--trials", type=int, default=200)
     ap.add_argument("--set", action="append", default=[])
+    ap.add_argument("--smoke", action="store_true", help="the smallest sizes (the test suite's run): 3 frames")
     args = ap.parse_args(argv)
+    if args.smoke:
+        args.trials = 3
     from stellarframe.pipeline.campaign import parse_sweeps, run_campaign
     from stellarframe.scenes.loader import load_scene
 
@@ -46,6 +49,8 @@ def main(argv=None):
         rate = 100 * p["chi2_global_reject_rate_5pct"]
         verdict = "all tests pass" if not p["failed_tests"] else "FAILED: " + "; ".join(p["failed_tests"])
         print(f"{'oracle' if oracle else 'default'}: global chi-square rejects {rate:.1f} % of frames at alpha 5 %; {verdict}")
+    return [{"chain": "oracle" if o else "default", "angles": by[o]["angles"], "failed_tests": by[o]["failed_tests"]}
+            for o in (True, False)]
 
 
 if __name__ == "__main__":

@@ -25,6 +25,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+from peers import have, missing_note
 
 ROOT = Path(__file__).resolve().parents[1]
 SKY_E, READ_E = 50.0, 5.0
@@ -67,7 +68,16 @@ def _photutils(img, u0, v0, epsf):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--stars", type=int, default=200)
+    ap.add_argument("--smoke", action="store_true", help="the smallest sizes (the test suite's run): one PSF, one "
+                    "calibration exposure, SNR 50, 20 stars")
     args = ap.parse_args(argv)
+    if args.smoke:
+        args.stars = 20
+    psfs = dict(list(PSFS.items())[:1]) if args.smoke else PSFS
+    use_photutils = have("photutils")
+    if not use_photutils:
+        print(missing_note("photutils"))
+    rows = []
     sys.path.insert(0, str(ROOT))
     from stellarframe.measure.centroid import measure_centroids
     from stellarframe.measure.crlb import crlb_centroid_table
@@ -76,15 +86,15 @@ def main(argv=None):
     from stellarframe.scenes.loader import load_scene
     from stellarframe.scenes.psf_profile import psf_model
 
-    names = ("stellarframe epsf-fit", "photutils PSFPhotometry", "gaussian-fit (free width)")
+    names = ("stellarframe epsf-fit",) + (("photutils PSFPhotometry",) if use_photutils else ()) + ("gaussian-fit (free width)",)
     print(f"rms / CRLB of the true PSF, {args.stars} stars per cell, sky {SKY_E:g} e-, read {READ_E:g} e-")
     print(f"{'PSF':22s} {'SNR':>4s} " + " ".join(f"{n:>26s}" for n in names) + "   epsf-fit normalised std")
-    for label, sets in PSFS.items():
+    for label, sets in psfs.items():
         psf = psf_model(load_scene(ROOT / "scenes" / "qian-stellar.toml", sets))
         sigma = float(np.sqrt(psf.tables[0].second_moment_px2()))
         rng = np.random.default_rng(1)
         frames = []
-        for _ in range(4):  # the calibration exposures: 144 stars of log-uniform flux
+        for _ in range(1 if args.smoke else 4):  # the calibration exposures: 144 stars of log-uniform flux
             u, v, size = _grid(144, 40, rng)
             flux = np.exp(rng.uniform(np.log(300), np.log(30000), u.size))
             img = _image(psf, u, v, flux, size, rng)
@@ -93,7 +103,7 @@ def main(argv=None):
                                      gain_e_per_adu=1.0, fit_sigma=True)
             frames.append(EpsfFrame(img, det.background, det.rms, 1.0, free, det.flags))
         epsf = build_epsf(frames, width_guess_px=float(np.median(frames[0].centroids.sigma_psf_px)))
-        for snr in (20, 50, 100, 300):
+        for snr in (50,) if args.smoke else (20, 50, 100, 300):
             u, v, size = _grid(args.stars, 30, rng)
             F = _flux_for_snr(snr, max(sigma, 0.5))
             img = _image(psf, u, v, np.full(u.size, F), size, rng)
@@ -102,15 +112,20 @@ def main(argv=None):
             bound2 = np.array([np.square(crlb_centroid_table(F, psf, SKY_E, READ_E, a - np.rint(a), b - np.rint(b)))
                                for a, b in zip(u, v)])
             c = fit_epsf(img, u0, v0, epsf, rms=rms, background=bkg, gain_e_per_adu=1.0)
-            pu, pv = _photutils(img, u0, v0, epsf)
+            fits = [(c.u_px - u, c.v_px - v, c.ok)]
+            if use_photutils:
+                pu, pv = _photutils(img, u0, v0, epsf)
+                fits.append((pu - u, pv - v, np.isfinite(pu)))
             g = measure_centroids(img, u0, v0, rms=rms, background=bkg, psf_sigma_px=max(sigma, 0.5), gain_e_per_adu=1.0,
                                   fit_sigma=True)
             cells = []
-            for eu, ev, ok in ((c.u_px - u, c.v_px - v, c.ok), (pu - u, pv - v, np.isfinite(pu)),
-                               (g.u_px - u, g.v_px - v, g.ok)):
+            for eu, ev, ok in fits + [(g.u_px - u, g.v_px - v, g.ok)]:
                 cells.append(np.sqrt((eu[ok] ** 2 + ev[ok] ** 2).sum() / bound2[ok].sum()))
             z = np.r_[(c.u_px - u)[c.ok] / c.sigma_u_px[c.ok], (c.v_px - v)[c.ok] / c.sigma_v_px[c.ok]]
             print(f"{label:22s} {snr:4d} " + " ".join(f"{x:26.3f}" for x in cells) + f"   {z.std():.3f}")
+            rows.append({"psf": label, "snr": snr, "stars": args.stars, "rms_over_crlb": dict(zip(names, map(float, cells))),
+                         "epsf_normalised_std": float(z.std())})
+    return rows
 
 
 if __name__ == "__main__":

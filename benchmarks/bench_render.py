@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from peers import have, missing_note
 
 ROOT = Path(__file__).resolve().parents[1]
 N_STARS, SIZE, SIGMA_PX, SKY_E, READ_E, GAIN = 500, 2048, 1.0, 100.0, 5.0, 1.0
@@ -116,13 +117,17 @@ def _worker(args):
 def speed(repeat):
     ctx = mp.get_context("spawn")
     rows = []
-    for name in ("galsim", "analytic", "mitsuba spp 1", "mitsuba spp 4"):
+    names = ("galsim", "analytic", "mitsuba spp 1", "mitsuba spp 4")
+    if not have("galsim"):
+        print(missing_note("galsim") + "; ratios against the analytic renderer")
+        names = names[1:]
+    for name in names:
         with ctx.Pool(1) as pool:
             rows.append(pool.map(_worker, [(name, repeat)])[0])
-    g = rows[0]["median_s"]
+    g = rows[0]["median_s"]  # GalSim's, or the analytic renderer's without it
     print(f"Speed: {SIZE}^2, {N_STARS} stars over 6 mag, Gaussian sigma {SIGMA_PX} px, sky {SKY_E} e-, "
           f"read noise {READ_E} e-; median of {repeat} runs after one warm-up")
-    print(f"{'renderer':16s} {'median s':>9s} {'x GalSim':>9s} {'first run s':>12s} {'peak RSS MB':>12s}  variant")
+    print(f"{'renderer':16s} {'median s':>9s} {'x ' + rows[0]['name']:>9s} {'first run s':>12s} {'peak RSS MB':>12s}  variant")
     for r in rows:
         print(f"{r['name']:16s} {r['median_s']:9.3f} {r['median_s'] / g:9.2f} {r['first_s']:12.2f} "
               f"{r['peak_rss_mb']:12.0f}  {r['variant'] or '-'}")
@@ -142,6 +147,7 @@ def fidelity(spps=(1, 4, 16)):
     print("\nFidelity: noise-free Mitsuba vs the analytic truth; k1 = -0.25, k2 = 0.12, p1 = p2 = 3e-4, aberration on")
     print(f"{'spp':>4s} {'stars':>6s} {'centroid rms px':>16s} {'max px':>8s} {'flux rms':>9s} {'mean flux':>10s} "
           f"{'mag slope':>10s} {'time s':>7s}")
+    rows = []
     for spp in spps:
         sc = load_scene(ROOT / "scenes" / "qian-stellar.toml", [
             'render.renderer="mitsuba"', f"render.spp={spp}", "camera.width_px=2048", "camera.height_px=2048",
@@ -171,18 +177,25 @@ def fidelity(spps=(1, 4, 16)):
         d = np.hypot(res[0][:, 0] - res[1][:, 0], res[0][:, 1] - res[1][:, 1])
         fr = res[0][:, 2] / res[1][:, 2]
         slope = np.polyfit(t["mag"][ok], np.log10(res[0][:, 2]), 1)[0]
+        rows.append({"spp": spp, "stars": int(ok.sum()), "centroid_rms_px": float(np.sqrt(np.mean(d**2))),
+                     "centroid_max_px": float(d.max()), "flux_rms": float(np.std(fr)), "flux_mean": float(np.mean(fr)),
+                     "mag_slope": float(slope), "time_s": dt})
         print(f"{spp:4d} {ok.sum():6d} {np.sqrt(np.mean(d**2)):16.5f} {d.max():8.5f} {np.std(fr):9.2e} "
               f"{np.mean(fr):10.6f} {slope:10.5f} {dt:7.2f}")
+    return rows
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--skip-fidelity", action="store_true")
+    ap.add_argument("--smoke", action="store_true", help="the smallest run (the test suite's): one repeat, fidelity "
+                    "at spp 1")
     a = ap.parse_args(argv)
-    speed(a.repeat)
+    out = {"speed": speed(1 if a.smoke else a.repeat)}
     if not a.skip_fidelity:
-        fidelity()
+        out["fidelity"] = fidelity((1,) if a.smoke else (1, 4, 16))
+    return out
 
 
 if __name__ == "__main__":

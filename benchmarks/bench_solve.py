@@ -25,14 +25,20 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def main(argv=None):
+    import argparse
+
     import tetra3rs
 
     from stellarframe.measure.image_io import read_image
     from stellarframe.measure.lost_in_space import solver_database
     from stellarframe.pipeline.solve import solve_image
 
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--smoke", action="store_true", help="the first two images only (the test suite's run)")
+    args = ap.parse_args(argv)
     d = ROOT / "tests" / "data" / "real" / "starfields"
-    rows = list(csv.DictReader(open(d / "solutions.csv")))
+    rows = list(csv.DictReader(open(d / "solutions.csv")))[: 2 if args.smoke else None]
+    out = []
     db = solver_database()
     print(f"{'image':26s} {'tetra3rs sep':>12s} {'ms':>7s} | {'stellarframe sep':>16s} {'sigma':>6s} {'stars':>5s} {'ms':>7s}")
     ok_t = ok_s = 0
@@ -52,11 +58,18 @@ def main(argv=None):
         ok_t += sep_t <= 30
         ok_s += sep_s <= 30
         tt.append(t_t); ts.append(t_s)
+        out.append({"file": r["file"], "tetra3rs_sep_arcsec": sep_t, "tetra3rs_ms": t_t, "stellarframe_sep_arcsec": sep_s,
+                    "stellarframe_sigma_arcsec": rec["sigma_arcsec"]["boresight"], "stars": rec["n_stars"],
+                    "stellarframe_ms": t_s})
         print(f"{r['file']:26s} {sep_t:11.1f}\" {t_t:7.1f} | {sep_s:15.1f}\" {rec['sigma_arcsec']['boresight']:5.1f}\" "
               f"{rec['n_stars']:5d} {t_s:7.1f}")
-    print(f"within 30\": tetra3rs {ok_t}/13, stellarframe {ok_s}/13; median time tetra3rs {statistics.median(tt):.1f} ms, "
+    print(f"within 30\": tetra3rs {ok_t}/{len(rows)}, stellarframe {ok_s}/{len(rows)}; "
+          f"median time tetra3rs {statistics.median(tt):.1f} ms, "
           f"stellarframe {statistics.median(ts):.1f} ms per image (both including centroid extraction)")
+    return out
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+
+    main(sys.argv[1:])

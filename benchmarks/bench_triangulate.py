@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from peers import have, missing_note
 
 ROOT = Path(__file__).resolve().parents[1]
 FT = 0.3048
@@ -126,35 +127,46 @@ def _ceres_check(design, obs, sol):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=15)
+    ap.add_argument("--smoke", action="store_true", help="the smallest sizes (the test suite's run)")
     args = ap.parse_args(argv)
+    if args.smoke:
+        args.repeat = 1
+    out: dict = {}
     d3, o3, s3, t3 = _timed("gopss-three-photo.toml", [], args.repeat)
-    d9, o9, s9, t9 = _timed("gopss-strip.toml", ["adjustment.landmarks=13"], max(3, args.repeat // 3))
+    d9, o9, s9, t9 = _timed("gopss-strip.toml", ["adjustment.landmarks=13"], 1 if args.smoke else max(3, args.repeat // 3))
+    out["speed"] = [{"model": "three-photo", "median_s": t3, "iterations": s3.iterations},
+                    {"model": "strip", "median_s": t9, "iterations": s9.iterations}]
     print("1. Speed (median, full covariance)")
     print(f"   three-photo: {d3.n_frames} frames, {len(d3.point_ids)} landmarks, {len(d3.visible)} images: "
           f"{t3 * 1e3:.1f} ms (target <= 50 ms), {s3.iterations} iterations")
     print(f"   strip: {d9.n_frames} frames, {len(d9.point_ids)} points, {len(d9.visible)} images: {t9:.3f} s "
           f"(target <= 1 s), {s9.iterations} iterations")
-    try:
+    if not have("pyceres"):
+        print("\n2. " + missing_note("pyceres"))
+    else:
         worst, tc = _ceres_check(d3, o3, s3)
+        out["ceres"] = {"worst_relative_difference": worst, "ceres_covariance_s": tc}
         print("\n2. Covariance against Ceres (pyceres, DENSE_SVD), three-photo model: max |difference| / max |entry|")
         for k, v in worst.items():
             print(f"   {k:22s} {v:.2e}")
         print(f"   (Ceres covariance {tc * 1e3:.1f} ms)")
-    except ImportError:
-        print("\n2. pyceres not installed (pip install -e '.[bench]'): independent check skipped")
     from stellarframe.pipeline.triangulate import run_triangulation
     from stellarframe.scenes.loader import load_scene
 
     print("\n3. GOPSS 3.4.2 three-photo model at 160 nmi (image 4 um, calibration 5 um): landmark sigma, ft")
     print(f"   {'ephemeris m':>12s} {'stellar arcsec':>14s} {'along ft':>9s} {'cross ft':>9s} {'up ft':>7s}")
-    for so in (5.0, 10.0, 20.0, 50.0):
-        for ss in (1.0, 2.0, 5.0):
+    out["gopss"] = []
+    for so in (5.0,) if args.smoke else (5.0, 10.0, 20.0, 50.0):
+        for ss in (1.0,) if args.smoke else (1.0, 2.0, 5.0):
             sc = load_scene(ROOT / "scenes" / "gopss-three-photo.toml",
                             [f"adjustment.sigma_orbit_position_m={so}", f"adjustment.sigma_orbit_velocity_m_s={so / 1000}",
                              f"adjustment.sigma_stellar_arcsec={ss}", f"adjustment.sigma_relative_arcsec={ss}"])
             ls = run_triangulation(sc)[3]["landmark_sigma_m"]
             print(f"   {so:12.0f} {ss:14.1f} {ls['along'] / FT:9.1f} {ls['cross'] / FT:9.1f} {ls['up'] / FT:7.1f}")
+            out["gopss"].append({"ephemeris_m": so, "stellar_arcsec": ss,
+                                 "landmark_sigma_ft": {k: v / FT for k, v in ls.items()}})
     print("   GOPSS: +-42 ft in-track, +-39 ft cross-track")
+    return out
 
 
 if __name__ == "__main__":
