@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +13,7 @@ from stellarframe.scenes.errors import DataError, StellarframeInputError
 from stellarframe.scenes.loader import load_scene
 from stellarframe.scenes.tables import float_column
 
-from .outputs import OutputDir, read_csv, write_csv, write_json
+from .outputs import OutputDir, read_csv, write_csv, write_json, write_parquet
 from .provenance import provenance
 from stellarframe.render.detector import saturation_adu
 
@@ -383,6 +384,10 @@ def cmd_solve(args) -> int:
         parse_epoch_utc(args.epoch_utc)
     except ValueError as exc:
         raise StellarframeInputError(f"--epoch-utc: {exc}") from None
+    one = args.image[0]
+    if len(args.image) > 1 or Path(one).is_dir() or any(ch in one for ch in "*?["):
+        return _solve_batch(args)
+    args.image = one
     out = OutputDir(args.out) if args.out else None
     rec, table = solve_image(args.image, args.fov_deg, epoch_utc=args.epoch_utc, psf_sigma_px=args.psf_sigma_px,
                              fit_k1=not args.no_distortion)
@@ -400,6 +405,39 @@ def cmd_solve(args) -> int:
     if pm["rejected"]:
         print(f"plate model rejected (chi2 {pm['chi2']:.1f} on {pm['redundancy']}, p = {pm['pvalue']:.2g}): the "
               f"sigmas include the misfit (m0 = {pm['m0']:.2f}; a priori {pm['sigma_boresight_a_priori_arcsec']:.2f} arcsec)")
+    return 0
+
+
+def _solve_batch(args) -> int:
+    """``solve`` over many images (pipeline/batch_solve.py): solutions.parquet, solutions.csv, provenance.json."""
+    import statistics
+
+    from .batch_solve import COLUMNS, SolveOptions, expand_images, solve_batch
+
+    if not args.out:
+        raise StellarframeInputError("solve: a batch of images needs --out DIR (for solutions.parquet and solutions.csv)")
+    if args.scheduler is None and not 1 <= args.workers <= 256:
+        raise StellarframeInputError(f"--workers must be in [1, 256], got {args.workers}")
+    if not 1.0 <= args.fov_deg <= 60.0:
+        raise StellarframeInputError(f"--fov-deg {args.fov_deg}: expected the horizontal field of view in degrees (1-60)")
+    paths = expand_images(args.image)
+    out = OutputDir(args.out)
+    opts = SolveOptions(args.fov_deg, args.epoch_utc, args.psf_sigma_px, not args.no_distortion)
+    t0 = time.perf_counter()
+    rows = solve_batch(paths, opts, workers=args.workers, scheduler=args.scheduler)
+    wall = time.perf_counter() - t0
+    with out as stage:
+        write_parquet(stage / "solutions.parquet", rows)
+        write_csv(stage / "solutions.csv", {k: [r[k] for r in rows] for k in COLUMNS})
+        write_json(stage / "provenance.json", provenance(None, command="solve", inputs={
+            "images": [str(p) for p in paths], "fov_deg": args.fov_deg, "epoch_utc": args.epoch_utc,
+            "psf_sigma_px": args.psf_sigma_px, "fit_k1": not args.no_distortion}))
+    ok = [r for r in rows if r["ok"]]
+    med = statistics.median(r["time_s"] for r in rows)
+    print(f"{len(ok)} of {len(rows)} images solved in {wall:.1f} s (median {1e3 * med:.0f} ms per image, "
+          f"{args.workers if args.scheduler is None else 'scheduler'} workers) -> {Path(args.out).resolve()}")
+    for r in [r for r in rows if not r["ok"]][:10]:
+        print(f"  not solved: {r['file']}: {r['reason']}")
     return 0
 
 
