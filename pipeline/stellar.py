@@ -38,7 +38,8 @@ from stellarframe.scenes.streams import stream
 from .outputs import write_csv, write_json
 from .provenance import provenance
 
-__all__ = ["StellarRun", "simulate_stellar", "pointing_scene", "measure_image", "measure_frame", "centroid_method",
+__all__ = ["StellarRun", "StellarMeasurement", "simulate_stellar", "measure_stellar", "team_scene", "score_stellar",
+           "stellar_image", "pointing_scene", "measure_image", "measure_frame", "centroid_method",
            "design_sigma_px",
            "centroid_scores", "prior_attitude_scene",
            "solution_record", "write_render", "run_stellar"]
@@ -230,6 +231,103 @@ class StellarRun:
     timings: dict
 
 
+@dataclass(frozen=True)
+class StellarMeasurement:
+    """One stellar image measured, identified and adjusted by the team (no truth: ``record`` has no
+    ``truth`` block)."""
+
+    detections: Detections
+    centroids: Centroids
+    table: StarTable
+    used: np.ndarray
+    solution: AttitudeSolution
+    record: dict
+    timings: dict = dataclasses.field(default_factory=dict)  # measure_s (detection, centroids), adjust_s
+
+
+def _identified_solution(det, cen, psf, table, det_i, stars_i, ident, scene: Scene, solve, n_field: int
+                         ) -> StellarMeasurement:
+    """The identified stars named in the table, the unflagged ones adjusted by ``solve(use, stars_use)``."""
+    ids = np.array([""] * len(cen.u_px), dtype=object)
+    ids[det_i] = [f"HIP {h}" for h in stars_i.hip]
+    table = dataclasses.replace(table, id=ids)
+    keep = (table.flags[det_i] & FLAGS_NOT_FOR_ADJUSTMENT) == 0
+    use, stars_use = det_i[keep], stars_i.take(np.nonzero(keep)[0])
+    if use.size < 2:
+        raise StellarframeInputError(
+            f"{scene.source}: only {use.size} usable identified star(s) in the image (of {n_field} "
+            "catalogue stars in the field): raise sky.magnitude_limit, the exposure or the aperture")
+    sol = solve(use, stars_use)
+    rec = solution_record(sol, ids[use], None)
+    rec["knowledge"] = "oracle" if scene.measure.oracle else "instrument team"
+    if psf is not None:
+        rec["psf"] = psf.record()
+    rec["identification"] = {**ident, "detections": int(len(cen.u_px)), "used": int(use.size)}
+    return StellarMeasurement(det, cen, table, use, sol, rec)
+
+
+def team_scene(scene: Scene) -> Scene:
+    """What the team knows of a stellar frame before it is solved: the a-priori attitude
+    (:func:`prior_attitude_scene`) and the calibrated camera (adjust/interior_calibration.py)."""
+    return calibrated_scene(prior_attitude_scene(scene))
+
+
+def measure_stellar(image: MeasuredImage, team: Scene, catalog: Catalog, *, settings: Scene | None = None,
+                    epsf=None) -> StellarMeasurement:
+    """The team's chain on one stellar image: detection and centroids (:func:`measure_frame`, with the
+    measure settings of ``settings``, default ``team``), identification by tracking from the team's a-priori
+    attitude, the adjustment with the team's calibrated camera (its calibration's errors in the covariance).
+    ``team``: :func:`team_scene` of the frame's scene; nothing here reads the rendered truth."""
+    import time
+
+    t0 = time.perf_counter()
+    det, cen, psf = measure_frame(image, settings or team, epsf=epsf)
+    t1 = time.perf_counter()
+    table = StarTable.from_measurement(det, cen, np.array([""] * len(cen.u_px), dtype=object), image.gain_e_per_adu)
+    camera = ForwardModel(team)
+    fi = identify_field(cen.u_px, cen.v_px, cen.flux, camera, catalog,
+                        prior_sigma_rad=np.radians(team.attitude.prior_sigma_deg),
+                        match_radius_px=team.measure.match_radius_px, usable=cen.ok)
+    if fi is None:
+        raise StellarframeInputError(
+            f"{team.source}: the stars could not be identified from the a-priori attitude "
+            f"(attitude.prior_sigma_deg = {list(team.attitude.prior_sigma_deg)}): fewer than 3 agreeing stars")
+    ident = {"method": "tracking from the a-priori attitude (star-pair voting, TRIAD, Wahba)",
+             "identified": int(fi.det.size), "prior_error_allowed_deg": float(np.degrees(fi.prior_error_rad)),
+             "catalogue_stars_in_field": fi.catalogue_stars_in_field, "votes": fi.votes}
+    m = _identified_solution(
+        det, cen, psf, table, fi.det, fi.stars, ident, team,
+        lambda use, st: attitude_with_calibration(team, cen.u_px[use], cen.v_px[use], cen.cov_px2[use], st,
+                                                  R0=fi.R_cam_from_icrs), fi.catalogue_stars_in_field)
+    return dataclasses.replace(m, timings={"measure_s": t1 - t0, "adjust_s": time.perf_counter() - t1})
+
+
+def stellar_image(rendered: StarRender, scene: Scene) -> MeasuredImage:
+    """A rendered frame as the measuring stage receives it (ADU, the detector's gain and saturation)."""
+    d = scene.detector
+    return MeasuredImage(rendered.adu.astype(np.float64), d.gain_e_per_adu, saturation_adu(d), {})
+
+
+def score_stellar(m: StellarMeasurement, rendered: StarRender, scene: Scene) -> dict:
+    """Scoring only (campaigns, never the chain): the record with its ``truth`` block (the attitude's errors
+    against the scene's, each used star's centroid against its rendered true position)."""
+    rec = dict(m.record)
+    rec["truth"] = solution_record(m.solution, m.table.id[m.used], scene)["truth"]
+    fs = rendered.field
+    cen, use = m.centroids, m.used
+    stars_use = [int(str(i).split()[1]) for i in np.asarray(m.table.id)[use]]
+    row_of = {int(h): k for k, h in enumerate(fs.stars.hip)}
+    true_k = np.array([row_of.get(h, -1) for h in stars_use], dtype=np.int64)
+    good = true_k >= 0
+    rec["truth"]["centroids"] = centroid_scores(cen.u_px[use][good], cen.v_px[use][good], cen.sigma_u_px[use][good],
+                                                cen.sigma_v_px[use][good], fs.u_px[true_k[good]], fs.v_px[true_k[good]])
+    rec["truth"]["misidentified"] = int(np.sum(~good) + np.sum(
+        np.hypot(cen.u_px[use][good] - fs.u_px[true_k[good]], cen.v_px[use][good] - fs.v_px[true_k[good]])
+        > scene.measure.match_radius_px))
+    rec["notes"] = list(rec["notes"]) + list(rendered.notes)
+    return rec
+
+
 def simulate_stellar(scene: Scene, catalog: Catalog | None = None, *, epsf=None) -> StellarRun:
     """Render, measure, identify and adjust one stellar frame, in memory (``run`` and campaigns).
 
@@ -245,67 +343,29 @@ def simulate_stellar(scene: Scene, catalog: Catalog | None = None, *, epsf=None)
     t0 = time.perf_counter()
     rendered = render_star_field(scene, catalog)
     t1 = time.perf_counter()
-    fm = rendered.forward
-    d = scene.detector
-    sat = saturation_adu(d)
-    image = MeasuredImage(rendered.adu.astype(np.float64), d.gain_e_per_adu, sat, {})
-    det, cen, psf = measure_frame(image, scene, epsf=epsf)
-    t2 = time.perf_counter()
-    fs = rendered.field
-    ids = np.array([""] * len(cen.u_px), dtype=object)
-    table = StarTable.from_measurement(det, cen, ids, d.gain_e_per_adu)  # the ids follow the identification
+    image = stellar_image(rendered, scene)
     if scene.measure.oracle:
         # oracle study mode: match against the rendered true positions, start from the true attitude
-        m = match_nearest(cen.u_px, cen.v_px, fs.u_px, fs.v_px, scene.measure.match_radius_px)
-        det_i, stars_i, camera, R0 = m.det, fs.stars.take(m.cat), fm, None
-        ident = {"method": "oracle: nearest rendered true position", "identified": int(m.det.size),
-                 "ambiguous": int(m.ambiguous.size), "catalogue_stars_in_field": int(len(fs.stars))}
+        det, cen, psf = measure_frame(image, scene, epsf=epsf)
+        t2 = time.perf_counter()
+        fs = rendered.field
+        table = StarTable.from_measurement(det, cen, np.array([""] * len(cen.u_px), dtype=object),
+                                           image.gain_e_per_adu)
+        mt = match_nearest(cen.u_px, cen.v_px, fs.u_px, fs.v_px, scene.measure.match_radius_px)
+        ident = {"method": "oracle: nearest rendered true position", "identified": int(mt.det.size),
+                 "ambiguous": int(mt.ambiguous.size), "catalogue_stars_in_field": int(len(fs.stars))}
+        m = _identified_solution(
+            det, cen, psf, table, mt.det, fs.stars.take(mt.cat), ident, scene,
+            lambda use, st: attitude_from_pixels(rendered.forward, cen.u_px[use], cen.v_px[use], cen.cov_px2[use], st),
+            len(fs.stars))
+        m = dataclasses.replace(m, timings={"measure_s": t2 - t1, "adjust_s": time.perf_counter() - t2})
     else:
-        # what a team knows: an a-priori attitude with its error; the stars are identified by tracking
-        # from it and the adjustment starts from the identification's attitude
-        team = calibrated_scene(prior_attitude_scene(scene))  # what the team knows: prior attitude, calibrated camera
-        camera = ForwardModel(team)
-        fi = identify_field(cen.u_px, cen.v_px, cen.flux, camera, catalog,
-                            prior_sigma_rad=np.radians(scene.attitude.prior_sigma_deg),
-                            match_radius_px=scene.measure.match_radius_px, usable=cen.ok)
-        if fi is None:
-            raise StellarframeInputError(
-                f"{scene.source}: the stars could not be identified from the a-priori attitude "
-                f"(attitude.prior_sigma_deg = {list(scene.attitude.prior_sigma_deg)}): fewer than 3 agreeing stars")
-        det_i, stars_i, R0 = fi.det, fi.stars, fi.R_cam_from_icrs
-        ident = {"method": "tracking from the a-priori attitude (star-pair voting, TRIAD, Wahba)",
-                 "identified": int(det_i.size), "prior_error_allowed_deg": float(np.degrees(fi.prior_error_rad)),
-                 "catalogue_stars_in_field": fi.catalogue_stars_in_field, "votes": fi.votes}
-    ids[det_i] = [f"HIP {h}" for h in stars_i.hip]
-    table = dataclasses.replace(table, id=ids)
-    keep = (table.flags[det_i] & FLAGS_NOT_FOR_ADJUSTMENT) == 0
-    use, stars_use = det_i[keep], stars_i.take(np.nonzero(keep)[0])
-    if use.size < 2:
-        raise StellarframeInputError(
-            f"{scene.source}: only {use.size} usable identified star(s) in the image (of {len(fs.stars)} "
-            "catalogue stars in the field): raise sky.magnitude_limit, the exposure or the aperture")
-    if scene.measure.oracle:
-        sol = attitude_from_pixels(camera, cen.u_px[use], cen.v_px[use], cen.cov_px2[use], stars_use, R0=R0)
-    else:
-        sol = attitude_with_calibration(team, cen.u_px[use], cen.v_px[use], cen.cov_px2[use], stars_use, R0=R0)
-    t3 = time.perf_counter()
-    rec = solution_record(sol, ids[use], scene)
-    rec["knowledge"] = "oracle" if scene.measure.oracle else "instrument team"
-    if psf is not None:
-        rec["psf"] = psf.record()
-    # scoring only: each used star's true position, by its catalogue number
-    row_of = {int(h): k for k, h in enumerate(fs.stars.hip)}
-    true_k = np.array([row_of.get(int(h), -1) for h in stars_use.hip])
-    good = true_k >= 0
-    rec["truth"]["centroids"] = centroid_scores(cen.u_px[use][good], cen.v_px[use][good], cen.sigma_u_px[use][good],
-                                                cen.sigma_v_px[use][good], fs.u_px[true_k[good]], fs.v_px[true_k[good]])
-    rec["truth"]["misidentified"] = int(np.sum(~good) + np.sum(
-        np.hypot(cen.u_px[use][good] - fs.u_px[true_k[good]], cen.v_px[use][good] - fs.v_px[true_k[good]])
-        > scene.measure.match_radius_px))
-    rec["identification"] = {**ident, "detections": int(len(cen.u_px)), "used": int(use.size)}
-    rec["notes"] = list(rec["notes"]) + list(rendered.notes)
-    timings = {"time_render_s": t1 - t0, "time_measure_s": t2 - t1, "time_adjust_s": t3 - t2}
-    return StellarRun(rendered, det, cen, table, use, sol, rec, timings)
+        # what a team knows: an a-priori attitude with its error and the calibrated camera; the stars are
+        # identified by tracking from it and the adjustment starts from the identification's attitude
+        m = measure_stellar(image, team_scene(scene), catalog, settings=scene, epsf=epsf)
+    rec = score_stellar(m, rendered, scene)
+    timings = {"time_render_s": t1 - t0, "time_measure_s": m.timings["measure_s"], "time_adjust_s": m.timings["adjust_s"]}
+    return StellarRun(rendered, m.detections, m.centroids, m.table, m.used, m.solution, rec, timings)
 
 
 def run_stellar(scene: Scene, stage: Path, *, catalog: Catalog | None = None, command: str = "run",

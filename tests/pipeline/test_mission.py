@@ -85,12 +85,63 @@ def test_stellar_cameras_follow_their_mounts(truth):
     assert all(0.01 < x < 15 for x in d)
 
 
+#: the measuring stage run in a fresh interpreter from the products on disk, with every source of the truth
+#: (the mission's, the frames', the renderers') replaced by a function that fails: the proof that it reads none
+_MEASURE_WITHOUT_TRUTH = """
+import json, sys
+import numpy as np
+
+def refuse(*args, **kwargs):
+    raise AssertionError("the measuring stage asked for the truth")
+
+import stellarframe.scenes.mission as sm
+import stellarframe.scenes.terrain_frame as tf
+import stellarframe.render.stars as rs
+import stellarframe.render.terrain_windows as tw
+import stellarframe.pipeline.mission as pm
+for mod, names in ((sm, ("mission_truth", "calibration_star_scene")), (tf, ("terrain_frame",)),
+                   (rs, ("render_star_field",)), (tw, ("render_window",)),
+                   (pm, ("mission_truth", "render_star_field", "render_window", "acquire", "score"))):
+    for n in names:
+        setattr(mod, n, refuse)
+from stellarframe.pipeline.mission_products import read_products
+from stellarframe.scenes.catalog import load_hipparcos
+m = pm.measure_and_adjust(read_products(sys.argv[1]), load_hipparcos(), float(sys.argv[2]))
+json.dump({"points": m.solution.points.tolist(), "x": m.solution.x_global.tolist()}, open(sys.argv[3], "w"))
+"""
+
+
 @pytest.mark.mitsuba
 @pytest.mark.slow
-def test_one_flight_from_pixels():
-    from stellarframe.pipeline.mission import fly
+def test_one_flight_from_pixels_measured_where_the_truth_never_was(tmp_path):
+    import subprocess
+    import sys
 
-    run = fly(load_scene(MISSION))
+    from stellarframe.pipeline.mission import acquire, measure_and_adjust, score, systematic_sigma_um
+    from stellarframe.pipeline.mission_products import read_products, write_products
+    from stellarframe.scenes.catalog import load_hipparcos
+
+    scene = load_scene(MISSION)
+    sigma_sys, budget = systematic_sigma_um(scene)
+    cat = load_hipparcos()
+    products, truth, extras = acquire(scene, cat)
+    write_products(tmp_path / "products", products)
+    # the measuring stage gets the products only (here from disk; in the subprocess below, with the truth's
+    # sources disabled)
+    measured = measure_and_adjust(read_products(tmp_path / "products"), cat, sigma_sys)
+    # the design the adjustment ran on holds no truth: its true fields are NaN, yet the solution is finite
+    d = measured.design
+    assert np.isnan(d.points_true).all() and np.isnan(d.angles_true).all() and np.isnan(d.elements_true).all()
+    assert np.isfinite(measured.solution.points).all()
+    out = tmp_path / "measured.json"
+    r = subprocess.run([sys.executable, "-c", _MEASURE_WITHOUT_TRUTH, str(tmp_path / "products"), repr(sigma_sys),
+                        str(out)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-3000:]
+    fresh = json.loads(out.read_text())
+    assert np.array_equal(np.array(fresh["points"]), measured.solution.points)
+    assert np.array_equal(np.array(fresh["x"]), measured.solution.x_global)
+    # scoring: the landmarks within their predicted sigmas, every cross near its true place
+    run = score(measured, products, truth, extras, budget)
     rec, c = run.record, run.landmarks
     assert rec["knowledge"] == "instrument team"
     assert rec["observations"] == 3 * len(c["id"])  # every target measured on every frame
