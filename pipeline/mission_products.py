@@ -84,6 +84,13 @@ def _from_json(obj):
     return obj
 
 
+def _compact(data: np.ndarray) -> np.ndarray:
+    """An image as float32 where that is exact (ADU counts below 2^24 are), else as it is."""
+    a = np.asarray(data)
+    f = a.astype(np.float32)
+    return f if np.array_equal(f, a) else a
+
+
 def _frame_meta(f: StellarFrame) -> dict:
     return {"gain_e_per_adu": f.image.gain_e_per_adu, "saturation_adu": f.image.saturation_adu}
 
@@ -101,12 +108,12 @@ def write_products(folder: Path, products: MissionProducts) -> None:
         row = []
         for s, f in enumerate(frames):
             name = f"stellar_{j}_{s}"
-            arrays[name] = f.image.data
+            arrays[name] = _compact(f.image.data)
             (stage / f"{name}.toml").write_text(scene_to_toml(f.team), encoding="utf-8")
             row.append({"name": name, **_frame_meta(f)})
         meta["stellar"].append(row)
     if products.calibration is not None:
-        arrays["calibration"] = products.calibration.image.data
+        arrays["calibration"] = _compact(products.calibration.image.data)
         (stage / "calibration.toml").write_text(scene_to_toml(products.calibration.team), encoding="utf-8")
         meta["calibration"] = _frame_meta(products.calibration)
     for j, sc in enumerate(products.scans):

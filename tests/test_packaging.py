@@ -96,3 +96,32 @@ def test_no_private_name_reached_across_modules():
                     and isinstance(node.value, ast.Name) and node.value.id in mods:
                 bad.append(f"{name}:{node.lineno} {node.value.id}.{node.attr}")
     assert not bad, bad
+
+
+def test_every_command_and_option_is_explained():
+    """Every subcommand has a description and every option and argument a help line (`stellarframe CMD -h`)."""
+    import argparse
+
+    from stellarframe.pipeline.cli import build_parser
+
+    p = build_parser()
+    subs = [a for a in p._actions if isinstance(a, argparse._SubParsersAction)]
+    assert len(subs) == 1
+    missing = []
+    for name, sp in subs[0].choices.items():
+        if not sp.description:
+            missing.append(f"{name}: no description")
+        for act in sp._actions:
+            if isinstance(act, argparse._HelpAction):
+                continue
+            if not act.help or act.help == argparse.SUPPRESS:
+                missing.append(f"{name} {'/'.join(act.option_strings) or act.dest}: no help")
+    assert not missing, missing
+
+
+def test_python_dash_m_runs_the_command_line():
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "stellarframe", "--version"], capture_output=True, text=True)
+    assert r.returncode == 0 and r.stdout.startswith("stellarframe ")
