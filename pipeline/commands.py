@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -326,13 +327,42 @@ def cmd_run(args) -> int:
     return 0
 
 
+def _qian_table(as_json: bool) -> int:
+    """``precision --table qian``: the paper's table beside ours, cell by cell (adjust/qian_table.py)."""
+    from stellarframe.adjust.qian_table import ABS_TOL_ARCSEC, REL_TOL, THEORETIC_LAYOUT, table_rows
+
+    rows = table_rows()
+    if as_json:
+        print(json.dumps(rows, indent=2))
+        return 0
+    print(f"Qian et al.'s table (alpha0 120, delta0 25, kappa0 3 deg, m0 5 um; d = f/6, each row's effective f) "
+          f"beside ours; agree = within {ABS_TOL_ARCSEC}\" + {REL_TOL:.1%}")
+    print(f"{'n':>3s} {'f mm':>7s} {'formula':14s} {'angle':6s} {'paper':>8s} {'ours':>8s}  verdict")
+    for r in rows:
+        verdict = ("agrees" if r["agrees"] else "DIFFERS") if r["comparable"] else f"not comparable ({r['layout']})"
+        print(f"{r['n']:3d} {r['f_mm']:7.2f} {r['formula']:14s} {r['angle']:6s} {r['paper_arcsec']:8.3f} "
+              f"{r['ours_arcsec']:8.3f}  {verdict}")
+    comp = [r for r in rows if r["comparable"]]
+    print(f"{sum(r['agrees'] for r in comp)} of {len(comp)} comparable cells agree; the other {len(rows) - len(comp)} "
+          f"(the theoretic rows for n != 9) need the paper's test-photograph layouts, which it does not give: ours "
+          f"use {THEORETIC_LAYOUT}")
+    return 0
+
+
 def cmd_precision(args) -> int:
     from stellarframe.adjust import precision as P
 
+    if args.table == "qian":
+        return _qian_table(args.json)
+    need = [o for o, v in (("--stars", args.stars), ("--layout", args.layout), ("--focal-length-mm", args.focal_length_mm),
+                           ("--half-field-mm", args.half_field_mm), ("--dec-deg", args.dec_deg), ("--m0-um", args.m0_um))
+            if v is None]
+    if need:
+        raise StellarframeInputError(f"precision: {', '.join(need)} required (or --table qian)")
     n, f, d, m0 = args.stars, args.focal_length_mm, args.half_field_mm, args.m0_um * 1e-3
     for name, val in (("--stars", n), ("--focal-length-mm", f), ("--half-field-mm", d), ("--m0-um", args.m0_um)):
-        if not val > 0:
-            raise StellarframeInputError(f"{name} must be > 0, got {val}")
+        if not (val > 0 and math.isfinite(val)):
+            raise StellarframeInputError(f"{name} must be a finite number > 0, got {val}")
     if not -90 < args.dec_deg < 90:
         raise StellarframeInputError(f"--dec-deg must be in (-90, 90), got {args.dec_deg}")
     a0, d0, k0 = np.radians([args.ra_deg, args.dec_deg, args.swing_deg])
@@ -359,9 +389,9 @@ def cmd_precision(args) -> int:
         out["eq5"] = P.qian_eq5(f, d, m0, d0).arcsec()
     if args.layout == "grid" and n == 9:
         out["eq6"] = P.qian_eq6(f, d, m0, d0).arcsec()
-    if args.layout == "squares":
-        out["eq8"] = P.qian_eq8(n, f, d, m0, d0).arcsec()
-        out["eq9"] = P.qian_eq9(n, f, d, m0, d0).arcsec()
+    # eqs. (8), (9) depend on n, f, d only (exact for n/4 concentric squares): printed for any layout
+    out["eq8"] = P.qian_eq8(n, f, d, m0, d0).arcsec()
+    out["eq9"] = P.qian_eq9(n, f, d, m0, d0).arcsec()
     out["eq7"] = P.manual_eq7(n, f, 2 * d, m0).arcsec()
     out["liebe"] = P.liebe(n, f, 2 * d, m0, d0).arcsec()
     out["quest"] = P.quest(xy, f, m0, a0, d0, k0).arcsec()

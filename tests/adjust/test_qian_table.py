@@ -85,3 +85,27 @@ def test_eq5_eq6_equal_the_classical_covariance():
             g4 = P.classical(P.layout_grid(n, d), f, M0_MM, a0, d0, k0)
             g = formula(f, d, M0_MM, d0)
             assert np.allclose([g4.ra, g4.dec, g4.swing], [g.ra, g.dec, g.swing], rtol=1e-8, atol=0)
+
+
+def test_the_library_table_and_its_reproduction():
+    """adjust/qian_table.py holds the same transcription, and its 39 comparable cells agree (the command line's
+    ``precision --table qian``); the 15 others are marked as not comparable."""
+    from stellarframe.adjust.qian_table import EFFECTIVE_F_MM, TABLE_ARCSEC, table_rows
+
+    assert dict(TABLE_ARCSEC) == TABLE and dict(EFFECTIVE_F_MM) == F_MM
+    rows = table_rows()
+    comparable = [r for r in rows if r["comparable"]]
+    assert len(comparable) == 39 and all(r["agrees"] for r in comparable)
+    assert len(rows) - len(comparable) == 15 and all(r["agrees"] is None for r in rows if not r["comparable"])
+
+
+def test_precision_table_from_the_command_line(capsys):
+    import json
+
+    from stellarframe.pipeline.cli import main
+
+    assert main(["precision", "--table", "qian", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert len(rows) == 54 and sum(bool(r["agrees"]) for r in rows) == 39
+    assert main(["precision", "--stars", "5"]) == 2  # without --table the geometry is required
+    assert "--layout" in capsys.readouterr().err
