@@ -15,6 +15,7 @@ from stellarframe.scenes.units import ARCSEC_PER_RAD
 import pytest
 
 from stellarframe.adjust import precision as P
+from stellarframe.adjust.qian_table import EFFECTIVE_F_MM, TABLE_ARCSEC
 
 #: The table prints 3 decimals and the focal lengths are fitted to 5 digits: 0.0005" + 0.1 %
 ABS_TOL_ARCSEC = 0.0005
@@ -22,15 +23,9 @@ REL_TOL = 1e-3
 
 M0_MM = 5e-3
 DELTA0 = np.radians(25.0)
-F_MM = {5: 118.00, 9: 125.63, 15: 146.08, 18: 155.05, 20: 154.42, 25: 160.22}
-TABLE = {  # n: (theoretic, eq. 7, eq. 8) as (M_alpha0, M_delta0, M_kappa0) in arcsec
-    5: ((4.263, 3.820, 17.496), (1.766, 1.766, 5.297), (4.213, 3.818, 18.093)),
-    9: ((2.964, 2.686, 14.274), (0.774, 0.774, 2.322), (2.970, 2.692, 15.134)),
-    15: ((1.981, 1.797, 10.560), (0.370, 0.370, 1.109), (1.985, 1.799, 11.180)),
-    18: ((1.705, 1.545, 9.188), (0.285, 0.285, 0.855), (1.708, 1.548, 9.886)),
-    20: ((1.626, 1.474, 9.169), (0.255, 0.255, 0.766), (1.628, 1.475, 9.552)),
-    25: ((1.403, 1.272, 8.331), (0.194, 0.194, 0.581), (1.404, 1.272, 8.452)),
-}
+# the paper's numbers (transcribed once, in the library) and the fitted focal lengths
+F_MM = dict(EFFECTIVE_F_MM)
+TABLE = dict(TABLE_ARCSEC)
 
 
 def _close(got, want):
@@ -88,11 +83,10 @@ def test_eq5_eq6_equal_the_classical_covariance():
 
 
 def test_the_library_table_and_its_reproduction():
-    """adjust/qian_table.py holds the same transcription, and its 39 comparable cells agree (the command line's
-    ``precision --table qian``); the 15 others are marked as not comparable."""
-    from stellarframe.adjust.qian_table import EFFECTIVE_F_MM, TABLE_ARCSEC, table_rows
+    """adjust/qian_table.py's reproduction (the command line's ``precision --table qian``): its 39 comparable
+    cells agree, the 15 others are marked as not comparable."""
+    from stellarframe.adjust.qian_table import table_rows
 
-    assert dict(TABLE_ARCSEC) == TABLE and dict(EFFECTIVE_F_MM) == F_MM
     rows = table_rows()
     comparable = [r for r in rows if r["comparable"]]
     assert len(comparable) == 39 and all(r["agrees"] for r in comparable)
