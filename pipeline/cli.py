@@ -40,7 +40,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--scheduler", default=None, help="terrain tiles: a Dask scheduler address (default: a local cluster)")
     r.add_argument("--workers", type=int, default=1,
                    help="terrain tiles: local Dask workers (default 1; 0: in this process, no Dask)")
-    m = command("measure", help="detect and centroid the stars of an image: stars.csv")
+    m = command("measure", help="detect and centroid the stars of an image: stars.csv, detections.reg, "
+                                "identified.reg (DS9)")
     m.add_argument("image", help="the image: FITS, TIFF, PNG or JPEG")
     m.add_argument("--scene", default=None, help="the scene it was taken with (design PSF, detector, measure "
                    "settings); without one, the image's own FITS cards and the options")
@@ -50,6 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the centroid estimator (default: the scene's measure.centroid, else gaussian-fit)")
     m.add_argument("--threshold-sigma", type=float, default=None,
                    help="detection threshold in background rms (default: the scene's, else 5)")
+    m.add_argument("--fits-catalogue", action="store_true",
+                   help="also stars.fits: a FITS table with SExtractor's column names (X_IMAGE, ERRX2_IMAGE, ...)")
     scene_opts(m)
     a = command("adjust", help="least-squares attitude from DIR/stars.csv: solution.json")
     a.add_argument("dir", help="a folder holding stars.csv (from `stellarframe measure`)")

@@ -208,8 +208,17 @@ def cmd_measure(args) -> int:
                             match_radius_px=scene.measure.match_radius_px, usable=cen.ok)
         if fi is not None:
             ids[fi.det] = [f"HIP {h}" for h in fi.stars.hip]
+    from .catalogues import write_ds9_regions, write_sextractor_fits
+
+    table = StarTable.from_measurement(det, cen, ids, gain)
     with out as stage:
-        StarTable.from_measurement(det, cen, ids, gain).write_csv(stage / "stars.csv")
+        table.write_csv(stage / "stars.csv")
+        write_ds9_regions(stage / "detections.reg", cen.u_px, cen.v_px, color="green")
+        named = ids != ""
+        write_ds9_regions(stage / "identified.reg", cen.u_px[named], cen.v_px[named], labels=ids[named], color="cyan",
+                          radius_px=8.0)
+        if args.fits_catalogue:
+            write_sextractor_fits(stage / "stars.fits", table, gain_e_per_adu=gain)
         write_json(stage / "provenance.json", provenance(scene, command="measure", inputs={
             "image": str(args.image), "psf_sigma_px": sigma, "centroid": method, "threshold_sigma": thr,
             "psf_estimate": None if psf is None else psf.record()}))

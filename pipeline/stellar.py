@@ -214,6 +214,9 @@ def write_render(stage: Path, scene: Scene, rendered: StarRender) -> None:
     }
     write_fits(stage / "image.fits", rendered.adu, wcs=wcs, cards=cards)
     write_csv(stage / "truth.csv", t)
+    from .catalogues import write_ds9_regions
+
+    write_ds9_regions(stage / "truth.reg", t["u_px"], t["v_px"], labels=t["id"], color="red")
     (stage / "scene.toml").write_text(scene_to_toml(scene), encoding="utf-8")
 
 

@@ -11,6 +11,10 @@ import numpy as np
 __all__ = ["write_fits"]
 
 
+#: the pixel convention, as a FITS COMMENT card (also in the catalogues of pipeline/catalogues.py)
+FITS_PIXEL_NOTE = "stellarframe pixel (u, v) = FITS pixel (u + 1, v + 1); centres at integers"
+
+
 def write_fits(path: str | os.PathLike, adu: np.ndarray, *, wcs=None, cards: dict | None = None) -> None:
     """Write ``adu`` (H, W) as a FITS primary HDU, atomically (temporary file + rename).
 
@@ -24,6 +28,7 @@ def write_fits(path: str | os.PathLike, adu: np.ndarray, *, wcs=None, cards: dic
     hdu = fits.PrimaryHDU(data=adu, header=header)
     for k, v in (cards or {}).items():
         hdu.header[k] = v  # a value or a (value, comment) pair
+    hdu.header["COMMENT"] = FITS_PIXEL_NOTE
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)

@@ -113,6 +113,36 @@ def test_measure_then_adjust_from_the_command_line(tmp_path, qian_runs):
     assert s2["n_stars"] == s1["n_stars"]
 
 
+def test_measure_writes_ds9_regions_and_a_sextractor_fits_table(tmp_path, qian_runs):
+    """The FITS pixel convention (x = u + 1) in every format: DS9 regions of the detections, the identified
+    stars and the truth, and the SExtractor-named FITS table beside stars.csv."""
+    from astropy.io import fits
+
+    from stellarframe.pipeline.outputs import read_csv
+
+    a, _ = qian_runs
+    m = tmp_path / "m"
+    assert main(["measure", str(a / "image.fits"), "--scene", str(SCENES / "qian-stellar.toml"), "--out", str(m),
+                 "--fits-catalogue"]) == 0
+    t = read_csv(m / "stars.csv")
+    with fits.open(m / "stars.fits") as h:
+        cat = h[1].data
+        assert "u + 1" in " ".join(h[1].header["COMMENT"])
+    assert np.allclose(cat["X_IMAGE"], np.array(t["u_px"], float) + 1)
+    assert np.allclose(cat["Y_IMAGE"], np.array(t["v_px"], float) + 1)
+    assert np.allclose(np.sqrt(cat["ERRX2_IMAGE"]), np.array(t["sigma_u_px"], float))
+    assert list(cat["ID"]) == list(t["id"])
+    circles = [ln for ln in (m / "detections.reg").read_text().splitlines() if ln.startswith("circle(")]
+    assert len(circles) == len(t["u_px"])
+    x, y = (float(c) for c in circles[0][7:].split(",")[:2])
+    assert (x, y) == pytest.approx((float(t["u_px"][0]) + 1, float(t["v_px"][0]) + 1), abs=1e-4)
+    named = [ln for ln in (m / "identified.reg").read_text().splitlines() if "text={HIP" in ln]
+    assert len(named) == sum(1 for i in t["id"] if i)
+    assert "text={HIP" in (a / "truth.reg").read_text()  # the render's truth, for scoring by eye
+    with fits.open(a / "image.fits") as h:
+        assert "u + 1" in " ".join(h[0].header["COMMENT"])
+
+
 def test_measure_without_a_scene_detects_only(tmp_path, qian_runs):
     m = tmp_path / "m"
     assert main(["measure", str(qian_runs[0] / "image.fits"), "--out", str(m)]) == 0
@@ -141,7 +171,7 @@ def test_truth_leak_guard_measure_and_adjust_from_the_image_alone(tmp_path, qian
     a, _ = qian_runs
     r = tmp_path / "render"
     assert main(["render", str(SCENES / "qian-stellar.toml"), "--out", str(r)]) == 0
-    for name in ("truth.csv", "scene.toml", "provenance.json"):
+    for name in ("truth.csv", "truth.reg", "scene.toml", "provenance.json"):
         (r / name).unlink()
     assert sorted(p.name for p in r.iterdir()) == ["image.fits"]
     m = tmp_path / "m"
