@@ -1,5 +1,6 @@
 """The ``stellarframe`` command line (docs/conventions.md "Public interface"). Parsing only: the work is in
-:mod:`.commands`. Exit codes: 0 ok, 2 bad input (one line on stderr naming file/table/key), 1 a bug.
+:mod:`.commands`. Exit codes: 0 ok, 2 bad input (one line on stderr naming file/table/key), 3 a resumable run
+that did not finish (one line; rerun to resume), 1 a bug.
 """
 
 from __future__ import annotations
@@ -154,7 +155,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from stellarframe.scenes.errors import StellarframeInputError
+    from stellarframe.scenes.errors import IncompleteRunError, StellarframeInputError
 
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -165,6 +166,9 @@ def main(argv: list[str] | None = None) -> int:
     except StellarframeInputError as exc:
         print(f"stellarframe: error: {exc}", file=sys.stderr)
         return 2
+    except IncompleteRunError as exc:
+        print(f"stellarframe: not finished: {exc}", file=sys.stderr)
+        return 3
     except KeyboardInterrupt:
         print("stellarframe: interrupted; nothing was written", file=sys.stderr)
         return 130

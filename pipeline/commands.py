@@ -169,6 +169,8 @@ def cmd_measure(args) -> int:
 
     from .stellar import measure_frame
 
+    if not args.scene and (args.overrides or args.seed is not None):
+        raise StellarframeInputError("measure: --set and --seed change a scene: give it with --scene")
     scene = _scene(args, args.scene) if args.scene else None
     if args.psf_sigma_px is not None and not args.psf_sigma_px > 0:
         raise StellarframeInputError(f"--psf-sigma-px must be > 0, got {args.psf_sigma_px}")

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from stellarframe.render.tiles import frame_for, render_tile_into, tile_grid
+from stellarframe.scenes.errors import IncompleteRunError
 from stellarframe.scenes.loader import scene_hash, scene_to_toml
 from stellarframe.scenes.model import Scene
 from .outputs import OutputDir, write_csv, write_json
@@ -123,7 +124,8 @@ def render_terrain(scene: Scene, out: Path, *, scheduler: str | None = None, wor
     wall = time.perf_counter() - t0
     missing = [(i, j) for (i, j, _) in tiles if not (done_dir / f"{i}_{j}").exists()]
     if missing:
-        raise RuntimeError(f"{len(missing)} tiles did not finish; rerun the command to resume")
+        raise IncompleteRunError(f"{out}: {len(missing)} of {len(tiles)} tiles did not finish (kept in {partial}); "
+                                 "rerun the command to resume")
     variant = next(iter(sorted({p.read_text() for p in done_dir.iterdir()})), "unknown")
     write_csv(partial / "truth.csv", terrain_truth(frame))
     if frame.camera.reseau is not None:

@@ -45,3 +45,8 @@ class SceneError(StellarframeInputError):
 
 class DataError(StellarframeInputError):
     """An input data file (image, table, catalog) is missing, corrupt or unusable."""
+
+
+class IncompleteRunError(RuntimeError):
+    """A resumable run that stopped before its end (a tile, a batch that did not finish): the command says so
+    in one line and exits 3; rerunning it resumes."""

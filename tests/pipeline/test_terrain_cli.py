@@ -210,3 +210,21 @@ def test_geotiff_dem_and_digital_back(tmp_path):
     truth = read_csv(out / "truth.csv")
     h = [float(x) for x, k in zip(truth["h_m"], truth["kind"]) if k == "landmark"]
     assert 350.0 < min(h) and max(h) < 460.0  # on this DEM (plus the 1 m lift), not the fractal one
+
+
+def test_a_render_that_did_not_finish_says_so_in_one_line(tmp_path, capsys, monkeypatch):
+    """Tiles that never finish (here: a tile renderer that writes nothing): one line naming the output and the
+    partial folder, exit 3, the finished work kept for the rerun."""
+    import stellarframe.pipeline.terrain as terrain
+
+    monkeypatch.setattr(terrain, "render_tile_into", lambda *a, **k: {"tile": "skipped"})
+    out = tmp_path / "frame"
+    assert main(["render", str(SCENE), "--out", str(out), "--workers", "0", *WINDOW]) == 3
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "4 of 4 tiles did not finish" in err[0] and "rerun" in err[0]
+    assert not out.exists() and any(p.name.startswith(".frame.partial-") for p in tmp_path.iterdir())
+
+
+def test_measure_refuses_set_without_a_scene(tmp_path, capsys):
+    assert main(["measure", "image.fits", "--out", str(tmp_path / "m"), "--set", "optics.psf_sigma_um=5"]) == 2
+    assert "--scene" in capsys.readouterr().err
