@@ -6,10 +6,22 @@ that did not finish (one line; rerun to resume), 1 a bug.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 
 __all__ = ["main", "build_parser"]
 
+
+
+def finite_float(text: str) -> float:
+    """A float option's value: a finite number (``inf`` and ``nan`` pass a ``> 0`` check, so they stop here)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return v
 
 
 class _Parser(argparse.ArgumentParser):
@@ -47,10 +59,10 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--scene", default=None, help="the scene it was taken with (design PSF, detector, measure "
                    "settings); without one, the image's own FITS cards and the options")
     m.add_argument("--out", required=True, help="output folder for stars.csv")
-    m.add_argument("--psf-sigma-px", type=float, default=None, help="expected PSF sigma (default: FITS PSFSIGMA or 1.0)")
+    m.add_argument("--psf-sigma-px", type=finite_float, default=None, help="expected PSF sigma (default: FITS PSFSIGMA or 1.0)")
     m.add_argument("--centroid", choices=("auto", "gaussian-fit", "epsf-fit", "windowed", "moments"), default=None,
                    help="the centroid estimator (default: the scene's measure.centroid, else gaussian-fit)")
-    m.add_argument("--threshold-sigma", type=float, default=None,
+    m.add_argument("--threshold-sigma", type=finite_float, default=None,
                    help="detection threshold in background rms (default: the scene's, else 5)")
     m.add_argument("--fits-catalogue", action="store_true",
                    help="also stars.fits: a FITS table with SExtractor's column names (X_IMAGE, ERRX2_IMAGE, ...)")
@@ -73,22 +85,22 @@ def build_parser() -> argparse.ArgumentParser:
                     help="print Qian et al.'s table beside our values for every cell (no other option needed)")
     pr.add_argument("--stars", type=int, default=None, help="the number of stars n")
     pr.add_argument("--layout", default=None, help="grid, squares, or a CSV of film coordinates x_mm,y_mm")
-    pr.add_argument("--focal-length-mm", type=float, default=None, help="principal distance f (mm)")
-    pr.add_argument("--half-field-mm", type=float, default=None, help="half side d of the square format (mm)")
-    pr.add_argument("--ra-deg", type=float, default=0.0, help="boresight right ascension alpha0 (deg)")
-    pr.add_argument("--dec-deg", type=float, default=None, help="boresight declination delta0 (deg)")
-    pr.add_argument("--swing-deg", type=float, default=0.0, help="swing kappa0 (deg)")
-    pr.add_argument("--m0-um", type=float, default=None, help="unit-weight error of a film coordinate m0 (um)")
+    pr.add_argument("--focal-length-mm", type=finite_float, default=None, help="principal distance f (mm)")
+    pr.add_argument("--half-field-mm", type=finite_float, default=None, help="half side d of the square format (mm)")
+    pr.add_argument("--ra-deg", type=finite_float, default=0.0, help="boresight right ascension alpha0 (deg)")
+    pr.add_argument("--dec-deg", type=finite_float, default=None, help="boresight declination delta0 (deg)")
+    pr.add_argument("--swing-deg", type=finite_float, default=0.0, help="swing kappa0 (deg)")
+    pr.add_argument("--m0-um", type=finite_float, default=None, help="unit-weight error of a film coordinate m0 (um)")
     pr.add_argument("--json", action="store_true", help="print JSON instead of the table")
     so = command("solve", help="identify and solve a real image with no scene (lost-in-space + least squares)")
     so.add_argument("image", nargs="+", help="an image; or several, folders or glob patterns: a batch, one table")
-    so.add_argument("--fov-deg", type=float, required=True, help="horizontal field of view")
+    so.add_argument("--fov-deg", type=finite_float, required=True, help="horizontal field of view")
     so.add_argument("--out", default=None, help="folder for stars.csv and solution.json (default: print only); for "
                     "a batch (required) solutions.parquet and solutions.csv")
     so.add_argument("--workers", type=int, default=2, help="a batch's local Dask worker processes (1: in this process)")
     so.add_argument("--scheduler", default=None, help="a batch's Dask scheduler address instead of a local cluster")
     so.add_argument("--epoch-utc", default="2020-01-01T00:00:00", help="epoch of the catalogue places")
-    so.add_argument("--psf-sigma-px", type=float, default=1.5, help="expected PSF sigma (px), the detection "
+    so.add_argument("--psf-sigma-px", type=finite_float, default=1.5, help="expected PSF sigma (px), the detection "
                     "filter's and the fits' start (default 1.5)")
     so.add_argument("--no-distortion", action="store_true", help="do not fit radial distortion")
     ct = command("centroid-test", help="centroiding accuracy against the Cramer-Rao bound")
@@ -97,9 +109,9 @@ def build_parser() -> argparse.ArgumentParser:
     ct.add_argument("--estimators", default="gaussian-fit,windowed,moments", help="comma-separated centroid "
                     "estimators")
     ct.add_argument("--stars", type=int, default=256, help="spots per cell")
-    ct.add_argument("--background-e", type=float, default=100.0, help="sky per pixel (e-)")
-    ct.add_argument("--read-noise-e", type=float, default=5.0, help="read noise (e- rms)")
-    ct.add_argument("--gain-e-per-adu", type=float, default=1.0, help="gain (e-/ADU)")
+    ct.add_argument("--background-e", type=finite_float, default=100.0, help="sky per pixel (e-)")
+    ct.add_argument("--read-noise-e", type=finite_float, default=5.0, help="read noise (e- rms)")
+    ct.add_argument("--gain-e-per-adu", type=finite_float, default=1.0, help="gain (e-/ADU)")
     ct.add_argument("--seed", type=int, default=0, help="the noise seed")
     ct.add_argument("--out", required=True, help="output folder (centroid_test.csv, report)")
     cp = command("campaign", help="Monte Carlo campaign on Dask (resumable): trials.parquet, campaign.json")
@@ -123,9 +135,9 @@ def build_parser() -> argparse.ArgumentParser:
     bg.add_argument("--mensuration-trials", type=int, default=3, help="trials with rendered targets (default 3)")
     bg.add_argument("--calibration-points", type=int, default=200,
                     help="points of the simulated distortion calibration (default 200)")
-    bg.add_argument("--calibration-sigma-um", type=float, default=1.0,
+    bg.add_argument("--calibration-sigma-um", type=finite_float, default=1.0,
                     help="their reading sigma (um, default 1)")
-    bg.add_argument("--comparator-sigma-um", type=float, default=0.2,
+    bg.add_argument("--comparator-sigma-um", type=finite_float, default=0.2,
                     help="the comparator's reading sigma of a target (um, default 0.2)")
     bg.add_argument("--no-spacing", action="store_true", help="skip the reseau spacing study")
     scene_opts(bg)
@@ -147,9 +159,9 @@ def build_parser() -> argparse.ArgumentParser:
     rs.add_argument("image", help="a scan (TIFF, PNG, FITS) or a rendered frame.zarr")
     rs.add_argument("--rows", type=int, required=True, help="cross rows (along v)")
     rs.add_argument("--cols", type=int, required=True, help="cross columns (along u)")
-    rs.add_argument("--pitch-px", type=float, required=True, help="approximate cross spacing, px")
-    rs.add_argument("--arm-px", type=float, default=None, help="arm length from the centre (default: estimated)")
-    rs.add_argument("--line-px", type=float, default=None, help="line width (default: estimated)")
+    rs.add_argument("--pitch-px", type=finite_float, required=True, help="approximate cross spacing, px")
+    rs.add_argument("--arm-px", type=finite_float, default=None, help="arm length from the centre (default: estimated)")
+    rs.add_argument("--line-px", type=finite_float, default=None, help="line width (default: estimated)")
     rs.add_argument("--out", default=None, help="folder for reseau.csv and reseau.json (default: print only)")
     return p
 

@@ -27,6 +27,8 @@ class OutputDir:
     """Context manager: ``with OutputDir(path) as stage: write into stage``; committed on success."""
 
     def __init__(self, target: str | os.PathLike):
+        if not str(target).strip():
+            raise StellarframeInputError("--out: an empty path (give the output folder)")
         self.target = Path(target)
         if self.target.exists() and not self.target.is_dir():
             raise StellarframeInputError(f"--out {self.target}: exists and is not a folder")

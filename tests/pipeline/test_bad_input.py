@@ -192,6 +192,7 @@ def test_adjust_needs_a_folder(tmp_path, capsys):
     (["solve", "MISSING.jpg", "--fov-deg", "10"], "MISSING.jpg"),
     (["solve", "MISSING.jpg", "--fov-deg", "10", "--epoch-utc", "soon"], "--epoch-utc"),
     (["measure", "MISSING.fits", "--out", "O", "--psf-sigma-px", "-1"], "--psf-sigma-px"),
+    (["run", str(SCENES / "qian-stellar.toml"), "--out", ""], "empty path"),
 ])
 def test_other_commands_refuse_bad_arguments(tmp_path, capsys, args, words):
     args = [str(tmp_path / a) if a in ("O", "MISSING.jpg", "MISSING.fits") else a for a in args]
@@ -199,3 +200,20 @@ def test_other_commands_refuse_bad_arguments(tmp_path, capsys, args, words):
     err = capsys.readouterr().err
     assert words in err, err
     assert not (tmp_path / "O").exists()
+
+
+@pytest.mark.parametrize("args", [
+    ["measure", "MISSING.fits", "--out", "O", "--psf-sigma-px", "inf"],
+    ["solve", "MISSING.jpg", "--fov-deg", "nan"],
+    ["budget", "S.toml", "--out", "O", "--calibration-sigma-um", "inf"],
+    ["centroid-test", "--background-e", "inf", "--out", "O"],
+    ["precision", "--stars", "9", "--layout", "grid", "--focal-length-mm", "inf", "--half-field-mm", "20",
+     "--dec-deg", "25", "--m0-um", "5"],
+])
+def test_float_options_refuse_inf_and_nan_when_parsed(capsys, args):
+    """inf and nan pass a "> 0" check: every float option refuses them at parsing, in one line, exit 2."""
+    with pytest.raises(SystemExit) as e:
+        main(args)
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "finite number" in err[0], err
