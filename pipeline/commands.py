@@ -23,6 +23,11 @@ __all__ = ["cmd_render", "cmd_triangulate", "cmd_budget", "cmd_reseau", "cmd_mea
            "cmd_campaign", "cmd_mission"]
 
 
+#: the largest PSF sigma a star measurement accepts (px): the detection filter and the fit windows grow with it
+#: (a 1e6 px sigma ran until killed); a star tracker's defocused spot is a few px
+MAX_PSF_SIGMA_PX = 50.0
+
+
 def _scene(args, path=None):
     return load_scene(path or args.scene, args.overrides, args.seed)
 
@@ -143,6 +148,14 @@ def cmd_reseau(args) -> int:
 
     out = OutputDir(args.out) if args.out else None
     img = read_image(args.image)
+    H, W = img.data.shape
+    if not 1 <= args.rows <= 10_000 or not 1 <= args.cols <= 10_000:
+        raise StellarframeInputError(f"--rows / --cols must be in [1, 10000], got {args.rows} / {args.cols}")
+    if not 4.0 <= args.pitch_px <= max(H, W):
+        raise StellarframeInputError(f"--pitch-px must be in [4, {max(H, W)}] (the image's size), got {args.pitch_px}")
+    for name, v in (("--arm-px", args.arm_px), ("--line-px", args.line_px)):
+        if v is not None and not 0.5 <= v <= args.pitch_px:
+            raise StellarframeInputError(f"{name} must be in [0.5, --pitch-px = {args.pitch_px}] px, got {v}")
     res = measure_reseau(img.data, args.rows, args.cols, args.pitch_px, arm_px=args.arm_px, line_px=args.line_px,
                          name=str(args.image))
     s = res.summary
@@ -172,8 +185,8 @@ def cmd_measure(args) -> int:
     if not args.scene and (args.overrides or args.seed is not None):
         raise StellarframeInputError("measure: --set and --seed change a scene: give it with --scene")
     scene = _scene(args, args.scene) if args.scene else None
-    if args.psf_sigma_px is not None and not args.psf_sigma_px > 0:
-        raise StellarframeInputError(f"--psf-sigma-px must be > 0, got {args.psf_sigma_px}")
+    if args.psf_sigma_px is not None and not 0 < args.psf_sigma_px <= MAX_PSF_SIGMA_PX:
+        raise StellarframeInputError(f"--psf-sigma-px must be in (0, {MAX_PSF_SIGMA_PX}] px, got {args.psf_sigma_px}")
     if args.threshold_sigma is not None and not args.threshold_sigma > 0:
         raise StellarframeInputError(f"--threshold-sigma must be > 0, got {args.threshold_sigma}")
     out = OutputDir(args.out)
@@ -419,8 +432,8 @@ def cmd_solve(args) -> int:
     from stellarframe.scenes.timescales import parse_epoch_utc
     from .solve import solve_image
 
-    if not args.psf_sigma_px > 0:
-        raise StellarframeInputError(f"--psf-sigma-px must be > 0, got {args.psf_sigma_px}")
+    if not 0 < args.psf_sigma_px <= MAX_PSF_SIGMA_PX:
+        raise StellarframeInputError(f"--psf-sigma-px must be in (0, {MAX_PSF_SIGMA_PX}] px, got {args.psf_sigma_px}")
     try:
         parse_epoch_utc(args.epoch_utc)
     except ValueError as exc:

@@ -116,6 +116,9 @@ def test_reseau_command_and_its_refusals(frames, tmp_path, capsys):
         ([str(frames["grain"] / "frame.zarr"), "--rows", "23", "--cols", "60", "--pitch-px", "100"], "more than the"),
         ([str(frames["grain"] / "frame.zarr"), "--rows", "23", "--cols", "46", "--pitch-px", "2"], "--pitch-px"),
         ([str(tmp_path / "nope.png"), "--rows", "23", "--cols", "46", "--pitch-px", "100"], "not found"),
+        # an arm longer than the pitch (1e6 px tried to allocate 58 TiB) or negative
+        ([str(blank), "--rows", "5", "--cols", "7", "--pitch-px", "100", "--arm-px", "1e6"], "--arm-px"),
+        ([str(blank), "--rows", "5", "--cols", "7", "--pitch-px", "100", "--arm-px", "-3"], "--arm-px"),
     ]
     for args, words in cases:
         assert main(["reseau", *args, "--out", str(tmp_path / "bad")]) == 2

@@ -193,6 +193,8 @@ def test_adjust_needs_a_folder(tmp_path, capsys):
     (["solve", "MISSING.jpg", "--fov-deg", "10", "--epoch-utc", "soon"], "--epoch-utc"),
     (["measure", "MISSING.fits", "--out", "O", "--psf-sigma-px", "-1"], "--psf-sigma-px"),
     (["run", str(SCENES / "qian-stellar.toml"), "--out", ""], "empty path"),
+    (["measure", "MISSING.fits", "--out", "O", "--psf-sigma-px", "1e6"], "--psf-sigma-px"),
+    (["solve", "MISSING.jpg", "--fov-deg", "10", "--psf-sigma-px", "1e6"], "--psf-sigma-px"),
 ])
 def test_other_commands_refuse_bad_arguments(tmp_path, capsys, args, words):
     args = [str(tmp_path / a) if a in ("O", "MISSING.jpg", "MISSING.fits") else a for a in args]
