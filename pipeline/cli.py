@@ -154,6 +154,9 @@ def build_parser() -> argparse.ArgumentParser:
                                                             "campaign.json")
     mi.add_argument("--workers", type=int, default=None, help="local Dask worker processes (default 2)")
     mi.add_argument("--scheduler", default=None, help="a Dask scheduler address instead of a local cluster")
+    mi.add_argument("--products", action="store_true",
+                    help="also DIR/products: the measuring stage's inputs (images, windows, the team's knowledge; no "
+                         "truth; pipeline/mission_products.py read_products), ~100 MB (~270 MB in-flight)")
     scene_opts(mi)
     rs = command("reseau", help="find and measure the reseau crosses of a scan: reseau.csv, reseau.json")
     rs.add_argument("image", help="a scan (TIFF, PNG, FITS) or a rendered frame.zarr")

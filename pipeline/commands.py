@@ -586,7 +586,19 @@ def cmd_mission(args) -> int:
     if args.trials is not None and args.trials < 2:
         raise StellarframeInputError(f"--trials must be >= 2 for a Monte Carlo campaign, got {args.trials}")
     out = OutputDir(args.out)  # checks the target before any work
-    run = fly(scene)
+    products = None
+    if args.products:
+        # the three stages by hand, so that the measuring stage's inputs can be written (fly does the same)
+        from stellarframe.scenes.catalog import load_hipparcos
+
+        from .mission import acquire, measure_and_adjust, score, systematic_sigma_um
+
+        sigma_sys, budget = systematic_sigma_um(scene)
+        cat = load_hipparcos()
+        products, truth, extras = acquire(scene, cat)
+        run = score(measure_and_adjust(products, cat, sigma_sys), products, truth, extras, budget)
+    else:
+        run = fly(scene)
     _, _, _, geo = run_triangulation(scene)
     campaign = None
     if args.trials:
@@ -617,6 +629,10 @@ def cmd_mission(args) -> int:
                                                                  "knowledge": rec["knowledge"]}))
         write_mission_report(stage, scene, rec, run.landmarks, None if campaign is None else campaign["summary"],
                              geo["landmark_sigma_m"], sol_rec["single_model"])
+        if products is not None:
+            from .mission_products import write_products
+
+            write_products(stage / "products", products)
     c = {k: np.asarray(v)[np.asarray(run.landmarks["kind"]) == "landmark"] for k, v in run.landmarks.items()}
     print(f"{scene.scene.name}: {rec['case']}, {rec['frames']} frames, {rec['landmarks']} landmarks and "
           f"{rec['control_points']} control points from pixels; "

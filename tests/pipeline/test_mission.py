@@ -243,9 +243,15 @@ def test_mission_command_campaign_resumes(tmp_path, capsys):
     assert camp["trials_ok"] == 2 and "landmarks" in camp
     batches = sorted((out / "batches").iterdir())
     stamp = [b.stat().st_mtime_ns for b in batches]
-    # the same command again: the batches on disk are kept, none is run again
-    assert main(["mission", str(MISSION), "--out", str(out), "--trials", "2", "--workers", "1"]) == 0
+    # the same command again: the batches on disk are kept, none is run again; with --products the measuring
+    # stage's inputs are written too, and read back
+    assert main(["mission", str(MISSION), "--out", str(out), "--trials", "2", "--workers", "1", "--products"]) == 0
     assert [b.stat().st_mtime_ns for b in sorted((out / "batches").iterdir())] == stamp
+    from stellarframe.pipeline.mission_products import read_products
+
+    p = read_products(out / "products")
+    assert len(p.stellar) == 3 and len(p.scans) == 3 and p.calibration is None
+    assert "landmark_ids" in p.knowledge and not any("true" in k for k in p.knowledge)
 
 
 #: draws of the single-model analysis in the test (the landmarks of one draw share its orbit error: the rms over
