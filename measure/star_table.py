@@ -29,6 +29,10 @@ COLUMNS = ("u_px", "v_px", "sigma_u_px", "sigma_v_px", "cov_uv_px2", "flux_e", "
 _REQUIRED = ("u_px", "v_px", "sigma_u_px", "sigma_v_px", "id")
 
 
+#: the largest pixel coordinate a star table may hold (px): beyond any detector (200,000 px, scenes/model.py)
+MAX_PIXEL = 1e6
+
+
 @dataclass(frozen=True)
 class StarTable:
     """Measured stars (arrays of length N)."""
@@ -95,11 +99,27 @@ class StarTable:
         return np.nonzero(ok)[0]
 
     def hip_numbers(self, rows, *, source: str = "stars.csv") -> list[int]:
-        """Hipparcos numbers of ``rows``, whose ids must read ``HIP <number>``."""
-        out = []
+        """Hipparcos numbers of ``rows``, whose ids must read ``HIP <number>``; each star once, with sigmas
+        > 0 and a covariance that is one (a star listed twice would shrink the claimed sigma by sqrt 2, a zero
+        sigma would make its weight infinite), at a position inside :data:`MAX_PIXEL`."""
+        out: list[int] = []
+        first: dict[int, int] = {}
         for i in rows:
             t = str(self.id[i]).split()
+            line = i + 2
             if len(t) != 2 or t[0] != "HIP" or not t[1].isdigit():
-                raise DataError(f"{source}: id {self.id[i]!r} on line {i + 2} is not of the form 'HIP <number>'")
-            out.append(int(t[1]))
+                raise DataError(f"{source}: id {self.id[i]!r} on line {line} is not of the form 'HIP <number>'")
+            h = int(t[1])
+            if h in first:
+                raise DataError(f"{source}: HIP {h} is listed twice (lines {first[h]} and {line}): each star once")
+            first[h] = line
+            su, sv, c = float(self.sigma_u_px[i]), float(self.sigma_v_px[i]), float(self.cov_uv_px2[i])
+            if not (su > 0 and sv > 0):
+                raise DataError(f"{source}: line {line} (HIP {h}): sigma_u_px, sigma_v_px must be > 0, got {su}, {sv}")
+            if not c * c < su * su * sv * sv:
+                raise DataError(f"{source}: line {line} (HIP {h}): cov_uv_px2 {c} makes the covariance singular or "
+                                "not positive definite (|cov| must be < sigma_u sigma_v)")
+            if not (abs(float(self.u_px[i])) < MAX_PIXEL and abs(float(self.v_px[i])) < MAX_PIXEL):
+                raise DataError(f"{source}: line {line} (HIP {h}): u_px, v_px must lie within +-{MAX_PIXEL:g} px")
+            out.append(h)
         return out

@@ -168,6 +168,12 @@ def test_precision_bad_layout(capsys):
     ("u_px,v_px,sigma_u_px,sigma_v_px,id\n1,2,0.1,0.1,star one\n5,6,0.1,0.1,HIP 2\n", "HIP <number>"),
     ("u_px,v_px,sigma_u_px,sigma_v_px,id\nx,2,0.1,0.1,HIP 1\n", "not a number"),
     ("", "empty file"),
+    # a star listed twice (the claimed sigma would shrink by sqrt 2), a zero or negative sigma, a position of 1e300
+    ("u_px,v_px,sigma_u_px,sigma_v_px,id\n1,2,0.1,0.1,HIP 1\n1,2,0.1,0.1,HIP 1\n", "listed twice"),
+    ("u_px,v_px,sigma_u_px,sigma_v_px,id\n1,2,0,0.1,HIP 1\n5,6,0.1,0.1,HIP 2\n", "must be > 0"),
+    ("u_px,v_px,sigma_u_px,sigma_v_px,id\n1,2,-0.1,0.1,HIP 1\n5,6,0.1,0.1,HIP 2\n", "must be > 0"),
+    ("u_px,v_px,sigma_u_px,sigma_v_px,cov_uv_px2,id\n1,2,0.1,0.1,0.5,HIP 1\n5,6,0.1,0.1,0,HIP 2\n", "positive definite"),
+    ("u_px,v_px,sigma_u_px,sigma_v_px,id\n1e300,2,0.1,0.1,HIP 1\n5,6,0.1,0.1,HIP 2\n", "within"),
 ])
 def test_adjust_refuses_bad_star_tables(tmp_path, capsys, content, words):
     d = tmp_path / "m"
