@@ -164,7 +164,8 @@ def write_campaign_report(out: Path, summary: dict, budget: dict | None = None) 
     ax.set_title("Actual against predicted precision (grey: 95 % band for the trial count)", fontsize=9)
     fig.tight_layout(); fig.savefig(out / "precision.png"); plt.close(fig)
     fig3 = ""
-    swept = [p for p in pts if "sky_magnitude_limit" in p["parameters"]]
+    # the points that solved (a point whose every trial failed has no figures: NaN)
+    swept = [p for p in pts if "sky_magnitude_limit" in p["parameters"] and np.isfinite(p["n_stars_median"])]
     if len(swept) >= 2 and summary.get("camera"):
         # Qian Fig. 3 with the simulated points: precision against the number of stars
         cam = summary["camera"]

@@ -167,3 +167,18 @@ def test_a_trial_the_chain_cannot_solve_is_a_failed_test_not_an_abort(tmp_path):
     assert pt["trials_failed"] == 3 and pt["failures"]
     assert any("could not solve" in t for t in summary["failed_tests"])
     assert all(_trials(out)["failed"])
+
+
+def test_a_magnitude_sweep_with_a_point_that_cannot_solve_finishes_its_report(tmp_path):
+    """A magnitude sweep one of whose points sees no star: that point's trials fail (a result), the other's
+    solve, and the report with its Qian Fig. 3 is written from the points that solved (it raised on the NaN)."""
+    import json
+
+    out = tmp_path / "c"
+    code = main(["campaign", SCENE, "--trials", "2", "--mode", "windows", "--workers", "1", "--out", str(out),
+                 "--sweep", "sky.magnitude_limit=-2,7"])
+    assert code == 0
+    summary = json.loads((out / "campaign.json").read_text())
+    failed = {json.dumps(p["parameters"]): p["trials_failed"] for p in summary["points"]}
+    assert sorted(failed.values()) == [0, 2]
+    assert (out / "report.html").is_file()
