@@ -63,6 +63,20 @@ def check_image(data: np.ndarray, name: str) -> np.ndarray:
     return a
 
 
+def _card(hdr, key: str, path: Path, *, positive: bool) -> float | None:
+    """A numeric FITS card: a finite number (> 0 where ``positive``), or DataError naming the file and card."""
+    if key not in hdr:
+        return None
+    v = hdr[key]
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        raise DataError(f"{path}: FITS card {key} = {v!r} is not a number") from None
+    if not np.isfinite(f) or (positive and not f > 0):
+        raise DataError(f"{path}: FITS card {key} = {v!r}: expected a finite number{' > 0' if positive else ''}")
+    return f
+
+
 def read_image(path: str | Path) -> MeasuredImage:
     """Read an image (FITS, TIFF, PNG, JPEG, or a Zarr array such as frame.zarr) as a :class:`MeasuredImage`."""
     p = Path(path)
@@ -88,9 +102,10 @@ def read_image(path: str | Path) -> MeasuredImage:
                     raise DataError(f"{p}: the FITS file holds no image data")
                 data = np.array(hdu.data)
                 hdr = hdu.header
-                gain = float(hdr["GAIN"]) if "GAIN" in hdr else None
-                sat = float(hdr["SATURATE"]) if "SATURATE" in hdr else None
-                keep = {k: hdr[k] for k in ("PSFSIGMA", "RDNOISE", "BIASADU", "SKYE", "EXPTIME") if k in hdr}
+                gain = _card(hdr, "GAIN", p, positive=True)
+                sat = _card(hdr, "SATURATE", p, positive=True)
+                keep = {k: _card(hdr, k, p, positive=k in ("PSFSIGMA", "EXPTIME"))
+                        for k in ("PSFSIGMA", "RDNOISE", "BIASADU", "SKYE", "EXPTIME") if k in hdr}
         except DataError:
             raise
         except Exception as exc:  # astropy raises OSError, ValueError, TypeError on corrupt files

@@ -156,6 +156,23 @@ def test_bad_images_are_refused(tmp_path, capsys, kind):
     assert not out.exists()
 
 
+@pytest.mark.parametrize("card,value,words", [("GAIN", 0.0, "GAIN"), ("GAIN", -2.0, "GAIN"), ("GAIN", "nan", "GAIN"),
+                                              ("SATURATE", 0.0, "SATURATE"), ("PSFSIGMA", "abc", "PSFSIGMA")])
+def test_bad_fits_cards_are_refused(tmp_path, capsys, card, value, words):
+    """A FITS card the measurement uses must be a finite number (> 0 for a gain, a saturation level, a PSF sigma):
+    GAIN = 0 divided by zero, PSFSIGMA = 'abc' raised a traceback."""
+    from astropy.io import fits
+
+    p = tmp_path / "img.fits"
+    hdu = fits.PrimaryHDU(np.random.default_rng(1).normal(100, 5, (64, 64)).astype(np.float32))
+    hdu.header[card] = value  # "nan" as a string: astropy writes no NaN, other writers do
+    hdu.writeto(p)
+    code = main(["measure", str(p), "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and words in err[0] and "img.fits" in err[0], err
+    assert not (tmp_path / "out").exists()
+
+
 def test_precision_bad_layout(capsys):
     code = main(["precision", "--stars", "6", "--layout", "grid", "--focal-length-mm", "100", "--half-field-mm", "10",
                  "--dec-deg", "10", "--m0-um", "5"])
