@@ -158,6 +158,12 @@ def _validate_terrain(scene: Scene) -> None:
                          file=file, table="camera.distortion", key="tau_x")
 
 
+#: the smallest Gaussian PSF sigma a stellar scene may design (px): at 0.1 px a star at a pixel's centre leaves all
+#: but 1e-6 of its light in that pixel, whose centre is all a centroid can find (1e-6 um gave 3 of 109 stars and a
+#: 13-sigma swing error, exit 0); 0.1-0.3 px stays allowed for undersampling and fill-factor studies
+MIN_PSF_SIGMA_PX = 0.1
+
+
 def _validate_stellar(scene: Scene) -> None:
     file = scene.source
     if not all(0.0 <= s <= 10.0 for s in scene.attitude.prior_sigma_deg):
@@ -177,6 +183,12 @@ def _validate_stellar(scene: Scene) -> None:
             raise SceneError("the weather's error reaches the chain through the refraction correction: it needs "
                              "effects.refraction = true (a ground site)", file=file, table="calibration", key=key)
     o = scene.optics
+    sigma_px = o.psf_sigma_um / scene.camera.pixel_pitch_um
+    if o.psf == "gaussian" and sigma_px < MIN_PSF_SIGMA_PX:
+        raise SceneError(f"{o.psf_sigma_um:g} um is {sigma_px:.3g} px of the {scene.camera.pixel_pitch_um:g} um pixels: a "
+                         f"star image that small falls in one pixel and cannot be centroided (at least "
+                         f"{MIN_PSF_SIGMA_PX} px, i.e. {MIN_PSF_SIGMA_PX * scene.camera.pixel_pitch_um:g} um)",
+                         file=file, table="optics", key="psf_sigma_um")
     if o.psf != "airy":
         for key in ("obscuration", "defocus_waves", "field_defocus_waves"):
             if getattr(o, key) != 0:

@@ -35,6 +35,8 @@ SCENE_CASES = [
     ("negative noise", lambda t: _edit(t, "read_noise_e = 8.0", "read_noise_e = -1.0"), [],
      ["[detector] read_noise_e", ">= 0"]),
     ("width 0", lambda t: _edit(t, "width_px = 4096", "width_px = 0"), [], ["[camera] width_px", ">= 1"]),
+    ("PSF in one pixel", lambda t: _edit(t, "psf_sigma_um = 10.25", "psf_sigma_um = 1e-6"), [],
+     ["[optics] psf_sigma_um", "cannot be centroided"]),
     ("bits > 32", lambda t: _edit(t, "bits = 16", "bits = 40"), [], ["[detector] bits", "<= 32"]),
     ("epoch unparsable", lambda t: _edit(t, 'epoch_utc = "2026-06-01T00:00:00"', 'epoch_utc = "June 1st"'), [],
      ["[scene] epoch_utc", "ISO-8601"]),
