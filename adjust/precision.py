@@ -35,6 +35,10 @@ __all__ = ["Precision", "classical", "qian_eq5", "qian_eq6", "qian_eq8", "qian_e
            "liebe", "quest", "layout_grid", "layout_squares"]
 
 
+#: eq. (4)'s normal matrix counts as singular below this ratio of its extreme eigenvalues
+SINGULAR_RCOND = 1e-12
+
+
 @dataclass(frozen=True)
 class Precision:
     """Standard errors (rad) of alpha0, delta0, kappa0."""
@@ -74,7 +78,14 @@ def classical(xy, f: float, m0: float, alpha0: float, delta0: float, kappa0: flo
     X = np.concatenate([xy / f, np.ones((len(xy), 1))], 1)
     X /= np.linalg.norm(X, axis=1, keepdims=True)
     B = design_rotvec(X, f).reshape(-1, 3)  # d(x, y)/d(rotation vector)
-    Q_rv = np.linalg.inv(B.T @ B)
+    N = B.T @ B
+    # stars at one point (or on one line through the boresight) leave a rotation free: the inverse of the
+    # rounding-level eigenvalue would read as a precision of 1e8"
+    ev = np.linalg.eigvalsh(N)
+    if not ev[0] > SINGULAR_RCOND * ev[-1]:
+        raise np.linalg.LinAlgError(f"the star layout does not determine the attitude (normal matrix condition "
+                                    f"{ev[-1] / max(ev[0], 1e-300):.2g})")
+    Q_rv = np.linalg.inv(N)
     J = euler_jacobian(R)
     Q = J @ Q_rv @ J.T
     s = np.sqrt(np.diag(Q)) * m0

@@ -405,6 +405,8 @@ def cmd_precision(args) -> int:
                 raise DataError(f"{args.layout}: holds {len(xy)} stars but --stars is {n}")
     except ValueError as exc:
         raise StellarframeInputError(f"--layout {args.layout}: {exc}") from None
+    if not np.isfinite(xy).all():
+        raise StellarframeInputError(f"--layout {args.layout}: every x_mm, y_mm must be a finite number")
     try:
         out["eq4"] = P.classical(xy, f, m0, a0, d0, k0).arcsec()
     except np.linalg.LinAlgError:

@@ -175,6 +175,17 @@ def test_bad_fits_cards_are_refused(tmp_path, capsys, card, value, words):
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.parametrize("rows,words", [("1,1\n1,1\n1,1\n1,1\n", "does not determine"),
+                                        ("1,nan\n1,1\n2,1\n4,1\n", "finite")])
+def test_precision_refuses_a_degenerate_or_nan_layout(tmp_path, capsys, rows, words):
+    """All stars at one point read as 2.3e8" before; a NaN coordinate printed nan."""
+    p = tmp_path / "layout.csv"
+    p.write_text("x_mm,y_mm\n" + rows)
+    assert main(["precision", "--stars", "4", "--layout", str(p), "--focal-length-mm", "100", "--half-field-mm", "10",
+                 "--dec-deg", "25", "--m0-um", "5"]) == 2
+    assert words in capsys.readouterr().err
+
+
 def test_precision_bad_layout(capsys):
     code = main(["precision", "--stars", "6", "--layout", "grid", "--focal-length-mm", "100", "--half-field-mm", "10",
                  "--dec-deg", "10", "--m0-um", "5"])
