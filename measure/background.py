@@ -15,6 +15,8 @@ __all__ = ["background_maps"]
 
 #: std of a unit Gaussian truncated at +-3 sigma (the clipped std is divided by it)
 _TRUNC3 = 0.98658
+#: the rms of rounding to whole counts (a uniform error over one count): the floor of an integer image's noise
+QUANTUM_RMS_ADU = 1.0 / np.sqrt(12.0)
 #: at most this many pixels per box enter the statistics (a regular subsample: 1024 values give
 #: the rms to ~2 %, and sorting 16 M pixels would dominate the detection time)
 _MAX_SAMPLES = 1024
@@ -82,6 +84,11 @@ def background_maps(image: np.ndarray, box_px: int = 64, *, truncation_correctio
     view = np.asarray(sub).reshape(ny, box, nx, box)[:, ::st, :, ::st]
     blocks = view.transpose(0, 2, 1, 3).reshape(ny * nx, -1)
     med, rms = _clipped_stats(blocks, max_samples=max_samples, truncation_correction=truncation_correction)
+    if np.array_equal(blocks, np.round(blocks)):
+        # integer counts (an 8-bit or 16-bit file): the noise cannot be measured below the quantum, and a flat sky
+        # of one value clips to an rms of 0 (an 8-bit frame gave thousands of detections at SNR 1e8); the
+        # rounding itself is uniform noise of 1/sqrt(12) ADU
+        rms = np.maximum(rms, QUANTUM_RMS_ADU)
     med = med.reshape(ny, nx)
     rms = rms.reshape(ny, nx)
     if ny >= 3 and nx >= 3:

@@ -79,3 +79,19 @@ def test_bad_arrays_are_refused():
         check_image(np.full((32, 32), np.nan), "n")
     with pytest.raises(DataError, match="3-channel"):
         check_image(np.ones((32, 32, 3)), "rgb")
+
+
+def test_an_8_bit_flat_sky_keeps_a_noise_floor():
+    """An 8-bit frame whose sky rounds to one value clips to an rms of 0, and every pixel above it became a
+    detection (6,664 on a real-looking PNG); the rounding's own noise (1/sqrt 12 ADU) floors the rms, so the
+    detections are the stars and a few noise peaks. A float frame keeps its own rms."""
+    rng = np.random.default_rng(3)
+    S, N = 1024, 60
+    u, v = rng.uniform(20, S - 20, N), rng.uniform(20, S - 20, N)
+    img = splat_gaussian((S, S), u, v, np.full(N, 400.0), 1.2, out=np.full((S, S), 10.0))
+    noisy = img + rng.normal(0, 0.3, img.shape)
+    quantised = np.clip(np.round(noisy), 0, 255).astype(np.uint8).astype(np.float64)
+    d = detect_stars(quantised, psf_sigma_px=1.2, threshold_sigma=5.0)
+    assert N <= len(d.u_px) <= 1.25 * N and np.median(d.rms) == pytest.approx(1 / np.sqrt(12), rel=1e-6)
+    f = detect_stars(noisy, psf_sigma_px=1.2, threshold_sigma=5.0)
+    assert np.median(f.rms) == pytest.approx(0.3, rel=0.05) and N - 2 <= len(f.u_px) <= N + 5
