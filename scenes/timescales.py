@@ -9,6 +9,8 @@ ground sites, where 0.9 s rotates the zenith by 14" and changes refraction negli
 from __future__ import annotations
 
 import datetime as _dt
+import re
+import warnings
 from dataclasses import dataclass
 
 import erfa
@@ -63,6 +65,10 @@ def parse_epoch_utc(text: str) -> Epoch:
     s = text.strip()
     if s.endswith("Z"):
         s = s[:-1]
+    # a leap second (23:59:60): Python's datetime has none; ERFA's dtf2d takes it where the day has one
+    leap = re.fullmatch(r"(.*T23:59:)60((?:\.\d+)?)(.*)", s)
+    if leap:
+        s = leap.group(1) + "59" + leap.group(2) + leap.group(3)
     try:
         t = _dt.datetime.fromisoformat(s)
     except ValueError:
@@ -74,8 +80,14 @@ def parse_epoch_utc(text: str) -> Epoch:
         t = t.replace(tzinfo=None)
     if not 1900 <= t.year <= 2200:
         raise ValueError(f"{text!r} is outside 1900-2200, where ERFA's Earth ephemeris (epv00) is valid")
-    sec = t.second + t.microsecond * 1e-6
-    utc1, utc2 = erfa.dtf2d("UTC", t.year, t.month, t.day, t.hour, t.minute, sec)
+    sec = t.second + t.microsecond * 1e-6 + (1.0 if leap else 0.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", erfa.ErfaWarning)
+        try:
+            utc1, utc2 = erfa.dtf2d("UTC", t.year, t.month, t.day, t.hour, t.minute, sec)
+        except erfa.ErfaWarning:
+            raise ValueError(f"{text!r}: that UTC day has no leap second (23:59:60 exists only at the end of a day "
+                             "with one, e.g. 2016-12-31)") from None
     tai1, tai2 = erfa.utctai(utc1, utc2)
     tt1, tt2 = erfa.taitt(tai1, tai2)
     return Epoch(float(utc1), float(utc2), float(tt1), float(tt2))
