@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -99,8 +100,19 @@ def write_products(folder: Path, products: MissionProducts) -> None:
     """The products into ``folder`` (created; a new folder is filled in a staging folder beside it and renamed
     into place, so a reader sees all of it or none)."""
     folder = Path(folder)
+    if folder.exists():
+        raise DataError(f"{folder}: exists; the products go into a new folder")
     folder.parent.mkdir(parents=True, exist_ok=True)
     stage = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{folder.name}.staging-"))
+    try:
+        _fill(stage, products)
+        os.rename(stage, folder)
+    finally:  # nothing half-written: the staging folder goes whatever happened
+        if stage.exists():
+            shutil.rmtree(stage, ignore_errors=True)
+
+
+def _fill(stage: Path, products: MissionProducts) -> None:
     arrays: dict = {}
     meta: dict = {"version": _VERSION, "stellar": [], "scans": []}
     (stage / "scene.toml").write_text(scene_to_toml(products.scene), encoding="utf-8")
@@ -128,9 +140,6 @@ def write_products(folder: Path, products: MissionProducts) -> None:
     meta["knowledge"] = _jsonable(products.knowledge)
     np.savez(stage / "arrays.npz", **arrays)
     (stage / "products.json").write_text(json.dumps(meta, indent=1) + "\n", encoding="utf-8")
-    if folder.exists():
-        raise DataError(f"{folder}: exists; the products go into a new folder")
-    os.rename(stage, folder)
 
 
 def read_products(folder: Path) -> MissionProducts:

@@ -286,3 +286,21 @@ def test_in_flight_calibration_and_single_model():
         assert abs(parts / sm["all"]["rms_m"][k] - 1) < ADDITIVITY_TOL
         predicted = float(np.sqrt(np.mean(np.asarray(c[f"sigma_{k}_m"], float) ** 2)))
         assert abs(sm["all"]["rms_m"][k] / predicted - 1) < SINGLE_MODEL_TOL
+
+
+def test_products_round_trip_and_refuse_an_existing_folder(tmp_path):
+    """write_products / read_products keep the knowledge's arrays and their dtypes; a second write into the same
+    folder is refused with nothing left beside it (no staging folder)."""
+    from stellarframe.pipeline.mission_products import MissionProducts, read_products, write_products
+    from stellarframe.scenes.errors import DataError
+
+    k = {"elements": np.arange(6, dtype=float), "control": np.array([True, False]), "ids": ["L1", "L2"],
+         "reseau": [{"rows": np.arange(3, dtype=np.int64)}]}
+    p = MissionProducts(load_scene(MISSION), k, (), None, ())
+    write_products(tmp_path / "p", p)
+    back = read_products(tmp_path / "p")
+    assert np.array_equal(back.knowledge["elements"], k["elements"]) and back.knowledge["control"].dtype == bool
+    assert back.knowledge["ids"] == ["L1", "L2"] and back.knowledge["reseau"][0]["rows"].dtype == np.int64
+    with pytest.raises(DataError, match="exists"):
+        write_products(tmp_path / "p", p)
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["p"]
