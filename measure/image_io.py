@@ -93,19 +93,26 @@ def read_image(path: str | Path) -> MeasuredImage:
         raise DataError(f"{p}: image file not found")
     suffix = p.suffix.lower()
     if suffix in (".fits", ".fit", ".fts"):
+        import warnings
+
         from astropy.io import fits
+        from astropy.utils.exceptions import AstropyUserWarning
 
         try:
-            with fits.open(p, memmap=False) as hdul:
-                hdu = next((h for h in hdul if getattr(h, "data", None) is not None), None)
-                if hdu is None:
-                    raise DataError(f"{p}: the FITS file holds no image data")
-                data = np.array(hdu.data)
-                hdr = hdu.header
-                gain = _card(hdr, "GAIN", p, positive=True)
-                sat = _card(hdr, "SATURATE", p, positive=True)
-                keep = {k: _card(hdr, k, p, positive=k in ("PSFSIGMA", "EXPTIME"))
-                        for k in ("PSFSIGMA", "RDNOISE", "BIASADU", "SKYE", "EXPTIME") if k in hdr}
+            # a non-standard card (an observatory's log lines) is read as it is: the cards this reads are
+            # checked one by one (_card), so astropy's verification warnings would only be noise on stderr
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", AstropyUserWarning)  # VerifyWarning and the card parser's
+                with fits.open(p, memmap=False) as hdul:
+                    hdu = next((h for h in hdul if getattr(h, "data", None) is not None), None)
+                    if hdu is None:
+                        raise DataError(f"{p}: the FITS file holds no image data")
+                    data = np.array(hdu.data)
+                    hdr = hdu.header
+                    gain = _card(hdr, "GAIN", p, positive=True)
+                    sat = _card(hdr, "SATURATE", p, positive=True)
+                    keep = {k: _card(hdr, k, p, positive=k in ("PSFSIGMA", "EXPTIME"))
+                            for k in ("PSFSIGMA", "RDNOISE", "BIASADU", "SKYE", "EXPTIME") if k in hdr}
         except DataError:
             raise
         except Exception as exc:  # astropy raises OSError, ValueError, TypeError on corrupt files

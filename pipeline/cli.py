@@ -60,10 +60,13 @@ def build_parser() -> argparse.ArgumentParser:
                    "settings); without one, the image's own FITS cards and the options")
     m.add_argument("--out", required=True, help="output folder for stars.csv")
     m.add_argument("--psf-sigma-px", type=finite_float, default=None, help="expected PSF sigma (default: FITS PSFSIGMA or 1.0)")
-    m.add_argument("--centroid", choices=("auto", "gaussian-fit", "epsf-fit", "windowed", "moments"), default=None,
-                   help="the centroid estimator (default: the scene's measure.centroid, else gaussian-fit)")
+    m.add_argument("--centroid", default=None,
+                   choices=("auto", "gaussian-fit", "epsf-fit", "windowed", "moments", "isophotal", "xwin"),
+                   help="the centroid estimator (default: the scene's measure.centroid, else gaussian-fit); "
+                        "isophotal: SExtractor's X_IMAGE, xwin: its XWIN_IMAGE, both with its own extraction")
     m.add_argument("--threshold-sigma", type=finite_float, default=None,
-                   help="detection threshold in background rms (default: the scene's, else 5)")
+                   help="detection threshold in background rms (default: the scene's, else 5; isophotal and "
+                        "xwin: SExtractor's isophote in rms per pixel, default 1.5)")
     m.add_argument("--fits-catalogue", action="store_true",
                    help="also stars.fits: a FITS table with SExtractor's column names (X_IMAGE, ERRX2_IMAGE, ...)")
     scene_opts(m)

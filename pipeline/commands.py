@@ -180,7 +180,7 @@ def cmd_measure(args) -> int:
     from stellarframe.measure.image_io import MeasuredImage, read_image
     from stellarframe.measure.star_table import StarTable
 
-    from .stellar import measure_frame
+    from .stellar import centroid_method, measure_frame
 
     if not args.scene and (args.overrides or args.seed is not None):
         raise StellarframeInputError("measure: --set and --seed change a scene: give it with --scene")
@@ -205,7 +205,12 @@ def cmd_measure(args) -> int:
     # the design width only starts the fits: the frame's own width (or ePSF) is measured
     sigma = args.psf_sigma_px or (design_sigma_px(scene) if scene else None) or float(img.header.get("PSFSIGMA", 1.0))
     method = args.centroid or (scene.measure.centroid if scene else "auto")
-    thr = args.threshold_sigma or (scene.measure.detect_threshold_sigma if scene else 5.0)
+    from stellarframe.measure.sextractor_centroids import DETECT_THRESH_SIGMA, SEXTRACTOR_METHODS
+
+    if centroid_method(scene, method) in SEXTRACTOR_METHODS:
+        thr = args.threshold_sigma or DETECT_THRESH_SIGMA  # SExtractor's isophote, rms per pixel
+    else:
+        thr = args.threshold_sigma or (scene.measure.detect_threshold_sigma if scene else 5.0)
     image = MeasuredImage(img.data, gain, sat, img.header)
     psf = None
     # the frame's own PSF width or ePSF (measure_frame), the design width only to start from

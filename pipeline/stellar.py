@@ -19,6 +19,7 @@ from stellarframe.adjust.attitude import AttitudeSolution, attitude_from_pixels
 from stellarframe.adjust.consistency import TAIL_Z
 from stellarframe.adjust.interior_calibration import attitude_with_calibration, calibrated_scene
 from stellarframe.measure.centroid import Centroids, measure_centroids
+from stellarframe.measure.sextractor_centroids import DETECT_THRESH_SIGMA, SEXTRACTOR_METHODS, sextractor_centroids
 from stellarframe.render.detector import saturation_adu
 from stellarframe.measure.detect import Detections, detect_stars
 from stellarframe.measure.identify import identify_field, match_nearest
@@ -84,7 +85,9 @@ def measure_frame(image: MeasuredImage, scene: Scene | None, *, method: str | No
     held for every star. ePSF fit: the calibrated effective PSF ``epsf`` (pipeline/psf_calibration.py), or
     without one the frame's own, built from its bright stars (measure/epsf.py), is fitted to every star.
     The scene's design width (``design_sigma_px``, or ``psf_sigma_px``; with no scene ``psf_sigma_px``) is
-    only what the detection filter and the first fits start from. In the oracle mode
+    only what the detection filter and the first fits start from. ``isophotal`` and ``xwin``: SExtractor's
+    extraction and X_IMAGE or XWIN_IMAGE (measure/sextractor_centroids.py), ``threshold_sigma`` its
+    isophote (default 1.5 rms per pixel, not the scene's matched-filter threshold). In the oracle mode
     a Gaussian design's (true) width is held. ``psf`` is the
     :class:`~stellarframe.measure.psf_estimate.PsfEstimate` or :class:`~stellarframe.measure.epsf.EffectivePsf`,
     or None when nothing was estimated.
@@ -93,6 +96,10 @@ def measure_frame(image: MeasuredImage, scene: Scene | None, *, method: str | No
 
     sigma_px = psf_sigma_px or (design_sigma_px(scene) if scene is not None else 1.0)
     method = centroid_method(scene, method)
+    if method in SEXTRACTOR_METHODS:
+        # SExtractor's own extraction: its isophote (DETECT_THRESH, rms per pixel), not the matched filter's
+        det, cen = sextractor_centroids(image, method, threshold_sigma=threshold_sigma or DETECT_THRESH_SIGMA)
+        return det, cen, None
     thr = threshold_sigma or (scene.measure.detect_threshold_sigma if scene is not None else 5.0)
     oracle = scene is not None and scene.measure.oracle
     if method not in ("gaussian-fit", "epsf-fit") or (oracle and method == "gaussian-fit"):

@@ -361,10 +361,12 @@ class RenderSettings:
 
 @dataclass(frozen=True, kw_only=True)
 class MeasureSettings:
-    centroid: str = spec("auto", kind="str", choices=("auto", "gaussian-fit", "epsf-fit", "windowed", "moments"),
+    centroid: str = spec("auto", kind="str",
+                         choices=("auto", "gaussian-fit", "epsf-fit", "windowed", "moments", "isophotal", "xwin"),
                          scenes=STELLAR,
                          doc="auto: gaussian-fit for a Gaussian design (optics.psf), epsf-fit (the frame's own effective "
-                             "PSF) for a diffraction design; the team knows its lens's kind, not its parameters")
+                             "PSF) for a diffraction design; the team knows its lens's kind, not its parameters; isophotal, "
+                             "xwin: SExtractor's X_IMAGE, XWIN_IMAGE with its own extraction")
     psf_calibration_frames: int = spec(8, kind="int", ge=0, le=1000, scenes=STELLAR,
                                        doc="epsf-fit: the team's PSF calibration, an effective PSF built from this many "
                                            "exposures of the camera at nearby pointings (0: from the frame's own stars)")

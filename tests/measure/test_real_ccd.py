@@ -1,12 +1,11 @@
 """The real ESO NTT/EMMI CCD frame with SExtractor's catalogue (tests/data/real/sep-ntt)."""
 
-import warnings
-
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
 from ..conftest import real_data
+from .ntt_frame import ntt_images
 
 pytestmark = [pytest.mark.real_data]
 
@@ -21,16 +20,10 @@ BARYCENTRE_TOL_PX = 0.05
 
 @pytest.fixture(scope="module")
 def ntt():
-    from astropy.io import fits
-
     from stellarframe.pipeline.outputs import read_csv
 
+    img, back, rms = ntt_images()
     d = real_data("sep-ntt")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # the ESO-LOG header cards are non-standard
-        img = fits.getdata(d / "image.fits").astype(float)
-        back = fits.getdata(d / "back.fits").astype(float)
-        rms = fits.getdata(d / "rms.fits").astype(float)
     t = read_csv(d / "sep_image_sextractor.csv")
     xy = np.c_[np.array(t["x0"], float), np.array(t["y0"], float)]
     flags = np.array(t["flags"], int)
