@@ -31,6 +31,7 @@ from stellarframe.scenes.loader import apply_overrides, parse_override, parse_sc
 from stellarframe.scenes.model import Scene
 
 from .outputs import write_parquet
+from .report import CAMPAIGN_ANGLES
 from .scheduling import dask_client, progress_bar
 
 __all__ = ["parse_sweeps", "trial_seed", "run_campaign", "run_batch", "summarise", "ANGLES"]
@@ -297,9 +298,7 @@ def summarise(out: Path, base: Scene, expected: int, keys: list[str], *, wall_s:
             pt["failed_tests"] = [t.describe() for t in tests if not t.passed]
             summary["points"].append(pt)
             continue
-        for a, err_key, sig_key in (("ra_cosdec", "error_ra_cosdec_arcsec", "sigma_apriori_ra_cosdec_arcsec"),
-                                    ("dec", "error_dec_arcsec", "sigma_apriori_dec_arcsec"),
-                                    ("swing", "error_swing_arcsec", "sigma_apriori_swing_arcsec")):
+        for a, err_key, sig_key in CAMPAIGN_ANGLES:
             e = np.array([r[err_key] for r in rs])
             s = np.array([r[sig_key] for r in rs])
             # the rms of the normalised errors (they should have zero mean: the bias test says so)

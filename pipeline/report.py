@@ -59,6 +59,44 @@ def _residual_hist(path: Path, sol, cov_scale_um):
     fig.tight_layout(); fig.savefig(path); plt.close(fig)
 
 
+def residual_quiver_plot(path: Path, u_px, v_px, residuals_um, width_px: int, height_px: int) -> None:
+    """The adjustment's residual vectors over the format (Qian's x, y run along u, v), with a key arrow:
+    the photogrammetrist's look for a pattern (radial: distortion; a swirl: rotation; one corner: tilt)."""
+    plt = pyplot()
+    r = np.asarray(residuals_um, float)
+    length = np.hypot(r[:, 0], r[:, 1])
+    key_um = float(np.percentile(length, 90)) if length.size else 1.0
+    key_um = float(f"{key_um:.1g}") if key_um > 0 else 1.0
+    k = 0.08 * max(width_px, height_px) / key_um  # the key arrow is 8 % of the format
+    fig, ax = plt.subplots(figsize=(6.5, 6.5 * height_px / width_px + 0.6), dpi=110)
+    ax.add_patch(plt.Rectangle((-0.5, -0.5), width_px, height_px, fill=False, color="0.5", lw=0.8))
+    ax.plot(u_px, v_px, ".", color="0.4", ms=3)
+    q = ax.quiver(u_px, v_px, r[:, 0] * k, r[:, 1] * k, color="tab:blue", angles="xy", scale_units="xy", scale=1,
+                  width=0.003)
+    ax.quiverkey(q, 0.82, 1.03, key_um * k, f"{key_um:g} um", labelpos="E", coordinates="axes")
+    ax.set_xlim(-0.05 * width_px, 1.05 * width_px); ax.set_ylim(1.05 * height_px, -0.05 * height_px)
+    ax.set_aspect("equal"); ax.set_xlabel("u (px)"); ax.set_ylabel("v (px)")
+    ax.set_title(f"Adjustment residuals over the format ({r.shape[0]} stars)", fontsize=9, loc="left")
+    fig.tight_layout(); fig.savefig(path); plt.close(fig)
+
+
+def normalised_error_histogram(path: Path, z_u, z_v, *, what: str = "centroid") -> None:
+    """Histogram of normalised errors (error / stated sigma) per axis against N(0, 1), with each axis's
+    mean and standard deviation in the legend (a stated sigma is right where the std is 1)."""
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=110)
+    lim = max(4.0, float(np.nanmax(np.abs(np.r_[z_u, z_v]))) if np.size(z_u) else 4.0)
+    bins = np.linspace(-lim, lim, 41)
+    for z, name in ((np.asarray(z_u), "u"), (np.asarray(z_v), "v")):
+        ax.hist(z, bins=bins, density=True, histtype="step", lw=1.2,
+                label=f"{name}: mean {np.mean(z):+.2f}, std {np.std(z):.2f} (n = {z.size})")
+    t = np.linspace(-lim, lim, 200)
+    ax.plot(t, np.exp(-t**2 / 2) / np.sqrt(2 * np.pi), "k-", lw=1, label="N(0, 1)")
+    ax.set_xlabel(f"{what} error / stated sigma"); ax.legend(fontsize=7)
+    ax.set_title(f"Normalised {what} errors against the rendered truth (scoring)", fontsize=9)
+    fig.tight_layout(); fig.savefig(path); plt.close(fig)
+
+
 def fig3_plot(path: Path, f_mm: float, d_mm: float, delta0_rad: float, m0_um: float, *, run_point=None):
     """Qian Fig. 3: precision against the number of stars from eq. (4), (8) and (7).
 
@@ -99,6 +137,22 @@ def write_run_report(stage: Path, scene, rendered, det, cen, table, use, sol, re
     used = np.asarray(use)[sol.used]
     sig_um = np.sqrt(0.5 * (table.sigma_u_px[used] ** 2 + table.sigma_v_px[used] ** 2)) * pitch_um
     _residual_hist(stage / "residuals.png", sol, sig_um)
+    residual_quiver_plot(stage / "quiver.png", cen.u_px[used], cen.v_px[used], sol.residuals_um,
+                         scene.camera.width_px, scene.camera.height_px)
+    # scoring: each used star's centroid against its rendered true position
+    from .stellar import true_rows
+
+    truth_k = true_rows(np.asarray(table.id)[use], rendered)
+    good = truth_k >= 0
+    errors_html = ""
+    if good.sum() >= 2:
+        fs = rendered.field
+        sel = np.asarray(use)[good]
+        z_u = (cen.u_px[sel] - fs.u_px[truth_k[good]]) / cen.sigma_u_px[sel]
+        z_v = (cen.v_px[sel] - fs.v_px[truth_k[good]]) / cen.sigma_v_px[sel]
+        normalised_error_histogram(stage / "centroid_errors.png", z_u, z_v)
+        errors_html = ('<h2>Centroid errors (scoring against the rendered truth)</h2>'
+                       '<img src="centroid_errors.png" alt="normalised centroid errors">')
     cam = scene.camera
     d_mm = 0.5 * min(cam.width_px, cam.height_px) * cam.pixel_pitch_um * 1e-3
     fig3_plot(stage / "fig3.png", cam.focal_length_mm, d_mm, sol.dec_rad, sol.m0_um,
@@ -130,7 +184,9 @@ Detections {ident.get('detections', '')}, identified {ident.get('identified', ''
 {ident.get('catalogue_stars_in_field', '')}.</p>
 <ul>{notes}</ul>
 <h2>Image</h2><img src="field.png" alt="field" style="max-width:100%">
-<h2>Residuals</h2><img src="residuals.png" alt="residual histogram">
+<h2>Residuals</h2><img src="quiver.png" alt="residuals over the format" style="max-width:100%">
+<img src="residuals.png" alt="residual histogram">
+{errors_html}
 <h2>Precision against the number of stars (Qian Fig. 3)</h2>
 <p>Predicted by Qian's eq. (8) and the Manual of Photogrammetry's eq. (7) for this camera (d = half the
 shorter side of the format) at this run's a-posteriori m0, with the classical eq. (4) on square grids;
@@ -163,6 +219,12 @@ def write_campaign_report(out: Path, summary: dict, budget: dict | None = None) 
     ax.set_ylabel("empirical / predicted sigma"); ax.legend(fontsize=7)
     ax.set_title("Actual against predicted precision (grey: 95 % band for the trial count)", fontsize=9)
     fig.tight_layout(); fig.savefig(out / "precision.png"); plt.close(fig)
+    convergence = ""
+    if (out / "trials.parquet").exists() and convergence_plot(out / "convergence.png", out / "trials.parquet", summary):
+        convergence = ("<h2>Convergence with the number of trials</h2><p>Each ratio over the first k trials, "
+                       "with its 95 % band for k trials: a ratio that settles outside its band is a wrong "
+                       "covariance, one that wanders inside it needs more trials.</p>"
+                       '<img src="convergence.png" alt="convergence" style="max-width:100%">')
     fig3 = ""
     # the points that solved (a point whose every trial failed has no figures: NaN)
     swept = [p for p in pts if "sky_magnitude_limit" in p["parameters"] and np.isfinite(p["n_stars_median"])]
@@ -212,11 +274,64 @@ and the bias z = mean error / its standard error (a bias when |z| > 3).</p>
 <th>global chi2 test rejects (5 %)</th></tr>
 {''.join(rows)}</table>
 <img src="precision.png" alt="precision" style="max-width:100%">
+{convergence}
 {fig3}
 {_budget_section(out, budget)}
 </body></html>
 """
     (out / "report.html").write_text(page, encoding="utf-8")
+
+
+#: a campaign's angles: (summary key, the trials' error column, their predicted-sigma column)
+CAMPAIGN_ANGLES = (("ra_cosdec", "error_ra_cosdec_arcsec", "sigma_apriori_ra_cosdec_arcsec"),
+                   ("dec", "error_dec_arcsec", "sigma_apriori_dec_arcsec"),
+                   ("swing", "error_swing_arcsec", "sigma_apriori_swing_arcsec"))
+
+
+def running_ratio(e, s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The empirical / predicted sigma over the first k trials, k = 1..n, and its 95 % band for k:
+    ``(ratio, lo, hi)``, each (n,); ``sqrt(mean((e / s)^2))`` and ``sqrt(chi2_k(q) / k)``."""
+    from scipy import stats
+
+    z2 = (np.asarray(e, float) / np.asarray(s, float)) ** 2
+    k = np.arange(1, z2.size + 1)
+    return (np.sqrt(np.cumsum(z2) / k), np.sqrt(stats.chi2.ppf(0.025, k) / k),
+            np.sqrt(stats.chi2.ppf(0.975, k) / k))
+
+
+def convergence_plot(path: Path, trials_path: Path, summary: dict) -> bool:
+    """Each point's sigma ratios against the number of trials (trials in their order), with the band
+    for that many trials; False (nothing written) where no point has two solved trials."""
+    import pyarrow.parquet as pq
+
+    rows = pq.read_table(trials_path).to_pylist()
+    plt = pyplot()
+    pts = summary["points"]
+    fig, axes = plt.subplots(1, len(CAMPAIGN_ANGLES), figsize=(11, 3.4), dpi=110, sharey=True)
+    drawn = False
+    for p in pts:
+        par = p["parameters"]
+        rs = sorted((r for r in rows if not r.get("failed") and all(str(r.get(k)) == str(v) for k, v in par.items())),
+                    key=lambda r: r["trial"])
+        if len(rs) < 2:
+            continue
+        label = ", ".join(f"{k}={v}" for k, v in par.items()) or "nominal"
+        for ax, (name, ek, sk) in zip(axes, CAMPAIGN_ANGLES):
+            ratio, lo, hi = running_ratio([r[ek] for r in rs], [r[sk] for r in rs])
+            k = np.arange(1, ratio.size + 1)
+            line, = ax.plot(k, ratio, lw=1, label=label)
+            ax.fill_between(k, lo, hi, color=line.get_color(), alpha=0.12, lw=0)
+            ax.set_title(name, fontsize=9)
+        drawn = True
+    if not drawn:
+        plt.close(fig)
+        return False
+    for ax in axes:
+        ax.axhline(1.0, color="k", lw=0.8); ax.set_xscale("log"); ax.set_xlabel("trials")
+    axes[0].set_ylabel("empirical / predicted sigma"); axes[0].set_ylim(0, 2.5)
+    axes[0].legend(fontsize=6)
+    fig.tight_layout(); fig.savefig(path); plt.close(fig)
+    return True
 
 
 def _tests_section(summary: dict) -> str:

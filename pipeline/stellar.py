@@ -43,7 +43,7 @@ __all__ = ["StellarRun", "StellarMeasurement", "simulate_stellar", "measure_stel
            "stellar_image", "pointing_scene", "measure_image", "measure_frame", "centroid_method",
            "design_sigma_px",
            "centroid_scores", "prior_attitude_scene",
-           "solution_record", "write_render", "run_stellar"]
+           "solution_record", "write_render", "run_stellar", "true_rows"]
 
 
 def measure_image(image: MeasuredImage, *, psf_sigma_px: float, method: str = "gaussian-fit",
@@ -318,6 +318,13 @@ def stellar_image(rendered: StarRender, scene: Scene) -> MeasuredImage:
     return MeasuredImage(rendered.adu.astype(np.float64), d.gain_e_per_adu, saturation_adu(d), {})
 
 
+def true_rows(ids, rendered: StarRender) -> np.ndarray:
+    """Scoring only: each identified star's row in the rendered field's truth (``ids`` (N,) "HIP n"
+    labels), -1 where the rendered field has no such star."""
+    row_of = {int(h): k for k, h in enumerate(rendered.field.stars.hip)}
+    return np.array([row_of.get(int(str(i).split()[1]), -1) for i in ids], dtype=np.int64)
+
+
 def score_stellar(m: StellarMeasurement, rendered: StarRender, scene: Scene) -> dict:
     """Scoring only (campaigns, never the chain): the record with its ``truth`` block (the attitude's errors
     against the scene's, each used star's centroid against its rendered true position)."""
@@ -325,9 +332,7 @@ def score_stellar(m: StellarMeasurement, rendered: StarRender, scene: Scene) -> 
     rec["truth"] = solution_record(m.solution, m.table.id[m.used], scene)["truth"]
     fs = rendered.field
     cen, use = m.centroids, m.used
-    stars_use = [int(str(i).split()[1]) for i in np.asarray(m.table.id)[use]]
-    row_of = {int(h): k for k, h in enumerate(fs.stars.hip)}
-    true_k = np.array([row_of.get(h, -1) for h in stars_use], dtype=np.int64)
+    true_k = true_rows(np.asarray(m.table.id)[use], rendered)
     good = true_k >= 0
     rec["truth"]["centroids"] = centroid_scores(cen.u_px[use][good], cen.v_px[use][good], cen.sigma_u_px[use][good],
                                                 cen.sigma_v_px[use][good], fs.u_px[true_k[good]], fs.v_px[true_k[good]])

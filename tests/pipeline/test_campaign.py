@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import pyarrow.parquet as pq
+import numpy as np
 import pytest
 
 from stellarframe.pipeline.cli import main
@@ -133,6 +134,24 @@ def test_predicted_and_actual_precision_agree_in_a_short_campaign(tmp_path):
                                                                       for f in p["failed_tests"]}
     assert s["all_tests_pass"] == (not s["failed_tests"])
     assert (out / "report.html").is_file() and (out / "precision.png").is_file()
+    assert (out / "convergence.png").is_file() and "convergence.png" in (out / "report.html").read_text()
+
+
+def test_running_ratio_is_the_ratio_of_the_first_k_trials_with_the_chi2_band():
+    """The convergence plot's curve: at k = n it is the campaign's own ratio; the band is the chi-square
+    quantiles' for k (closed form at k = 2: chi2_2 quantiles are -2 ln(1 - q))."""
+    from stellarframe.pipeline.report import running_ratio
+
+    rng = np.random.default_rng(7)
+    s = rng.uniform(0.5, 2.0, 400)
+    e = rng.standard_normal(400) * s * 1.3
+    ratio, lo, hi = running_ratio(e, s)
+    assert ratio[-1] == pytest.approx(np.sqrt(np.mean((e / s) ** 2)), rel=1e-12)
+    assert ratio[0] == pytest.approx(abs(e[0] / s[0]))
+    assert lo[1] == pytest.approx(np.sqrt(-2 * np.log(1 - 0.025) / 2))
+    assert hi[1] == pytest.approx(np.sqrt(-2 * np.log(0.025) / 2))
+    # a 1.3x optimistic covariance settles above its band, as the plot is meant to show
+    assert ratio[-1] > hi[-1]
 
 
 @pytest.mark.parametrize("extra,words", [

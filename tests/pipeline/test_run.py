@@ -28,7 +28,7 @@ def qian_runs(tmp_path_factory):
 def test_products_are_all_there(qian_runs):
     a, _ = qian_runs
     for name in ("image.fits", "truth.csv", "stars.csv", "solution.json", "scene.toml", "provenance.json",
-                 "report.html", "field.png", "residuals.png"):
+                 "report.html", "field.png", "residuals.png", "quiver.png", "centroid_errors.png"):
         assert (a / name).is_file(), name
     prov = json.loads((a / "provenance.json").read_text())
     assert prov["seed"] == 20260601 and len(prov["scene_hash"]) == 64
