@@ -39,6 +39,14 @@ class MeasuredImage:
     header: dict = field(default_factory=dict)
 
 
+#: NaN or infinite pixels filled with the sky's median: beyond 1 % the flat patch breaks the background
+#: mesh's noise estimate (half an image of NaN gave 140 false detections at its edge)
+MAX_NONFINITE_FRACTION = 0.01
+#: the largest pixel value taken as a count: a 32-bit detector's 4.3e9 with a wide margin; 1e300 overflowed
+#: the moments to inf
+MAX_PIXEL_ADU = 1e15
+
+
 def check_image(data: np.ndarray, name: str) -> np.ndarray:
     """Refuse images that cannot be measured; return a float64 (H, W) array."""
     a = np.asarray(data)
@@ -53,9 +61,14 @@ def check_image(data: np.ndarray, name: str) -> np.ndarray:
     finite = np.isfinite(a)
     if not finite.any():
         raise DataError(f"{name}: every pixel is NaN or infinite")
-    if finite.mean() < 0.5:
-        raise DataError(f"{name}: {100 * (1 - finite.mean()):.0f}% of the pixels are NaN or infinite")
+    if finite.mean() < 1.0 - MAX_NONFINITE_FRACTION:
+        raise DataError(f"{name}: {100 * (1 - finite.mean()):.1f} % of the pixels are NaN or infinite (at most "
+                        f"{100 * MAX_NONFINITE_FRACTION:g} % can be filled with the sky level; mask a larger area by "
+                        "cropping the image)")
     vals = a[finite]
+    if np.max(np.abs(vals)) > MAX_PIXEL_ADU:
+        raise DataError(f"{name}: pixel values up to {np.max(np.abs(vals)):.3g}; expected detector counts "
+                        f"(|value| <= {MAX_PIXEL_ADU:g})")
     if vals.min() == vals.max():
         raise DataError(f"{name}: every pixel has the same value ({vals.min():g}); there is nothing to measure")
     if not finite.all():
@@ -89,6 +102,8 @@ def read_image(path: str | Path) -> MeasuredImage:
         except Exception as exc:  # zarr raises several types on a corrupt store
             raise DataError(f"{p}: not a readable Zarr array ({exc.__class__.__name__}: {exc})") from None
         return MeasuredImage(check_image(np.asarray(data), str(p)), None, None, {})
+    if p.is_dir():
+        raise DataError(f"{p}: a folder, not an image file (expected FITS, TIFF, PNG or JPEG, or a Zarr array)")
     if not p.is_file():
         raise DataError(f"{p}: image file not found")
     suffix = p.suffix.lower()

@@ -50,7 +50,7 @@ def parse_sweeps(texts: list[str]) -> list[tuple[str, list]]:
         items = [x.strip() for x in vals.split(",") if x.strip()]
         if not items:
             raise SceneError(f"sweep {t!r} lists no values", file="--sweep")
-        parsed = [parse_override(f"{key}={x}")[1] for x in items]
+        parsed = [parse_override(f"{key}={x}", source="--sweep")[1] for x in items]
         out.append((key.strip(), parsed))
     keys = [k for k, _ in out]
     if len(set(keys)) != len(keys):
@@ -65,8 +65,10 @@ def trial_seed(scene_seed: int, trial: int) -> int:
 
 def _scene_for(base: Scene, point: dict, seed: int) -> Scene:
     raw = scene_to_dict(base)
-    raw = apply_overrides(raw, [f"{k}={json.dumps(v) if isinstance(v, str) else _toml_value(v)}" for k, v in point.items()])
-    sc = parse_scene(raw, source=base.source)
+    raw = apply_overrides(raw, [f"{k}={json.dumps(v) if isinstance(v, str) else _toml_value(v)}" for k, v in point.items()],
+                          source="--sweep")
+    origins = {(k.rsplit(".", 1)[0], k.rsplit(".", 1)[1]): "--sweep" for k in point}
+    sc = parse_scene(raw, source=base.source, origins=origins)
     from .stellar import pointing_scene
 
     sc = dataclasses.replace(sc, scene=dataclasses.replace(sc.scene, seed=seed))
@@ -200,6 +202,10 @@ def run_campaign(base: Scene, out: Path, trials: int, sweeps: list, *, scheduler
     points = [dict(zip([k for k, _ in sweeps], combo)) for combo in itertools.product(*[v for _, v in sweeps])] or [{}]
     for p in points:  # validate every sweep point before any work
         sc = _scene_for(base, p, base.scene.seed)
+        if sc.scene.kind == "stellar":
+            from stellarframe.render.stars import check_frame_memory
+
+            check_frame_memory(sc)
         if mode == "windows":
             from .windows import check_windowed
 

@@ -7,7 +7,9 @@ from __future__ import annotations
 
 import argparse
 import math
+import signal
 import sys
+import warnings
 
 __all__ = ["main", "build_parser"]
 
@@ -179,17 +181,41 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     from . import commands
 
-    try:
-        return getattr(commands, "cmd_" + args.command.replace("-", "_"))(args)
-    except StellarframeInputError as exc:
-        print(f"stellarframe: error: {exc}", file=sys.stderr)
-        return 2
-    except IncompleteRunError as exc:
-        print(f"stellarframe: not finished: {exc}", file=sys.stderr)
-        return 3
-    except KeyboardInterrupt:
-        print("stellarframe: interrupted; nothing was written", file=sys.stderr)
-        return 130
+    # SIGTERM unwinds like Ctrl-C, so every staging folder is removed on the way out (pipeline/outputs.py)
+    previous = _terminate_as_interrupt()
+    # a library's warnings are held until the command's outcome is known: a refusal prints one line
+    with warnings.catch_warnings(record=True) as held:  # the filters in force stay as they are
+        try:
+            code = getattr(commands, "cmd_" + args.command.replace("-", "_"))(args)
+        except StellarframeInputError as exc:
+            print(f"stellarframe: error: {exc}", file=sys.stderr)
+            return 2
+        except IncompleteRunError as exc:
+            print(f"stellarframe: not finished: {exc}", file=sys.stderr)
+            return 3
+        except KeyboardInterrupt:
+            print("stellarframe: interrupted; nothing was written", file=sys.stderr)
+            return 130
+        finally:
+            if previous is not None:
+                signal.signal(signal.SIGTERM, previous)
+    for w in held:
+        warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+    return code
+
+
+def _terminate_as_interrupt():
+    """Make SIGTERM raise KeyboardInterrupt in the main thread; the previous handler (None off the main
+    thread, where signals cannot be set)."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def _raise(signum, frame):
+        raise KeyboardInterrupt
+
+    return signal.signal(signal.SIGTERM, _raise)
 
 
 if __name__ == "__main__":

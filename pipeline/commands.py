@@ -282,7 +282,7 @@ def cmd_adjust(args) -> int:
     sol = attitude_with_calibration(team, table.u_px[use], table.v_px[use], table.cov_px2(use), stars)
     truth = scene if (d / "truth.csv").is_file() else None
     rec = solution_record(sol, table.id[use], truth)
-    with OutputDir(d) as stage:
+    with OutputDir(d, merge=True) as stage:
         write_json(stage / "solution.json", rec)
     s = rec["sigma_arcsec"]
     print(f"attitude ra {rec['ra_deg']:.6f} dec {rec['dec_deg']:.6f} swing {rec['swing_deg']:.6f} deg "
@@ -326,7 +326,7 @@ def cmd_calibrate(args) -> int:
                         (r.principal_point_mm[1] - t.principal_point_mm[1]) * 1e3, r.distortion.k1 - t.distortion.k1,
                         r.distortion.k2 - t.distortion.k2])
         rec["truth"] = {"error": err.tolist(), "normalised_error": (err / sig).tolist()}
-    with OutputDir(d) as stage:
+    with OutputDir(d, merge=True) as stage:
         write_json(stage / "calibration.json", rec)
     r = cal.scene.camera
     print(f"in-flight calibration from {rec['n_stars']} stars: f {r.focal_length_mm:.5f} mm (+-{sig[0]:.2f} um), "

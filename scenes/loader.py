@@ -236,6 +236,13 @@ def validate_scene(scene: Scene) -> None:
             raise SceneError('refraction needs an atmosphere: set atmosphere.model = "standard"',
                              file=file, table="effects", key="refraction")
     cam = scene.camera
+    half_w_mm = 0.5 * cam.width_px * cam.pixel_pitch_um * 1e-3
+    half_h_mm = 0.5 * cam.height_px * cam.pixel_pitch_um * 1e-3
+    x0, y0 = cam.principal_point_mm
+    if abs(x0) > half_w_mm or abs(y0) > half_h_mm:
+        raise SceneError(f"({x0:g}, {y0:g}) mm is outside the {2 * half_w_mm:g} x {2 * half_h_mm:g} mm format; expected "
+                         "the principal point's offset from the format's centre, within it",
+                         file=file, table="camera", key="principal_point_mm")
     # the format must subtend less than 180 degrees: a pinhole cannot image beyond it
     half_diag_mm = 0.5 * math.hypot(cam.width_px, cam.height_px) * cam.pixel_pitch_um * 1e-3
     if half_diag_mm / cam.focal_length_mm > 20:
@@ -290,63 +297,102 @@ def parse_scene(raw: dict, *, source: str = "<memory>", origins: dict | None = N
     _check_scene_kind(raw, source=source, origins=origins)
     kwargs = {t: _build(cls, raw[t], file=source, table=t, origins=origins) for t, cls in TABLES.items() if t in raw}
     scene = Scene(**kwargs, source=source)
-    validate_scene(scene)
+    try:
+        validate_scene(scene)
+    except SceneError as exc:
+        raise _blame(exc, source, origins or {}) from None
     return scene
+
+
+def _blame(exc: SceneError, source: str, origins: dict) -> SceneError:
+    """A check across keys names the scene file; where the key it names, or another key of its table, was
+    given by ``--set``, ``--seed`` or ``--sweep``, the message names that source too."""
+    exact = origins.get((exc.table, exc.key))
+    if exact is not None:
+        return SceneError(exc.detail, file=exact, table=exc.table, key=exc.key)
+    others = sorted({o for (t, _), o in origins.items() if t == exc.table})
+    if others:
+        return SceneError(exc.detail, file=f"{source} with {' and '.join(others)}", table=exc.table, key=exc.key)
+    return exc
 
 
 _BARE = re.compile(r"^[A-Za-z_][A-Za-z0-9_\-]*$")
 
 
-def parse_override(text: str) -> tuple[list[str], Any]:
+#: the deepest nesting of arrays or tables a scene or an override may have (a scene needs 2)
+MAX_NESTING = 16
+
+
+def _nesting(text: str) -> int:
+    """The deepest bracket nesting of ``text`` (quotes not parsed: an upper bound)."""
+    depth = deepest = 0
+    for ch in text:
+        if ch in "[{":
+            depth += 1
+            deepest = max(deepest, depth)
+        elif ch in "]}":
+            depth -= 1
+    return deepest
+
+
+def parse_override(text: str, *, source: str = "--set") -> tuple[list[str], Any]:
     """Split ``table.key=value`` into (["table", "key"], value); value parsed as TOML.
 
     A bare word (``gaussian``) is taken as a string for convenience; anything else must be a
-    TOML value (``1.5``, ``true``, ``"x"``, ``[0.0, 0.0]``).
+    TOML value (``1.5``, ``true``, ``"x"``, ``[0.0, 0.0]``). ``source`` names the option in messages
+    (``--set``, ``--sweep``).
     """
     if "=" not in text:
-        raise SceneError(f"override {text!r} is not of the form table.key=value", file="--set")
+        raise SceneError(f"override {text!r} is not of the form table.key=value", file=source)
     path, value_text = text.split("=", 1)
     parts = [p.strip() for p in path.strip().split(".")]
     if len(parts) < 2 or any(not p for p in parts):
         raise SceneError(f"override {text!r}: the key must be table.key (e.g. camera.focal_length_mm=150)",
-                         file="--set")
+                         file=source)
     value_text = value_text.strip()
+    if _nesting(value_text) > MAX_NESTING:
+        raise SceneError(f"{value_text[:20]}...: nested deeper than {MAX_NESTING} arrays or tables", file=source,
+                         table=".".join(parts[:-1]), key=parts[-1])
     try:
         value = tomllib.loads(f"v = {value_text}")["v"]
+    except RecursionError:
+        raise SceneError(f"nested deeper than {MAX_NESTING} arrays or tables", file=source,
+                         table=".".join(parts[:-1]), key=parts[-1]) from None
     except tomllib.TOMLDecodeError:
         if value_text not in ("true", "false") and _BARE.match(value_text):
             value = value_text
         else:
             raise SceneError(f"cannot read {value_text!r} as a TOML value (numbers as 1.5, booleans as "
                              'true/false, strings in quotes "x", lists as [1.0, 2.0])',
-                             file="--set", table=".".join(parts[:-1]), key=parts[-1]) from None
+                             file=source, table=".".join(parts[:-1]), key=parts[-1]) from None
     return parts, value
 
 
-def apply_overrides(raw: dict, overrides: list[str]) -> dict:
-    """Return a copy of ``raw`` with ``--set`` overrides applied (keys checked against the schema)."""
+def apply_overrides(raw: dict, overrides: list[str], *, source: str = "--set") -> dict:
+    """Return a copy of ``raw`` with ``--set`` overrides applied (keys checked against the schema);
+    ``source`` names the option in messages."""
     import copy
 
     out = copy.deepcopy(raw)
     for text in overrides:
-        parts, value = parse_override(text)
+        parts, value = parse_override(text, source=source)
         table = parts[0]
         if table not in TABLES:
-            raise SceneError(f"unknown table{_did_you_mean(table, TABLES)}", file="--set", table=table)
+            raise SceneError(f"unknown table{_did_you_mean(table, TABLES)}", file=source, table=table)
         cls = TABLES[table]
         if len(parts) == 3 and (table, parts[1]) in SUBTABLES:
             sub = SUBTABLES[(table, parts[1])]
             valid = [f.name for f in dataclasses.fields(sub)]
             tname = f"{table}.{parts[1]}"
             if parts[2] not in valid:
-                raise SceneError(f"unknown key{_did_you_mean(parts[2], valid)}", file="--set", table=tname,
+                raise SceneError(f"unknown key{_did_you_mean(parts[2], valid)}", file=source, table=tname,
                                  key=parts[2])
             out.setdefault(table, {}).setdefault(parts[1], {})[parts[2]] = value
             continue
         valid = [f.name for f in dataclasses.fields(cls)]
         if len(parts) != 2 or parts[1] not in valid:
             key = ".".join(parts[1:])
-            raise SceneError(f"unknown key{_did_you_mean(key, valid)}", file="--set", table=table, key=key)
+            raise SceneError(f"unknown key{_did_you_mean(key, valid)}", file=source, table=table, key=key)
         out.setdefault(table, {})[parts[1]] = value
     return out
 
@@ -367,7 +413,9 @@ def load_scene(path: str | Path, overrides: list[str] | None = None, seed: int |
     if not p.is_file():
         raise SceneError("scene file not found" if not p.exists() else "not a file", file=str(p))
     try:
-        raw = tomllib.loads(p.read_text(encoding="utf-8"))
+        raw = tomllib.loads(p.read_text(encoding="utf-8-sig"))  # a byte-order mark is not TOML
+    except RecursionError:
+        raise SceneError(f"not valid TOML: nested deeper than {MAX_NESTING} arrays or tables", file=str(p)) from None
     except UnicodeDecodeError:
         raise SceneError("not a UTF-8 text file (expected a TOML scene)", file=str(p)) from None
     except tomllib.TOMLDecodeError as exc:

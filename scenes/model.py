@@ -91,8 +91,9 @@ class Camera:
     principal_point_mm: tuple = spec((0.0, 0.0), kind="floats", length=2,
                                      doc="(x0, y0) film coordinates of the principal point, mm")
     pixel_pitch_um: float = spec(gt=0, le=1e4)
-    width_px: int = spec(kind="int", ge=1, le=200_000)
-    height_px: int = spec(kind="int", ge=1, le=200_000)
+    # 16 px: the smallest frame the measuring stages can work on (a background mesh, a detection window)
+    width_px: int = spec(kind="int", ge=16, le=200_000)
+    height_px: int = spec(kind="int", ge=16, le=200_000)
     distortion: Distortion = field(default_factory=Distortion)
 
 
@@ -140,7 +141,7 @@ class Platform:
 @dataclass(frozen=True, kw_only=True)
 class Sky:
     catalog: str = spec("hipparcos2", kind="str", choices=("hipparcos2",))
-    magnitude_limit: float = spec(7.0, ge=-2, le=14, doc="Hipparcos Hp")
+    magnitude_limit: float = spec(7.0, ge=-1.5, le=14, doc="Hipparcos Hp (below -1.5 not even Sirius is in the sky)")
     catalog_errors: bool = spec(True, kind="bool",
                                 doc="the true sky differs from the catalogue by its stated errors (drawn per seed)")
 
@@ -174,7 +175,7 @@ class Detector:
     gain_e_per_adu: float = spec(1.0, gt=0, le=1e6)
     read_noise_e: float = spec(5.0, ge=0, le=1e6)
     full_well_e: float = spec(100_000.0, gt=0, le=1e12)
-    bits: int = spec(16, kind="int", ge=1, le=32)
+    bits: int = spec(16, kind="int", ge=8, le=32, doc="the ADC's resolution; below 8 bits a star is a few levels")
     sky_e_per_px: float = spec(0.0, ge=0, le=1e12)
     bias_adu: float = spec(100.0, ge=0, le=1e9)
     hot_pixel_fraction: float = spec(0.0, ge=0, le=0.1, doc="fraction of pixels with a dark-current excess")

@@ -50,7 +50,7 @@ def read_csv(path: Path, *, what: str = "file", comments: bool = False) -> dict[
     if not p.is_file():
         raise StellarframeInputError(f"{p}: {what} not found")
     try:
-        with open(p, newline="", encoding="utf-8") as fh:
+        with open(p, newline="", encoding="utf-8-sig") as fh:  # a byte-order mark is not part of the header
             rows = [r for r in csv.reader(line for line in fh if not (comments and line.startswith("#")))]
     except (UnicodeDecodeError, csv.Error) as exc:
         raise StellarframeInputError(f"{p}: not a readable CSV file ({exc})") from None

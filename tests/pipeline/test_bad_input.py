@@ -108,8 +108,10 @@ def test_bad_scene_is_refused_and_nothing_is_written(tmp_path, capsys, name, tra
     assert err.count("\n") == 1, "one line on stderr"
     for w in words:
         assert w in err, (w, err)
-    if not any(w == "--set" for w in words) and "--seed" not in words:
+    if "--set" not in extra and "--seed" not in extra:
         assert str(scene) in err  # the message names the file
+    else:  # a value given on the command line is blamed on the option that gave it, not on the file
+        assert "--set" in err or "--seed" in err, err
     assert not out.exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["scene.toml"], "staging left behind"
 

@@ -195,7 +195,7 @@ def test_a_magnitude_sweep_with_a_point_that_cannot_solve_finishes_its_report(tm
 
     out = tmp_path / "c"
     code = main(["campaign", SCENE, "--trials", "2", "--mode", "windows", "--workers", "1", "--out", str(out),
-                 "--sweep", "sky.magnitude_limit=-2,7"])
+                 "--sweep", "sky.magnitude_limit=-1.5,7"])
     assert code == 0
     summary = json.loads((out / "campaign.json").read_text())
     failed = {json.dumps(p["parameters"]): p["trials_failed"] for p in summary["points"]}

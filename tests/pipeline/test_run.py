@@ -154,7 +154,7 @@ def test_measure_without_a_scene_detects_only(tmp_path, qian_runs):
 
 def test_a_field_with_no_star_renders_sky_only(tmp_path, capsys):
     out = tmp_path / "empty"
-    assert main(["render", str(SCENES / "qian-stellar.toml"), "--out", str(out), "--set", "sky.magnitude_limit=-2"]) == 0
+    assert main(["render", str(SCENES / "qian-stellar.toml"), "--out", str(out), "--set", "sky.magnitude_limit=-1.5"]) == 0
     assert "no catalogue star" in capsys.readouterr().err
     from stellarframe.pipeline.outputs import read_csv
 

@@ -157,7 +157,7 @@ def test_no_star_in_the_field_renders_sky_only(capsys, tmp_path):
 
     out = tmp_path / "o"
     assert main(["render", str(SCENES / "qian-stellar.toml"), "--out", str(out), "--set", "render.renderer=\"mitsuba\"",
-                 "--set", "sky.magnitude_limit=-2"]) == 0
+                 "--set", "sky.magnitude_limit=-1.5"]) == 0
     assert "no catalogue star" in capsys.readouterr().err
 
 
