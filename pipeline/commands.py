@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from stellarframe.scenes.errors import DataError, StellarframeInputError
-from stellarframe.scenes.loader import load_scene
+from stellarframe.scenes.loader import MAX_PSF_SIGMA_PX, load_scene
 from stellarframe.scenes.tables import float_column
 
 from .outputs import OutputDir, read_csv, write_csv, write_json, write_parquet
@@ -23,9 +23,6 @@ __all__ = ["cmd_render", "cmd_triangulate", "cmd_budget", "cmd_reseau", "cmd_mea
            "cmd_campaign", "cmd_mission"]
 
 
-#: the largest PSF sigma a star measurement accepts (px): the detection filter and the fit windows grow with it
-#: (a 1e6 px sigma ran until killed); a star tracker's defocused spot is a few px
-MAX_PSF_SIGMA_PX = 50.0
 
 
 def _scene(args, path=None):

@@ -162,6 +162,10 @@ def _validate_terrain(scene: Scene) -> None:
 #: but 1e-6 of its light in that pixel, whose centre is all a centroid can find (1e-6 um gave 3 of 109 stars and a
 #: 13-sigma swing error, exit 0); 0.1-0.3 px stays allowed for undersampling and fill-factor studies
 MIN_PSF_SIGMA_PX = 0.1
+#: the widest PSF sigma (px) a scene may design or a measurement accept (``--psf-sigma-px``): the detection
+#: filter, the fit windows and the render stamps grow with it (1e6 px ran until killed; 1e4 um on 82 um pixels
+#: too); a star tracker's defocused spot is a few px
+MAX_PSF_SIGMA_PX = 50.0
 
 
 def _validate_stellar(scene: Scene) -> None:
@@ -184,6 +188,11 @@ def _validate_stellar(scene: Scene) -> None:
                              "effects.refraction = true (a ground site)", file=file, table="calibration", key=key)
     o = scene.optics
     sigma_px = o.psf_sigma_um / scene.camera.pixel_pitch_um
+    if o.psf == "gaussian" and sigma_px > MAX_PSF_SIGMA_PX:
+        raise SceneError(f"{o.psf_sigma_um:g} um is {sigma_px:.3g} px of the {scene.camera.pixel_pitch_um:g} um pixels: a "
+                         f"star image that wide is not a point source to centroid, and its stamps grow as its area "
+                         f"(at most {MAX_PSF_SIGMA_PX:g} px, i.e. {MAX_PSF_SIGMA_PX * scene.camera.pixel_pitch_um:g} um)",
+                         file=file, table="optics", key="psf_sigma_um")
     if o.psf == "gaussian" and sigma_px < MIN_PSF_SIGMA_PX:
         raise SceneError(f"{o.psf_sigma_um:g} um is {sigma_px:.3g} px of the {scene.camera.pixel_pitch_um:g} um pixels: a "
                          f"star image that small falls in one pixel and cannot be centroided (at least "
@@ -305,12 +314,13 @@ def parse_scene(raw: dict, *, source: str = "<memory>", origins: dict | None = N
 
 
 def _blame(exc: SceneError, source: str, origins: dict) -> SceneError:
-    """A check across keys names the scene file; where the key it names, or another key of its table, was
-    given by ``--set``, ``--seed`` or ``--sweep``, the message names that source too."""
+    """A check across keys names the scene file; where the key it names was given by ``--set``, ``--seed`` or
+    ``--sweep``, that source instead, and where other values were (its table's first), the file with them."""
     exact = origins.get((exc.table, exc.key))
     if exact is not None:
         return SceneError(exc.detail, file=exact, table=exc.table, key=exc.key)
-    others = sorted({o for (t, _), o in origins.items() if t == exc.table})
+    # a check across tables may hinge on a value given elsewhere: name every command-line source
+    others = sorted({o for (t, _), o in origins.items() if t == exc.table}) or sorted(set(origins.values()))
     if others:
         return SceneError(exc.detail, file=f"{source} with {' and '.join(others)}", table=exc.table, key=exc.key)
     return exc
