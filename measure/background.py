@@ -23,13 +23,18 @@ _MAX_SAMPLES = 1024
 
 
 def _clipped_stats(blocks: np.ndarray, rounds: int = 5, k: float = 3.0, max_samples: int = _MAX_SAMPLES,
-                   truncation_correction: bool = True):
+                   truncation_correction: bool = True, integer: bool = False):
     """Background and rms of each row of ``blocks`` (M, n) after k-sigma clipping.
 
     Rows are sorted once; clipping then only moves the [lo, hi) index range, and the clipped mean
     and std come from cumulative sums in O(1) per row. The background is SExtractor's mode
     estimate ``2.5 median - 1.5 mean`` (the median where the two disagree by > 0.3 sigma, a
     crowded box); the rms is the clipped std corrected for the truncation.
+
+    ``integer``: the values are whole counts, and the median is the grouped data's, interpolated
+    within its count (``m - 1/2 + (n/2 - below) / at``): the plain median of counts is a whole number,
+    up to half a count off, and the mode estimate multiplies that by 2.5 (an 8-bit sky of rms one count
+    had its background a count low in whole meshes, and 500 false detections).
     """
     step = max(1, blocks.shape[1] // max_samples)
     s = np.sort(blocks[:, ::step], axis=1).astype(np.float64)
@@ -39,10 +44,17 @@ def _clipped_stats(blocks: np.ndarray, rounds: int = 5, k: float = 3.0, max_samp
     c2 = np.concatenate([np.zeros((m, 1)), np.cumsum(s * s, axis=1)], 1)
     lo = np.zeros(m, np.int64)
     hi = np.full(m, n, np.int64)
+    cols = np.arange(n)
 
     def stats(lo, hi, clipped):
         cnt = np.maximum(hi - lo, 1)
         med = 0.5 * (s[rows, lo + (cnt - 1) // 2] + s[rows, np.minimum(lo + cnt // 2, n - 1)])
+        if integer:
+            inside = (cols[None, :] >= lo[:, None]) & (cols[None, :] < hi[:, None])
+            mid = np.round(med)
+            below = np.sum(inside & (s < mid[:, None] - 0.5), axis=1)
+            at = np.maximum(np.sum(inside & (np.abs(s - mid[:, None]) < 0.5), axis=1), 1)
+            med = mid - 0.5 + (0.5 * cnt - below) / at
         mean = (c1[rows, hi] - c1[rows, lo]) / cnt
         var = np.maximum((c2[rows, hi] - c2[rows, lo]) / cnt - mean**2, 0.0)
         std = np.sqrt(var) / (_TRUNC3 if clipped and truncation_correction else 1.0)
@@ -83,8 +95,10 @@ def background_maps(image: np.ndarray, box_px: int = 64, *, truncation_correctio
     st = max(1, int(np.sqrt(box * box / max_samples)))
     view = np.asarray(sub).reshape(ny, box, nx, box)[:, ::st, :, ::st]
     blocks = view.transpose(0, 2, 1, 3).reshape(ny * nx, -1)
-    med, rms = _clipped_stats(blocks, max_samples=max_samples, truncation_correction=truncation_correction)
-    if np.array_equal(blocks, np.round(blocks)):
+    integer = bool(np.array_equal(blocks, np.round(blocks)))
+    med, rms = _clipped_stats(blocks, max_samples=max_samples, truncation_correction=truncation_correction,
+                              integer=integer)
+    if integer:
         # integer counts (an 8-bit or 16-bit file): the noise cannot be measured below the quantum, and a flat sky
         # of one value clips to an rms of 0 (an 8-bit frame gave thousands of detections at SNR 1e8); the
         # rounding itself is uniform noise of 1/sqrt(12) ADU

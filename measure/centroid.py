@@ -78,7 +78,10 @@ def _pix_integrated(centre, sigma, edges_lo):
 
 
 def moment_centre(win, bkg_win, half):
-    """Background-subtracted moments of windows (N, S, S): (I, F, du, dv)."""
+    """Background-subtracted moments of windows (N, S, S): (I, F, du, dv).
+
+    Each window's centre is cv2.moments' ``m10 / m00, m01 / m00`` (tests/measure/test_library_agreement.py);
+    written as array sums so that all N windows go in one vectorised pass instead of N library calls."""
     off = np.arange(-half, half + 1, dtype=float)
     I = np.where(np.isfinite(win), win, 0.0) - bkg_win
     F = I.sum(axis=(1, 2))

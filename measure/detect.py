@@ -35,6 +35,52 @@ class Detections:
     rms: np.ndarray         # (H, W) map
 
 
+#: the filtered image is sampled every this many pixels in each box for its spread (its correlation length is
+#: the kernel's)
+NOISE_SAMPLE_STEP_PX = 2
+#: below this excess the white-noise threshold stands: a detector frame's filtered spread is 1.005-1.018 of it
+#: (the stars' light and the mesh's own error in the MAD, scenes/qian-stellar.toml at PSF sigma 1-2 px)
+NOISE_EXCESS_TOLERANCE = 1.1
+#: the boxes over which the excess is measured: the background mesh's (measure/background.py)
+NOISE_BOX_PX = 64
+
+
+def filtered_noise_excess(filt: np.ndarray, rms: np.ndarray, white_gain: float, box_px: int = NOISE_BOX_PX):
+    """How much noisier the matched-filter image is than white noise of the pixels' rms would make it, box by
+    box: a (H, W) map (float32), or 1.0 where nothing exceeds the tolerance.
+
+    In each ``box_px`` box the ratio of the filtered image's robust spread (1.4826 MAD, sampled every
+    :data:`NOISE_SAMPLE_STEP_PX` px; the stars are too few to move a median) to ``median(rms) * white_gain``;
+    1 below :data:`NOISE_EXCESS_TOLERANCE` (the detector's own frames); median-filtered over 3 x 3 boxes and
+    interpolated. Measured box by box so that a foreground (a roof, trees) raises the threshold where it is,
+    not over the sky. An 8-bit JPEG of a star field measured 5-30 (its blocks keep the low frequencies the
+    filter passes while its smoothing lowers the pixels' rms)."""
+    H, W = filt.shape
+    box = int(max(8, min(box_px, H // 2 or 1, W // 2 or 1)))
+    ny, nx = max(1, H // box), max(1, W // box)
+    y0, x0 = (H - ny * box) // 2, (W - nx * box) // 2
+    st = NOISE_SAMPLE_STEP_PX
+
+    def boxes(a):
+        v = np.asarray(a[y0:y0 + ny * box, x0:x0 + nx * box], np.float64).reshape(ny, box, nx, box)
+        return v[:, ::st, :, ::st].transpose(0, 2, 1, 3).reshape(ny, nx, -1)
+
+    f = boxes(filt)
+    spread = 1.4826 * np.median(np.abs(f - np.median(f, axis=2, keepdims=True)), axis=2)
+    expected = np.median(boxes(rms), axis=2) * white_gain
+    ratio = np.where(expected > 0, spread / np.where(expected > 0, expected, 1.0), 1.0)
+    ratio = np.where(ratio > NOISE_EXCESS_TOLERANCE, ratio, 1.0)
+    if not np.any(ratio > 1.0):
+        return 1.0
+    if ny >= 3 and nx >= 3:
+        from scipy.ndimage import median_filter
+
+        ratio = median_filter(ratio, size=3, mode="nearest")
+        if not np.any(ratio > 1.0):
+            return 1.0
+    return cv2.resize(ratio.astype(np.float32), (W, H), interpolation=cv2.INTER_LINEAR)
+
+
 def detect_stars(image: np.ndarray, *, psf_sigma_px: float = 1.0, threshold_sigma: float = 5.0,
                  min_area_px: int = 3, window_half_px: int | None = None,
                  saturation_adu: float | None = None, background=None) -> Detections:
@@ -64,8 +110,12 @@ def detect_stars(image: np.ndarray, *, psf_sigma_px: float = 1.0, threshold_sigm
     k = int(2 * np.ceil(3 * s) + 1)
     filt = cv2.GaussianBlur(sub, (k, k), s, borderType=cv2.BORDER_REFLECT)
     k1 = cv2.getGaussianKernel(k, s).ravel()
-    # noise of the filtered image: rms * sqrt(sum k2d^2) = rms * sum k1^2 for a separable kernel
-    thr = np.asarray(rms, np.float32) * np.float32(threshold_sigma * float(np.sum(k1**2)))
+    # noise of the filtered image: rms * sqrt(sum k2d^2) = rms * sum k1^2 for a separable kernel, for white
+    # noise; correlated noise (a JPEG's blocks, an interpolated or quantised sky) leaves more in the filter's
+    # pass band than the pixels' rms says, so the filtered image's own robust spread scales it up
+    white = float(np.sum(k1**2))
+    scale = filtered_noise_excess(filt, rms, white)
+    thr = np.asarray(rms, np.float32) * np.float32(threshold_sigma * white) * np.asarray(scale, np.float32)
     above = cv2.compare(filt, thr, cv2.CMP_GE)  # 255 where above the threshold
     r_max = max(1, int(np.ceil(1.5 * s)))
     dil = cv2.dilate(filt, np.ones((2 * r_max + 1, 2 * r_max + 1), np.uint8))

@@ -18,6 +18,12 @@ So the marks' errors propagate exactly (to first order): each mark's plate-equiv
 ``sigma_cal^2 + (scale * sigma_px)^2`` (calibration plus measurement), and
 ``var(plate(p)) = sum_k h_k(p)^2 var_k`` per axis; the point's own measurement sigma adds through the
 map's local scale. Missing or flagged marks are left out.
+
+Why these are written here and not taken from ``skimage.transform``: the library's ThinPlateSpline,
+Projective and Polynomial transforms give the same corrected coordinates (tests/measure/
+test_library_agreement.py: within 1.5 nm for the spline, 1e-7 mm for the others), but not the influence
+weights ``h_k(p)`` that the error propagation above needs; poly8 and poly10 are the GOPSS report's 8- and
+10-parameter forms, not a full polynomial; the projective map is weighted by each mark's variance.
 """
 
 from __future__ import annotations
@@ -190,6 +196,11 @@ def _hat_bilinear(m: ReseauMarks, u, v):
 
 
 def _tps(m: ReseauMarks, u, v):
+    """The thin-plate spline's influence matrix (n_points, n_marks): ``plate(p) = H(p) @ plate_marks``.
+
+    The interpolant is skimage.transform.ThinPlateSplineTransform's (the module docstring says why it is
+    written out: H is what propagates the marks' errors); coordinates are normalised to the marks' extent
+    (the spline is invariant to that, and the system is then well conditioned)."""
     cu, cv, s = _norm(m)
     su, sv = (m.u_px - cu) / s, (m.v_px - cv) / s
     qu, qv = (u - cu) / s, (v - cv) / s
@@ -209,40 +220,42 @@ def _tps(m: ReseauMarks, u, v):
     return Q @ Minv  # (n_points, n_marks)
 
 
+def _homography_and_jacobian(h: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Points (n, 2) mapped by the homography ``h`` (8,; h_22 = 1) and the derivatives (n, 2, 8)."""
+    x, y = pts[:, 0], pts[:, 1]
+    den = h[6] * x + h[7] * y + 1.0
+    X = (h[0] * x + h[1] * y + h[2]) / den
+    Y = (h[3] * x + h[4] * y + h[5]) / den
+    J = np.zeros((len(pts), 2, 8))
+    J[:, 0, 0], J[:, 0, 1], J[:, 0, 2] = x / den, y / den, 1.0 / den
+    J[:, 1, 3], J[:, 1, 4], J[:, 1, 5] = x / den, y / den, 1.0 / den
+    J[:, 0, 6], J[:, 0, 7] = -X * x / den, -X * y / den
+    J[:, 1, 6], J[:, 1, 7] = -Y * x / den, -Y * y / den
+    return np.c_[X, Y], J
+
+
 def _projective(m: ReseauMarks, u, v, var_mm2):
-    """Homography pixel -> plate by weighted Gauss-Newton; output and its covariance (linearised)."""
+    """Homography pixel -> plate, weighted by each mark's variance: OpenCV's findHomography starts SciPy's
+    Levenberg-Marquardt (``least_squares``, analytic Jacobian); output and its covariance, linearised."""
     import cv2
+    from scipy.optimize import least_squares
 
     cu, cv_, s = _norm(m)
     src = np.c_[(m.u_px - cu) / s, (m.v_px - cv_) / s]
-    H, _ = cv2.findHomography(src, np.c_[m.x_mm, m.y_mm], 0)
-    h = H.ravel()[:8] / H[2, 2]
-
-    def apply(h, pts):
-        Hm = np.append(h, 1.0).reshape(3, 3)
-        q = np.c_[pts, np.ones(len(pts))] @ Hm.T
-        return q[:, :2] / q[:, 2:3]
-
+    dst = np.c_[m.x_mm, m.y_mm]
+    H, _ = cv2.findHomography(src, dst, 0)
     w = 1.0 / np.sqrt(var_mm2)
-    for _ in range(10):
-        r = (apply(h, src) - np.c_[m.x_mm, m.y_mm]) * w[:, None]
-        J = np.empty((2 * len(src), 8))
-        for j in range(8):
-            dh = np.zeros(8)
-            dh[j] = 1e-7 * max(1.0, abs(h[j]))
-            J[:, j] = ((apply(h + dh, src) - apply(h - dh, src)) * w[:, None]).ravel() / (2 * dh[j])
-        step, *_ = np.linalg.lstsq(J, -r.ravel(), rcond=None)
-        h = h + step
-        if np.max(np.abs(step)) < 1e-14:
-            break
-    C = np.linalg.inv(J.T @ J)
-    qp = np.c_[(u - cu) / s, (v - cv_) / s]
-    out = apply(h, qp)
-    Jp = np.empty((len(qp), 2, 8))
-    for j in range(8):
-        dh = np.zeros(8)
-        dh[j] = 1e-7 * max(1.0, abs(h[j]))
-        Jp[:, :, j] = (apply(h + dh, qp) - apply(h - dh, qp)) / (2 * dh[j])
+
+    def residual(h):
+        return ((_homography_and_jacobian(h, src)[0] - dst) * w[:, None]).ravel()
+
+    def jacobian(h):
+        return (_homography_and_jacobian(h, src)[1] * w[:, None, None]).reshape(-1, 8)
+
+    fit = least_squares(residual, H.ravel()[:8] / H[2, 2], jac=jacobian, method="lm", xtol=1e-15, ftol=1e-15,
+                        gtol=1e-15)
+    C = np.linalg.inv(fit.jac.T @ fit.jac)
+    out, Jp = _homography_and_jacobian(fit.x, np.c_[(u - cu) / s, (v - cv_) / s])
     cov = np.einsum("nij,jk,nlk->nil", Jp, C, Jp)
     return out, cov
 

@@ -16,7 +16,10 @@ defined ellipse (x2 y2 - xy^2 < 0.00694 px^4). ERRX2_IMAGE is ``sum(var_i (x_i -
 the region with ``var_i`` the background variance plus the unfiltered signal over the gain.
 
 Written here rather than taken from SEP because SEP is not one of the project's packages and the
-segmentation must share the pipeline's own background maps (measure/background.py).
+segmentation must share the pipeline's own background maps (measure/background.py). The labelling is
+OpenCV's connected components; the barycentres are skimage.measure.regionprops' weighted centroids of
+the filtered image (tests/measure/test_library_agreement.py), computed here as one pass of bincounts over
+all the labels with the second moments and errors beside them.
 """
 
 from __future__ import annotations

@@ -7,6 +7,8 @@
    the affine lattice (two basis vectors + origin) is grown outwards (radius 2, 4, 8, ... pitches),
    refitting by least squares on the candidates that fall within a quarter pitch of a node. The
    origin with the most inliers wins; false marks and marks on confusing ground fall out here.
+   (Not ``skimage.measure.ransac``: that fits a model to point correspondences, and here the marks'
+   lattice labels are the unknown; once labelled, the lattice is a plain least-squares affine map.)
 3. Labels: the integer lattice indices are shifted into rows 0..R-1, columns 0..C-1 so that every
    inlier fits; when several shifts fit (a border row or column not seen), the one that centres
    the lattice on the image is taken and the labelling is reported as ambiguous.

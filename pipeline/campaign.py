@@ -202,10 +202,6 @@ def run_campaign(base: Scene, out: Path, trials: int, sweeps: list, *, scheduler
     points = [dict(zip([k for k, _ in sweeps], combo)) for combo in itertools.product(*[v for _, v in sweeps])] or [{}]
     for p in points:  # validate every sweep point before any work
         sc = _scene_for(base, p, base.scene.seed)
-        if sc.scene.kind == "stellar":
-            from stellarframe.render.stars import check_frame_memory
-
-            check_frame_memory(sc)
         if mode == "windows":
             from .windows import check_windowed
 

@@ -589,7 +589,8 @@ def cmd_mission(args) -> int:
     scene = _scene(args)
     if args.trials is not None and args.trials < 2:
         raise StellarframeInputError(f"--trials must be >= 2 for a Monte Carlo campaign, got {args.trials}")
-    out = OutputDir(args.out)  # checks the target before any work
+    # merged, not replaced: DIR holds the campaign's resumable batches/ and manifest (pipeline/mission_campaign.py)
+    out = OutputDir(args.out, merge=True)  # checks the target before any work
     products = None
     if args.products:
         # the three stages by hand, so that the measuring stage's inputs can be written (fly does the same)
@@ -632,7 +633,8 @@ def cmd_mission(args) -> int:
                                                          inputs={"trials": args.trials or 0,
                                                                  "knowledge": rec["knowledge"]}))
         write_mission_report(stage, scene, rec, run.landmarks, None if campaign is None else campaign["summary"],
-                             geo["landmark_sigma_m"], sol_rec["single_model"])
+                             geo["landmark_sigma_m"], sol_rec["single_model"],
+                             None if campaign is None else campaign["rows"])
         if products is not None:
             from .mission_products import write_products
 

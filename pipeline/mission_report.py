@@ -65,9 +65,35 @@ def _landmark_plot(path: Path, cols: dict, strip: bool) -> None:
     plt.close(fig)
 
 
+def _convergence_plot(path: Path, rows: list[dict]) -> bool:
+    """Each landmark coordinate's pooled sigma ratio against the number of trials (trials in their order),
+    with the band for that many; False (nothing written) with fewer than 3 solved trials."""
+    from .report import pooled_running_ratio
+
+    ok = sorted((r for r in rows if not r.get("failed")), key=lambda r: r["trial"])
+    n_lm = len({k.split("_")[0] for k in ok[0] if k.startswith("lm") and k.endswith("_error_m")}) if ok else 0
+    if len(ok) < 3 or n_lm == 0:
+        return False
+    plt = pyplot()
+    fig, axes = plt.subplots(1, len(COORDS), figsize=(11, 3.4), dpi=100, sharey=True)
+    for ax, k in zip(axes, COORDS):
+        z = np.array([[r[f"lm{i}_{k}_error_m"] / r[f"lm{i}_{k}_sigma_m"] for i in range(n_lm)] for r in ok])
+        t, ratio, lo, hi = pooled_running_ratio(np.mean(z**2, axis=1))
+        ax.plot(t, ratio, lw=1)
+        ax.fill_between(t, lo, hi, alpha=0.15, lw=0)
+        ax.axhline(1.0, color="k", lw=0.8)
+        ax.set_xscale("log"); ax.set_xlabel("trials"); ax.set_title(f"landmarks, {k}", fontsize=9)
+    axes[0].set_ylabel("pooled empirical / predicted"); axes[0].set_ylim(0, 2.5)
+    fig.tight_layout(); fig.savefig(path); plt.close(fig)
+    return True
+
+
 def write_mission_report(stage: Path, scene, record: dict, cols: dict, campaign: dict | None,
-                         geometric: dict | None, single_model: dict | None = None) -> None:
-    """Write ``report.html`` (and its figure) into ``stage``."""
+                         geometric: dict | None, single_model: dict | None = None,
+                         rows: list[dict] | None = None) -> None:
+    """Write ``report.html`` (and its figures) into ``stage``; ``rows``: a campaign's trials, for the
+    convergence of its ratios with the number of trials."""
+    trial_rows = rows
     _landmark_plot(stage / "landmarks.png", cols, record["frames"] > 3)
     lm_rows = [[str(cols["id"][i])] + [float(cols[f"error_{k}_m"][i]) for k in COORDS] +
                [float(cols[f"sigma_{k}_m"][i]) for k in COORDS] + [int(cols["n_images"][i])] for i in range(len(cols["id"]))]
@@ -112,6 +138,9 @@ def write_mission_report(stage: Path, scene, record: dict, cols: dict, campaign:
                              p["bias_z"]["value"]])
             parts.append(_table(["coordinate", "empirical sigma m", "predicted sigma m", "pooled ratio", "95 % band",
                                  "pooled bias z"], rows))
+            if trial_rows and _convergence_plot(stage / "convergence.png", trial_rows):
+                parts.append("<p>Each pooled ratio over the first k trials, with its 95 % band for k trials:</p>"
+                             "<img src='convergence.png'>")
             g_rows = []
             for k in COORDS:
                 g = GOPSS_THREE_PHOTO_FT.get(k)

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from stellarframe.render.tiles import frame_for, render_tile_into, tile_grid
-from stellarframe.scenes.errors import IncompleteRunError
+from stellarframe.scenes.errors import StellarframeInputError, IncompleteRunError
 from stellarframe.scenes.loader import scene_hash, scene_to_toml
 from stellarframe.scenes.model import Scene
 from .outputs import OutputDir, write_csv, write_json
@@ -110,7 +110,12 @@ def render_terrain(scene: Scene, out: Path, *, scheduler: str | None = None, wor
     elif todo:
         from distributed import as_completed
 
-        client, cluster = dask_client(scheduler, workers)
+        try:
+            client, cluster = dask_client(scheduler, workers)
+        except StellarframeInputError:
+            if not resumed:  # nothing rendered yet: leave nothing behind (a resumable partial stays)
+                shutil.rmtree(partial, ignore_errors=True)
+            raise
         try:
             futs = [client.submit(render_tile_into, scene, key, i, j, win, window, str(store), str(done_dir),
                                   key=f"tile-{key[:12]}-{i}-{j}", retries=2, pure=False) for (i, j, win) in todo]

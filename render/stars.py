@@ -108,35 +108,11 @@ def render_expected(scene: Scene, fm: ForwardModel, wide: FieldStars, flux_e, tr
     return expected, None
 
 
-#: a whole-frame stellar run's peak memory per pixel (B) and its fixed part (B): measured with
-#: ``/usr/bin/time -v stellarframe run scenes/qian-stellar.toml`` at 2048^2 (392 MB) and 4096^2 (1018 MB),
-#: 50 B/px, taken with a margin (the frame, its noise, background and rms maps, the detection filter)
-FRAME_BYTES_PER_PIXEL = 64
-FRAME_BYTES_FIXED = 300e6
-
-
-def check_frame_memory(scene: Scene, available_bytes: float | None = None) -> None:
-    """Refuse, before any work, a stellar frame whose render and measurement cannot fit in this machine's
-    available memory (``available_bytes``; default psutil's), with the size it would need."""
-    cam = scene.camera
-    need = FRAME_BYTES_FIXED + FRAME_BYTES_PER_PIXEL * float(cam.width_px) * float(cam.height_px)
-    if available_bytes is None:
-        import psutil
-
-        available_bytes = float(psutil.virtual_memory().available)
-    if need > available_bytes:
-        raise SceneError(f"a {cam.width_px} x {cam.height_px} px stellar frame needs about {need / 2**30:.1f} GiB to "
-                         f"render and measure; {available_bytes / 2**30:.1f} GiB is available (whole frames are not "
-                         "tiled: use a smaller detector, or a terrain scene's tiled render)",
-                         file=scene.source, table="camera", key="width_px")
-
-
 def render_star_field(scene: Scene, catalog: Catalog, *, noise: bool = True) -> StarRender:
     """Render a stellar scene (analytic or Mitsuba, per ``scene.render.renderer``) through the detector."""
     if scene.scene.kind != "stellar":
         raise SceneError('a terrain scene is rendered by `stellarframe render` (pipeline/terrain.py), not as a star field',
                          file=scene.source, table="scene", key="kind")
-    check_frame_memory(scene)
     fm = ForwardModel(scene)
     cam = fm.intrinsics
     o, d = scene.optics, scene.detector

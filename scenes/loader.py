@@ -168,6 +168,29 @@ MIN_PSF_SIGMA_PX = 0.1
 MAX_PSF_SIGMA_PX = 50.0
 
 
+#: a whole-frame stellar run's peak memory per pixel (B) and its fixed part (B): measured with
+#: ``/usr/bin/time -v stellarframe run scenes/qian-stellar.toml`` at 2048^2 (392 MB) and 4096^2 (1018 MB),
+#: 50 B/px, taken with a margin (the frame, its noise, background and rms maps, the detection filter)
+FRAME_BYTES_PER_PIXEL = 64
+FRAME_BYTES_FIXED = 300e6
+
+
+def check_frame_memory(scene: Scene, available_bytes: float | None = None) -> None:
+    """Refuse, before any work, a stellar frame whose render and measurement cannot fit in this machine's
+    available memory (``available_bytes``; default psutil's), with the size it would need."""
+    cam = scene.camera
+    need = FRAME_BYTES_FIXED + FRAME_BYTES_PER_PIXEL * float(cam.width_px) * float(cam.height_px)
+    if available_bytes is None:
+        import psutil
+
+        available_bytes = float(psutil.virtual_memory().available)
+    if need > available_bytes:
+        raise SceneError(f"a {cam.width_px} x {cam.height_px} px stellar frame needs about {need / 2**30:.1f} GiB to "
+                         f"render and measure; {available_bytes / 2**30:.1f} GiB is available (whole frames are not "
+                         "tiled: use a smaller detector, or a terrain scene's tiled render)",
+                         file=scene.source, table="camera", key="width_px")
+
+
 def _validate_stellar(scene: Scene) -> None:
     file = scene.source
     if not all(0.0 <= s <= 10.0 for s in scene.attitude.prior_sigma_deg):
@@ -258,6 +281,9 @@ def validate_scene(scene: Scene) -> None:
         raise SceneError(f"the format's half-diagonal ({half_diag_mm:.1f} mm) is over 20 focal lengths; "
                          "check focal_length_mm and pixel_pitch_um (units: mm and um)",
                          file=file, table="camera", key="focal_length_mm")
+    if not terrain:
+        # last: the one check that depends on the machine comes after every check of the scene itself
+        check_frame_memory(scene)
 
 
 def _check_scene_kind(raw: dict, *, source: str, origins: dict | None = None) -> None:

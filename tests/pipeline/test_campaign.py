@@ -201,3 +201,23 @@ def test_a_magnitude_sweep_with_a_point_that_cannot_solve_finishes_its_report(tm
     failed = {json.dumps(p["parameters"]): p["trials_failed"] for p in summary["points"]}
     assert sorted(failed.values()) == [0, 2]
     assert (out / "report.html").is_file()
+
+
+def test_pooled_running_ratio_ends_at_the_mission_campaigns_pooled_test(tmp_path):
+    """The mission report's convergence curve over correlated landmarks: at k = n it is the pooled sigma
+    ratio and band of the campaign's test (pipeline/mission_campaign.py), and the plot is written."""
+    from stellarframe.pipeline.mission_campaign import _pooled
+    from stellarframe.pipeline.mission_report import _convergence_plot
+    from stellarframe.pipeline.report import pooled_running_ratio
+
+    rng = np.random.default_rng(8)
+    common = rng.standard_normal((60, 1))  # the orbit's error, shared by the landmarks of a trial
+    z = 0.8 * common + 0.6 * rng.standard_normal((60, 5))
+    k, ratio, lo, hi = pooled_running_ratio(np.mean(z**2, axis=1))
+    rec = _pooled(z, "lm")["sigma_ratio"]
+    assert k[-1] == 60 and ratio[-1] == pytest.approx(rec["value"], rel=1e-12)
+    assert [lo[-1], hi[-1]] == pytest.approx(rec["band"], rel=1e-9)
+    rows = [{"trial": t, **{f"lm{i}_{c}_error_m": float(z[t, i]) * 3.0 for i in range(5) for c in ("along", "cross", "up")},
+             **{f"lm{i}_{c}_sigma_m": 3.0 for i in range(5) for c in ("along", "cross", "up")}} for t in range(60)]
+    assert _convergence_plot(tmp_path / "convergence.png", rows) and (tmp_path / "convergence.png").is_file()
+    assert not _convergence_plot(tmp_path / "none.png", rows[:2])

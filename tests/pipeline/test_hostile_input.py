@@ -280,3 +280,11 @@ def test_sigterm_leaves_no_staging_folder(tmp_path):
     _, err = p.communicate(timeout=60)
     assert p.returncode != 0 and "interrupted" in err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_terrain_render_against_no_scheduler_leaves_nothing(tmp_path, capsys):
+    """A scheduler that is not there: one line, exit 2, and no ``.out.partial-*`` (nothing was rendered)."""
+    out = tmp_path / "t"
+    _refused(capsys, ["render", str(SCENES / "gopss-terrain.toml"), "--out", str(out), "--scheduler",
+                      "tcp://127.0.0.1:1"], ["--scheduler", "cannot reach"])
+    _nothing_beside(tmp_path, set())

@@ -106,6 +106,11 @@ def test_rendered_velocity_aberration_at_5_um_scanning():
     assert 8.0 < np.hypot(*truth_um) < 10.5
 
 
+#: px: a tile's registration on the one-piece render (the Monte Carlo noise of 16 spp on textured ground
+#: moves phase correlation by ~0.01 px; a tile origin off by the half-pixel convention would be 0.5)
+TILE_SHIFT_TOL_PX = 0.05
+
+
 def test_four_tiles_equal_the_one_piece_render():
     """No seam: a 256 x 256 window rendered as 4 tiles matches the one-piece render within the Monte
     Carlo noise (measured by a second one-piece render with another seed), also along the seams."""
@@ -133,6 +138,14 @@ def test_four_tiles_equal_the_one_piece_render():
     seam[h - 2:h + 2, :] = True
     assert np.std((mosaic - one)[seam]) < 1.5 * noise
     assert abs(np.mean(mosaic - one)) < 0.1 * noise
+    # each tile registered on the one-piece render (skimage.registration, to 1/100 px): a tile placed a
+    # fraction of a pixel off would show here before it shows in the residual's spread
+    from skimage.registration import phase_cross_correlation
+
+    for du, dv in ((0, 0), (h, 0), (0, h), (h, h)):
+        shift, _, _ = phase_cross_correlation(one[dv:dv + h, du:du + h], mosaic[dv:dv + h, du:du + h],
+                                              upsample_factor=100)
+        assert np.hypot(*shift) < TILE_SHIFT_TOL_PX, (du, dv, shift)
     import cv2
 
     (dx, dy), _ = cv2.phaseCorrelate(one, mosaic)
