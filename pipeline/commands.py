@@ -143,7 +143,7 @@ def cmd_reseau(args) -> int:
     from stellarframe.measure.image_io import read_image
     from stellarframe.measure.reseau import measure_reseau
 
-    out = OutputDir(args.out) if args.out else None
+    out = OutputDir(args.out, inputs=[args.image]) if args.out else None
     img = read_image(args.image)
     H, W = img.data.shape
     if not 1 <= args.rows <= 10_000 or not 1 <= args.cols <= 10_000:
@@ -186,7 +186,7 @@ def cmd_measure(args) -> int:
         raise StellarframeInputError(f"--psf-sigma-px must be in (0, {MAX_PSF_SIGMA_PX}] px, got {args.psf_sigma_px}")
     if args.threshold_sigma is not None and not args.threshold_sigma > 0:
         raise StellarframeInputError(f"--threshold-sigma must be > 0, got {args.threshold_sigma}")
-    out = OutputDir(args.out)
+    out = OutputDir(args.out, inputs=[args.image])
     img = read_image(args.image)
     gain, sat = img.gain_e_per_adu, img.saturation_adu
     if scene is not None:
@@ -446,7 +446,7 @@ def cmd_solve(args) -> int:
     if len(args.image) > 1 or Path(one).is_dir() or any(ch in one for ch in "*?["):
         return _solve_batch(args)
     args.image = one
-    out = OutputDir(args.out) if args.out else None
+    out = OutputDir(args.out, inputs=[one]) if args.out else None
     rec, table = solve_image(args.image, args.fov_deg, epoch_utc=args.epoch_utc, psf_sigma_px=args.psf_sigma_px,
                              fit_k1=not args.no_distortion)
     if out is not None:
@@ -479,7 +479,7 @@ def _solve_batch(args) -> int:
     if not 1.0 <= args.fov_deg <= 60.0:
         raise StellarframeInputError(f"--fov-deg {args.fov_deg}: expected the horizontal field of view in degrees (1-60)")
     paths = expand_images(args.image)
-    out = OutputDir(args.out)
+    out = OutputDir(args.out, inputs=paths)
     opts = SolveOptions(args.fov_deg, args.epoch_utc, args.psf_sigma_px, not args.no_distortion)
     t0 = time.perf_counter()
     rows = solve_batch(paths, opts, workers=args.workers, scheduler=args.scheduler)

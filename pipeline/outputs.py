@@ -36,15 +36,25 @@ class OutputDir:
     """Context manager: ``with OutputDir(path) as stage: write into stage``; committed on success.
 
     ``merge``: add the staged files to an existing folder instead of replacing it (module docstring).
+    ``inputs``: the paths the command reads; one inside an existing target that would be replaced is
+    refused before any work (the replacement would delete it).
     """
 
-    def __init__(self, target: str | os.PathLike, *, merge: bool = False):
+    def __init__(self, target: str | os.PathLike, *, merge: bool = False, inputs=()):
         if not str(target).strip():
             raise StellarframeInputError("--out: an empty path (give the output folder)")
         self.target = Path(target)
         self.merge = merge
         if self.target.exists() and not self.target.is_dir():
             raise StellarframeInputError(f"--out {self.target}: exists and is not a folder")
+        if self.target.is_dir() and not merge:
+            # replacing the folder would delete an input read from it (measure DIR/image.fits --out DIR)
+            root = self.target.resolve()
+            for p in inputs:
+                q = Path(p).resolve()
+                if q == root or root in q.parents:
+                    raise StellarframeInputError(f"--out {self.target}: holds the input {p}, and the folder is replaced "
+                                                 "as a whole; give another output folder")
         anchor = self.target.parent
         while not anchor.exists():
             if anchor.is_symlink():

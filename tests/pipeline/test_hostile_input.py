@@ -288,3 +288,16 @@ def test_a_terrain_render_against_no_scheduler_leaves_nothing(tmp_path, capsys):
     _refused(capsys, ["render", str(SCENES / "gopss-terrain.toml"), "--out", str(out), "--scheduler",
                       "tcp://127.0.0.1:1"], ["--scheduler", "cannot reach"])
     _nothing_beside(tmp_path, set())
+
+
+@pytest.mark.parametrize("command", ["measure", "solve", "reseau"])
+def test_an_input_inside_the_folder_that_would_be_replaced_is_refused(tmp_path, capsys, command):
+    """``measure DIR/image.fits --out DIR``: replacing DIR as a whole would delete the image it measured."""
+    d = tmp_path / "d"
+    d.mkdir()
+    rng = np.random.default_rng(6)
+    image = _fits(d / "image.fits", 100 + rng.normal(0, 3, (64, 64)))
+    (d / "truth.csv").write_text("id\n")
+    extra = {"measure": [], "solve": ["--fov-deg", "10"], "reseau": ["--rows", "3", "--cols", "3", "--pitch-px", "20"]}
+    _refused(capsys, [command, str(image), *extra[command], "--out", str(d)], ["--out", "holds the input"])
+    assert sorted(p.name for p in d.iterdir()) == ["image.fits", "truth.csv"]
