@@ -9,7 +9,8 @@ ancestor must be a folder this process can create entries in (a probe folder is 
 - An existing target (the default, ``merge=False``): replaced as a whole. It is renamed aside, the
   staging folder renamed in, and the old one removed; if the second rename fails the old folder is
   renamed back and the command says why (exit 2), so the old results stay intact.
-- ``merge=True`` (``adjust``, ``calibrate``: a file added to a measurement folder): each staged file
+- ``merge=True`` (``adjust``, ``calibrate``: a file added to a measurement folder; ``mission``: its folder
+  holds the campaign's resumable batches and manifest): each staged file
   replaces its namesake; every replaced file is kept aside until all are in, and put back if any move
   fails, so the folder holds all the new files or none of them.
 """
