@@ -31,6 +31,7 @@ def main(argv=None):
 
     from stellarframe.measure.image_io import read_image
     from stellarframe.measure.lost_in_space import solver_database
+    from stellarframe.scenes.catalog import load_hipparcos
     from stellarframe.pipeline.solve import solve_image
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -39,7 +40,7 @@ def main(argv=None):
     d = ROOT / "tests" / "data" / "real" / "starfields"
     rows = list(csv.DictReader(open(d / "solutions.csv")))[: 2 if args.smoke else None]
     out = []
-    db = solver_database()
+    db, cat = solver_database(), load_hipparcos()
     print(f"{'image':26s} {'tetra3rs sep':>12s} {'ms':>7s} | {'stellarframe sep':>16s} {'sigma':>6s} {'stars':>5s} {'ms':>7s}")
     ok_t = ok_s = 0
     tt, ts = [], []
@@ -52,7 +53,7 @@ def main(argv=None):
         t_t = (time.perf_counter() - t0) * 1e3
         sep_t = float(np.degrees(erfa.seps(np.radians(res.ra_deg), np.radians(res.dec_deg), *ref)) * 3600) if res else np.inf
         t0 = time.perf_counter()
-        rec, _ = solve_image(d / r["file"], float(r["fov_h_deg"]), db=db)
+        rec, _ = solve_image(d / r["file"], float(r["fov_h_deg"]), db=db, catalogue=cat)
         t_s = (time.perf_counter() - t0) * 1e3
         sep_s = float(np.degrees(erfa.seps(np.radians(rec["ra_deg"]), np.radians(rec["dec_deg"]), *ref)) * 3600)
         ok_t += sep_t <= 30

@@ -37,7 +37,16 @@ def _clipped_stats(blocks: np.ndarray, rounds: int = 5, k: float = 3.0, max_samp
     had its background a count low in whole meshes, and 500 false detections).
     """
     step = max(1, blocks.shape[1] // max_samples)
-    s = np.sort(blocks[:, ::step], axis=1).astype(np.float64)
+    if integer:
+        hist = _histogram_stats(blocks[:, ::step], rounds, k, truncation_correction)
+        if hist is not None:
+            return hist
+    return _sorted_stats(blocks[:, ::step], rounds, k, truncation_correction, integer)
+
+
+def _sorted_stats(values: np.ndarray, rounds: int, k: float, truncation_correction: bool, integer: bool):
+    """:func:`_clipped_stats` on sorted rows (any values)."""
+    s = np.sort(values, axis=1).astype(np.float64)
     m, n = s.shape
     rows = np.arange(m)
     c1 = np.concatenate([np.zeros((m, 1)), np.cumsum(s, axis=1)], 1)
@@ -60,18 +69,93 @@ def _clipped_stats(blocks: np.ndarray, rounds: int = 5, k: float = 3.0, max_samp
         std = np.sqrt(var) / (_TRUNC3 if clipped and truncation_correction else 1.0)
         return med, mean, std
 
+    return _clip_and_mode(stats, lo, hi, lambda x: np.sum(s < x[:, None], axis=1),
+                          lambda x: np.sum(s <= x[:, None], axis=1), rounds, k)
+
+
+def _clip_and_mode(stats, lo, hi, count_less, count_at_most, rounds: int, k: float):
+    """The k-sigma clipping rounds and SExtractor's mode estimate, on either form of the sorted rows.
+
+    ``stats(lo, hi, clipped) -> (median, mean, std)`` of each row's index range [lo, hi);
+    ``count_less(x)`` / ``count_at_most(x)``: per row, how many values are < x / <= x.
+    Returns (background, rms) per row."""
     med, mean, std = stats(lo, hi, False)
     for _ in range(rounds):
         half = k * np.maximum(std, 1e-12)
-        nlo = np.sum(s < (med - half)[:, None], axis=1)
-        nhi = np.maximum(np.sum(s <= (med + half)[:, None], axis=1), nlo + 1)
+        nlo = np.asarray(count_less(med - half), np.int64)
+        nhi = np.maximum(np.asarray(count_at_most(med + half), np.int64), nlo + 1)
         if np.array_equal(nlo, lo) and np.array_equal(nhi, hi):
             break
         lo, hi = nlo, nhi
         med, mean, std = stats(lo, hi, True)
     crowded = np.abs(mean - med) > 0.3 * np.maximum(std, 1e-12)
-    bkg = np.where(crowded, med, 2.5 * med - 1.5 * mean)
-    return bkg, std
+    return np.where(crowded, med, 2.5 * med - 1.5 * mean), std
+
+
+#: the histogram path is taken while the per-box histograms hold at most this many bins per sample (an 8-bit
+#: or narrow 16-bit sky; a 16-bit frame spanning 60,000 counts in 4,096 boxes would need 2.5e8 bins)
+_MAX_BINS_PER_SAMPLE = 4
+
+
+def _histogram_stats(values: np.ndarray, rounds: int, k: float, truncation_correction: bool):
+    """:func:`_clipped_stats` for whole counts from per-row histograms, or None where they would be too large.
+
+    The same statistics on the same sorted rows, without sorting: a row's i-th smallest value is the bin where
+    its cumulative count passes i, and the sum of its i smallest values is the bins' cumulative sum below that
+    bin plus the rest of it, so every index-range quantity of the sorted form is two look-ups. One
+    ``np.bincount`` over all rows replaces the sort and the ``(rows, samples)`` comparisons of each clipping
+    round (an 8-bit 1280 x 960 frame: 80 ms to 5 ms). Hand-written: no library clips by histogram.
+    """
+    m, n = values.shape
+    lo_v = float(values.min())
+    span = int(values.max() - lo_v) + 1
+    if m * (span + 1) > _MAX_BINS_PER_SAMPLE * m * n + 65536:
+        return None
+    rows = np.arange(m)
+    t = (np.asarray(values, np.float64) - lo_v).astype(np.int64)
+    h = np.bincount((t + (rows * span)[:, None]).ravel(), minlength=m * span).reshape(m, span)
+    bins = np.arange(span, dtype=np.float64)
+    zero = np.zeros((m, 1))
+    cnt_below = np.concatenate([zero, np.cumsum(h, axis=1, dtype=np.float64)], 1)     # C[v] = #{t < v}
+    sum_below = np.concatenate([zero, np.cumsum(h * bins, axis=1)], 1)
+    sq_below = np.concatenate([zero, np.cumsum(h * bins * bins, axis=1)], 1)
+    # row-wise search: row r's cumulative counts lie in [0, n], shifted by r (n + 1) they are one sorted array
+    keys = (cnt_below[:, 1:] + (rows * (n + 1))[:, None]).ravel()
+
+    def value_bin(i):
+        """bin of each row's i-th smallest value (i in [0, n]; n gives the bin past the last)"""
+        return np.searchsorted(keys, i + rows * (n + 1), side="right") - rows * span
+
+    def prefix(i, table, power):
+        """sum of the i smallest values' ``power`` per row: whole bins below, then the part of bin v"""
+        v = value_bin(i)
+        return table[rows, v] + (i - cnt_below[rows, v]) * v.astype(np.float64) ** power
+
+    def count_below(x_bins):
+        """#{t < x} per row for real x (whole counts: t < x is t < ceil x)"""
+        return cnt_below[rows, np.clip(np.ceil(x_bins), 0, span).astype(np.int64)]
+
+    def stats(lo, hi, clipped):
+        cnt = np.maximum(hi - lo, 1)
+        a = value_bin(np.minimum(lo + (cnt - 1) // 2, n - 1))
+        b = value_bin(np.minimum(lo + cnt // 2, n - 1))
+        # rounded in counts, not bins: half-way cases go to the even count, as in _clipped_stats
+        mid = np.round(0.5 * (a + b) + lo_v) - lo_v
+        # the grouped median, as in _clipped_stats: below and at the median's count within [lo, hi)
+        c_mid = np.clip(count_below(mid), lo, hi)
+        at = np.maximum(np.clip(count_below(mid + 1), lo, hi) - c_mid, 1)
+        med = mid - 0.5 + (0.5 * cnt - (c_mid - lo)) / at
+        s1 = prefix(hi, sum_below, 1) - prefix(lo, sum_below, 1)
+        s2 = prefix(hi, sq_below, 2) - prefix(lo, sq_below, 2)
+        mean = s1 / cnt
+        var = np.maximum(s2 / cnt - mean**2, 0.0)
+        std = np.sqrt(var) / (_TRUNC3 if clipped and truncation_correction else 1.0)
+        return med, mean, std
+
+    # t <= y is t < floor(y) + 1 for whole counts
+    bkg, std = _clip_and_mode(stats, np.zeros(m, np.int64), np.full(m, n, np.int64), count_below,
+                              lambda y: count_below(np.floor(y) + 1), rounds, k)
+    return bkg + lo_v, std
 
 
 def background_maps(image: np.ndarray, box_px: int = 64, *, truncation_correction: bool = True
@@ -128,14 +212,19 @@ def _upsample(mesh: np.ndarray, H: int, W: int, hh: int, ww: int, y0: int, x0: i
             return np.broadcast_to(row[None, :], (H, W)).astype(np.float32)
         col = np.interp(np.arange(H), cy, mesh[:, 0])
         return np.broadcast_to(col[:, None], (H, W)).astype(np.float32)
-    from scipy.interpolate import CubicSpline
+    def basis(nodes, q):
+        """(len(q), len(nodes)): the interpolant's weights on the nodes' values (natural cubic splines, zero
+        curvature at the end nodes; linear through two nodes). A spline is linear in its data, so the surface is
+        B_y @ mesh @ B_x^T: two small matrix products instead of a spline evaluated at every pixel (3x faster)"""
+        eye = np.eye(len(nodes))
+        if len(nodes) >= 3:
+            from scipy.interpolate import CubicSpline
+
+            return CubicSpline(nodes, eye, axis=0, bc_type="natural")(q)
+        return np.stack([np.interp(q, nodes, e) for e in eye], 1)
 
     def spl(yq, xq):
-        # natural cubic splines (zero curvature at the end nodes), first along y, then along x
-        cols = CubicSpline(cy, mesh, axis=0, bc_type="natural")(yq) if ny >= 3 else \
-            np.array([np.interp(yq, cy, mesh[:, j]) for j in range(nx)]).T
-        return CubicSpline(cx, cols, axis=1, bc_type="natural")(xq) if nx >= 3 else \
-            np.array([np.interp(xq, cx, row) for row in cols])
+        return basis(cy, yq) @ mesh @ basis(cx, xq).T
     if H * W <= 4_000_000:
         return np.ascontiguousarray(spl(np.arange(H, dtype=float), np.arange(W, dtype=float)), np.float32)
     step = 8

@@ -57,6 +57,16 @@ def check_image(data: np.ndarray, name: str) -> np.ndarray:
         raise DataError(f"{name}: expected a 2-D image, got an array of shape {a.shape}")
     if a.shape[0] < 8 or a.shape[1] < 8:
         raise DataError(f"{name}: image of {a.shape[1]} x {a.shape[0]} px is too small to measure (>= 8 x 8)")
+    if np.issubdtype(a.dtype, np.integer):
+        # whole counts (an 8- or 16-bit file) are finite and small: only the flat image is refused, and the one
+        # conversion is the only pass over the pixels
+        lo, hi = a.min(), a.max()
+        if lo == hi:
+            raise DataError(f"{name}: every pixel has the same value ({lo:g}); there is nothing to measure")
+        if max(abs(int(lo)), abs(int(hi))) > MAX_PIXEL_ADU:
+            raise DataError(f"{name}: pixel values up to {max(abs(int(lo)), abs(int(hi))):.3g}; expected detector "
+                            f"counts (|value| <= {MAX_PIXEL_ADU:g})")
+        return a.astype(np.float64)
     a = a.astype(np.float64)
     finite = np.isfinite(a)
     if not finite.any():

@@ -71,7 +71,7 @@ def _failed(path: Path, reason: str, t0: float) -> dict:
     return row
 
 
-def solve_row(path: Path, opts: SolveOptions, db) -> dict:
+def solve_row(path: Path, opts: SolveOptions, db, catalogue=None) -> dict:
     """One image's row (:data:`COLUMNS`). An image that cannot be read or solved (the chain's own errors, a
     singular adjustment, an unreadable file) is a row with ``ok = false`` and the reason."""
     from .solve import solve_image
@@ -79,7 +79,7 @@ def solve_row(path: Path, opts: SolveOptions, db) -> dict:
     t0 = time.perf_counter()
     try:
         rec, _ = solve_image(path, opts.fov_deg, epoch_utc=opts.epoch_utc, psf_sigma_px=opts.psf_sigma_px,
-                             fit_k1=opts.fit_k1, db=db)
+                             fit_k1=opts.fit_k1, db=db, catalogue=catalogue)
     except (StellarframeInputError, OSError, np.linalg.LinAlgError) as exc:
         return _failed(path, f"{type(exc).__name__}: {exc}", t0)
     s, pm = rec["sigma_arcsec"], rec["plate_model"]
@@ -94,8 +94,10 @@ def solve_row(path: Path, opts: SolveOptions, db) -> dict:
 def _solve_chunk(paths: list[str], opts: SolveOptions) -> list[dict]:
     from stellarframe.measure.lost_in_space import solver_database
 
-    db = solver_database()
-    return [solve_row(Path(p), opts, db) for p in paths]
+    from stellarframe.scenes.catalog import load_hipparcos
+
+    db, catalogue = solver_database(), load_hipparcos()
+    return [solve_row(Path(p), opts, db, catalogue) for p in paths]
 
 
 def solve_batch(paths: list[Path], opts: SolveOptions, *, workers: int = 2, scheduler: str | None = None) -> list[dict]:
@@ -106,11 +108,12 @@ def solve_batch(paths: list[Path], opts: SolveOptions, *, workers: int = 2, sche
     names = [str(p) for p in paths]
     if workers == 1 and scheduler is None:
         from stellarframe.measure.lost_in_space import solver_database
+        from stellarframe.scenes.catalog import load_hipparcos
 
-        db = solver_database()
+        db, catalogue = solver_database(), load_hipparcos()
         rows = []
         for k, p in enumerate(paths):
-            rows.append(solve_row(p, opts, db))
+            rows.append(solve_row(p, opts, db, catalogue))
             progress_bar(k + 1, len(paths), "images")
         return rows
     from distributed import as_completed

@@ -59,10 +59,11 @@ def roll_deg(R, f_px, k1, k2, cx, cy) -> float:
 
 
 def solve_image(path, fov_deg: float, *, epoch_utc: str = "2020-01-01T00:00:00", psf_sigma_px: float = 1.5,
-                threshold_sigma: float = 5.0, mag_limit: float = 8.5, fit_k1: bool = True, db=None):
+                threshold_sigma: float = 5.0, mag_limit: float = 8.5, fit_k1: bool = True, db=None, catalogue=None):
     """Solve an image; returns (solution record, stars table). ``db``: the lost-in-space database
-    (:func:`~stellarframe.measure.lost_in_space.solver_database`), loaded here when not given; hand one
-    in when solving many images."""
+    (:func:`~stellarframe.measure.lost_in_space.solver_database`) and ``catalogue``: the Hipparcos catalogue
+    (:func:`~stellarframe.scenes.catalog.load_hipparcos`), each loaded here when not given; hand them in when
+    solving many images (each load takes about as long as the solution itself)."""
     if not 1.0 <= fov_deg <= 60.0:
         raise DataError(f"--fov-deg {fov_deg}: expected the horizontal field of view in degrees (1-60)")
     t0 = time.perf_counter()
@@ -95,7 +96,7 @@ def solve_image(path, fov_deg: float, *, epoch_utc: str = "2020-01-01T00:00:00",
             raise DataError(f"{path}: no lost-in-space solution ({int(starlike.sum())} star-like detections); "
                             "check --fov-deg (horizontal field of view, degrees)")
     t_lis = time.perf_counter() - t1
-    cat = load_hipparcos()
+    cat = catalogue if catalogue is not None else load_hipparcos()
     epoch = parse_epoch_utc(epoch_utc)
     cx, cy = (W - 1) / 2, (H - 1) / 2
     R, f, k1, k2 = lis.R_cam_from_icrs, lis.f_px, 0.0, 0.0

@@ -23,14 +23,15 @@ ROLL_TOL_DEG = 0.3
 @pytest.fixture(scope="module")
 def solutions():
     from stellarframe.measure.lost_in_space import solver_database
+    from stellarframe.scenes.catalog import load_hipparcos
     from stellarframe.pipeline.solve import solve_image
 
-    db = solver_database()
+    db, cat = solver_database(), load_hipparcos()
     d = real_data("starfields")
     rows = list(csv.DictReader(open(d / "solutions.csv")))
     out = []
     for r in rows:
-        rec, table = solve_image(d / r["file"], float(r["fov_h_deg"]), db=db)
+        rec, table = solve_image(d / r["file"], float(r["fov_h_deg"]), db=db, catalogue=cat)
         out.append((r, rec, table))
     return out
 
