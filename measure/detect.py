@@ -61,13 +61,15 @@ def filtered_noise_excess(filt: np.ndarray, rms: np.ndarray, white_gain: float, 
     y0, x0 = (H - ny * box) // 2, (W - nx * box) // 2
     st = NOISE_SAMPLE_STEP_PX
 
-    def boxes(a):
-        v = np.asarray(a[y0:y0 + ny * box, x0:x0 + nx * box], np.float64).reshape(ny, box, nx, box)
-        return v[:, ::st, :, ::st].transpose(0, 2, 1, 3).reshape(ny, nx, -1)
+    def boxes(a, step):
+        # strided view first, one copy of the samples only (converting the whole frame first cost a 4096^2
+        # frame 1.7 s)
+        v = np.asarray(a)[y0:y0 + ny * box, x0:x0 + nx * box].reshape(ny, box, nx, box)
+        return v[:, ::step, :, ::step].transpose(0, 2, 1, 3).reshape(ny, nx, -1).astype(np.float64)
 
-    f = boxes(filt)
+    f = boxes(filt, st)
     spread = 1.4826 * np.median(np.abs(f - np.median(f, axis=2, keepdims=True)), axis=2)
-    expected = np.median(boxes(rms), axis=2) * white_gain
+    expected = np.median(boxes(rms, st), axis=2) * white_gain
     ratio = np.where(expected > 0, spread / np.where(expected > 0, expected, 1.0), 1.0)
     ratio = np.where(ratio > NOISE_EXCESS_TOLERANCE, ratio, 1.0)
     if not np.any(ratio > 1.0):
