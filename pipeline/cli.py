@@ -153,7 +153,12 @@ def build_parser() -> argparse.ArgumentParser:
     scene_opts(tg)
     mi = command("mission", help="the GOPSS system from pixels: terrain and stellar frames rendered, measured and "
                                         "adjusted together: solution.json, landmarks.csv, report.html")
-    mi.add_argument("scene", help="a terrain scene file with [adjustment] and [mission] (TOML)")
+    mi.add_argument("scene", nargs="?", default=None,
+                    help="a terrain scene file with [adjustment] and [mission] (TOML); not with --from-products")
+    mi.add_argument("--from-products", default=None, metavar="DIR",
+                    help="measure and adjust a products folder (written by --products, or by a team's own chain) "
+                         "instead of flying the scene: the scene is the folder's, nothing is rendered and no truth "
+                         "is read; solution.json and landmarks.csv without errors, provenance.json")
     mi.add_argument("--out", required=True, help="output folder; with --trials a rerun resumes the batches on disk")
     mi.add_argument("--trials", type=int, default=None, help="Monte Carlo trials (resumable): trials.parquet, "
                                                             "campaign.json")

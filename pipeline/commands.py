@@ -580,12 +580,71 @@ def cmd_campaign(args) -> int:
     return 0
 
 
+def _mission_from_products(args) -> int:
+    """``mission --from-products DIR``: the measuring and adjusting stage on a products folder
+    (pipeline/mission_products.py), as a team runs it on its own data: no scene given, nothing rendered, no
+    truth read or written (docs/mission.md "The team's knowledge")."""
+    from stellarframe.scenes.catalog import load_hipparcos
+
+    from .mission import measure_and_adjust, systematic_sigma_um
+    from .mission_campaign import COORDS, FT_PER_M
+    from .mission_products import read_products
+    from .triangulate import landmark_columns, solution_record
+
+    given = [name for name, v in (("a scene file", args.scene), ("--trials", args.trials),
+                                  ("--products", args.products), ("--set", args.overrides), ("--seed", args.seed),
+                                  ("--workers", args.workers), ("--scheduler", args.scheduler)) if v]
+    if given:
+        raise StellarframeInputError(f"--from-products {args.from_products}: the products folder holds its scene and "
+                                     f"is measured once; {', '.join(given)} cannot go with it")
+    src = Path(args.from_products)
+    if not src.is_dir():
+        raise StellarframeInputError(f"--from-products {src}: not a folder (expected a mission products folder, "
+                                     "written by stellarframe mission ... --products)")
+    out = OutputDir(args.out, inputs=[src])
+    products = read_products(src)
+    scene = products.scene
+    # the booked residual systematics: the mission scene's own value, else its camera design's budget
+    sigma_sys, _ = systematic_sigma_um(scene)
+    m = measure_and_adjust(products, load_hipparcos(), sigma_sys)
+    sol, design = m.solution, m.design
+    cols = landmark_columns(design, sol, scored=False)
+    summary = {"case": scene.adjustment.case, "frames": design.n_frames, "points": len(design.point_ids),
+               "landmarks": int((~design.control).sum()), "control_points": int(design.control.sum()),
+               "observations": len(design.visible), "sigma0_sq": sol.sigma0_sq, "redundancy": sol.redundancy,
+               "chi2_pvalue": sol.chi2_pvalue, "iterations": sol.iterations}
+    rec = solution_record(design, sol, summary, None, scored=False)
+    in_flight = None if m.in_flight is None else {k: v for k, v in m.in_flight.items() if k != "camera"}
+    rec.update({"knowledge": "instrument team", "products": str(src.resolve()),
+                "sigma_systematic_um": m.sigma_systematic_um, "stellar": m.attitude.records,
+                "points_measured": m.points, "in_flight_calibration": in_flight, "timings": m.timings})
+    with out as stage:
+        write_json(stage / "solution.json", rec)
+        write_csv(stage / "landmarks.csv", cols)
+        write_json(stage / "provenance.json", provenance(scene, command="mission --from-products",
+                                                         inputs={"products": str(src.resolve()),
+                                                                 "knowledge": "instrument team"}))
+    lm = np.asarray(cols["kind"]) == "landmark"
+    print(f"{scene.scene.name}: {summary['case']}, {summary['frames']} frames, {summary['landmarks']} landmarks and "
+          f"{summary['control_points']} control points measured from {src}; s0^2 {sol.sigma0_sq:.3f} (redundancy "
+          f"{sol.redundancy}, chi2 p {sol.chi2_pvalue:.3f})")
+    for k in COORDS:
+        s = float(np.sqrt(np.mean(np.asarray(cols[f"sigma_{k}_m"])[lm] ** 2)))
+        print(f"  {k:6s} predicted sigma {s:7.2f} m ({s * FT_PER_M:.1f} ft)")
+    print(f"outputs in {Path(args.out).resolve()}")
+    return 0
+
+
 def cmd_mission(args) -> int:
     from .mission import fly, single_model_analysis
     from .mission_campaign import COORDS, FT_PER_M, run_mission_campaign
     from .mission_report import write_mission_report
     from .triangulate import run_triangulation, solution_record
 
+    if args.from_products is not None:
+        return _mission_from_products(args)
+    if args.scene is None:
+        raise StellarframeInputError("mission: give a scene file, or --from-products DIR")
     scene = _scene(args)
     if args.trials is not None and args.trials < 2:
         raise StellarframeInputError(f"--trials must be >= 2 for a Monte Carlo campaign, got {args.trials}")

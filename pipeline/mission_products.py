@@ -153,7 +153,14 @@ def read_products(folder: Path) -> MissionProducts:
     if meta.get("version") != _VERSION:
         raise DataError(f"{folder / 'products.json'}: version {meta.get('version')!r}, expected {_VERSION}")
     scene = load_scene(folder / "scene.toml")
+    try:
+        return _assemble(folder, meta, arrays, scene)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise DataError(f"{folder}: an incomplete mission products folder (products.json names "
+                        f"{exc.__class__.__name__}: {exc}, which arrays.npz or the folder lacks)") from None
 
+
+def _assemble(folder: Path, meta: dict, arrays, scene: Scene) -> MissionProducts:
     def frame(data, m, toml: Path) -> StellarFrame:
         return StellarFrame(MeasuredImage(np.asarray(data, np.float64), m["gain_e_per_adu"], m["saturation_adu"], {}),
                             load_scene(toml))

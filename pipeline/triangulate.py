@@ -38,23 +38,25 @@ def landmark_errors_acu(design: FrameDesign, points) -> np.ndarray:
     return np.einsum("pij,pj->pi", _axes(design, points), np.asarray(points) - design.points_true)
 
 
-def landmark_columns(design: FrameDesign, sol) -> dict:
+def landmark_columns(design: FrameDesign, sol, *, scored: bool = True) -> dict:
     """``landmarks.csv``'s columns: each point's adjusted ECEF place, its sigmas along track, across and
-    up, the truth (scoring) and the errors in those axes, and how many images saw it."""
+    up, the truth (scoring) and the errors in those axes, and how many images saw it. ``scored`` False: no
+    truth and error columns (a design that holds no truth: ``mission --from-products``)."""
     ax = _axes(design, sol.points)
     cov_acu = np.einsum("pij,pjk,plk->pil", ax, sol.cov_points, ax)
-    err_acu = landmark_errors_acu(design, sol.points)
     g = design.meta["geometry"]
     ecef = g.ecef_from_local(sol.points)
-    ecef_true = g.ecef_from_local(design.points_true)
     cols = {"id": np.array(design.point_ids, dtype=object),
             "kind": np.where(design.control, "control", "landmark").astype(object),
             "x_m": ecef[:, 0], "y_m": ecef[:, 1], "z_m": ecef[:, 2],
             "sigma_along_m": np.sqrt(cov_acu[:, 0, 0]), "sigma_cross_m": np.sqrt(cov_acu[:, 1, 1]),
-            "sigma_up_m": np.sqrt(cov_acu[:, 2, 2]),
-            "true_x_m": ecef_true[:, 0], "true_y_m": ecef_true[:, 1], "true_z_m": ecef_true[:, 2],
-            "error_along_m": err_acu[:, 0], "error_cross_m": err_acu[:, 1], "error_up_m": err_acu[:, 2],
-            "n_images": np.bincount([v[1] for v in design.visible], minlength=len(design.point_ids))}
+            "sigma_up_m": np.sqrt(cov_acu[:, 2, 2])}
+    if scored:
+        err_acu = landmark_errors_acu(design, sol.points)
+        ecef_true = g.ecef_from_local(design.points_true)
+        cols.update({"true_x_m": ecef_true[:, 0], "true_y_m": ecef_true[:, 1], "true_z_m": ecef_true[:, 2],
+                     "error_along_m": err_acu[:, 0], "error_cross_m": err_acu[:, 1], "error_up_m": err_acu[:, 2]})
+    cols["n_images"] = np.bincount([v[1] for v in design.visible], minlength=len(design.point_ids))
     return cols
 
 
@@ -115,9 +117,10 @@ def monte_carlo(scene: Scene, trials: int) -> dict:
             "chi2_rejection_rate": float(np.mean(np.array(pvals) < 0.05))}
 
 
-def solution_record(design: FrameDesign, sol, summary: dict, mc: dict | None) -> dict:
+def solution_record(design: FrameDesign, sol, summary: dict, mc: dict | None, *, scored: bool = True) -> dict:
     """``solution.json``: the estimated camera constants, stations, attitudes (and orbit), their sigmas,
-    the truth and errors, the variance factor and its test, the full global covariance."""
+    the truth and errors, the variance factor and its test, the full global covariance. ``scored`` False:
+    without the truth and the errors (a design that holds none)."""
     ii, st, an = design.layout()
     sig = np.sqrt(np.diag(sol.cov_global))
     x = sol.x_global
@@ -149,6 +152,12 @@ def solution_record(design: FrameDesign, sol, summary: dict, mc: dict | None) ->
                         "names": ["a_m", "ex", "ey", "i_rad", "raan_rad", "u0_rad"]}
     if mc is not None:
         rec["monte_carlo"] = mc
+    if not scored:
+        rec["camera"].pop("error_um")
+        rec.get("orbit", {}).pop("truth", None)
+        for fr in rec["frames"]:
+            fr.pop("station_error_m")
+            fr.pop("error_arcsec")
     return rec
 
 

@@ -301,3 +301,23 @@ def test_an_input_inside_the_folder_that_would_be_replaced_is_refused(tmp_path, 
     extra = {"measure": [], "solve": ["--fov-deg", "10"], "reseau": ["--rows", "3", "--cols", "3", "--pitch-px", "20"]}
     _refused(capsys, [command, str(image), *extra[command], "--out", str(d)], ["--out", "holds the input"])
     assert sorted(p.name for p in d.iterdir()) == ["image.fits", "truth.csv"]
+
+
+# --- mission --from-products ---------------------------------------------------------------------------------
+
+def test_mission_from_products_refuses_what_cannot_go_with_it(tmp_path, capsys):
+    mission = str(SCENES / "gopss-mission.toml")
+    (tmp_path / "empty").mkdir()
+    (tmp_path / "a-file").write_text("x")
+    out = tmp_path / "out"
+    _refused(capsys, ["mission", mission, "--from-products", str(tmp_path / "empty"), "--out", str(out)],
+             ["--from-products", "a scene file cannot go with it"])
+    _refused(capsys, ["mission", "--from-products", str(tmp_path / "empty"), "--out", str(out), "--trials", "5"],
+             ["--trials cannot go with it"])
+    _refused(capsys, ["mission", "--from-products", str(tmp_path / "a-file"), "--out", str(out)],
+             ["a-file: not a folder"])
+    _refused(capsys, ["mission", "--from-products", str(tmp_path / "empty"), "--out", str(out)],
+             ["empty: not a mission products folder"])
+    _refused(capsys, ["mission", "--out", str(out)], ["give a scene file, or --from-products DIR"])
+    assert not out.exists()
+    _nothing_beside(tmp_path, {"empty", "a-file"})

@@ -140,6 +140,19 @@ def test_one_flight_from_pixels_measured_where_the_truth_never_was(tmp_path):
     fresh = json.loads(out.read_text())
     assert np.array_equal(np.array(fresh["points"]), measured.solution.points)
     assert np.array_equal(np.array(fresh["x"]), measured.solution.x_global)
+    # the command a team runs on its own products: the same solution, and no truth or error in what it writes
+    from stellarframe.pipeline.cli import main
+    from stellarframe.scenes.tables import read_csv
+
+    assert main(["mission", "--from-products", str(tmp_path / "products"), "--out", str(tmp_path / "team")]) == 0
+    lm = read_csv(tmp_path / "team" / "landmarks.csv")
+    g = measured.design.meta["geometry"]
+    np.testing.assert_allclose(np.c_[lm["x_m"], lm["y_m"], lm["z_m"]].astype(float),
+                               g.ecef_from_local(measured.solution.points), rtol=0, atol=1e-6)
+    assert not [c for c in lm if "error" in c or "true" in c]
+    team_text = (tmp_path / "team" / "solution.json").read_text()
+    assert '"knowledge": "instrument team"' in team_text
+    assert "error" not in team_text and "truth" not in team_text and "NaN" not in team_text
     # scoring: the landmarks within their predicted sigmas, every cross near its true place
     run = score(measured, products, truth, extras, budget)
     rec, c = run.record, run.landmarks
