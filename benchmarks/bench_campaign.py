@@ -23,7 +23,7 @@ def _campaign(scene, trials, mode, workers, batch, out):
     r = subprocess.run([sys.executable, "-m", "stellarframe.pipeline", "campaign", str(ROOT / "scenes" / scene),
                         "--trials", str(trials), "--mode", mode, "--workers", str(workers), "--batch-size", str(batch),
                         "--out", str(out)], capture_output=True, text=True)
-    if r.returncode:
+    if r.returncode not in (0, 4):  # 4: finished, a statistical test failed (the table shows which)
         raise SystemExit(r.stderr)
     wall = time.perf_counter() - t0
     return wall, json.loads((Path(out) / "campaign.json").read_text())

@@ -1,6 +1,8 @@
 """The ``stellarframe`` command line (docs/conventions.md "Public interface"). Parsing only: the work is in
 :mod:`.commands`. Exit codes: 0 ok, 2 bad input (one line on stderr naming file/table/key), 3 a resumable run
-that did not finish (one line; rerun to resume), 1 a bug.
+that did not finish (one line; rerun to resume), 4 a Monte Carlo campaign finished and wrote its results but
+one of its statistical tests failed (``campaign``, ``mission --trials``: the failed tests are printed and in
+campaign.json), 1 a bug.
 """
 
 from __future__ import annotations
@@ -32,7 +34,9 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="stellarframe", description="Simulate and measure stellar and terrain camera images.")
+    p = _Parser(prog="stellarframe", description="Simulate and measure stellar and terrain camera images.",
+                epilog="exit codes: 0 ok; 2 bad input; 3 a resumable run not finished (rerun to resume); 4 a campaign "
+                       "finished with a failed statistical test; 1 a bug")
     from stellarframe import __version__
 
     p.add_argument("--version", action="version", version=f"stellarframe {__version__}")

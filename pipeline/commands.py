@@ -16,6 +16,10 @@ from stellarframe.scenes.tables import float_column
 
 from .outputs import OutputDir, read_csv, write_csv, write_json, write_parquet
 from .provenance import provenance
+
+#: the exit code of a campaign that finished and wrote everything but failed one of its statistical tests
+#: (pipeline/cli.py lists the codes): a script or CI job must be able to tell it from success
+EXIT_TESTS_FAILED = 4
 from stellarframe.render.detector import saturation_adu
 
 __all__ = ["cmd_render", "cmd_triangulate", "cmd_budget", "cmd_reseau", "cmd_measure", "cmd_adjust", "cmd_run",
@@ -577,7 +581,7 @@ def cmd_campaign(args) -> int:
         print(f"FAILED {t}")
     print(f"{'all tests pass' if summary['all_tests_pass'] else str(len(summary['failed_tests'])) + ' test(s) fail'}; "
           f"outputs in {out.resolve()}")
-    return 0
+    return 0 if summary["all_tests_pass"] else EXIT_TESTS_FAILED
 
 
 def _mission_from_products(args) -> int:
@@ -723,4 +727,4 @@ def cmd_mission(args) -> int:
                       f"{v['max_abs_z']:.2f}")
         print(f"  {len(sm['failures'])} failed tests" + (": " + "; ".join(sm["failures"][:6]) if sm["failures"] else ""))
     print(f"outputs in {Path(args.out).resolve()}")
-    return 0
+    return EXIT_TESTS_FAILED if campaign is not None and campaign["summary"]["failures"] else 0

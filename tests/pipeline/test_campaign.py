@@ -43,6 +43,18 @@ def _wait(pred, timeout):
     return False
 
 
+def _finished(code: int, out) -> dict:
+    """A campaign that finished: exit 0 when every statistical test passed, else 4 (pipeline/cli.py), as its
+    campaign.json says; returns that summary."""
+    import json
+
+    from stellarframe.pipeline.commands import EXIT_TESTS_FAILED
+
+    summary = json.loads((out / "campaign.json").read_text())
+    assert code == (0 if summary["all_tests_pass"] else EXIT_TESTS_FAILED), (code, summary["failed_tests"])
+    return summary
+
+
 def test_campaign_survives_a_killed_worker(tmp_path):
     port = _free_port()
     addr = f"tcp://127.0.0.1:{port}"
@@ -68,7 +80,8 @@ def test_campaign_survives_a_killed_worker(tmp_path):
         assert _wait(lambda: any((out / "batches").glob("batch-*.parquet")) if (out / "batches").exists() else False, 120)
         workers[0].send_signal(signal.SIGKILL)
         stdout, stderr = run.communicate(timeout=240)
-        assert run.returncode == 0, stderr.decode()[-2000:]
+        assert run.returncode in (0, 4), stderr.decode()[-2000:]
+        _finished(run.returncode, out)
         t = _trials(out)
         assert sorted(t["trial"]) == list(range(20))  # every trial, once
     finally:
@@ -93,7 +106,8 @@ def test_sigkill_then_resume_loses_and_duplicates_nothing(tmp_path):
     for f in (out / "batches").glob("batch-*.parquet"):
         assert pq.read_table(f).num_rows > 0, f.name
     r = subprocess.run(args, capture_output=True, text=True, timeout=240)
-    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.returncode in (0, 4), r.stderr[-2000:]
+    _finished(r.returncode, out)
     t = _trials(out)
     assert sorted(t["trial"]) == list(range(24))
 
@@ -102,8 +116,8 @@ def test_same_command_twice_gives_identical_rows_apart_from_timings(tmp_path):
     outs = []
     for k in range(2):
         out = tmp_path / f"c{k}"
-        assert main(["campaign", SCENE, "--trials", "6", "--mode", "windows", "--workers", "1", "--out", str(out),
-                     "--sweep", "sky.magnitude_limit=6.5,7.0"]) == 0
+        _finished(main(["campaign", SCENE, "--trials", "6", "--mode", "windows", "--workers", "1", "--out", str(out),
+                        "--sweep", "sky.magnitude_limit=6.5,7.0"]), out)
         outs.append(_trials(out))
     a, b = outs
     assert set(a) == set(b)
@@ -117,9 +131,8 @@ def test_predicted_and_actual_precision_agree_in_a_short_campaign(tmp_path):
     import json
 
     out = tmp_path / "c"
-    assert main(["campaign", SCENE, "--trials", "300", "--mode", "windows", "--workers", "1", "--batch-size", "100",
-                 "--out", str(out)]) == 0
-    s = json.loads((out / "campaign.json").read_text())
+    s = _finished(main(["campaign", SCENE, "--trials", "300", "--mode", "windows", "--workers", "1",
+                        "--batch-size", "100", "--out", str(out)]), out)
     for a, v in s["points"][0]["angles"].items():
         lo, hi = v["band95"]
         # 4-sigma-wide version of the 95 % band: a failure is a real inconsistency, not bad luck
@@ -180,8 +193,9 @@ def test_a_trial_the_chain_cannot_solve_is_a_failed_test_not_an_abort(tmp_path):
     out = tmp_path / "c"
     code = main(["campaign", SCENE, "--trials", "3", "--mode", "windows", "--workers", "1", "--out", str(out),
                  "--set", "sky.magnitude_limit=0.5"])
-    assert code == 0  # the campaign ran: its failed tests are results (campaign.json, the report, the CLI)
-    summary = json.loads((out / "campaign.json").read_text())
+    # the campaign ran: its failed tests are results (campaign.json, the report, the CLI) and its exit code, 4
+    summary = _finished(code, out)
+    assert code == 4
     (pt,) = summary["points"]
     assert pt["trials_failed"] == 3 and pt["failures"]
     assert any("could not solve" in t for t in summary["failed_tests"])
@@ -196,8 +210,8 @@ def test_a_magnitude_sweep_with_a_point_that_cannot_solve_finishes_its_report(tm
     out = tmp_path / "c"
     code = main(["campaign", SCENE, "--trials", "2", "--mode", "windows", "--workers", "1", "--out", str(out),
                  "--sweep", "sky.magnitude_limit=-1.5,7"])
-    assert code == 0
-    summary = json.loads((out / "campaign.json").read_text())
+    summary = _finished(code, out)
+    assert code == 4  # the point that cannot solve fails its test
     failed = {json.dumps(p["parameters"]): p["trials_failed"] for p in summary["points"]}
     assert sorted(failed.values()) == [0, 2]
     assert (out / "report.html").is_file()

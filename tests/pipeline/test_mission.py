@@ -244,8 +244,14 @@ def test_refuses_a_stellar_scene_and_one_trial(tmp_path, capsys):
 @pytest.mark.mitsuba
 @pytest.mark.slow
 def test_mission_command_campaign_resumes(tmp_path, capsys):
+    from stellarframe.pipeline.commands import EXIT_TESTS_FAILED
+
     out = tmp_path / "m"
-    assert main(["mission", str(MISSION), "--out", str(out), "--trials", "2", "--workers", "1"]) == 0
+    code = main(["mission", str(MISSION), "--out", str(out), "--trials", "2", "--workers", "1"])
+    # finished: 0 when the campaign's tests pass, 4 when one fails (two trials are a resumption test, not a precision
+    # one), as campaign.json says
+    expected = 0 if not json.loads((out / "campaign.json").read_text())["failures"] else EXIT_TESTS_FAILED
+    assert code == expected
     first = capsys.readouterr().out
     assert "Monte Carlo: 2 of 2 trials" in first
     for f in ("solution.json", "landmarks.csv", "provenance.json", "report.html", "trials.parquet", "campaign.json"):
@@ -258,7 +264,7 @@ def test_mission_command_campaign_resumes(tmp_path, capsys):
     stamp = [b.stat().st_mtime_ns for b in batches]
     # the same command again: the batches on disk are kept, none is run again; with --products the measuring
     # stage's inputs are written too, and read back
-    assert main(["mission", str(MISSION), "--out", str(out), "--trials", "2", "--workers", "1", "--products"]) == 0
+    assert main(["mission", str(MISSION), "--out", str(out), "--trials", "2", "--workers", "1", "--products"]) == expected
     assert [b.stat().st_mtime_ns for b in sorted((out / "batches").iterdir())] == stamp
     from stellarframe.pipeline.mission_products import read_products
 
