@@ -16,11 +16,11 @@ from stellarframe.scenes.tables import float_column
 
 from .outputs import OutputDir, read_csv, write_csv, write_json, write_parquet
 from .provenance import provenance
+from stellarframe.render.detector import saturation_adu
 
 #: the exit code of a campaign that finished and wrote everything but failed one of its statistical tests
 #: (pipeline/cli.py lists the codes): a script or CI job must be able to tell it from success
 EXIT_TESTS_FAILED = 4
-from stellarframe.render.detector import saturation_adu
 
 __all__ = ["cmd_render", "cmd_triangulate", "cmd_budget", "cmd_reseau", "cmd_measure", "cmd_adjust", "cmd_run",
            "cmd_precision", "cmd_solve", "cmd_centroid_test",

@@ -128,7 +128,6 @@ def test_same_command_twice_gives_identical_rows_apart_from_timings(tmp_path):
 
 
 def test_predicted_and_actual_precision_agree_in_a_short_campaign(tmp_path):
-    import json
 
     out = tmp_path / "c"
     s = _finished(main(["campaign", SCENE, "--trials", "300", "--mode", "windows", "--workers", "1",
@@ -188,7 +187,6 @@ def test_bad_campaign_input(tmp_path, capsys, extra, words):
 def test_a_trial_the_chain_cannot_solve_is_a_failed_test_not_an_abort(tmp_path):
     """Magnitude limit 0.5: too few stars for any trial; the campaign finishes, records each trial as failed
     with its reason, and fails its "trials the chain could not solve" test."""
-    import json
 
     out = tmp_path / "c"
     code = main(["campaign", SCENE, "--trials", "3", "--mode", "windows", "--workers", "1", "--out", str(out),
