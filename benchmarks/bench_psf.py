@@ -3,7 +3,9 @@ the true PSF's Cramer-Rao bound (numerical Fisher information of the rendered ta
 run with photutils' PSF photometry.
 
 For a defocused PSF (0.6 waves on the Qian camera) and a focused Airy pattern (lambda/D = 2.25 px), the
-effective PSF is calibrated once from 4 exposures of 144 stars (measure/epsf.py, as the chain does);
+effective PSF is calibrated once from 8 exposures of one field of 144 stars dithered by up to 3 px
+(measure/epsf_repeatability.py ``calibrated_epsf``, as the chain does: the ePSF, its pixel-phase bias from
+the dithers, its floor);
 then for SNR 20, 50, 100, 300 each cell holds --stars stars at random sub-pixel phases (sky 50 e-, read
 noise 5 e-, gain 1), measured by
 
@@ -29,6 +31,8 @@ from peers import have, missing_note
 
 ROOT = Path(__file__).resolve().parents[1]
 SKY_E, READ_E = 50.0, 5.0
+#: the calibration's dithered exposures of one field, and the dither (px, uniform in each axis)
+CALIBRATION_EXPOSURES, DITHER_PX = 8, 3.0
 PSFS = {"defocused 0.6 waves": ['optics.psf="airy"', "optics.defocus_waves=0.6"],
         "Airy lambda/D 2.25 px": ['optics.psf="airy"', "optics.aperture_mm=3.0"]}
 
@@ -82,7 +86,8 @@ def main(argv=None):
     from stellarframe.measure.centroid import measure_centroids
     from stellarframe.measure.crlb import crlb_centroid_table
     from stellarframe.measure.detect import detect_stars
-    from stellarframe.measure.epsf import EpsfFrame, build_epsf, fit_epsf
+    from stellarframe.measure.epsf import EpsfFrame, fit_epsf
+    from stellarframe.measure.epsf_repeatability import calibrated_epsf
     from stellarframe.scenes.loader import load_scene
     from stellarframe.scenes.psf_profile import psf_model
 
@@ -94,15 +99,25 @@ def main(argv=None):
         sigma = float(np.sqrt(psf.tables[0].second_moment_px2()))
         rng = np.random.default_rng(1)
         frames = []
-        for _ in range(1 if args.smoke else 4):  # the calibration exposures: 144 stars of log-uniform flux
-            u, v, size = _grid(144, 40, rng)
-            flux = np.exp(rng.uniform(np.log(300), np.log(30000), u.size))
-            img = _image(psf, u, v, flux, size, rng)
+        # the calibration: one field of 144 stars of log-uniform flux, exposed at CALIBRATION_EXPOSURES pointings
+        # dithered by up to DITHER_PX (new sub-pixel phases), as pipeline/psf_calibration.py does
+        u, v, size = _grid(144, 40, rng)
+        flux = np.exp(rng.uniform(np.log(300), np.log(30000), u.size))
+        for _ in range(2 if args.smoke else CALIBRATION_EXPOSURES):
+            du, dv = rng.uniform(-DITHER_PX, DITHER_PX, 2)
+            img = _image(psf, u + du, v + dv, flux, size, rng)
             det = detect_stars(img, psf_sigma_px=0.8, threshold_sigma=5.0)
             free = measure_centroids(img, det.u_px, det.v_px, rms=det.rms, background=det.background, psf_sigma_px=0.8,
                                      gain_e_per_adu=1.0, fit_sigma=True)
             frames.append(EpsfFrame(img, det.background, det.rms, 1.0, free, det.flags))
-        epsf = build_epsf(frames, width_guess_px=float(np.median(frames[0].centroids.sigma_psf_px)))
+        epsf = calibrated_epsf(frames, width_guess_px=float(np.median(frames[0].centroids.sigma_psf_px)))
+        pb = epsf.phase_bias
+        print(f"{label}: ePSF of {epsf.n_stars} stars; pixel-phase bias "
+              + ("not measured" if pb is None else
+                 f"p = {pb.pvalue[0]:.1e} / {pb.pvalue[1]:.1e} (u / v), "
+                 + ("taken off" if any(np.any(np.asarray(c) != 0) for c in pb.coefficients_px) else "not significant"))
+              + "; floor " + ("not measured" if epsf.floor_px is None else
+                              f"{1e3 * epsf.floor_px[0]:.2f} / {1e3 * epsf.floor_px[1]:.2f} mpx"))
         for snr in (50,) if args.smoke else (20, 50, 100, 300):
             u, v, size = _grid(args.stars, 30, rng)
             F = _flux_for_snr(snr, max(sigma, 0.5))

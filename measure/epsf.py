@@ -28,7 +28,8 @@ from .centroid import Centroids, extract_windows, fit_windows_lm, moment_centre
 from .detect import FLAG_BLEND, FLAG_EDGE, FLAG_SATURATED
 
 __all__ = ["EffectivePsf", "EpsfFrame", "build_epsf", "fit_epsf", "EPSF_ITERATIONS", "EPSF_OVERSAMPLING",
-           "EPSF_SNR_MIN", "EPSF_STARS_MIN", "EPSF_STARS_MAX", "EPSF_FINE_KNOTS_MIN"]
+           "EPSF_SNR_MIN", "EPSF_STARS_MIN", "EPSF_STARS_MAX", "EPSF_FINE_KNOTS_MIN", "EPSF_EDGE_MARGIN_PX",
+           "PhaseBias", "phase_basis", "PHASE_HARMONICS"]
 
 #: ePSF knots and samples per pixel (Anderson & King use 4)
 EPSF_OVERSAMPLING = 6
@@ -40,6 +41,11 @@ EPSF_FINE_KNOTS_MIN = 200
 #: the core's knots: every 1 / EPSF_CORE_KNOTS_PER_PX px within EPSF_CORE_PX of the centre
 EPSF_CORE_KNOTS_PER_PX = 4
 EPSF_CORE_PX = 2.0
+#: px of cut-out beyond the fit's window: the least-squares spline is ill-determined within a knot or two of the
+#: samples' edge, and a star half-way between pixels puts its window's far column 3.5 px out, where the 4 px
+#: cut-out of a 0.9 px-wide Airy core ended: those stars erred by 30 mpx and the ePSF fit's rms at SNR 300 was
+#: 2.7x the bound (1.3x with the margin; ./dev bench psf)
+EPSF_EDGE_MARGIN_PX = 1
 #: stars brighter than this (Gaussian-fit SNR) build the ePSF
 EPSF_SNR_MIN = 30.0
 #: fewer than this: no ePSF (the frame has too few bright stars)
@@ -64,6 +70,8 @@ class EffectivePsf:
     #: centroids between exposures (measure/epsf_repeatability.py); None: not measured
     floor_px: tuple | None = None
     floor_residuals: int = 0
+    #: the centroids' pixel-phase bias (dithered calibration exposures, measure/epsf_phase.py); None: not measured
+    phase_bias: PhaseBias | None = None
 
     @property
     def half_px(self) -> float:
@@ -80,12 +88,65 @@ class EffectivePsf:
                 "n_frames": self.n_frames, "converged": self.converged, "width_px": self.width_px,
                 "model_sigma_px": list(self.model_sigma_px),
                 "repeatability_floor_px": None if self.floor_px is None else list(self.floor_px),
-                "repeatability_residuals": self.floor_residuals}
+                "repeatability_residuals": self.floor_residuals,
+                "phase_bias": None if self.phase_bias is None else self.phase_bias.record()}
 
     def centroid_sigma_px(self) -> np.ndarray:
         """The ePSF's whole error as a centroid error (u, v), px: its noise and its floor in quadrature."""
         floor = np.zeros(2) if self.floor_px is None else np.asarray(self.floor_px, float)
         return np.hypot(np.asarray(self.model_sigma_px, float), floor)
+
+
+#: harmonics of the pixel-phase bias model (:class:`PhaseBias`)
+PHASE_HARMONICS = 3
+
+
+def phase_basis(phase_along_px, phase_across_px) -> np.ndarray:
+    """The pixel-phase bias model's design (n, 2 PHASE_HARMONICS) for the bias along one axis: sin(2 pi k p) and
+    sin(2 pi k p) cos(2 pi q), k = 1..PHASE_HARMONICS, p the phase along the axis and q across it (px, in
+    [-1/2, 1/2]). For a PSF symmetric under a half turn the bias is odd in p and even in q, zero at whole and half
+    pixels: these are the lowest terms of its Fourier series."""
+    p = 2 * np.pi * np.asarray(phase_along_px, float)
+    q = 2 * np.pi * np.asarray(phase_across_px, float)
+    s = [np.sin(k * p) for k in range(1, PHASE_HARMONICS + 1)]
+    return np.stack(s + [x * np.cos(q) for x in s], axis=-1)
+
+
+@dataclass(frozen=True, eq=False)
+class PhaseBias:
+    """The pixel-phase bias of an ePSF's centroids, measured from dithered exposures (measure/epsf_phase.py):
+    a centroid fitted with the ePSF is ``true + phase_basis(phases) @ coefficients`` per axis, so
+    :func:`fit_epsf` subtracts it. ``coefficients_px`` (2, 2 PHASE_HARMONICS) per axis (u, v), zero where the
+    bias was not significant; ``covariance_px2`` (2, 2 K, 2 K) their covariances; ``chi2`` and ``pvalue`` per
+    axis the test of the coefficients against zero; ``residuals`` the displacements that measured them."""
+
+    coefficients_px: tuple
+    covariance_px2: tuple
+    chi2: tuple
+    pvalue: tuple
+    residuals: int
+    #: the test of what remains after the correction (a second round on corrected centroids); NaN: not run
+    residual_pvalue: tuple = (float("nan"), float("nan"))
+
+    def bias_px(self, u_px, v_px) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(bias along u, bias along v, variance of each from the coefficients' covariance) at positions (N,)."""
+        pu = np.asarray(u_px, float) - np.rint(u_px)
+        pv = np.asarray(v_px, float) - np.rint(v_px)
+        Bu, Bv = phase_basis(pu, pv), phase_basis(pv, pu)
+        cu, cv = (np.asarray(c, float) for c in self.coefficients_px)
+        Cu, Cv = (np.asarray(c, float) for c in self.covariance_px2)
+        applied = [np.any(cu != 0), np.any(cv != 0)]
+        var_u = np.einsum("ni,ij,nj->n", Bu, Cu, Bu) if applied[0] else np.zeros(len(pu))
+        var_v = np.einsum("ni,ij,nj->n", Bv, Cv, Bv) if applied[1] else np.zeros(len(pv))
+        return Bu @ cu, Bv @ cv, np.stack([var_u, var_v], 1)
+
+    def record(self) -> dict:
+        return {"model": f"sin(2 pi k p) [1, cos(2 pi q)], k = 1..{PHASE_HARMONICS}, per axis",
+                "coefficients_px": [list(map(float, c)) for c in self.coefficients_px],
+                "sigma_px": [list(map(float, np.sqrt(np.diag(np.asarray(c))))) for c in self.covariance_px2],
+                "chi2": list(self.chi2), "pvalue": list(self.pvalue), "residuals": self.residuals,
+                "residual_pvalue": list(self.residual_pvalue),
+                "applied": [bool(np.any(np.asarray(c) != 0)) for c in self.coefficients_px]}
 
 
 @dataclass(frozen=True, eq=False)
@@ -136,7 +197,8 @@ def build_epsf(frames, *, width_guess_px: float, snr_min: float = EPSF_SNR_MIN, 
     """
     from scipy.interpolate import LSQBivariateSpline
 
-    half = max(4, int(np.ceil(4.0 * width_guess_px)))
+    # the cut-out reaches EPSF_EDGE_MARGIN_PX beyond what fit_epsf's window asks of it (3 widths + half a pixel)
+    half = max(4, int(np.ceil(4.0 * width_guess_px))) + EPSF_EDGE_MARGIN_PX
     chosen = [(fr, _bright_isolated(fr, half, snr_min, n_max)) for fr in frames]
     n = sum(len(k) for _, k in chosen)
     if n < n_min:
@@ -319,4 +381,10 @@ def fit_epsf(image: np.ndarray, u0, v0, epsf: EffectivePsf, *, rms: np.ndarray, 
     # the ePSF's own error adds to every centroid's (it is common to the stars, so the pixel noise's
     # covariance alone would overstate what a bright star's centroid is worth)
     cov_uv = cov[:, :2, :2] + np.diag(np.square(epsf.centroid_sigma_px()))[None]
-    return Centroids(u0 + p[:, 0], v0 + p[:, 1], cov_uv, flux, snr, p[:, 3], np.full(n, epsf.width_px), ok)
+    u, v = u0 + p[:, 0], v0 + p[:, 1]
+    if epsf.phase_bias is not None:
+        # the calibrated pixel-phase bias off, and the uncertainty of its coefficients on (common to the stars)
+        bu, bv, var = epsf.phase_bias.bias_px(u, v)
+        u, v = u - bu, v - bv
+        cov_uv = cov_uv + var[:, :, None] * np.eye(2)[None]
+    return Centroids(u, v, cov_uv, flux, snr, p[:, 3], np.full(n, epsf.width_px), ok)

@@ -13,9 +13,9 @@ state plus the ePSF's error at both phases.
 
 1. the ePSF built from one half of the exposures fits the other half's stars and vice versa, so no star's
    centroid comes from an ePSF that saw its pixels (out of sample);
-2. each pair of exposures, one from each half, is matched (nearest star within ``MATCH_PX`` after the median
-   shift) and related by a 2-D polynomial of order ``MAP_ORDER`` per axis (the pointing change and the
-   differential distortion it brings: exact to 2e-6 px on the Qian camera's field);
+2. each pair of exposures, one from each half, is matched (measure/exposure_pairs.py: nearest star within
+   ``MATCH_PX`` after the median shift) and related by a 2-D polynomial of order ``MAP_ORDER`` per axis (the
+   pointing change and the differential distortion it brings: exact to 2e-6 px on the Qian camera's field);
 3. per axis, each displacement's variance is its two stated variances plus ``2 s^2``; the map is fitted by
    weighted least squares with those variances, and ``s^2`` is the root of the likelihood's score over every
    pair (SciPy's ``brentq``), each residual compared with what the fit expects of it, ``var (1 - h)`` with
@@ -35,50 +35,32 @@ import dataclasses
 
 import numpy as np
 from scipy.optimize import brentq
-from scipy.spatial import cKDTree
 
 from .centroid import Centroids
 from .detect import FLAG_BLEND, FLAG_EDGE, FLAG_SATURATED
 from .epsf import EffectivePsf, EpsfFrame, build_epsf, fit_epsf
+from .epsf_phase import combined, corrected, measure_phase_bias
+from .exposure_pairs import map_monomials, match_exposures
 
-__all__ = ["repeatability_floor", "calibrated_epsf", "MATCH_PX", "MAP_ORDER", "CLIP_SIGMA", "PAIRS_MIN"]
+__all__ = ["repeatability_floor", "calibrated_epsf", "CLIP_SIGMA", "PAIRS_MIN"]
 
-#: a star's match in the other exposure: within this many px after the median shift (the calibration
-#: pointings differ by a few px; stars of a star-tracker field are hundreds of px apart)
-MATCH_PX = 3.0
-#: the polynomial relating two exposures: the pointing change (a rotation) and the distortion's change
-#: over a few px (quadratic for k1, cubic with k2): order 3
-MAP_ORDER = 3
 #: residuals beyond this many stated sigmas are not the ePSF's error (blends, mismatches)
 CLIP_SIGMA = 5.0
 #: fewer matched stars than this in all pairs: no floor is measured
 PAIRS_MIN = 40
 
 
-def _monomials(p: np.ndarray) -> np.ndarray:
-    """The design matrix (n, terms) of a 2-D polynomial of order MAP_ORDER in normalised coordinates."""
-    q = (p - p.mean(axis=0)) / max(float(np.ptp(p, axis=0).max()), 1.0)
-    return np.stack([q[:, 0] ** i * q[:, 1] ** j for i in range(MAP_ORDER + 1) for j in range(MAP_ORDER + 1 - i)], 1)
-
-
 def _matched(a: Centroids, b: Centroids, ok_a: np.ndarray, ok_b: np.ndarray):
     """The stars of exposure a found again in b: (design matrix (n, terms), displacement b - a (n, 2),
     stated variances of the displacement (n, 2)), or None when too few repeat."""
-    ia, ib = np.nonzero(ok_a)[0], np.nonzero(ok_b)[0]
-    if len(ia) < 4 or len(ib) < 4:
+    ia, ib = match_exposures(a, b, ok_a, ok_b)
+    if len(ia) == 0:
         return None
-    pa = np.c_[a.u_px[ia], a.v_px[ia]]
-    pb = np.c_[b.u_px[ib], b.v_px[ib]]
-    tree = cKDTree(pb)
-    # the pointing change: the median offset of each star's nearest neighbour
-    _, k0 = tree.query(pa, k=1)
-    d, k = tree.query(pa + np.median(pb[k0] - pa, axis=0), k=1)
-    m = d < MATCH_PX
-    X = _monomials(pa[m])
-    if m.sum() <= 2 * X.shape[1]:
+    X = map_monomials(np.c_[a.u_px[ia], a.v_px[ia]])
+    if len(ia) <= 2 * X.shape[1]:
         return None
-    var = np.c_[a.cov_px2[ia[m], 0, 0] + b.cov_px2[ib[k[m]], 0, 0], a.cov_px2[ia[m], 1, 1] + b.cov_px2[ib[k[m]], 1, 1]]
-    return X, pb[k[m]] - pa[m], var
+    var = np.c_[a.cov_px2[ia, 0, 0] + b.cov_px2[ib, 0, 0], a.cov_px2[ia, 1, 1] + b.cov_px2[ib, 1, 1]]
+    return X, np.c_[b.u_px[ib] - a.u_px[ia], b.v_px[ib] - a.v_px[ia]], var
 
 
 def _residuals(X: np.ndarray, y: np.ndarray, var: np.ndarray):
@@ -153,9 +135,10 @@ def _fit_out_of_sample(frames: list[EpsfFrame], epsf: EffectivePsf) -> list[tupl
 
 def calibrated_epsf(frames: list[EpsfFrame], *, width_guess_px: float) -> EffectivePsf | None:
     """The ePSF of all the exposures with its whole error: its noise by halves of the stars
-    (:func:`~.epsf.build_epsf`) and, with two exposures or more, the floor the halves do not see, measured
-    by the repeatability of out-of-sample centroids between exposures (alternate exposures build the two
-    ePSFs). None when the exposures hold too few bright stars."""
+    (:func:`~.epsf.build_epsf`) and, with two exposures or more, its pixel-phase bias from the dithers
+    (:mod:`.epsf_phase`, taken off every centroid it fits) and the floor the halves do not see beyond that,
+    measured by the repeatability of out-of-sample centroids between exposures (alternate exposures build the
+    two ePSFs). None when the exposures hold too few bright stars."""
     epsf = build_epsf(frames, width_guess_px=width_guess_px)
     if epsf is None or len(frames) < 2:
         return epsf
@@ -164,7 +147,15 @@ def calibrated_epsf(frames: list[EpsfFrame], *, width_guess_px: float) -> Effect
     eb = build_epsf(half_b, width_guess_px=width_guess_px)
     if ea is None or eb is None:
         return epsf
-    got = repeatability_floor(_fit_out_of_sample(half_a, eb), _fit_out_of_sample(half_b, ea))
+    fits_a, fits_b = _fit_out_of_sample(half_a, eb), _fit_out_of_sample(half_b, ea)
+    # the pixel-phase bias the dithers show (measure/epsf_phase.py), checked by a second round on the corrected
+    # centroids; the floor is then what remains beyond it
+    bias = measure_phase_bias([fits_a, fits_b])
+    if bias is not None and any(np.any(np.asarray(c) != 0) for c in bias.coefficients_px):
+        bias = combined(bias, measure_phase_bias([[(corrected(c, bias), ok) for c, ok in f] for f in (fits_a, fits_b)]))
+        fits_a, fits_b = ([(corrected(c, bias), ok) for c, ok in f] for f in (fits_a, fits_b))
+    epsf = dataclasses.replace(epsf, phase_bias=bias)
+    got = repeatability_floor(fits_a, fits_b)
     if got is None:
         return epsf
     (fu, fv), n = got
