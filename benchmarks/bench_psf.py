@@ -2,7 +2,9 @@
 the true PSF's Cramer-Rao bound (numerical Fisher information of the rendered table), side by side in one
 run with photutils' PSF photometry.
 
-For a defocused PSF (0.6 waves on the Qian camera) and a focused Airy pattern (lambda/D = 2.25 px), the
+For a defocused PSF (0.6 waves on the Qian camera), a focused Airy pattern (lambda/D = 2.25 px), the
+defocused PSF behind a central obstruction of 0.3 (a sub-pixel ring) and an undersampled Airy pattern
+(lambda/D = 1.35 px), the
 effective PSF is calibrated once from 8 exposures of one field of 144 stars dithered by up to 3 px
 (measure/epsf_repeatability.py ``calibrated_epsf``, as the chain does: the ePSF, its pixel-phase bias from
 the dithers, its floor);
@@ -34,7 +36,10 @@ SKY_E, READ_E = 50.0, 5.0
 #: the calibration's dithered exposures of one field, and the dither (px, uniform in each axis)
 CALIBRATION_EXPOSURES, DITHER_PX = 8, 3.0
 PSFS = {"defocused 0.6 waves": ['optics.psf="airy"', "optics.defocus_waves=0.6"],
-        "Airy lambda/D 2.25 px": ['optics.psf="airy"', "optics.aperture_mm=3.0"]}
+        "Airy lambda/D 2.25 px": ['optics.psf="airy"', "optics.aperture_mm=3.0"],
+        # a sub-pixel ring (a star tracker's obstructed, defocused lens) and an undersampled Airy core
+        "defocused 0.6, obscured 0.3": ['optics.psf="airy"', "optics.defocus_waves=0.6", "optics.obscuration=0.3"],
+        "Airy lambda/D 1.35 px": ['optics.psf="airy"', "optics.aperture_mm=5.0"]}
 
 
 def _flux_for_snr(snr, sigma_px):
