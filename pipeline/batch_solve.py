@@ -103,7 +103,7 @@ def _solve_chunk(paths: list[str], opts: SolveOptions) -> list[dict]:
 def solve_batch(paths: list[Path], opts: SolveOptions, *, workers: int = 2, scheduler: str | None = None) -> list[dict]:
     """Every image's row, in the order of ``paths``: in this process for one worker and no scheduler, else in
     chunks on Dask; a progress bar on a terminal."""
-    from .scheduling import dask_client, progress_bar
+    from .scheduling import progress_bar, run_on_dask
 
     names = [str(p) for p in paths]
     if workers == 1 and scheduler is None:
@@ -116,20 +116,15 @@ def solve_batch(paths: list[Path], opts: SolveOptions, *, workers: int = 2, sche
             rows.append(solve_row(p, opts, db, catalogue))
             progress_bar(k + 1, len(paths), "images")
         return rows
-    from distributed import as_completed
-
     n_chunks = max(1, min(len(names), workers * CHUNKS_PER_WORKER))
     chunks = [list(c) for c in np.array_split(np.array(names, dtype=object), n_chunks) if len(c)]
-    client, cluster = dask_client(scheduler, workers)
-    try:
-        futs = [client.submit(_solve_chunk, c, opts, pure=False) for c in chunks]
-        by_file: dict[str, dict] = {}
-        for fut in as_completed(futs):
-            for r in fut.result():
-                by_file[r["file"]] = r
-            progress_bar(len(by_file), len(names), "images")
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+    by_file: dict[str, dict] = {}
+
+    def on_result(_k, rows):
+        for r in rows:
+            by_file[r["file"]] = r
+        progress_bar(len(by_file), len(names), "images")
+
+    run_on_dask(scheduler, workers, lambda client, _: {client.submit(_solve_chunk, c, opts, pure=False): k
+                                                        for k, c in enumerate(chunks)}, on_result)
     return [by_file[n] for n in names]

@@ -32,7 +32,7 @@ from stellarframe.scenes.model import Scene
 
 from .outputs import write_parquet
 from .report import CAMPAIGN_ANGLES
-from .scheduling import dask_client, progress_bar
+from .scheduling import progress_bar, run_on_dask
 
 __all__ = ["parse_sweeps", "trial_seed", "run_campaign", "run_batch", "summarise", "ANGLES"]
 
@@ -222,33 +222,31 @@ def run_campaign(base: Scene, out: Path, trials: int, sweeps: list, *, scheduler
     done_trials = len(specs) - sum(len(batches[i]) for i in todo)
     t0 = time.perf_counter()
     if todo:
-        from distributed import as_completed
-
-        # connect (or start the local cluster) before anything is written: a bad address leaves no folder
-        client, cluster = dask_client(scheduler, workers or min(2, os.cpu_count() or 1))
-        try:
+        def prepare(client):
+            # after the connection (or the local cluster's start): a bad address leaves no folder
             bdir.mkdir(parents=True, exist_ok=True)
             if not mpath.is_file():
                 _write_json_atomic(mpath, manifest)
-            base_f = client.scatter(base, broadcast=True)
             epsfs = psf_calibrations(base, points, mode)
             if epsfs:
                 _write_json_atomic(out / "psf-calibration.json",
                                    {k: (e.record() if e is not None else None) for k, e in epsfs.items()})
-            epsfs_f = client.scatter([epsfs], broadcast=True)[0]  # one future for the whole dict
+            # one future for the scene, one for the whole dict of calibrations
+            return client.scatter(base, broadcast=True), client.scatter([epsfs], broadcast=True)[0]
+
+        def submit(client, prepared):
+            base_f, epsfs_f = prepared
             tag = manifest["scene_hash"][:8]
-            futs = {client.submit(run_batch, base_f, batches[i], mode, epsfs_f, key=f"stellarframe-batch-{tag}-{i}",
+            return {client.submit(run_batch, base_f, batches[i], mode, epsfs_f, key=f"stellarframe-batch-{tag}-{i}",
                                   retries=3, pure=False): i for i in todo}
-            for fut in as_completed(futs):
-                i = futs[fut]
-                rows = fut.result()
-                write_parquet(bdir / f"batch-{i:05d}.parquet", rows)
-                done_trials += len(rows)
-                progress_bar(done_trials, len(specs))
-        finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
+
+        def on_result(i, rows):
+            nonlocal done_trials
+            write_parquet(bdir / f"batch-{i:05d}.parquet", rows)
+            done_trials += len(rows)
+            progress_bar(done_trials, len(specs))
+
+        run_on_dask(scheduler, workers or min(2, os.cpu_count() or 1), submit, on_result, prepare=prepare)
     wall = time.perf_counter() - t0
     keys = [k.replace(".", "_") for k, _ in sweeps]
     return summarise(out, base, len(specs), keys, wall_s=wall, ran=sum(len(batches[i]) for i in todo))

@@ -33,7 +33,7 @@ from stellarframe.scenes.model import Scene
 from .campaign import trial_seed
 from .mission import fly, systematic_sigma_um, with_seed
 from .outputs import write_json, write_parquet
-from .scheduling import dask_client, progress_bar
+from .scheduling import progress_bar, run_on_dask
 
 __all__ = ["run_mission_campaign", "summarise_rows", "trial_row", "COORDS", "ANGLES", "FT_PER_M"]
 
@@ -210,31 +210,29 @@ def run_mission_campaign(base: Scene, out: Path, trials: int, *, scheduler: str 
     todo = [i for i in range(len(batches)) if not (bdir / f"batch-{i:05d}.parquet").is_file()]
     t0 = time.perf_counter()
     if todo:
-        from distributed import as_completed
-
         # one trial here first: its row is the template of a failed trial's, and a scene that cannot fly
         # fails before a cluster starts
         template = trial_row(fly(with_seed(base, specs[0][1]), sigma_systematic_um=sigma_sys_um), 0, specs[0][1])
-        client, cluster = dask_client(scheduler, workers or min(2, os.cpu_count() or 1))
-        try:
+        done = trials - sum(len(batches[i]) for i in todo)
+
+        def prepare(client):
             bdir.mkdir(parents=True, exist_ok=True)
             if not mpath.is_file():
                 write_json(mpath, manifest)
-            base_f = client.scatter(base, broadcast=True)
+            return client.scatter(base, broadcast=True)
+
+        def submit(client, base_f):
             tag = manifest["scene_hash"][:8]
-            futs = {client.submit(_run_batch, base_f, batches[i], sigma_sys_um, template,
+            return {client.submit(_run_batch, base_f, batches[i], sigma_sys_um, template,
                                   key=f"stellarframe-mission-{tag}-{i}", retries=2, pure=False): i for i in todo}
-            done = trials - sum(len(batches[i]) for i in todo)
-            for fut in as_completed(futs):
-                i = futs[fut]
-                rows = fut.result()
-                write_parquet(bdir / f"batch-{i:05d}.parquet", rows)
-                done += len(rows)
-                progress_bar(done, trials)
-        finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
+
+        def on_result(i, rows):
+            nonlocal done
+            write_parquet(bdir / f"batch-{i:05d}.parquet", rows)
+            done += len(rows)
+            progress_bar(done, trials)
+
+        run_on_dask(scheduler, workers or min(2, os.cpu_count() or 1), submit, on_result, prepare=prepare)
     import pyarrow.parquet as pq
 
     rows = []

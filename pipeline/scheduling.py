@@ -9,7 +9,7 @@ import sys
 
 from stellarframe.scenes.errors import StellarframeInputError
 
-__all__ = ["dask_client", "progress_bar"]
+__all__ = ["dask_client", "progress_bar", "run_on_dask"]
 
 
 def dask_client(scheduler: str | None, workers: int):
@@ -39,3 +39,31 @@ def progress_bar(done: int, total: int, what: str = "trials") -> None:
         k = int(w * done / max(total, 1))
         print(f"\r[{'#' * k}{'.' * (w - k)}] {done}/{total} {what}", end="" if done < total else "\n",
               file=sys.stderr, flush=True)
+
+
+def run_on_dask(scheduler: str | None, workers: int, submit, on_result, *, prepare=None) -> None:
+    """Run tasks on a scheduler or a new local cluster (:func:`dask_client`) and hand each result over as it
+    completes; the client and cluster are closed however it ends.
+
+    Parameters
+    ----------
+    submit : callable
+        ``(client, prepared) -> {future: tag}``: the tasks.
+    on_result : callable
+        ``(tag, result)``, in completion order (write a batch, advance a progress bar).
+    prepare : callable, optional
+        ``client -> prepared``: what must wait for a working connection (a manifest written, data scattered), so
+        that a scheduler that cannot be reached leaves nothing behind.
+    """
+    from distributed import as_completed
+
+    client, cluster = dask_client(scheduler, workers)
+    try:
+        prepared = prepare(client) if prepare is not None else None
+        futs = submit(client, prepared)
+        for fut in as_completed(futs):
+            on_result(futs[fut], fut.result())
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()

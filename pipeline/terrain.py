@@ -28,7 +28,7 @@ from stellarframe.scenes.loader import scene_hash, scene_to_toml
 from stellarframe.scenes.model import Scene
 from .outputs import OutputDir, write_csv, write_json
 from .provenance import provenance
-from .scheduling import dask_client, progress_bar
+from .scheduling import progress_bar, run_on_dask
 
 __all__ = ["render_terrain", "terrain_truth", "reseau_calibration_table"]
 
@@ -108,24 +108,19 @@ def render_terrain(scene: Scene, out: Path, *, scheduler: str | None = None, wor
             timings.append(render_tile_into(scene, key, i, j, win, window, str(store), str(done_dir), frames))
             progress_bar(len(tiles) - len(todo) + k + 1, len(tiles), "tiles")
     elif todo:
-        from distributed import as_completed
+        def on_result(_tile, timing):
+            timings.append(timing)
+            progress_bar(len(tiles) - len(todo) + len(timings), len(tiles), "tiles")
 
         try:
-            client, cluster = dask_client(scheduler, workers)
+            run_on_dask(scheduler, workers,
+                        lambda client, _: {client.submit(render_tile_into, scene, key, i, j, win, window, str(store),
+                                                         str(done_dir), key=f"tile-{key[:12]}-{i}-{j}", retries=2,
+                                                         pure=False): (i, j) for (i, j, win) in todo}, on_result)
         except StellarframeInputError:
-            if not resumed:  # nothing rendered yet: leave nothing behind (a resumable partial stays)
+            if not resumed and not timings:  # nothing rendered: leave nothing behind (a resumable partial stays)
                 shutil.rmtree(partial, ignore_errors=True)
             raise
-        try:
-            futs = [client.submit(render_tile_into, scene, key, i, j, win, window, str(store), str(done_dir),
-                                  key=f"tile-{key[:12]}-{i}-{j}", retries=2, pure=False) for (i, j, win) in todo]
-            for k, fut in enumerate(as_completed(futs)):
-                timings.append(fut.result())
-                progress_bar(len(tiles) - len(todo) + k + 1, len(tiles), "tiles")
-        finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
     wall = time.perf_counter() - t0
     missing = [(i, j) for (i, j, _) in tiles if not (done_dir / f"{i}_{j}").exists()]
     if missing:
