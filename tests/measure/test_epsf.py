@@ -82,9 +82,7 @@ PSFS = {"defocused": ["optics.defocus_waves=0.6"], "airy": ["optics.defocus_wave
 def calibrated_fit(request):
     """Normalised centroid errors of every star of three fresh exposures fitted with the ePSF calibrated from
     four others, and the squared errors and true-PSF bounds of those with SNR >= SNR_MIN."""
-    from stellarframe.measure.crlb import crlb_centroid_table
-    from stellarframe.measure.epsf import EPSF_FINE_KNOTS_MIN, EpsfFrame, build_epsf, fit_epsf
-    from stellarframe.measure.identify import match_nearest
+    from stellarframe.measure.epsf import EPSF_FINE_KNOTS_MIN, EpsfFrame, build_epsf
 
     psf = _psf(*PSFS[request.param])
     frames = []
@@ -94,8 +92,18 @@ def calibrated_fit(request):
         frames.append(EpsfFrame(img, det.background, det.rms, 1.0, free, det.flags))
     epsf = build_epsf(frames, width_guess_px=float(np.median(free.sigma_psf_px[free.ok])))
     assert epsf is not None and epsf.n_stars >= EPSF_FINE_KNOTS_MIN
+    return _scored_on_fresh_exposures(psf, epsf)
+
+
+def _scored_on_fresh_exposures(psf, epsf):
+    """Three fresh exposures (seeds 0-2) fitted with ``epsf``: every matched star's normalised errors, and the
+    squared errors and true-PSF bounds of those with SNR >= SNR_MIN."""
+    from stellarframe.measure.crlb import crlb_centroid_table
+    from stellarframe.measure.epsf import fit_epsf
+    from stellarframe.measure.identify import match_nearest
+
     z, err2, bound2 = [], [], []
-    for seed in range(3):  # fresh exposures
+    for seed in range(3):
         img, u, v, flux = _frame(psf, seed)
         det, _ = _measure(img)
         c = fit_epsf(img, det.u_px, det.v_px, epsf, rms=det.rms, background=det.background, gain_e_per_adu=1.0)
@@ -142,10 +150,8 @@ DITHERED_EXPOSURES, DITHER_PX = 8, 3.0
 def dithered_fit(request):
     """As :func:`calibrated_fit`, with the chain's calibration: the ePSF of eight dithered exposures of one
     field, its pixel-phase bias taken off and its floor measured (``calibrated_epsf``)."""
-    from stellarframe.measure.crlb import crlb_centroid_table
-    from stellarframe.measure.epsf import EpsfFrame, fit_epsf
+    from stellarframe.measure.epsf import EpsfFrame
     from stellarframe.measure.epsf_repeatability import calibrated_epsf
-    from stellarframe.measure.identify import match_nearest
     from stellarframe.render.psf import splat_table
 
     psf = _psf(*DITHERED_PSFS[request.param])
@@ -162,20 +168,7 @@ def dithered_fit(request):
         frames.append(EpsfFrame(img, det.background, det.rms, 1.0, free, det.flags))
     epsf = calibrated_epsf(frames, width_guess_px=float(np.median(frames[0].centroids.sigma_psf_px)))
     assert epsf is not None and epsf.phase_bias is not None and epsf.floor_px is not None
-    z, err2, bound2 = [], [], []
-    for seed in range(3):  # fresh exposures of other fields
-        img, tu, tv, tf = _frame(psf, seed)
-        det, _ = _measure(img)
-        c = fit_epsf(img, det.u_px, det.v_px, epsf, rms=det.rms, background=det.background, gain_e_per_adu=1.0)
-        m = match_nearest(c.u_px, c.v_px, tu, tv, 1.5)
-        d, t = m.det[c.ok[m.det]], m.cat[c.ok[m.det]]
-        z += [(c.u_px[d] - tu[t]) / c.sigma_u_px[d], (c.v_px[d] - tv[t]) / c.sigma_v_px[d]]
-        bright = c.snr[d] >= SNR_MIN
-        for k, tk in zip(d[bright], t[bright]):
-            bu, bv = crlb_centroid_table(tf[tk], psf, SKY_E, READ_E, tu[tk] - np.rint(tu[tk]), tv[tk] - np.rint(tv[tk]))
-            err2 += [(c.u_px[k] - tu[tk]) ** 2, (c.v_px[k] - tv[tk]) ** 2]
-            bound2 += [bu**2, bv**2]
-    return np.concatenate(z), np.array(err2), np.array(bound2)
+    return _scored_on_fresh_exposures(psf, epsf)  # fresh exposures of other fields
 
 
 @pytest.mark.slow
