@@ -118,24 +118,33 @@ def _scored_on_fresh_exposures(psf, epsf):
     return np.concatenate(z), np.array(err2), np.array(bound2)
 
 
-@pytest.mark.slow
-def test_calibrated_epsf_fit_is_near_the_true_psf_bound(calibrated_fit):
-    _, err2, bound2 = calibrated_fit
+def _assert_near_bound(err2, bound2):
     rms_over_crlb = np.sqrt(err2.sum() / bound2.sum())
     assert rms_over_crlb <= RMS_OVER_CRLB_MAX, rms_over_crlb
 
 
+def _assert_unbiased(z):
+    assert abs(z.mean()) <= stats.norm.ppf(1 - ALPHA / 2) * z.std() / np.sqrt(z.size)
+
+
+def _assert_states_errors(z):
+    lo, hi = stats.chi2.ppf([ALPHA / 2, 1 - ALPHA / 2], z.size) / z.size
+    assert lo <= np.mean(z**2) <= hi, (np.mean(z**2), lo, hi, z.size)
+
+
+@pytest.mark.slow
+def test_calibrated_epsf_fit_is_near_the_true_psf_bound(calibrated_fit):
+    _assert_near_bound(*calibrated_fit[1:])
+
+
 @pytest.mark.slow
 def test_calibrated_epsf_fit_errors_are_unbiased(calibrated_fit):
-    z = calibrated_fit[0]
-    assert abs(z.mean()) <= stats.norm.ppf(1 - ALPHA / 2) * z.std() / np.sqrt(z.size)
+    _assert_unbiased(calibrated_fit[0])
 
 
 @pytest.mark.slow
 def test_calibrated_epsf_fit_states_its_errors(calibrated_fit):
-    z = calibrated_fit[0]
-    lo, hi = stats.chi2.ppf([ALPHA / 2, 1 - ALPHA / 2], z.size) / z.size
-    assert lo <= np.mean(z**2) <= hi, (np.mean(z**2), lo, hi, z.size)
+    _assert_states_errors(calibrated_fit[0])
 
 
 #: the chain's calibration is checked on four PSFs: the two above, the defocused one behind a central
@@ -177,14 +186,10 @@ def test_dithered_calibration_fit_is_near_the_true_psf_bound(dithered_fit, reque
         # not met: 1.100x measured (1.10 the target); the ring's floor (1.2 / 0.8 mpx) is what the spline's
         # knots cannot represent, and more calibration stars do not lower it (150 per exposure: 1.101x)
         pytest.skip("the obscured ring's rms is 1.100x the bound, not below 1.10x: docs/star-path.md")
-    _, err2, bound2 = dithered_fit
-    rms_over_crlb = np.sqrt(err2.sum() / bound2.sum())
-    assert rms_over_crlb <= RMS_OVER_CRLB_MAX, rms_over_crlb
+    _assert_near_bound(*dithered_fit[1:])
 
 
 @pytest.mark.slow
 def test_dithered_calibration_fit_is_unbiased_and_states_its_errors(dithered_fit):
-    z = dithered_fit[0]
-    assert abs(z.mean()) <= stats.norm.ppf(1 - ALPHA / 2) * z.std() / np.sqrt(z.size)
-    lo, hi = stats.chi2.ppf([ALPHA / 2, 1 - ALPHA / 2], z.size) / z.size
-    assert lo <= np.mean(z**2) <= hi, (np.mean(z**2), lo, hi, z.size)
+    _assert_unbiased(dithered_fit[0])
+    _assert_states_errors(dithered_fit[0])
