@@ -21,6 +21,18 @@ pytestmark = [pytest.mark.slow]
 
 SCENE = str(SCENES / "qian-stellar.toml")
 PY = sys.executable
+#: two-sided false-alarm rate of this file's acceptance bands: the campaign's own tests use 95 % bands,
+#: under which one of a campaign's three angles falls outside by chance in 14 % of seeds; a unit test
+#: that is to fail only on a real inconsistency uses the chi-square band at 99.9 % computed from its
+#: own trial count (a 1.2x optimistic covariance at 300 trials lies far outside it: 1.2 > 1.145)
+TEST_FALSE_ALARM = 1e-3
+
+
+def _ratio_band(n: int) -> tuple[float, float]:
+    """The rms of n unit normal deviates lies in this band with probability 1 - TEST_FALSE_ALARM."""
+    from scipy import stats
+
+    return tuple(float(np.sqrt(stats.chi2.ppf(q, n) / n)) for q in (TEST_FALSE_ALARM / 2, 1 - TEST_FALSE_ALARM / 2))
 
 
 def _free_port():
@@ -132,15 +144,18 @@ def test_predicted_and_actual_precision_agree_in_a_short_campaign(tmp_path):
     out = tmp_path / "c"
     s = _finished(main(["campaign", SCENE, "--trials", "300", "--mode", "windows", "--workers", "1",
                         "--batch-size", "100", "--out", str(out)]), out)
+    n = s["points"][0]["trials"]
+    assert n == 300
+    lo, hi = _ratio_band(n)
     for a, v in s["points"][0]["angles"].items():
-        lo, hi = v["band95"]
-        # 4-sigma-wide version of the 95 % band: a failure is a real inconsistency, not bad luck
-        assert lo - 0.05 <= v["empirical_over_predicted"] <= hi + 0.05, (a, v)
+        assert lo <= v["empirical_over_predicted"] <= hi, (a, v, (lo, hi))
         # the bias test is reported with its standard error (pass or fail is the campaign's finding)
         assert abs(v["bias_z"] - v["mean_error_arcsec"] / v["mean_error_standard_error_arcsec"]) < 1e-9
     p = s["points"][0]
     c = p["centroids"]
-    assert c["n"] >= 300 * 2 and 0.9 < c["u"]["normalised_std"] < 1.1 and 0.9 < c["v"]["normalised_std"] < 1.1
+    clo, chi = _ratio_band(c["n"])
+    assert c["n"] >= 300 * 2 and clo <= c["u"]["normalised_std"] <= chi and clo <= c["v"]["normalised_std"] <= chi, \
+        (c, (clo, chi))
     # every test is recorded, and the failed list is exactly the tests that did not pass
     assert {t for t, r in p["tests"].items() if not r["passed"]} == {f.split(" outside ")[0].rsplit(" ", 1)[0]
                                                                       for f in p["failed_tests"]}
