@@ -4,17 +4,27 @@ Order of operations (a CCD/CMOS pipeline): hot pixels and cosmic-ray tracks (opt
 expected charge; photo-electrons and sky ~ Poisson(expected); the well
 saturates at ``full_well_e``; read noise ~ Normal(0, read_noise_e) is added; divide by the gain,
 add the bias; round and clip to the ADC range [0, 2^bits - 1].
+
+The frame is converted in blocks of ``NOISE_BLOCK_ROWS`` rows on a thread pool (NumPy's generators
+and ufuncs release the GIL): each block draws from its own generator, seeded from the caller's, so
+the image depends on the seed and the block layout only, never on the number of cores; and no
+frame-sized temporary is made (a 4096^2 frame's were 134 MB each).
 """
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
 
 from stellarframe.scenes.model import Detector
 
-__all__ = ["saturation_adu", "apply_detector", "DetectorResult", "adu_dtype"]
+__all__ = ["saturation_adu", "apply_detector", "DetectorResult", "adu_dtype", "NOISE_BLOCK_ROWS"]
+
+#: rows per block of the detector's conversion (a 2048-wide block of 128 rows: 2 MB of float64, in cache)
+NOISE_BLOCK_ROWS = 128
 
 
 @dataclass(frozen=True)
@@ -80,17 +90,40 @@ def apply_detector(expected_e: np.ndarray, det: Detector, rng: np.random.Generat
     expected_e = np.asarray(expected_e, np.float64)
     if noise and (det.hot_pixel_fraction > 0 or det.cosmic_rays > 0):
         expected_e = expected_e + _defects(expected_e.shape, det, rng)
-    if noise:
+    adu = np.empty(expected_e.shape, adu_dtype(det.bits))
+    saturated = np.empty(expected_e.shape, bool)
+    starts = range(0, expected_e.shape[0], NOISE_BLOCK_ROWS)
+    seeds = (rng.integers(0, 2**63, size=len(starts)) if noise else np.zeros(len(starts), np.int64)).tolist()
+
+    def convert(i0: int, seed: int) -> None:
+        rows = slice(i0, i0 + NOISE_BLOCK_ROWS)
+        _convert_block(expected_e[rows], det, np.random.default_rng(seed) if noise else None, adu[rows], saturated[rows])
+
+    workers = min(len(starts), len(os.sched_getaffinity(0)))
+    if workers > 1:
+        with ThreadPoolExecutor(workers) as pool:
+            list(pool.map(convert, starts, seeds))
+    else:
+        for i0, seed in zip(starts, seeds):
+            convert(i0, seed)
+    return DetectorResult(adu, saturated)
+
+
+def _convert_block(expected_e: np.ndarray, det: Detector, rng: np.random.Generator | None, adu_out: np.ndarray,
+                   saturated_out: np.ndarray) -> None:
+    """One block of rows: expected e- (h, W) -> ADU and the saturation flags, written into the outputs."""
+    if rng is not None:
         e = rng.poisson(expected_e).astype(np.float64)
     else:
         e = np.array(expected_e, dtype=np.float64)
     well = e >= det.full_well_e
     np.minimum(e, det.full_well_e, out=e)
-    if noise and det.read_noise_e > 0:
+    if rng is not None and det.read_noise_e > 0:
         e += rng.normal(0.0, det.read_noise_e, size=e.shape)
-    adu = e / det.gain_e_per_adu + det.bias_adu
+    e /= det.gain_e_per_adu
+    e += det.bias_adu
     top = float(2**det.bits - 1)
-    np.rint(adu, out=adu)
-    ceiling = adu >= top
-    np.clip(adu, 0.0, top, out=adu)
-    return DetectorResult(adu.astype(adu_dtype(det.bits)), well | ceiling)
+    np.rint(e, out=e)
+    np.logical_or(well, e >= top, out=saturated_out)
+    np.clip(e, 0.0, top, out=e)
+    adu_out[...] = e

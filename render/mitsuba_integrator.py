@@ -20,6 +20,15 @@ The emitters are the scene's ``disk`` area emitters; their positions come from
 ``Emitter.sample_position`` (a vectorised virtual call). The integrator's total: each star's splats
 add up to its flux (the sensor's importance 1 / (dist^2 crop area) times the emitter's radiance
 times its area gives flux per unit path, divided here by the star's path count).
+
+Its ``render`` (what ``mi.render`` calls) runs the same paths as ``sample`` but accumulates them
+into a one-channel image with ``dr.scatter_reduce`` instead of the film's ``ImageBlock``: the block
+keeps four channels per pixel and adds them atomically, which cost 3/4 of a 2048^2 frame's light
+tracing (kernel 330 ms of the 16.8 M paths at spp 4; 120 ms with the same block expanded). The
+image is expanded per thread (``dr.ReduceMode.Expand``: no atomics) while its copies fit
+``EXPAND_BUDGET_BYTES``, else added atomically; either way each photon lands in the pixel that
+contains it, as the film's ``box`` filter puts it (Dr.Jit's reduction modes: drjit's ``ReduceMode``
+documentation). A photon outside the crop is dropped, as the block drops it.
 """
 
 from __future__ import annotations
@@ -28,7 +37,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["StellarLightConfig", "integrator_class", "R2_A1", "R2_A2", "R3_A"]
+__all__ = ["StellarLightConfig", "integrator_class", "R2_A1", "R2_A2", "R3_A", "EXPAND_BUDGET_BYTES"]
+
+#: the most memory the per-thread copies of the image may take (a 4096^2 float32 frame on 2 threads:
+#: 134 MB; on 16 threads the copies would take 1.1 GB and the reduction goes atomic instead)
+EXPAND_BUDGET_BYTES = 256 * 2**20
 
 _PLASTIC = 1.324717957244746025960908854
 R2_A1 = 1.0 / _PLASTIC
@@ -68,7 +81,8 @@ def integrator_class() -> type:
             self.steps = [fixed(a) for a in ((R2_A1, R2_A2) if self.dims == 2 else R3_A)]
             self.flux = mi.Float(flux.astype(np.float32))
 
-        def sample(self, scene, sensor, sampler, block, sample_scale):
+        def _paths(self, scene, sensor, sampler):
+            """Every light path of the wavefront: (film position, value in e-, active)."""
             emitters = scene.emitters_dr()
             n = len(scene.emitters())
             pos_sample = sampler.next_2d()
@@ -91,9 +105,37 @@ def integrator_class() -> type:
             crop = sensor.film().crop_size()
             geom = ds.dist * ds.dist * float(crop[0]) * float(crop[1])
             value = dr.gather(mi.Float, self.flux, star) / mi.Float(per_star) * sensor_weight[0] * geom
-            active = ds.pdf > 0
-            block.put(ds.uv + mi.Vector2f(block.offset()), si.wavelengths, mi.Spectrum(value), mi.Float(1.0),
-                      mi.Float(0.0), active)
+            return ds.uv, value, ds.pdf > 0
+
+        def sample(self, scene, sensor, sampler, block, sample_scale):
+            uv, value, active = self._paths(scene, sensor, sampler)
+            block.put(uv + mi.Vector2f(block.offset()), dr.zeros(mi.SurfaceInteraction3f).wavelengths,
+                      mi.Spectrum(value), mi.Float(1.0), mi.Float(0.0), active)
+
+        def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
+            """The crop's expected electrons, TensorXf (crop height, crop width, 1), as the film develops it."""
+            if not develop:
+                raise ValueError("StellarLight renders developed images only")
+            if isinstance(sensor, int):
+                sensor = scene.sensors()[sensor]
+            w, h = (int(c) for c in sensor.film().crop_size())
+            sampler = sensor.sampler().clone()
+            if spp:
+                sampler.set_sample_count(int(spp))
+            spp = sampler.sample_count()
+            sampler.set_samples_per_wavefront(spp)
+            sampler.seed(int(seed), w * h * spp)
+            uv, value, active = self._paths(scene, sensor, sampler)
+            inside = active & (uv.x >= 0) & (uv.x < w) & (uv.y >= 0) & (uv.y < h)
+            pixel = mi.UInt32(dr.clip(dr.floor(uv.y), 0, h - 1)) * w + mi.UInt32(dr.clip(dr.floor(uv.x), 0, w - 1))
+            image = dr.zeros(mi.Float, w * h)
+            mode = (dr.ReduceMode.Expand if 4 * w * h * dr.thread_count() <= EXPAND_BUDGET_BYTES
+                    else dr.ReduceMode.Auto)
+            dr.scatter_reduce(dr.ReduceOp.Add, image, value, pixel, inside, mode=mode)
+            out = mi.TensorXf(image, shape=(h, w, 1))
+            if evaluate:
+                dr.eval(out)
+            return out
 
         def to_string(self):
             return "StellarLight"
