@@ -4,9 +4,10 @@ follow identified stars). A trial costs milliseconds instead of seconds; detecti
 are what it does not exercise (the full-frame mode does).
 
 What the measurement knows comes from the windows themselves (docs/architecture.md "Knowledge
-boundary"): each window's background is the median of its border pixels, its noise the detector's
-calibrated noise model (bias, gain, read noise) at that level, the PSF width the median free-fit width of
-the bright stars (measure/psf_estimate.py), held for every star.
+boundary"): each window's background starts at the median of its border pixels, its noise is the
+detector's calibrated noise model (bias, gain, read noise) at the sky level that the free-width fits
+measure under the stars, the PSF width the median free-fit width of the bright stars
+(measure/psf_estimate.py), held for every star.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from stellarframe.scenes.streams import stream
 
 from .stellar import centroid_scores, prior_attitude_scene, solution_record
 
-__all__ = ["simulate_windows", "window_background", "check_windowed"]
+__all__ = ["simulate_windows", "window_background", "calibrated_rms_adu", "check_windowed"]
 
 
 def window_background(adu: np.ndarray, centre_u, centre_v, half: int, detector) -> tuple[np.ndarray, np.ndarray]:
@@ -38,16 +39,20 @@ def window_background(adu: np.ndarray, centre_u, centre_v, half: int, detector) 
     win = extract_windows(adu, centre_u, centre_v, half)
     border = np.concatenate([win[:, 0, :], win[:, -1, :], win[:, 1:-1, 0], win[:, 1:-1, -1]], axis=1)
     level = np.median(border, axis=1)
-    d = detector
     bkg = np.full(adu.shape, float(np.median(level)))
-    rms = np.empty(adu.shape)
     size = 2 * half + 1
     for u, v, b in zip(np.asarray(centre_u, int), np.asarray(centre_v, int), level):
         bkg[v - half:v - half + size, u - half:u - half + size] = b
     # the noise at the median window's level: a bright star's wings raise its own border's median
-    sky_e = max(float(np.median(level)) - d.bias_adu, 0.0) * d.gain_e_per_adu
-    rms[:] = np.sqrt((sky_e + d.read_noise_e**2) / d.gain_e_per_adu**2 + 1.0 / 12.0)
-    return bkg, rms
+    return bkg, np.full(adu.shape, calibrated_rms_adu(float(np.median(level)), detector))
+
+
+def calibrated_rms_adu(level_adu: float, detector) -> float:
+    """The detector's calibrated noise (ADU) over a sky at ``level_adu`` (ADU, bias included):
+    ``rms^2 = (sky_e + read_noise^2) / gain^2 + 1/12``, sky_e = (level - bias) gain."""
+    d = detector
+    sky_e = max(level_adu - d.bias_adu, 0.0) * d.gain_e_per_adu
+    return float(np.sqrt((sky_e + d.read_noise_e**2) / d.gain_e_per_adu**2 + 1.0 / 12.0))
 
 
 def check_windowed(scene: Scene) -> None:
@@ -90,6 +95,12 @@ def simulate_windows(scene: Scene, catalog: Catalog, memo: dict | None = None) -
     free = measure_centroids(mosaic.adu, cu, cv, rms=rms, background=bkg, method="gaussian-fit",
                              psf_sigma_px=field.sigma_px, gain_e_per_adu=d.gain_e_per_adu, fit_sigma=True)
     psf = estimate_psf_width(free, np.zeros(n, np.int32), field.sigma_px)
+    # the noise model at the sky the free fits measured: their background parameter is the level under the
+    # stars' modelled wings, where the borders' median (of integer ADU, raised by the wings) sat 1 ADU high
+    # on the default scene, which overstated every faint star's sigma by 1 % (normalised std 0.987)
+    if free.ok.any():
+        rms = np.full(rms.shape, calibrated_rms_adu(float(np.median(free.background[free.ok])), d))
+    noise_rms_adu = float(rms.flat[0])
     c = measure_centroids(mosaic.adu, cu, cv, rms=rms, background=bkg, method="gaussian-fit",
                           psf_sigma_px=psf.sigma_px, gain_e_per_adu=d.gain_e_per_adu, fit_sigma=False)
     ok = c.ok
@@ -103,5 +114,6 @@ def simulate_windows(scene: Scene, catalog: Catalog, memo: dict | None = None) -
     ids = np.array([f"HIP {h}" for h in stars.hip[ok]], dtype=object)
     rec = solution_record(sol, ids, scene)
     rec["psf"] = psf.record()
+    rec["noise_rms_adu"] = noise_rms_adu  # the sky noise the fits weighted by (one level for the mosaic)
     rec["truth"]["centroids"] = centroid_scores(mu_fit[ok], mv_fit[ok], c.sigma_u_px[ok], c.sigma_v_px[ok], u[ok], v[ok])
     return rec

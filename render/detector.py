@@ -119,7 +119,8 @@ def _convert_block(expected_e: np.ndarray, det: Detector, rng: np.random.Generat
     well = e >= det.full_well_e
     np.minimum(e, det.full_well_e, out=e)
     if rng is not None and det.read_noise_e > 0:
-        e += rng.normal(0.0, det.read_noise_e, size=e.shape)
+        # float32 deviates (NumPy's float32 ziggurat, half the cost): 24 bits resolve a read-noise sigma finely
+        e += det.read_noise_e * rng.standard_normal(e.shape, dtype=np.float32)
     e /= det.gain_e_per_adu
     e += det.bias_adu
     top = float(2**det.bits - 1)

@@ -129,6 +129,41 @@ def sensor_class() -> type:
                 ov = dr.select(mine, (mi.Float(idx.y) + rest.y) * self.cell_px - half, ov)
             return ou, ov
 
+        def pixel_of_points(self, x64, y64, z64, sub=None):
+            """Pixel places (Float64 u, v; OpenCV's convention) and the cosine of the field angle of points
+            (Float64 x, y, z, camera frame) seen from the camera: the forward model in float64."""
+            n64 = dr.sqrt(x64 * x64 + y64 * y64 + z64 * z64)
+            return self._to_pixel(x64 / n64, y64 / n64, z64 / n64, sub)
+
+        def photon_place(self, u_whole, u_frac, v_whole, v_frac, ring_u, ring_v, cos_t, sample):
+            """Where a photon of a star at pixel (u_whole + u_frac, v_whole + v_frac) lands on the crop (Mitsuba's
+            film coordinates, Point2f) and its weight (fill factor x vignetting).
+
+            The place is split into an integral part (exact in float32) and a fraction so that the float32 sum
+            rounds differently for every photon instead of moving the star: a star at u ~ 4000 px held as one
+            float32 would move by up to 2.4e-4 px. ``ring_u, ring_v``: the place that picks the PSF's field ring
+            (the star's mid-exposure place); ``sample``: the PSF's 2-D sample (x, y)."""
+            c = self.cfg
+            if c.psf is not None:
+                ou, ov = self._table_offset(ring_u, ring_v, sample)
+            else:  # Box-Muller: a Gaussian offset of the PSF's sigma
+                r = c.sigma_px * dr.sqrt(-2.0 * dr.log(dr.maximum(1.0 - sample.x, 1e-30)))
+                phi = 2.0 * math.pi * sample.y
+                ou, ov = r * dr.cos(phi), r * dr.sin(phi)
+            uv = mi.Point2f((u_frac + ou + 0.5) + (u_whole - self.crop_offset[0]),
+                            (v_frac + ov + 0.5) + (v_whole - self.crop_offset[1]))
+            w = mi.Float(1.0)
+            if c.psf is not None and c.psf.fill_factor < 1.0:
+                # Mitsuba's pixel i spans [i, i + 1): the sensitive square is its middle f x f
+                half_f = 0.5 * c.psf.fill_factor
+                fu = uv.x - dr.floor(uv.x) - 0.5
+                fv = uv.y - dr.floor(uv.y) - 0.5
+                live = (dr.abs(fu) < half_f) & (dr.abs(fv) < half_f)
+                w = dr.select(live, 1.0 / (c.psf.fill_factor * c.psf.fill_factor), 0.0)
+            if c.vignetting:
+                w = w * dr.square(dr.square(cos_t))
+            return uv, w
+
         def sample_direction(self, it, sample, active=True):
             c = self.cfg
             p = it.p
@@ -138,39 +173,23 @@ def sensor_class() -> type:
             # Z = D exactly with X, Y = D tan(angle), so their float32 positions are good to half an
             # ulp of X/Z (< 5e-5 px at f = 3000 px).
             x64, y64, z64 = mi.Float64(p.x), mi.Float64(p.y), mi.Float64(p.z)
-            n64 = dr.sqrt(x64 * x64 + y64 * y64 + z64 * z64)
-            dx64, dy64, dz64 = x64 / n64, y64 / n64, z64 / n64
-            u64, v64, cos_t = self._to_pixel(dx64, dy64, dz64)
-            u, v = mi.Float(u64), mi.Float(v64)
-            if c.psf is not None:  # the field ring is the star's mid-exposure place, as in the analytic renderer
-                ou, ov = self._table_offset(u, v, sample)
+            u64, v64, cos_t = self.pixel_of_points(x64, y64, z64)
+            ring_u, ring_v = mi.Float(u64), mi.Float(v64)  # the field ring: the star's mid-exposure place
             if c.smeared:
                 sub = dr.minimum(mi.UInt32(dr.floor(sample.z * self.n_sub)), self.n_sub - 1)
-                u64, v64, cos_t = self._to_pixel(dx64, dy64, dz64, sub)
-                u, v = mi.Float(u64), mi.Float(v64)
-            if c.psf is None:  # Box-Muller: a Gaussian offset of the PSF's sigma
-                r = c.sigma_px * dr.sqrt(-2.0 * dr.log(dr.maximum(1.0 - sample.x, 1e-30)))
-                phi = 2.0 * math.pi * sample.y
-                ou, ov = r * dr.cos(phi), r * dr.sin(phi)
+                u64, v64, cos_t = self.pixel_of_points(x64, y64, z64, sub)
+            uw, vw = dr.floor(u64), dr.floor(v64)
+            uv, w = self.photon_place(mi.Float(uw), mi.Float(u64 - uw), mi.Float(vw), mi.Float(v64 - vw), ring_u, ring_v,
+                                      mi.Float(cos_t), sample)
             ds = dr.zeros(mi.DirectionSample3f)
-            ds.uv = mi.Point2f(u + 0.5 + ou - self.crop_offset[0], v + 0.5 + ov - self.crop_offset[1])
-            w_fill = mi.Float(1.0)
-            if c.psf is not None and c.psf.fill_factor < 1.0:
-                # Mitsuba's pixel i spans [i, i + 1): the sensitive square is its middle f x f
-                half_f = 0.5 * c.psf.fill_factor
-                fu = ds.uv.x - dr.floor(ds.uv.x) - 0.5
-                fv = ds.uv.y - dr.floor(ds.uv.y) - 0.5
-                live = (dr.abs(fu) < half_f) & (dr.abs(fv) < half_f)
-                w_fill = dr.select(live, 1.0 / (c.psf.fill_factor * c.psf.fill_factor), 0.0)
+            ds.uv = uv
             ds.p = mi.Point3f(0.0)
             ds.d = -d
             ds.dist = dist
             ds.n = mi.Vector3f(0.0, 0.0, 1.0)
             ds.pdf = dr.select(d.z > 0, 1.0, 0.0)
             ds.delta = mi.Bool(True)
-            w = w_fill * self.inv_crop_area / (dist * dist)
-            if c.vignetting:
-                w = w * mi.Float(dr.square(dr.square(cos_t)))
+            w = w * self.inv_crop_area / (dist * dist)
             return ds, mi.Spectrum(dr.select(d.z > 0, w, 0.0))
 
         def normalised_of_position(self, x, y, z):

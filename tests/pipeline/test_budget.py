@@ -43,8 +43,9 @@ def test_budget_command(tmp_path, capsys):
     assert "total RSS" in capsys.readouterr().out
     # a campaign's report carries the budget chart when given the budget folder (docs/targets.md, Campaigns)
     camp = tmp_path / "camp"
+    # four trials: whether the campaign's statistical tests pass (0) or not (4) is chance, not what is tested here
     assert main(["campaign", str(SCENES / "qian-stellar.toml"), "--trials", "4", "--mode", "windows", "--out", str(camp),
-                 "--workers", "1", "--budget", str(out)]) == 0
+                 "--workers", "1", "--budget", str(out)]) in (0, 4)
     assert (camp / "budget.png").exists() and "Error budget" in (camp / "report.html").read_text()
     assert main(["campaign", str(SCENES / "qian-stellar.toml"), "--trials", "4", "--out", str(tmp_path / "c2"),
                  "--budget", str(tmp_path / "nothing")]) == 2

@@ -19,6 +19,12 @@ MAPPING_TOL_PX = 1e-4
 FIDELITY_RMS_PX = 1e-3
 FIDELITY_MAX_PX = 3e-3
 FLUX_RMS = 5e-3
+#: photons that may land on the other side of a pixel's (or its sensitive square's) edge when two routes
+#: compute the same place with different float32 round-off (each moves 1 / paths of a star's flux)
+FLIPPED_PHOTONS = 10
+#: float32 accumulation: two orders of adding the ~1e4 photons of a bright pixel differ by a random walk
+#: of ~sqrt(1e4) x 2^-24 ~ 6e-6 of its value; 1e-4 is a few times the largest seen, far below one photon
+SUM_ORDER_REL = 1e-4
 
 
 pytestmark = pytest.mark.mitsuba
@@ -188,3 +194,77 @@ def test_multithreaded_renders_differ_only_at_float_round_off():
     inside = r.expected_e.sum() - sc.detector.sky_e_per_px * r.expected_e.size
     wide_flux = r.truth["flux_e"].sum()
     assert inside == pytest.approx(wide_flux, rel=0.02)  # stars just outside the edge spill in/out
+
+
+def _star_render(sc, **kw):
+    """The noise-free star electrons of ``sc`` (every star 2e5 e-) and the stars' (unsmeared) pixel places."""
+    from stellarframe.render.mitsuba_stars import render_expected_mitsuba
+    from stellarframe.scenes.catalog import load_hipparcos
+    from stellarframe.scenes.forward import ForwardModel
+
+    fm = ForwardModel(sc)
+    wide = fm.field_stars(load_hipparcos(), margin_px=12)
+    img, _ = render_expected_mitsuba(sc, fm, wide, np.full(len(wide.stars), 2e5), **kw)
+    return img, wide.u_px, wide.v_px
+
+
+def test_linearised_star_places_match_the_forward_model_of_every_path():
+    """The integrator maps each star's emitter centre through the float64 forward model and moves each path's
+    point by the map's gradient; its reference maps every path (``Sensor.sample_direction``). With strong
+    distortion, aberration, vignetting, a field-varying obscured Airy table, fill factor 0.8 and smear, both
+    routes give every star the same centroid (within the float32 film coordinates' spacing) and flux."""
+    _mitsuba_or_skip()
+    sc = _scene("camera.distortion.k1=-0.25", "camera.distortion.k2=0.12", "camera.distortion.p1=3e-4",
+                "camera.distortion.p2=3e-4", 'optics.vignetting="cos4"', 'optics.psf="airy"', "optics.aperture_mm=1.6",
+                "optics.obscuration=0.3", "optics.field_defocus_waves=0.4", "detector.pixel_fill_factor=0.8",
+                "optics.exposure_s=4.0", "attitude.rate_deg_s=[0.001, 0.002, 0.01]")
+    fast, u, v = _star_render(sc)
+    ref, _, _ = _star_render(sc, per_path_mapping=True)
+    far = np.array([np.sum(np.hypot(u - a, v - b) < 24) == 1 for a, b in zip(u, v)])  # no neighbour in the box
+    keep = (u > 12) & (u < 1011) & (v > 12) & (v < 1011) & far
+    assert keep.sum() >= 20
+    a, b = _moments(fast, u[keep], v[keep], R=10), _moments(ref, u[keep], v[keep], R=10)
+    assert np.max(np.hypot(a[:, 0] - b[:, 0], a[:, 1] - b[:, 1])) <= MAPPING_TOL_PX
+    # the same photons with the same weights; but a photon whose two float32 places straddle the edge of the
+    # pixel's sensitive square (fill factor) counts in one route only: a few photons of a star's paths
+    paths_per_star = 1024 * 1024 * sc.render.spp // len(u)
+    assert np.max(np.abs(a[:, 2] / b[:, 2] - 1)) <= FLIPPED_PHOTONS / paths_per_star
+
+
+def test_the_integrators_image_equals_mitsubas_film_route():
+    """``StellarLight.render`` adds its paths into a one-channel image with ``dr.scatter_reduce``; Mitsuba's
+    own route hands the same paths to ``sample``, which puts them into the film's ImageBlock (box filter),
+    then develops the film. The two images agree to float32 round-off of the accumulated values."""
+    _mitsuba_or_skip()
+    import mitsuba as mi
+
+    from stellarframe.render.mitsuba_plugins import PluginRegistry
+    from stellarframe.render.mitsuba_stars import star_scene
+    from stellarframe.render.variant import use_vector_variant
+    from stellarframe.scenes.catalog import load_hipparcos
+    from stellarframe.scenes.forward import ForwardModel
+
+    sc = _scene("camera.distortion.k1=-0.25")
+    use_vector_variant(sc, "")
+    fm = ForwardModel(sc)
+    wide = fm.field_stars(load_hipparcos(), margin_px=8)
+    assert len(wide.stars) >= 20
+    W = H = 1024
+    spp, seed = 4, 7
+    with PluginRegistry() as plugins:
+        s = star_scene(sc, fm, wide, np.full(len(wide.stars), 1e5), plugins, spp=spp, crop=(0, 0, W, H))
+        ours = mi.render(s, spp=spp, seed=seed).numpy()[..., 0]
+        sensor = s.sensors()[0]
+        film = sensor.film()
+        film.prepare([])
+        block = film.create_block(mi.ScalarVector2u(0), True, False)
+        block.set_offset(film.crop_offset())
+        sampler = sensor.sampler().clone()
+        sampler.set_sample_count(spp)
+        sampler.set_samples_per_wavefront(spp)
+        sampler.seed(seed, W * H * spp)
+        s.integrator().sample(s, sensor, sampler, block, 1.0)
+        film.put_block(block)
+        theirs = film.develop().numpy()[..., 0]
+    assert np.max(np.abs(ours - theirs)) <= SUM_ORDER_REL * ours.max()
+    assert ours.sum() == pytest.approx(theirs.sum(), rel=1e-6)
