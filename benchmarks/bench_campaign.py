@@ -66,10 +66,14 @@ def main(argv=None):
             wall, s = _campaign(scene, n, mode, 2, max(1, n // 20), Path(tmp) / f"p-{scene}-{mode}")
             p = s["points"][0]
             ang = p["angles"]
-            rows.append({"scene": scene, "mode": mode, "trials": n, "angles": ang, "wall_s": wall})
+            rows.append({"scene": scene, "mode": mode, "trials": n, "angles": ang, "wall_s": wall,
+                         "chi2_global_reject_rate_5pct": p["chi2_global_reject_rate_5pct"],
+                         "chi2_reject_rate_5pct": p["chi2_reject_rate_5pct"], "centroids": p.get("centroids"),
+                         "failed_tests": p["failed_tests"]})
             print(f"{scene:20s} {mode:8s} {n:5d} trials  " + "  ".join(
                 f"{k} {v['empirical_over_predicted']:.3f} [{v['band95'][0]:.3f}, {v['band95'][1]:.3f}]" for k, v in ang.items())
-                + f"  chi2 rejects {100 * p['chi2_reject_rate_5pct']:.1f} %  ({wall:.0f} s)")
+                + f"  global chi2 rejects {100 * p['chi2_global_reject_rate_5pct']:.1f} % (after snooping "
+                  f"{100 * p['chi2_reject_rate_5pct']:.1f} %)  ({wall:.0f} s)")
     return rows
 
 

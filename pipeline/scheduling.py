@@ -9,7 +9,17 @@ import sys
 
 from stellarframe.scenes.errors import StellarframeInputError
 
-__all__ = ["dask_client", "progress_bar", "run_on_dask"]
+__all__ = ["dask_client", "progress_bar", "run_on_dask", "WORKER_MALLOC_ENV", "single_threaded_opencv"]
+
+#: glibc's allocator in the local cluster's workers: keep what a trial frees for the next. A whole 4096^2
+#: frame's trial allocates and frees ~1 GB of frame-sized arrays (134 MB each in float64, above glibc's
+#: 32 MiB mmap ceiling, so each is a fresh mapping), and Dask's own worker default (MALLOC_TRIM_THRESHOLD_
+#: = 65536, the ``distributed.nanny.pre-spawn-environ`` setting) hands the rest back at once: every trial
+#: faults the same memory in again. On the 2-core VM of docs/targets.md that cost 57 us a page, 10 s of
+#: system time over 8 trials, and doubled a trial's time (1.2 -> 2.3 s median); with the heap kept
+#: (mmap off, trimming only above 4 GiB, one arena: a task runs on a worker thread, whose own arena could
+#: not hold a 134 MB block without mmap) the peak RSS is the same (~1 GB) and stays allocated between trials.
+WORKER_MALLOC_ENV = (("MALLOC_MMAP_MAX_", "0"), ("MALLOC_TRIM_THRESHOLD_", str(4 * 2**30)), ("MALLOC_ARENA_MAX", "1"))
 
 
 def dask_client(scheduler: str | None, workers: int):
@@ -27,9 +37,35 @@ def dask_client(scheduler: str | None, workers: int):
         except (OSError, TimeoutError, ValueError) as exc:
             raise StellarframeInputError(f"--scheduler {scheduler}: cannot reach a Dask scheduler ({exc})") from None
     # dashboard on a free port: a fixed 8787 collides with any other cluster on the machine
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
-                           silence_logs=logging.ERROR)
-    return Client(cluster), cluster
+    # the allocator's settings must be in the environment the worker process starts with (glibc reads them
+    # once, at start): Dask's pre-spawn environment, not the ``env`` it sets inside the running worker
+    import dask
+
+    spawn_env = {**dask.config.get("distributed.nanny.pre-spawn-environ", {}), **dict(WORKER_MALLOC_ENV)}
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": spawn_env}):
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
+                               silence_logs=logging.ERROR)
+    client = Client(cluster)
+    client.register_plugin(single_threaded_opencv())
+    return client, cluster
+
+
+def single_threaded_opencv():
+    """A Dask worker plugin: OpenCV's own thread pool at one thread in each single-threaded worker process (the
+    workers are one per core; OpenCV would start one thread per core in each, and on 2 workers x 2 threads the
+    context switches rose 5x). Dask's ``OMP_NUM_THREADS = 1`` does the same for BLAS; OpenCV's pip wheels do
+    not read it. (The class is made here because ``distributed`` is imported only where a cluster is.)"""
+    from distributed import WorkerPlugin
+
+    class SingleThreadedOpenCV(WorkerPlugin):
+        name = "stellarframe-opencv-threads"
+
+        def setup(self, worker) -> None:
+            import cv2
+
+            cv2.setNumThreads(1)
+
+    return SingleThreadedOpenCV()
 
 
 def progress_bar(done: int, total: int, what: str = "trials") -> None:

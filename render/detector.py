@@ -21,7 +21,7 @@ import numpy as np
 
 from stellarframe.scenes.model import Detector
 
-__all__ = ["saturation_adu", "apply_detector", "DetectorResult", "adu_dtype", "NOISE_BLOCK_ROWS"]
+__all__ = ["saturation_adu", "apply_detector", "DetectorResult", "adu_dtype", "NOISE_BLOCK_ROWS", "thread_budget"]
 
 #: rows per block of the detector's conversion (a 2048-wide block of 128 rows: 2 MB of float64, in cache)
 NOISE_BLOCK_ROWS = 128
@@ -99,7 +99,7 @@ def apply_detector(expected_e: np.ndarray, det: Detector, rng: np.random.Generat
         rows = slice(i0, i0 + NOISE_BLOCK_ROWS)
         _convert_block(expected_e[rows], det, np.random.default_rng(seed) if noise else None, adu[rows], saturated[rows])
 
-    workers = min(len(starts), len(os.sched_getaffinity(0)))
+    workers = min(len(starts), thread_budget())
     if workers > 1:
         with ThreadPoolExecutor(workers) as pool:
             list(pool.map(convert, starts, seeds))
@@ -107,6 +107,17 @@ def apply_detector(expected_e: np.ndarray, det: Detector, rng: np.random.Generat
         for i0, seed in zip(starts, seeds):
             convert(i0, seed)
     return DetectorResult(adu, saturated)
+
+
+def thread_budget() -> int:
+    """Threads the conversion may use: the cores this process may run on, or fewer where ``OMP_NUM_THREADS``
+    says so (the convention BLAS and OpenMP follow; Dask sets it to 1 in its workers, which are one per
+    core: more threads there only contend)."""
+    cores = len(os.sched_getaffinity(0))
+    try:
+        return max(1, min(cores, int(os.environ.get("OMP_NUM_THREADS", cores))))
+    except ValueError:
+        return cores
 
 
 def _convert_block(expected_e: np.ndarray, det: Detector, rng: np.random.Generator | None, adu_out: np.ndarray,
