@@ -194,7 +194,8 @@ def background_maps(image: np.ndarray, box_px: int = 64, *, truncation_correctio
 
         med = median_filter(med, size=3, mode="nearest")
         rms = median_filter(rms, size=3, mode="nearest")
-    return _upsample(med, H, W, hh, ww, y0, x0), np.maximum(_upsample(rms, H, W, hh, ww, y0, x0), 1e-6)
+    rms_map = _upsample(rms, H, W, hh, ww, y0, x0)
+    return _upsample(med, H, W, hh, ww, y0, x0), np.maximum(rms_map, np.float32(1e-6), out=rms_map)
 
 
 def _upsample(mesh: np.ndarray, H: int, W: int, hh: int, ww: int, y0: int, x0: int) -> np.ndarray:

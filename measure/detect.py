@@ -62,14 +62,18 @@ def filtered_noise_excess(filt: np.ndarray, rms: np.ndarray, white_gain: float, 
     st = NOISE_SAMPLE_STEP_PX
 
     def boxes(a, step):
-        # strided view first, one copy of the samples only (converting the whole frame first cost a 4096^2
-        # frame 1.7 s)
+        # strided view first, one float32 copy of the samples only (converting the whole frame first cost a
+        # 4096^2 frame 1.7 s; float64 samples cost 100 MB at the chain's peak memory)
         v = np.asarray(a)[y0:y0 + ny * box, x0:x0 + nx * box].reshape(ny, box, nx, box)
-        return v[:, ::step, :, ::step].transpose(0, 2, 1, 3).reshape(ny, nx, -1).astype(np.float64)
+        return v[:, ::step, :, ::step].transpose(0, 2, 1, 3).reshape(ny, nx, -1).astype(np.float32)
 
     f = boxes(filt, st)
-    spread = 1.4826 * np.median(np.abs(f - np.median(f, axis=2, keepdims=True)), axis=2)
-    expected = np.median(boxes(rms, st), axis=2) * white_gain
+    f -= np.median(f, axis=2, keepdims=True)
+    np.abs(f, out=f)
+    spread = 1.4826 * np.median(f, axis=2).astype(np.float64)
+    del f
+    # the rms map is the background mesh's interpolation, smooth over a box: 16 samples a side give its median
+    expected = np.median(boxes(rms, max(st, box // 16)), axis=2).astype(np.float64) * white_gain
     ratio = np.where(expected > 0, spread / np.where(expected > 0, expected, 1.0), 1.0)
     ratio = np.where(ratio > NOISE_EXCESS_TOLERANCE, ratio, 1.0)
     if not np.any(ratio > 1.0):
@@ -81,6 +85,32 @@ def filtered_noise_excess(filt: np.ndarray, rms: np.ndarray, white_gain: float, 
         if not np.any(ratio > 1.0):
             return 1.0
     return cv2.resize(ratio.astype(np.float32), (W, H), interpolation=cv2.INTER_LINEAR)
+
+
+#: rows of the threshold map made at a time
+THRESHOLD_BLOCK_ROWS = 256
+#: above-threshold pixels tested for a local maximum per pass (bounds the windows' memory: 2^16 x 49 floats)
+PEAK_CHUNK = 1 << 16
+
+
+def _local_maxima(filt: np.ndarray, above: np.ndarray, r: int) -> tuple[np.ndarray, np.ndarray]:
+    """(u, v) of the above-threshold pixels that equal the maximum of ``filt`` over their (2r + 1)^2 box (the
+    box clipped to the image), in row-major order: what ``filt >= cv2.dilate(filt, box)`` masked by ``above``
+    gives, from windows around the few candidate pixels instead of two frame-sized images (134 MB at 4096^2)."""
+    pts = cv2.findNonZero(above)
+    if pts is None:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    pts = np.asarray(pts).reshape(-1, 2).astype(np.int64)
+    H, W = filt.shape
+    off = np.arange(-r, r + 1)
+    keep = np.zeros(len(pts), bool)
+    for i in range(0, len(pts), PEAK_CHUNK):
+        u, v = pts[i:i + PEAK_CHUNK, 0], pts[i:i + PEAK_CHUNK, 1]
+        rows = np.clip(v[:, None] + off, 0, H - 1)
+        cols = np.clip(u[:, None] + off, 0, W - 1)
+        box_max = filt[rows[:, :, None], cols[:, None, :]].max(axis=(1, 2))
+        keep[i:i + PEAK_CHUNK] = filt[v, u] >= box_max
+    return pts[keep, 0], pts[keep, 1]
 
 
 def detect_stars(image: np.ndarray, *, psf_sigma_px: float = 1.0, threshold_sigma: float = 5.0,
@@ -103,28 +133,37 @@ def detect_stars(image: np.ndarray, *, psf_sigma_px: float = 1.0, threshold_sigm
     background : (bkg, rms), optional
         Precomputed maps.
     """
-    # float32 throughout: the full-frame passes are memory-bound (a 4096^2 frame is 64 MB per copy)
-    img = np.asarray(image, np.float32)
+    # float32 throughout: the full-frame passes are memory-bound (a 4096^2 frame is 64 MB per copy); an 8- or
+    # 16-bit image is read as it is (OpenCV's subtraction converts it), with no float copy of the frame
+    img = np.asarray(image)
+    if img.dtype not in (np.uint8, np.uint16, np.float32):
+        img = img.astype(np.float32)
     H, W = img.shape
     bkg, rms = background if background is not None else background_maps(img)
-    sub = cv2.subtract(img, np.asarray(bkg, np.float32))
+    sub = cv2.subtract(img, np.asarray(bkg, np.float32), dtype=cv2.CV_32F)
     s = max(float(psf_sigma_px), 0.5)
     k = int(2 * np.ceil(3 * s) + 1)
-    filt = cv2.GaussianBlur(sub, (k, k), s, borderType=cv2.BORDER_REFLECT)
+    # in place: each full-frame temporary is spared or let go as soon as it is used (a 4096^2 float32 frame is
+    # 67 MB); OpenCV's separable filters buffer their rows, so the source may be the destination
+    filt = cv2.GaussianBlur(sub, (k, k), s, dst=sub, borderType=cv2.BORDER_REFLECT)
+    del sub
     k1 = cv2.getGaussianKernel(k, s).ravel()
     # noise of the filtered image: rms * sqrt(sum k2d^2) = rms * sum k1^2 for a separable kernel, for white
     # noise; correlated noise (a JPEG's blocks, an interpolated or quantised sky) leaves more in the filter's
     # pass band than the pixels' rms says, so the filtered image's own robust spread scales it up
     white = float(np.sum(k1**2))
     scale = filtered_noise_excess(filt, rms, white)
-    thr = np.asarray(rms, np.float32) * np.float32(threshold_sigma * white) * np.asarray(scale, np.float32)
-    above = cv2.compare(filt, thr, cv2.CMP_GE)  # 255 where above the threshold
+    # 255 where above the threshold, compared in row blocks: the threshold map is never whole (67 MB at 4096^2)
+    above = np.empty(filt.shape, np.uint8)
+    rms32 = np.asarray(rms, np.float32)
+    for i in range(0, H, THRESHOLD_BLOCK_ROWS):
+        rows = slice(i, i + THRESHOLD_BLOCK_ROWS)
+        thr = rms32[rows] * np.float32(threshold_sigma * white)
+        if np.ndim(scale):
+            thr *= np.asarray(scale, np.float32)[rows]
+        above[rows] = cv2.compare(filt[rows], thr, cv2.CMP_GE)
     r_max = max(1, int(np.ceil(1.5 * s)))
-    dil = cv2.dilate(filt, np.ones((2 * r_max + 1, 2 * r_max + 1), np.uint8))
-    peak = cv2.bitwise_and(above, cv2.compare(filt, dil, cv2.CMP_GE))
-    pts = cv2.findNonZero(peak)
-    pts = np.zeros((0, 2), np.int32) if pts is None else np.asarray(pts).reshape(-1, 2)
-    uu, vv = pts[:, 0].astype(np.int64), pts[:, 1].astype(np.int64)
+    uu, vv = _local_maxima(filt, above, r_max)
     # minimum area: above-threshold pixels in the peak's 5 x 5 neighbourhood (a local stand-in for
     # the connected region, which would need a full-frame labelling pass)
     a = 2
@@ -138,7 +177,11 @@ def detect_stars(image: np.ndarray, *, psf_sigma_px: float = 1.0, threshold_sigm
     if vv.size:
         _, first = np.unique(np.stack([vv // (r_max + 1), uu // (r_max + 1)], 1), axis=0, return_index=True)
         vv, uu = vv[np.sort(first)], uu[np.sort(first)]
-    snr_pk = filt[vv, uu] / (thr[vv, uu] / np.float32(threshold_sigma))
+    # the threshold at the peaks, as it was computed above (without the frame-sized map)
+    noise_pk = rms32[vv, uu] * np.float32(white)
+    if np.ndim(scale):
+        noise_pk = noise_pk * np.asarray(scale, np.float32)[vv, uu]
+    snr_pk = filt[vv, uu] / noise_pk
     order = np.argsort(-snr_pk, kind="stable")
     vv, uu, snr_pk = vv[order], uu[order], snr_pk[order]
     flags = np.zeros(vv.size, np.int32)

@@ -23,7 +23,7 @@ class MeasuredImage:
 
     Attributes
     ----------
-    data : ndarray (H, W) float64
+    data : ndarray (H, W) float64, or a simulated 8- or 16-bit ADC's own uint8 / uint16 counts
         Pixel values (ADU for FITS; 0-255 or 0-65535 for 8/16-bit files).
     gain_e_per_adu : float or None
         From the FITS ``GAIN`` card when present (then photon noise enters the weights).

@@ -315,7 +315,10 @@ def measure_stellar(image: MeasuredImage, team: Scene, catalog: Catalog, *, sett
 def stellar_image(rendered: StarRender, scene: Scene) -> MeasuredImage:
     """A rendered frame as the measuring stage receives it (ADU, the detector's gain and saturation)."""
     d = scene.detector
-    return MeasuredImage(rendered.adu.astype(np.float64), d.gain_e_per_adu, saturation_adu(d), {})
+    # the ADC's own counts: an 8- or 16-bit image is measured as it is (no float copy of the frame; every stage
+    # reads windows or converts as it goes), a deeper one as float64
+    data = rendered.adu if rendered.adu.dtype in (np.uint8, np.uint16) else rendered.adu.astype(np.float64)
+    return MeasuredImage(data, d.gain_e_per_adu, saturation_adu(d), {})
 
 
 def true_rows(ids, rendered: StarRender) -> np.ndarray:
@@ -356,7 +359,7 @@ def simulate_stellar(scene: Scene, catalog: Catalog | None = None, *, epsf=None)
 
         epsf = calibrate_psf(scene, catalog)
     t0 = time.perf_counter()
-    rendered = render_star_field(scene, catalog)
+    rendered = render_star_field(scene, catalog, expected=False)
     t1 = time.perf_counter()
     image = stellar_image(rendered, scene)
     if scene.measure.oracle:

@@ -47,8 +47,9 @@ class StarRender:
         Things the user should know (e.g. "no star above the magnitude limit").
     variant : str or None
         The Mitsuba variant (None for the analytic renderer).
-    expected_e : ndarray (H, W)
-        The noise-free expected electrons (stars + sky) before the detector.
+    expected_e : ndarray (H, W) float32
+        The noise-free expected electrons (stars + sky) before the detector (float32, 6e-8 relative: the
+        detector drew from the float64 image; a frame kept in float64 is 134 MB at 4096^2).
     """
 
     adu: np.ndarray
@@ -108,8 +109,10 @@ def render_expected(scene: Scene, fm: ForwardModel, wide: FieldStars, flux_e, tr
     return expected, None
 
 
-def render_star_field(scene: Scene, catalog: Catalog, *, noise: bool = True) -> StarRender:
-    """Render a stellar scene (analytic or Mitsuba, per ``scene.render.renderer``) through the detector."""
+def render_star_field(scene: Scene, catalog: Catalog, *, noise: bool = True, expected: bool = True) -> StarRender:
+    """Render a stellar scene (analytic or Mitsuba, per ``scene.render.renderer``) through the detector.
+
+    ``expected`` False leaves ``expected_e`` out (a campaign's trial does not need it: 67 MB at 4096^2)."""
     if scene.scene.kind != "stellar":
         raise SceneError('a terrain scene is rendered by `stellarframe render` (pipeline/terrain.py), not as a star field',
                          file=scene.source, table="scene", key="kind")
@@ -138,9 +141,11 @@ def render_star_field(scene: Scene, catalog: Catalog, *, noise: bool = True) -> 
         # cos^4 of the angle between the sensor-side ray and the axis (the sensor applies the same)
         rays = cam.rays(wide.u_px, wide.v_px)
         flux = flux * rays[:, 2] ** 4
-    expected, variant = render_expected(scene, fm, wide, flux, true_stars=true, psf=psf)
+    expected_e, variant = render_expected(scene, fm, wide, flux, true_stars=true, psf=psf)
     rng = np.random.default_rng(scene.scene.seed) if noise else None
-    det = apply_detector(expected, d, rng, noise=noise)
+    det = apply_detector(expected_e, d, rng, noise=noise)
+    kept = expected_e.astype(np.float32) if expected else None
+    del expected_e
     inside = cam.inside(wide.u_px, wide.v_px)
     idx = np.nonzero(inside)[0]
     field = FieldStars(wide.stars.take(idx), wide.apparent[idx], wide.u_px[idx], wide.v_px[idx],
@@ -155,4 +160,4 @@ def render_star_field(scene: Scene, catalog: Catalog, *, noise: bool = True) -> 
     if idx.size == 0:
         notes.append(f"no catalogue star brighter than Hp {scene.sky.magnitude_limit} falls in the field: "
                      "the image holds sky and noise only")
-    return StarRender(det.adu, star_truth(field, flux[idx], sat), field, fm, notes, variant, expected)
+    return StarRender(det.adu, star_truth(field, flux[idx], sat), field, fm, notes, variant, kept)

@@ -1,0 +1,32 @@
+"""Detection (measure/detect.py): the local maxima are those of the dilation formulation."""
+
+import cv2
+import numpy as np
+import pytest
+
+from stellarframe.measure.detect import PEAK_CHUNK, _local_maxima
+
+
+@pytest.mark.parametrize("r", [1, 2, 3])
+def test_local_maxima_equal_the_dilation_formulation(r, monkeypatch):
+    """``filt >= cv2.dilate(filt, box)`` masked by the threshold (OpenCV's dilation ignores the border) against
+    the windows around the candidates: plateaus, the image's edges and corners, chunked passes."""
+    import stellarframe.measure.detect as detect
+
+    rng = np.random.default_rng(r)
+    f = rng.normal(size=(300, 420)).astype(np.float32)
+    f[100:104, 200:204] = 9.0   # a plateau: every pixel of it is a maximum
+    f[0, 5] = f[299, 419] = f[0, 0] = 8.0
+    above = cv2.compare(f, np.full_like(f, 1.0), cv2.CMP_GE)
+    dil = cv2.dilate(f, np.ones((2 * r + 1, 2 * r + 1), np.uint8))
+    ref = np.asarray(cv2.findNonZero(cv2.bitwise_and(above, cv2.compare(f, dil, cv2.CMP_GE)))).reshape(-1, 2)
+    monkeypatch.setattr(detect, "PEAK_CHUNK", 997)  # several passes, the last one short
+    u, v = _local_maxima(f, above, r)
+    assert len(u) > 100 and np.array_equal(ref[:, 0], u) and np.array_equal(ref[:, 1], v)
+    assert PEAK_CHUNK >= 1 << 16
+
+
+def test_no_pixel_above_the_threshold_gives_no_peak():
+    f = np.zeros((20, 30), np.float32)
+    u, v = _local_maxima(f, np.zeros((20, 30), np.uint8), 2)
+    assert u.size == 0 and v.size == 0
