@@ -5,6 +5,10 @@ expected charge; photo-electrons and sky ~ Poisson(expected); the well
 saturates at ``full_well_e``; read noise ~ Normal(0, read_noise_e) is added; divide by the gain,
 add the bias; round and clip to the ADC range [0, 2^bits - 1].
 
+Where most of the frame is a flat sky (its pixels' expected charge the frame's minimum, exactly), those
+pixels draw their ADU from the exact distribution of that chain at the sky level (:func:`sky_distribution`:
+one uniform deviate and a table look-up each); the rest take the general path above.
+
 The frame is converted in blocks of ``NOISE_BLOCK_ROWS`` rows on a thread pool (NumPy's generators
 and ufuncs release the GIL): each block draws from its own generator, seeded from the caller's, so
 the image depends on the seed and the block layout only, never on the number of cores; and no
@@ -21,7 +25,8 @@ import numpy as np
 
 from stellarframe.scenes.model import Detector
 
-__all__ = ["saturation_adu", "apply_detector", "DetectorResult", "adu_dtype", "NOISE_BLOCK_ROWS", "thread_budget"]
+__all__ = ["saturation_adu", "apply_detector", "DetectorResult", "adu_dtype", "NOISE_BLOCK_ROWS", "thread_budget",
+           "sky_distribution", "SkyDistribution"]
 
 #: rows per block of the detector's conversion (a 2048-wide block of 128 rows: 2 MB of float64, in cache)
 NOISE_BLOCK_ROWS = 128
@@ -94,10 +99,12 @@ def apply_detector(expected_e: np.ndarray, det: Detector, rng: np.random.Generat
     saturated = np.empty(expected_e.shape, bool)
     starts = range(0, expected_e.shape[0], NOISE_BLOCK_ROWS)
     seeds = (rng.integers(0, 2**63, size=len(starts)) if noise else np.zeros(len(starts), np.int64)).tolist()
+    sky = sky_distribution(expected_e, det) if noise else None
 
     def convert(i0: int, seed: int) -> None:
         rows = slice(i0, i0 + NOISE_BLOCK_ROWS)
-        _convert_block(expected_e[rows], det, np.random.default_rng(seed) if noise else None, adu[rows], saturated[rows])
+        _convert_block(expected_e[rows], det, np.random.default_rng(seed) if noise else None, adu[rows], saturated[rows],
+                       sky)
 
     workers = min(len(starts), thread_budget())
     if workers > 1:
@@ -120,9 +127,104 @@ def thread_budget() -> int:
         return cores
 
 
+@dataclass(frozen=True)
+class SkyDistribution:
+    """The exact distribution of a pixel's ADU where the expected charge is the frame's sky level and nothing
+    else: ``values_adu`` (K,) with cumulative probabilities ``cdf`` (K,), and a guide table over ``GUIDE_BINS``
+    equal bins of the unit interval (``guide_lo``, ``guide_hi`` (GUIDE_BINS,): the first and last index an
+    inverse-CDF draw in that bin can take)."""
+
+    level_e: float
+    values_adu: np.ndarray
+    cdf: np.ndarray
+    guide_lo: np.ndarray
+    guide_hi: np.ndarray
+
+    def sample(self, u: np.ndarray) -> np.ndarray:
+        """ADU for uniform deviates ``u`` in [0, 1) by inversion: the guide bin's index where its range is one
+        value (all but ~K / GUIDE_BINS of the draws), a search of the CDF where it is not."""
+        b = (u * GUIDE_BINS).astype(np.intp)
+        idx = self.guide_lo[b]
+        split = np.flatnonzero(idx != self.guide_hi[b])
+        if split.size:
+            flat = idx.reshape(-1)
+            flat[split] = np.searchsorted(self.cdf, u.reshape(-1)[split], side="right")
+        return self.values_adu[idx]
+
+
+#: guide-table bins of a sky distribution (K ~ 100-1000 values: a draw needs a search in ~1 % of pixels or less)
+GUIDE_BINS = 1 << 16
+#: Poisson and read-noise support kept, in their sigmas (the mass beyond is below 1e-30)
+SUPPORT_SIGMAS = 12.0
+#: a sky table is used when it describes at least this fraction of the frame's pixels
+SKY_TABLE_MIN_FRACTION = 0.5
+
+
+def sky_distribution(expected_e: np.ndarray, det: Detector) -> SkyDistribution | None:
+    """The distribution of the ADU of the frame's sky pixels (those whose expected charge is exactly the frame's
+    minimum), or None where the frame has no such majority (a vignetted or graded sky) or the sky could
+    saturate (then every pixel takes the general path).
+
+    Why: photon noise, read noise, gain, bias and rounding of a pixel of expected charge lambda give a fixed
+    discrete distribution of ADU, P(a) = sum_k Poisson(k; lambda) P(rint((k + N(0, read^2)) / gain + bias) = a),
+    so a sky pixel needs one uniform deviate and a table look-up instead of a Poisson and a normal deviate
+    (NumPy's Poisson sampler was 0.6 s of a 4096^2 frame's 1 s); the lit pixels take the general path. No
+    library samples this convolution; the table is computed here from SciPy's Poisson and normal laws.
+    """
+    from scipy import stats
+
+    level = float(expected_e.min())
+    if level <= 0 or np.count_nonzero(expected_e == level) < SKY_TABLE_MIN_FRACTION * expected_e.size:
+        return None
+    g, b, rn = det.gain_e_per_adu, det.bias_adu, det.read_noise_e
+    spread = SUPPORT_SIGMAS * (np.sqrt(level) + 1.0)
+    k = np.arange(max(0, int(np.floor(level - spread))), int(np.ceil(level + spread)) + 1)
+    top = 2**det.bits - 1
+    if k[-1] >= det.full_well_e:
+        return None
+    pk = stats.poisson.pmf(k, level)
+    lo_adu = int(np.floor((k[0] - SUPPORT_SIGMAS * rn) / g + b)) - 1
+    hi_adu = int(np.ceil((k[-1] + SUPPORT_SIGMAS * rn) / g + b)) + 1
+    if hi_adu >= top:
+        return None
+    a = np.arange(lo_adu, hi_adu + 1)
+    if rn > 0:
+        # P(rint(x) = a) = P(a - 1/2 <= x < a + 1/2) for a continuous x = (k + N) / g + b
+        edges = ((np.r_[a - 0.5, a[-1] + 0.5] - b) * g)[None, :] - k[:, None]
+        cum = stats.norm.cdf(edges / rn)
+        pa = pk @ np.diff(cum, axis=1)
+    else:
+        # no read noise: x = k / g + b exactly, rounded as the general path rounds it (np.rint: half to even)
+        pa = np.bincount(np.rint(k / g + b).astype(np.int64) - lo_adu, weights=pk, minlength=a.size)
+    if lo_adu < 0:  # the ADC's floor: what rounds below 0 reads 0, as np.clip makes it in the general path
+        pa = np.r_[pa[:-lo_adu].sum() + pa[-lo_adu], pa[-lo_adu + 1:]]
+        a = a[-lo_adu:]
+    cdf = np.cumsum(pa / pa.sum())
+    cdf[-1] = 1.0
+    grid = np.arange(GUIDE_BINS + 1) / GUIDE_BINS
+    ss = np.searchsorted(cdf, grid, side="right")
+    return SkyDistribution(level, a, cdf, ss[:-1], np.minimum(ss[1:], a.size - 1))
+
+
 def _convert_block(expected_e: np.ndarray, det: Detector, rng: np.random.Generator | None, adu_out: np.ndarray,
-                   saturated_out: np.ndarray) -> None:
-    """One block of rows: expected e- (h, W) -> ADU and the saturation flags, written into the outputs."""
+                   saturated_out: np.ndarray, sky: SkyDistribution | None = None) -> None:
+    """One block of rows: expected e- (h, W) -> ADU and the saturation flags, written into the outputs (with
+    ``sky``: its pixels from the sky's table, the others by the general path)."""
+    if sky is None or rng is None:
+        adu_out[...], saturated_out[...] = _general(expected_e, det, rng)
+        return
+    adu_out[...] = sky.sample(rng.random(expected_e.shape))
+    saturated_out[...] = False
+    lit = np.flatnonzero(expected_e.reshape(-1) != sky.level_e)
+    if lit.size:
+        a, sat = _general(expected_e.reshape(-1)[lit], det, rng)
+        adu_out.reshape(-1)[lit] = a
+        saturated_out.reshape(-1)[lit] = sat
+
+
+def _general(expected_e: np.ndarray, det: Detector, rng: np.random.Generator | None) -> tuple[np.ndarray, np.ndarray]:
+    """Expected e- (any shape) -> (ADU as whole float64 values, saturated): Poisson, the well, read noise, gain
+    and bias, rounding, the ADC's range."""
     if rng is not None:
         e = rng.poisson(expected_e).astype(np.float64)
     else:
@@ -136,6 +238,6 @@ def _convert_block(expected_e: np.ndarray, det: Detector, rng: np.random.Generat
     e += det.bias_adu
     top = float(2**det.bits - 1)
     np.rint(e, out=e)
-    np.logical_or(well, e >= top, out=saturated_out)
+    saturated = well | (e >= top)
     np.clip(e, 0.0, top, out=e)
-    adu_out[...] = e
+    return e, saturated

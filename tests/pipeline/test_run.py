@@ -161,6 +161,11 @@ def test_a_field_with_no_star_renders_sky_only(tmp_path, capsys):
     assert len(read_csv(out / "truth.csv")["id"]) == 0
 
 
+#: how closely two iterations of one adjustment from different starting attitudes agree, in stated sigmas
+#: (measured: 1.5e-7 of the swing's sigma, 3e-9 of the chi-square)
+SAME_SOLUTION_SIGMAS = 1e-6
+
+
 def test_truth_leak_guard_measure_and_adjust_from_the_image_alone(tmp_path, qian_runs):
     """Render, keep only the image (every truth file deleted), then measure and adjust from the image and
     the scene file: the same solution as ``run``, which proves that no measuring or adjusting stage reads
@@ -181,9 +186,15 @@ def test_truth_leak_guard_measure_and_adjust_from_the_image_alone(tmp_path, qian
     s_run = json.loads((a / "solution.json").read_text())
     s = json.loads((m / "solution.json").read_text())
     assert "truth" not in s  # no truth file was there to score against
-    for k in ("ra_deg", "dec_deg", "swing_deg"):
-        assert s[k] == pytest.approx(s_run[k], abs=1e-12), k
-    assert s["n_stars"] == s_run["n_stars"] and s["chi2"] == pytest.approx(s_run["chi2"], rel=1e-9)
+    # the same adjustment of the same stars, iterated from another start (``adjust`` from the scene's a-priori
+    # attitude, ``run`` from the identification's) to a step below 1e-13 rad: the solutions agree to that
+    # convergence, SAME_SOLUTION_SIGMAS of their stated sigmas, where reading the truth would move them by ~1
+    sig = s_run["sigma_arcsec"]
+    cos_dec = np.cos(np.radians(s_run["dec_deg"]))
+    for k, sigma_deg in (("ra_deg", sig["ra"] / 3600 / cos_dec), ("dec_deg", sig["dec"] / 3600),
+                         ("swing_deg", sig["swing"] / 3600)):
+        assert abs(s[k] - s_run[k]) <= SAME_SOLUTION_SIGMAS * sigma_deg, (k, s[k] - s_run[k], sigma_deg)
+    assert s["n_stars"] == s_run["n_stars"] and s["chi2"] == pytest.approx(s_run["chi2"], rel=SAME_SOLUTION_SIGMAS)
 
 
 #: docs/targets.md, Identification: from a prior this far off, this share of the stars identified from the

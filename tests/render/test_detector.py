@@ -96,3 +96,54 @@ def test_saturation_is_flagged_at_the_well_and_the_adc_top(noise):
     assert r.adu.dtype == np.uint16 and r.adu.max() <= 4095
     if not noise:  # the expected values, quantised
         assert r.adu[NOISE_BLOCK_ROWS + 3, 7] == 900 and r.adu[0, 0] == 100
+
+
+@pytest.mark.parametrize("read_noise_e, gain", [(5.0, 2.0), (0.0, 1.0), (0.0, 2.0), (8.0, 0.5)])
+def test_the_sky_table_draws_what_the_general_path_draws(read_noise_e, gain):
+    """A flat sky takes the table (render/detector.py, sky_distribution); the same sky moved by 1e-9 e- per pixel
+    (no majority at its minimum) takes the general path, Poisson then normal deviates. Their ADU histograms
+    are one distribution (two-sample chi-square over the bins both fill, p > ALPHA), and gain 2 without
+    read noise rounds half-counts to even in both."""
+    det = _detector(read_noise_e=read_noise_e, gain_e_per_adu=gain, bias_adu=50.0)
+    shape = (2 * NOISE_BLOCK_ROWS, 512)
+    flat = np.full(shape, 60.0)
+    assert detector_module.sky_distribution(flat, det) is not None
+    graded = flat + 1e-9 * np.arange(flat.size).reshape(shape)
+    assert detector_module.sky_distribution(graded, det) is None
+    a = apply_detector(flat, det, np.random.default_rng(1)).adu.astype(np.int64).ravel()
+    b = apply_detector(graded, det, np.random.default_rng(2)).adu.astype(np.int64).ravel()
+    lo = min(a.min(), b.min())
+    ha, hb = np.bincount(a - lo), np.bincount(b - lo)
+    n = max(ha.size, hb.size)
+    ha, hb = np.pad(ha, (0, n - ha.size)), np.pad(hb, (0, n - hb.size))
+    use = (ha + hb) >= 10
+    assert stats.chi2_contingency(np.stack([ha[use], hb[use]])).pvalue > ALPHA
+
+
+def test_lit_pixels_take_the_general_path_beside_the_sky_table():
+    """A star's pixels (5000 e-) among a flat sky: the sky still takes the table, the lit pixels get their own
+    Poisson + read noise (mean and variance within their bands), and a lit pixel beyond the well is flagged."""
+    det = _detector(read_noise_e=4.0, gain_e_per_adu=1.0, full_well_e=20000.0)
+    expected = np.full((3 * NOISE_BLOCK_ROWS, 256), 30.0)
+    expected[10:200:2, 7:250:3] = 5000.0
+    expected[300, 100] = 50000.0
+    assert detector_module.sky_distribution(expected, det) is not None
+    r = apply_detector(expected, det, np.random.default_rng(8))
+    lit = r.adu[10:200:2, 7:250:3].astype(float).ravel()
+    n = lit.size
+    var = 5000.0 + 16.0 + 1.0 / 12.0
+    assert abs(lit.mean() - 5000.0) <= Z * np.sqrt(var / n)
+    lo, hi = (var * stats.chi2.ppf(q, n - 1) / (n - 1) for q in (ALPHA / 2, 1 - ALPHA / 2))
+    assert lo <= lit.var(ddof=1) <= hi
+    assert r.saturated[300, 100] and r.saturated.sum() == 1
+    sky = r.adu[320:].astype(float)  # no lit pixel below row 300
+    assert abs(sky.mean() - 30.0) <= Z * np.sqrt((30.0 + 16.0 + 1 / 12) / sky.size)
+
+
+def test_a_sky_that_could_saturate_takes_the_general_path():
+    det = _detector(read_noise_e=2.0, gain_e_per_adu=1.0, full_well_e=1000.0)
+    assert detector_module.sky_distribution(np.full((64, 64), 990.0), det) is None
+    assert detector_module.sky_distribution(np.full((64, 64), 100.0), det) is not None
+    # an ADC that the sky's spread could reach takes the general path too
+    assert detector_module.sky_distribution(np.full((64, 64), 100.0), _detector(read_noise_e=2.0, bits=8,
+                                                                                 gain_e_per_adu=0.5)) is None
