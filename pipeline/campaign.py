@@ -179,10 +179,19 @@ def run_batch(base: Scene, specs: list, mode: str, epsfs: dict | None = None) ->
                 timings = {**r.timings, "time_trial_s": time.perf_counter() - t0}
         except (StellarframeInputError, AttitudeError) as exc:
             # a frame the chain cannot solve is a result of the campaign, not the end of it
-            rows.append(_failed_row(trial, seed, point, mode, str(exc).splitlines()[0][:300]))
+            rows.append({**_failed_row(trial, seed, point, mode, str(exc).splitlines()[0][:300]),
+                         "resource_peak_rss_mb": _peak_rss_mb()})
             continue
-        rows.append(_row(rec, trial, seed, point, timings))
+        rows.append({**_row(rec, trial, seed, point, timings), "resource_peak_rss_mb": _peak_rss_mb()})
     return rows
+
+
+def _peak_rss_mb() -> float:
+    """The worker process's peak resident memory so far (MB): a trial's row records it, as its time, so that a
+    campaign states what a worker needs (Linux reports ru_maxrss in KiB)."""
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def _write_json_atomic(path: Path, obj) -> None:
@@ -338,6 +347,9 @@ def summarise(out: Path, base: Scene, expected: int, keys: list[str], *, wall_s:
         pt["m0_um_median"] = float(np.median([r["m0_um"] for r in rs]))
         times = [r["time_trial_s"] for r in rs]
         pt["time_trial_s_median"] = float(np.median(times))
+        # the most a worker held (rows of a campaign resumed from an older version may lack the column)
+        rss = [float(v) for v in (r.get("resource_peak_rss_mb") for r in all_rs) if v is not None and v == v]
+        pt["worker_peak_rss_mb_max"] = max(rss) if rss else float("nan")
         summary["points"].append(pt)
     summary["failed_tests"] = [f"{', '.join(f'{k}={v}' for k, v in p['parameters'].items()) or 'nominal'}: {t}"
                                for p in summary["points"] for t in p["failed_tests"]]

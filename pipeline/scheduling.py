@@ -11,14 +11,15 @@ from stellarframe.scenes.errors import StellarframeInputError
 
 __all__ = ["dask_client", "progress_bar", "run_on_dask", "WORKER_MALLOC_ENV", "single_threaded_opencv"]
 
-#: glibc's allocator in the local cluster's workers: keep what a trial frees for the next. A whole 4096^2
-#: frame's trial allocates and frees ~1 GB of frame-sized arrays (134 MB each in float64, above glibc's
-#: 32 MiB mmap ceiling, so each is a fresh mapping), and Dask's own worker default (MALLOC_TRIM_THRESHOLD_
-#: = 65536, the ``distributed.nanny.pre-spawn-environ`` setting) hands the rest back at once: every trial
-#: faults the same memory in again. On the 2-core VM of docs/targets.md that cost 57 us a page, 10 s of
-#: system time over 8 trials, and doubled a trial's time (1.2 -> 2.3 s median); with the heap kept
-#: (mmap off, trimming only above 4 GiB, one arena: a task runs on a worker thread, whose own arena could
-#: not hold a 134 MB block without mmap) the peak RSS is the same (~1 GB) and stays allocated between trials.
+#: glibc's allocator in the local cluster's workers: keep what a trial frees for the next. Dask's own worker
+#: default (MALLOC_TRIM_THRESHOLD_ = 65536, the ``distributed.nanny.pre-spawn-environ`` setting) hands freed
+#: memory back at once and, being set, switches off glibc's dynamic mmap threshold: every array above 128 KiB
+#: is a fresh mapping, faulted in page by page, and a whole 4096^2 frame's trial makes hundreds (on the 2-core
+#: VM of docs/targets.md a page fault cost ~57 us). Measured there (scenes/qian-stellar.toml, whole frames,
+#: 2 workers; campaign.json's time_trial_s_median and worker_peak_rss_mb_max): Dask's default 2.1 s a trial at
+#: 632 MB (8 trials); glibc's own defaults 1.08 s at 736 MB (400 trials, 1.71 trials/s); the heap kept (mmap
+#: off, trimming only above 4 GiB, one arena: a task runs on a worker thread, whose own arena could not hold a
+#: 67 MB block without mmap) 0.83 s (400 trials, 2.22 trials/s) at 847 MB.
 WORKER_MALLOC_ENV = (("MALLOC_MMAP_MAX_", "0"), ("MALLOC_TRIM_THRESHOLD_", str(4 * 2**30)), ("MALLOC_ARENA_MAX", "1"))
 
 

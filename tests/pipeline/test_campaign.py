@@ -134,7 +134,7 @@ def test_same_command_twice_gives_identical_rows_apart_from_timings(tmp_path):
     a, b = outs
     assert set(a) == set(b)
     for col in a:
-        if not col.startswith("time_"):
+        if not col.startswith(("time_", "resource_")):  # what the machine spent, not what was computed
             assert a[col] == b[col], col
     assert len(a["trial"]) == 12 and "sky_magnitude_limit" in a
 
