@@ -31,11 +31,11 @@ import numpy as np
 from stellarframe.scenes.errors import StellarframeInputError
 from stellarframe.scenes.frame_geometry import collinearity_plate_mm
 from stellarframe.scenes.rotations import gopss_R, gopss_angles, rotvec_matrix
-from .gauss_helmert import ConditionBlock, Prior, Solution, solve
+from .gauss_helmert import ConditionBlock, Prior, Solution, group_covariances, solve
 from .orbit import ELEMENT_STEPS
 
 __all__ = ["FrameDesign", "Observations", "build_and_solve", "assemble", "simulate_observations", "angles_jacobian_rotvec",
-           "SOURCES"]
+           "source_covariances", "SOURCES"]
 
 _I1, _I2 = np.eye(1), np.eye(2)
 
@@ -280,6 +280,42 @@ def assemble(design: FrameDesign, obs: Observations) -> dict:
     scale[an] = 1e-7
     return {"blocks": blocks, "priors": priors, "x0": x0, "X0": X0,
             "options": {"scale": scale, "linearise": linearise, "tol": 1e-3, "tol_points": 1e-4}}
+
+
+def _source_of_prior(name: str) -> str:
+    """Which of :data:`SOURCES` a prior of :func:`assemble` constrains (by its name there)."""
+    if name == "camera calibration":
+        return "calibration"
+    if name == "orbit elements" or name.startswith("ephemeris"):
+        return "orbit"
+    if name == "stellar attitude":
+        return "attitude"
+    if name.startswith("control"):
+        return "control"
+    raise ValueError(f"prior {name!r} has no error source")
+
+
+def source_covariances(design: FrameDesign, obs: Observations, solution: Solution) -> dict:
+    """Each error source's share of the adjustment's covariance (adjust/gauss_helmert.py ``group_covariances``,
+    linearised at ``solution``): per source of :data:`SOURCES` that the adjustment holds, ``(cov_global (n1,
+    n1), cov_points (n_points, 3, 3))``, a-priori units. The shares add up to the solution's covariance; each
+    is what that source alone contributes at the whole adjustment's weights (GOPSS 3.4.2's single-model
+    analysis)."""
+    parts = assemble(design, obs)
+    n_obs = len(design.visible)
+    src_b = ["image"] * n_obs + ["altimeter"] * (len(parts["blocks"]) - n_obs)
+    src_p = [_source_of_prior(p.name) for p in parts["priors"]]
+    groups = {s: ([i for i, b in enumerate(src_b) if b == s], [i for i, q in enumerate(src_p) if q == s])
+              for s in SOURCES if s in src_b or s in src_p}
+    _, shares = group_covariances(parts["blocks"], parts["priors"], solution.x_global, solution.points, groups,
+                                  linearise=parts["options"]["linearise"])
+    n1 = solution.x_global.size
+    npts = solution.points.shape[0]
+    out = {}
+    for s, C in shares.items():
+        pts = np.array([C[n1 + 3 * p:n1 + 3 * p + 3, n1 + 3 * p:n1 + 3 * p + 3] for p in range(npts)]).reshape(npts, 3, 3)
+        out[s] = (C[:n1, :n1], pts)
+    return out
 
 
 def _intersect(design, x1, fr, pt, photo, n_pts):

@@ -36,7 +36,7 @@ from scipy import stats
 
 from stellarframe.scenes.errors import StellarframeInputError
 
-__all__ = ["ConditionBlock", "Prior", "Solution", "solve", "normal_step", "check_covariance"]
+__all__ = ["ConditionBlock", "Prior", "Solution", "solve", "normal_step", "check_covariance", "group_covariances"]
 
 
 @dataclass
@@ -245,8 +245,39 @@ def normal_step(blocks, priors, x_global, points, *, dense: bool = False, linear
     return (_dense if dense else _schur)(N11, C1, N12, N22, C2, covariance=True)
 
 
-def _dense(N11, C1, N12, N22, C2, *, covariance: bool):
-    """The full normal equations (for tests of the partitioned solution)."""
+def group_covariances(blocks, priors, x_global, points, groups: dict, *, linearise: Callable | None = None
+                      ) -> tuple[np.ndarray, dict]:
+    """Each group of observations' and constraints' share of the solution's covariance, linearised at
+    (``x_global``, ``points``): ``groups`` maps a name to ``(block indices, prior indices)``; with
+    ``W = (A Sigma_l A')^-1`` the solution moves by ``-N^-1 B' W A dl`` for an error ``dl`` of a block's
+    observations (eq. 3.38-3.39, 3.48-3.49) and by ``N^-1 W_p dx_p`` for an error of a prior, so a group g
+    contributes ``N^-1 N_g N^-1`` with ``N_g = sum_g B' W B (+ W_p)``, its own part of N. The groups' shares add
+    up to ``N^-1`` when they cover every block and prior once. GOPSS 3.4.2's single-model analysis is this
+    split: each error source on alone, at the weights of the whole adjustment.
+
+    Returns the full covariance ``N^-1`` (n, n) (globals first, then each point's 3) and per group its share
+    (n, n); a-priori (sigma0 = 1) units. Dense: n = globals + 3 points, a few hundred at most here."""
+    x1 = np.asarray(x_global, float)
+    X = np.asarray(points, float).reshape(-1, 3)
+    l_hat = [b.l_obs.copy() for b in blocks]
+
+    evals = linearise(l_hat, x1, X) if linearise is not None else None  # one linearisation for every group
+
+    def part(bi, pi):
+        bi = list(bi)
+        sub = None if evals is None else (lambda *_: [evals[i] for i in bi])
+        N11, _, N12, N22, _, _ = _normals([blocks[i] for i in bi], [priors[i] for i in pi], x1, X,
+                                          [l_hat[i] for i in bi], sub)
+        return _full_normals(N11, N12, N22, np.zeros(N11.shape[0]), np.zeros((N22.shape[0], 3)))[0]
+
+    Ninv = _equilibrated_inverse(part(range(len(blocks)), range(len(priors))))
+    shares = {name: Ninv @ part(bi, pi) @ Ninv for name, (bi, pi) in groups.items()}
+    return Ninv, shares
+
+
+def _full_normals(N11, N12, N22, C1, C2):
+    """The full normal matrix (n, n) and right-hand side (n,) from the partitioned parts (globals first, then
+    each point's 3)."""
     n1, npts = N11.shape[0], N22.shape[0]
     n = n1 + 3 * npts
     N = np.zeros((n, n))
@@ -259,11 +290,23 @@ def _dense(N11, C1, N12, N22, C2, *, covariance: bool):
         N[s, :n1] = N12[p].T
         N[s, s] = N22[p]
         C[s] = C2[p]
+    return N, C
+
+
+def _equilibrated_inverse(N):
+    """N^-1 through the unit-diagonal D N D (metres next to radians span 20 decades)."""
     D = 1.0 / np.sqrt(np.maximum(np.diag(N), 1e-300))
     try:
-        Ninv = D[:, None] * np.linalg.inv(N * D[:, None] * D[None, :]) * D[None, :]
+        return D[:, None] * np.linalg.inv(N * D[:, None] * D[None, :]) * D[None, :]
     except np.linalg.LinAlgError:
         raise StellarframeInputError("singular geometry: the normal matrix is singular") from None
+
+
+def _dense(N11, C1, N12, N22, C2, *, covariance: bool):
+    """The full normal equations (for tests of the partitioned solution)."""
+    n1, npts = N11.shape[0], N22.shape[0]
+    N, C = _full_normals(N11, N12, N22, C1, C2)
+    Ninv = _equilibrated_inverse(N)
     d = -Ninv @ C
     d1, d2 = d[:n1], d[n1:].reshape(npts, 3)
     if not covariance:

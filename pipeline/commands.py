@@ -640,8 +640,11 @@ def _mission_from_products(args) -> int:
 
 
 def cmd_mission(args) -> int:
-    from .mission import fly, single_model_analysis
+    from stellarframe.adjust.frame_adjustment import simulate_observations
+
+    from .mission import fly
     from .mission_campaign import COORDS, FT_PER_M, run_mission_campaign
+    from .single_model import single_model_analysis
     from .mission_report import write_mission_report
     from .triangulate import run_triangulation, solution_record
 
@@ -667,7 +670,11 @@ def cmd_mission(args) -> int:
         run = score(measure_and_adjust(products, cat, sigma_sys), products, truth, extras, budget)
     else:
         run = fly(scene)
-    _, _, _, geo = run_triangulation(scene)
+    geo_design, geo_sol, _, geo = run_triangulation(scene)
+    # the geometric simulation's single-model shares (its design's stated sigmas; exact observations: the shares
+    # depend on the weights and the geometry only)
+    geo["single_model"] = single_model_analysis(
+        geo_design, simulate_observations(geo_design, np.random.default_rng(0), sources=()), geo_sol, scored=False)[0]
     campaign = None
     if args.trials:
         campaign = run_mission_campaign(scene, Path(args.out), args.trials, scheduler=args.scheduler,
@@ -680,10 +687,11 @@ def cmd_mission(args) -> int:
     sol_rec = solution_record(run.design, run.solution, summary, None)
     sol_rec["mission"] = rec
     sol_rec["knowledge"] = rec["knowledge"]
-    sol_rec["single_model"] = single_model_analysis(run)
+    sol_rec["single_model"] = rec["single_model"]
     sol_rec["geometric_simulation"] = {"command": "stellarframe triangulate", "landmark_sigma_m": geo["landmark_sigma_m"],
                                        "sigma_image_um": scene.adjustment.sigma_image_um,
-                                       "sigma_stellar_arcsec": scene.adjustment.sigma_stellar_arcsec}
+                                       "sigma_stellar_arcsec": scene.adjustment.sigma_stellar_arcsec,
+                                       "single_model": geo["single_model"]}
     with out as stage:
         write_json(stage / "solution.json", sol_rec)
         write_csv(stage / "landmarks.csv", run.landmarks)
@@ -696,7 +704,7 @@ def cmd_mission(args) -> int:
                                                          inputs={"trials": args.trials or 0,
                                                                  "knowledge": rec["knowledge"]}))
         write_mission_report(stage, scene, rec, run.landmarks, None if campaign is None else campaign["summary"],
-                             geo["landmark_sigma_m"], sol_rec["single_model"],
+                             sol_rec["geometric_simulation"], sol_rec["single_model"],
                              None if campaign is None else campaign["rows"])
         if products is not None:
             from .mission_products import write_products
@@ -709,9 +717,9 @@ def cmd_mission(args) -> int:
     for k in COORDS:
         print(f"  {k:6s} rms error {np.sqrt(np.mean(c[f'error_{k}_m'] ** 2)):7.2f} m, predicted sigma "
               f"{np.sqrt(np.mean(c[f'sigma_{k}_m'] ** 2)):7.2f} m ({np.sqrt(np.mean(c[f'sigma_{k}_m'] ** 2)) * FT_PER_M:.1f} ft)")
-    print("single-model analysis (rms landmark error, m / ft): " + "; ".join(
-        f"{g}: " + ", ".join(f"{k} {v['rms_m'][k]:.1f} / {v['rms_ft'][k]:.0f}" for k in COORDS)
-        for g, v in sol_rec["single_model"]["groups"].items()))
+    print("single-model analysis, predicted rms landmark error m (this flight's error with that group alone): "
+          + "; ".join(f"{g}: " + ", ".join(f"{k} {v['predicted']['m'][k]:.1f} ({v['flight_error']['m'][k]:.1f})"
+                                           for k in COORDS) for g, v in sol_rec["single_model"]["groups"].items()))
     if campaign is not None:
         sm = campaign["summary"]
         print(f"Monte Carlo: {sm['trials_ok']} of {sm['trials']} trials")
@@ -719,6 +727,11 @@ def cmd_mission(args) -> int:
             p = sm["landmarks"][k]["pooled"]
             print(f"  {k:6s} pooled sigma ratio {p['sigma_ratio']['value']:.3f} (band {p['sigma_ratio']['band'][0]:.3f}-"
                   f"{p['sigma_ratio']['band'][1]:.3f}), bias z {p['bias_z']['value']:+.2f}")
+        for g, per in (sm.get("single_model") or {}).items():
+            print(f"  {g} share: " + ", ".join(
+                f"{k} rms {per[k]['empirical_rms_m']:.2f} / predicted {per[k]['predicted_sigma_m']:.2f} m (ratio "
+                f"{per[k]['pooled']['sigma_ratio']['value']:.3f}, z {per[k]['pooled']['bias_z']['value']:+.2f})"
+                for k in COORDS))
         for name, v in (sm.get("in_flight_calibration") or {}).items():
             if isinstance(v, dict):
                 print(f"  in-flight {name:5s} sigma ratio {v['sigma_ratio']['value']:.3f} (band "

@@ -34,7 +34,6 @@ import dataclasses
 import math
 import time
 from dataclasses import dataclass
-from types import MappingProxyType
 
 import erfa
 import numpy as np
@@ -60,11 +59,12 @@ from stellarframe.scenes.units import RAD_PER_ARCSEC
 from .budget import residual_systematics_um, simulated_distortion_calibration
 from .mission_products import MissionProducts, StellarFrame, TerrainScans
 from .stellar import measure_stellar, prior_attitude_scene, score_stellar, stellar_image, team_scene
+from .single_model import single_model_analysis
 from .triangulate import landmark_columns
 
 __all__ = ["LocalDatum", "TeamAttitude", "MissionRun", "MissionMeasured", "fly", "acquire", "measure_and_adjust", "score",
            "team_geometry", "systematic_sigma_um", "in_flight_calibration",
-           "pre_flight_distortion_sigma", "single_model_analysis", "SINGLE_MODEL_SOURCES", "stellar_attitudes",
+           "pre_flight_distortion_sigma", "stellar_attitudes",
            "CALIBRATION_POINTS", "CALIBRATION_SIGMA_UM", "POINTING_PX"]
 
 #: the pre-flight distortion calibration the team holds: points of known direction over the format, read
@@ -73,8 +73,6 @@ CALIBRATION_POINTS = 200
 CALIBRATION_SIGMA_UM = 1.0
 #: targets rendered and centroided against their truth for the mensuration term of the systematics budget
 MENSURATION_TARGETS = 8
-#: draws per error group of the single-model analysis
-SINGLE_MODEL_DRAWS = 200
 #: the operator points at a target to within this many pixels (uniform, per axis)
 POINTING_PX = 1.5
 #: window margins beyond the target's surround and the cross's arm, px
@@ -596,6 +594,13 @@ def score(measured: MissionMeasured, products: MissionProducts, truth: MissionTr
     cols = landmark_columns(design, sol)
     # where each point lies along the track, from the first station (the strip's plot)
     cols["along_track_km"] = (sol.points - design.meta["first_station"]) @ design.meta["heading_local"] / 1e3
+    # GOPSS 3.4.2's single-model analysis from this flight's pixels (pipeline/single_model.py): each group's
+    # predicted share and its own error with the other groups exact
+    single, per_point = single_model_analysis(design, obs, sol)
+    for g, v in per_point.items():
+        for c, axis in enumerate(("along", "cross", "up")):
+            cols[f"{g}_error_{axis}_m"] = v["error"][:, c]
+            cols[f"{g}_sigma_{axis}_m"] = v["sigma"][:, c]
     ii, st, an = design.layout()
     sig_g = np.sqrt(np.diag(sol.cov_global))
     ang_err = (sol.x_global[an].reshape(-1, 3) - ang_true) / RAD_PER_ARCSEC
@@ -639,7 +644,7 @@ def score(measured: MissionMeasured, products: MissionProducts, truth: MissionTr
         "case": scene.adjustment.case, "frames": nf, "landmarks": int((~truth.control).sum()),
         "control_points": int(truth.control.sum()), "observations": len(design.visible),
         "sigma0_sq": sol.sigma0_sq, "redundancy": sol.redundancy, "chi2_pvalue": sol.chi2_pvalue,
-        "iterations": sol.iterations,
+        "iterations": sol.iterations, "sigma_image_um": float(design.sigma_image_mm * 1e3),
         "orientation": [{"frame": j, "error_arcsec": dict(zip(("omega", "phi", "kappa"), ang_err[j].tolist())),
                          "sigma_arcsec": dict(zip(("omega", "phi", "kappa"), ang_sig[j].tolist())),
                          "stellar_prior_error_arcsec": dict(zip(("omega", "phi", "kappa"), prior_err[j].tolist())),
@@ -660,6 +665,7 @@ def score(measured: MissionMeasured, products: MissionProducts, truth: MissionTr
                  "sigma_systematic_um": measured.sigma_systematic_um, "systematics_budget": budget,
                  "sigma_relative_arcsec": scene.adjustment.sigma_relative_arcsec, "interior": scene.mission.interior,
                  "in_flight_calibration": in_flight},
+        "single_model": single,
     }
     return MissionRun(design, obs, sol, cols, record)
 
@@ -682,49 +688,6 @@ def fly(scene: Scene, *, catalog: Catalog | None = None, sigma_systematic_um: fl
     run.record["timings"] = {"acquire_s": t1 - t0, **measured.timings, "measure_and_adjust_s": t2 - t1,
                              "total_s": time.perf_counter() - t0}
     return run
-
-
-#: GOPSS 3.4.2's single-model groups: which of the adjustment's error sources each switches on
-SINGLE_MODEL_SOURCES = MappingProxyType({
-    "photogrammetric": ("image", "calibration"),  # the measured photo coordinates and the camera constants
-    "orbital": ("orbit",),                          # the ephemeris
-    "relative": ("attitude",),                      # the stellar cameras through their calibrated mounts
-})
-
-
-def single_model_analysis(run: MissionRun, draws: int = SINGLE_MODEL_DRAWS) -> dict:
-    """GOPSS 3.4.2's single-model analysis of one flight: each error group of :data:`SINGLE_MODEL_SOURCES` switched
-    on alone, at the covariances this flight measured from its pixels (the photo coordinates' own, the stellar
-    attitude prior's, the ephemeris'), ``draws`` times through the combined adjustment; per group the rms
-    landmark error along track, across and up (m, ft), and all groups together (the same draws summed, so the
-    groups' squares add up to the whole as far as the adjustment is linear). The groups are propagated
-    through the adjustment, not re-rendered: a source's pixels cannot be switched off alone."""
-    from stellarframe.adjust.frame_adjustment import simulate_observations
-    from .triangulate import landmark_errors_acu
-
-    design, cov = run.design, run.observations.photo_cov_mm2
-    lm = ~design.control
-    seed = int(design.meta.get("seed", 0))
-    exact = simulate_observations(design, np.random.default_rng(0), sources=(), photo_cov_mm2=cov)
-    fields = ("photo_mm", "interior_prior", "station_prior", "angle_prior", "control_prior")
-    errs: dict = {g: [] for g in (*SINGLE_MODEL_SOURCES, "all")}
-    for d in range(draws):
-        total = {f: np.array(getattr(exact, f), float) for f in fields}
-        for k, (name, sources) in enumerate(SINGLE_MODEL_SOURCES.items()):
-            obs = simulate_observations(design, stream(seed, "mission_single_model", k, d), sources=sources,
-                                        photo_cov_mm2=cov)
-            errs[name].append(landmark_errors_acu(design, build_and_solve(design, obs, covariance=False).points)[lm])
-            for f in fields:
-                total[f] += np.asarray(getattr(obs, f), float) - np.asarray(getattr(exact, f), float)
-        obs = dataclasses.replace(exact, **total)
-        errs["all"].append(landmark_errors_acu(design, build_and_solve(design, obs, covariance=False).points)[lm])
-    out: dict = {"draws": draws, "groups": {}}
-    for name, e in errs.items():
-        rms = np.sqrt(np.mean(np.array(e) ** 2, axis=(0, 1)))
-        sources = SINGLE_MODEL_SOURCES.get(name, tuple(x for v in SINGLE_MODEL_SOURCES.values() for x in v))
-        out["groups"][name] = {"sources": list(sources), "rms_m": dict(zip(("along", "cross", "up"), rms.tolist())),
-                               "rms_ft": dict(zip(("along", "cross", "up"), (rms / 0.3048).tolist()))}
-    return out
 
 
 def with_seed(scene: Scene, seed: int) -> Scene:

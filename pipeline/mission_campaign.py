@@ -34,6 +34,7 @@ from .campaign import trial_seed
 from .mission import fly, systematic_sigma_um, with_seed
 from .outputs import write_json, write_parquet
 from .scheduling import progress_bar, run_on_dask
+from .single_model import SINGLE_MODEL_SOURCES
 
 __all__ = ["run_mission_campaign", "summarise_rows", "trial_row", "COORDS", "ANGLES", "FT_PER_M"]
 
@@ -55,10 +56,14 @@ def trial_row(run, trial: int, seed: int) -> dict:
     row: dict = {"trial": trial, "seed": seed, "ok": True, "reason": "", "chi2_pvalue": float(rec["chi2_pvalue"]),
                  "sigma0_sq": float(rec["sigma0_sq"]), "time_s": float(rec["timings"]["total_s"])}
     # the points located (not ground control), numbered in order
+    groups = [g for g in SINGLE_MODEL_SOURCES if f"{g}_error_along_m" in c]
     for n, i in enumerate(np.nonzero(np.asarray(c["kind"]) == "landmark")[0]):
         for k in COORDS:
             row[f"lm{n}_{k}_error_m"] = float(c[f"error_{k}_m"][i])
             row[f"lm{n}_{k}_sigma_m"] = float(c[f"sigma_{k}_m"][i])
+            for g in groups:  # the single-model shares (pipeline/single_model.py)
+                row[f"sm_{g}_lm{n}_{k}_error_m"] = float(c[f"{g}_error_{k}_m"][i])
+                row[f"sm_{g}_lm{n}_{k}_sigma_m"] = float(c[f"{g}_sigma_{k}_m"][i])
     for o in rec["orientation"]:
         for a in ANGLES:
             row[f"f{o['frame']}_{a}_error_arcsec"] = float(o["error_arcsec"][a])
@@ -165,6 +170,21 @@ def summarise_rows(rows: list[dict]) -> dict:
         pred = float(np.sqrt(np.mean(s**2)))
         lm[k] = {"per_landmark": per, "pooled": pooled, "empirical_sigma_m": emp, "predicted_sigma_m": pred,
                  "empirical_sigma_ft": emp * FT_PER_M, "predicted_sigma_ft": pred * FT_PER_M}
+    single: dict = {}
+    for g in SINGLE_MODEL_SOURCES:
+        if f"sm_{g}_lm0_along_error_m" not in ok[0]:
+            continue
+        single[g] = {}
+        for k in COORDS:
+            e = np.array([[r[f"sm_{g}_lm{i}_{k}_error_m"] for i in range(n_lm)] for r in ok])
+            s = np.array([[r[f"sm_{g}_lm{i}_{k}_sigma_m"] for i in range(n_lm)] for r in ok])
+            pooled = _pooled(e / s, f"{g} share, landmark {k}")
+            failures += [f"{g} share, landmark {k} {name} {v['value']:.4g} outside {v['band']}"
+                         for name, v in (("pooled sigma ratio", pooled["sigma_ratio"]), ("pooled bias z", pooled["bias_z"]))
+                         if not v["passed"]]
+            emp, pred = float(np.sqrt(np.mean(e**2))), float(np.sqrt(np.mean(s**2)))
+            single[g][k] = {"pooled": pooled, "empirical_rms_m": emp, "predicted_sigma_m": pred,
+                            "empirical_rms_ft": emp * FT_PER_M, "predicted_sigma_ft": pred * FT_PER_M}
     ori: dict = {}
     for a in ANGLES:
         e = np.array([[r[f"f{j}_{a}_error_arcsec"] for j in range(n_f)] for r in ok])
@@ -184,7 +204,8 @@ def summarise_rows(rows: list[dict]) -> dict:
     chi = rate_test(int(sum(r["chi2_pvalue"] < 0.05 for r in ok)), n, 0.05, name="chi-square rejection rate")
     if not chi.passed:
         failures.append(chi.describe())
-    out.update({"landmarks": lm, "orientation": ori, "chi2_rejection": chi.record(), "in_flight_calibration": in_flight,
+    out.update({"landmarks": lm, "single_model": single,
+                "orientation": ori, "chi2_rejection": chi.record(), "in_flight_calibration": in_flight,
                 "cross_z_rms_median": float(np.median([r["cross_z_rms"] for r in ok])),
                 "target_error_rms_px_median": float(np.median([r["target_error_rms_px"] for r in ok])),
                 "time_per_trial_s_median": float(np.median([r["time_s"] for r in ok])),

@@ -88,6 +88,64 @@ def _convergence_plot(path: Path, rows: list[dict]) -> bool:
     return True
 
 
+def input_sigmas(scene, record: dict, sigma_image_um: float) -> list[list]:
+    """The single-model table's inputs: each one sigma as this flight had it (measured from its pixels where it
+    is), as the geometric simulation (``stellarframe triangulate``) states it, and as GOPSS vol. 3 part 1 gives it
+    (where the part we hold gives it)."""
+    a = scene.adjustment
+    stellar = [o["stellar_prior_sigma_arcsec"][k] for o in record["orientation"] for k in ("omega", "phi", "kappa")]
+    return [
+        ["photo coordinates, um (rms per axis)", f"{sigma_image_um:.2f} (measured from pixels, with "
+         f"{record['team']['sigma_systematic_um']:.2f} residual systematics)", a.sigma_image_um,
+         "4 (specification, 3.2); 3.4's studies 'considerably worse', value not in part 1"],
+        ["principal point / distance, um", f"{a.sigma_principal_point_um} / {a.sigma_focal_um}"
+         + (" (in-flight calibration)" if record["team"]["interior"] == "in-flight" else ""),
+         f"{a.sigma_principal_point_um} / {a.sigma_focal_um}", "not in part 1"],
+        ["ephemeris position m, velocity m/s", f"{a.sigma_orbit_position_m} / {a.sigma_orbit_velocity_m_s}",
+         f"{a.sigma_orbit_position_m} / {a.sigma_orbit_velocity_m_s}", "not in part 1"],
+        ["relative orientation, arcsec per axis", a.sigma_relative_arcsec, a.sigma_relative_arcsec, "not in part 1"],
+        ["stellar attitude prior, arcsec (rms over frames and angles)",
+         f"{float(np.sqrt(np.mean(np.square(stellar)))):.2f} (solved from pixels, mounts included)",
+         f"{a.sigma_stellar_arcsec} per camera", "not in part 1"],
+    ]
+
+
+def _single_model_section(scene, record: dict, single: dict, geometric: dict | None, campaign: dict | None) -> str:
+    """GOPSS 3.4.2's single-model table (pipeline/single_model.py): per group the predicted share, this flight's
+    and (with a campaign) the trials' error with that group alone, the geometric simulation's share and the
+    report's figures; then the inputs."""
+    geo = (geometric or {}).get("single_model", {}).get("groups", {})
+    camp = (campaign or {}).get("single_model") or {}
+    rows = []
+    for g, v in single["groups"].items():
+        c = camp.get(g) if g != "all" else {k: {"empirical_rms_ft": campaign["landmarks"][k]["empirical_sigma_ft"],
+                                                 "pooled": campaign["landmarks"][k]["pooled"]} for k in COORDS} \
+            if campaign and "landmarks" in campaign else None
+        for k in COORDS:
+            gopss = GOPSS_THREE_PHOTO_FT.get(k, "") if g == "all" else ""
+            flight = v.get("flight_error", {}).get("ft", {}).get(k, "")
+            if c:
+                r = c[k]["pooled"]["sigma_ratio"]
+                trial = [c[k]["empirical_rms_ft"], f"{r['value']:.3f} ({r['band'][0]:.3f}-{r['band'][1]:.3f})",
+                         f"{c[k]['pooled']['bias_z']['value']:+.2f}"]
+            else:
+                trial = ["", "", ""]
+            rows.append([g, k, v["predicted"]["ft"][k], v["predicted"]["m"][k], flight, *trial,
+                         geo.get(g, {}).get("predicted", {}).get("ft", {}).get(k, ""), gopss])
+    n = f"{campaign['trials_ok']} trials" if campaign and "landmarks" in campaign else "no campaign"
+    return ("<h2>Single-model analysis (GOPSS 3.4.2)</h2><p>Each error group alone: its predicted share of the "
+            "landmark covariance at the whole adjustment's weights (N<sup>-1</sup> N<sub>g</sub> N<sup>-1</sup>), and "
+            "the error the flight's own measured errors of that group give when every other group is exact (the "
+            "other groups' exact values come from the truth: an oracle study, scoring only). With a campaign, the "
+            f"trials' rms of those errors and the pooled sigma ratio and bias against the share ({n}). Feet; "
+            "predicted also in metres.</p>"
+            + _table(["group", "coordinate", "predicted ft", "predicted m", "this flight ft", "trials rms ft",
+                      "pooled ratio (95 % band)", "pooled bias z", "geometric simulation ft", "GOPSS 3.4.2 ft"], rows)
+            + "<h3>Inputs (one sigma): ours, the geometric simulation's, the report's</h3>"
+            + _table(["input", "this mission", "geometric simulation (triangulate)", "GOPSS vol. 3 part 1"],
+                     input_sigmas(scene, record, float(record.get("sigma_image_um", float("nan"))))))
+
+
 def write_mission_report(stage: Path, scene, record: dict, cols: dict, campaign: dict | None,
                          geometric: dict | None, single_model: dict | None = None,
                          rows: list[dict] | None = None) -> None:
@@ -119,13 +177,7 @@ def write_mission_report(stage: Path, scene, record: dict, cols: dict, campaign:
                       "/".join(f"{s['sigma_arcsec'][a]:.3f}" for a in ("ra", "dec", "swing")), s["chi2_pvalue"]]
                      for s in record["stellar"]])]
     if single_model is not None:
-        rows = [[g] + [v["rms_m"][k] for k in COORDS] + [v["rms_ft"][k] for k in COORDS] + [", ".join(v["sources"])]
-                for g, v in single_model["groups"].items()]
-        rows.append(["GOPSS 3.4.2 (three-photo, all)", "", "", "", GOPSS_THREE_PHOTO_FT["along"],
-                     GOPSS_THREE_PHOTO_FT["cross"], "", "the report's figures"])
-        parts.append(f"<h2>Single-model analysis (GOPSS 3.4.2)</h2><p>Each error group alone at this flight's measured "
-                     f"covariances, {single_model['draws']} draws through the combined adjustment.</p>" + _table(
-                         ["group", "along m", "cross m", "up m", "along ft", "cross ft", "up ft", "sources"], rows))
+        parts.append(_single_model_section(scene, record, single_model, geometric, campaign))
     if campaign is not None:
         sm = campaign
         parts.append(f"<h2>Monte Carlo: {sm['trials_ok']} of {sm['trials']} trials</h2>")
@@ -144,7 +196,7 @@ def write_mission_report(stage: Path, scene, record: dict, cols: dict, campaign:
             g_rows = []
             for k in COORDS:
                 g = GOPSS_THREE_PHOTO_FT.get(k)
-                geo = geometric.get(k) if geometric else None
+                geo = geometric["landmark_sigma_m"].get(k) if geometric else None
                 g_rows.append([k, sm["landmarks"][k]["empirical_sigma_ft"], sm["landmarks"][k]["predicted_sigma_ft"],
                                "" if geo is None else geo * FT_PER_M, "" if g is None else g])
             parts.append("<h3>Side by side (feet)</h3>" + _table(

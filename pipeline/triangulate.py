@@ -16,13 +16,13 @@ from stellarframe.adjust.frame_adjustment import FrameDesign, build_and_solve, s
 from stellarframe.adjust.gopss_cases import design_from_scene
 from stellarframe.scenes.model import Scene
 
-__all__ = ["run_triangulation", "monte_carlo", "solution_record", "landmark_columns",
+__all__ = ["run_triangulation", "monte_carlo", "solution_record", "landmark_columns", "landmark_axes",
            "landmark_errors_acu"]
 
 FT = 0.3048
 
 
-def _axes(design: FrameDesign, X):
+def landmark_axes(design: FrameDesign, X):
     """(along, cross, up) unit vectors at each point (n, 3, 3) in L."""
     up = X - design.sphere_centre
     up /= np.linalg.norm(up, axis=1)[:, None]
@@ -35,14 +35,14 @@ def _axes(design: FrameDesign, X):
 
 def landmark_errors_acu(design: FrameDesign, points) -> np.ndarray:
     """Errors (n, 3) m of estimated points (n, 3) along track, across and up."""
-    return np.einsum("pij,pj->pi", _axes(design, points), np.asarray(points) - design.points_true)
+    return np.einsum("pij,pj->pi", landmark_axes(design, points), np.asarray(points) - design.points_true)
 
 
 def landmark_columns(design: FrameDesign, sol, *, scored: bool = True) -> dict:
     """``landmarks.csv``'s columns: each point's adjusted ECEF place, its sigmas along track, across and
     up, the truth (scoring) and the errors in those axes, and how many images saw it. ``scored`` False: no
     truth and error columns (a design that holds no truth: ``mission --from-products``)."""
-    ax = _axes(design, sol.points)
+    ax = landmark_axes(design, sol.points)
     cov_acu = np.einsum("pij,pjk,plk->pil", ax, sol.cov_points, ax)
     g = design.meta["geometry"]
     ecef = g.ecef_from_local(sol.points)
