@@ -314,7 +314,7 @@ def source_covariances(design: FrameDesign, obs: Observations, solution: Solutio
     out = {}
     for s, C in shares.items():
         pts = np.array([C[n1 + 3 * p:n1 + 3 * p + 3, n1 + 3 * p:n1 + 3 * p + 3] for p in range(npts)]).reshape(npts, 3, 3)
-        out[s] = (C[:n1, :n1], pts)
+        out[s] = (C[:n1, :n1], pts, C)
     return out
 
 

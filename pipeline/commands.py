@@ -593,6 +593,7 @@ def _mission_from_products(args) -> int:
     from .mission import measure_and_adjust, systematic_sigma_um
     from .mission_campaign import COORDS, FT_PER_M
     from .mission_products import read_products
+    from .single_model import single_model_analysis
     from .triangulate import landmark_columns, solution_record
 
     given = [name for name, v in (("a scene file", args.scene), ("--trials", args.trials),
@@ -621,7 +622,9 @@ def _mission_from_products(args) -> int:
     in_flight = None if m.in_flight is None else {k: v for k, v in m.in_flight.items() if k != "camera"}
     rec.update({"knowledge": "instrument team", "products": str(src.resolve()),
                 "sigma_systematic_um": m.sigma_systematic_um, "stellar": m.attitude.records,
-                "points_measured": m.points, "in_flight_calibration": in_flight, "timings": m.timings})
+                "points_measured": m.points, "in_flight_calibration": in_flight, "timings": m.timings,
+                # GOPSS 3.4.2's shares as the team predicts them (no truth: no errors)
+                "single_model": single_model_analysis(design, m.observations, sol, scored=False)[0]})
     with out as stage:
         write_json(stage / "solution.json", rec)
         write_csv(stage / "landmarks.csv", cols)

@@ -58,6 +58,7 @@ def trial_row(run, trial: int, seed: int) -> dict:
     # the points located (not ground control), numbered in order
     groups = [g for g in SINGLE_MODEL_SOURCES if f"{g}_error_along_m" in c]
     for n, i in enumerate(np.nonzero(np.asarray(c["kind"]) == "landmark")[0]):
+        row[f"lm{n}_along_track_km"] = float(c["along_track_km"][i])
         for k in COORDS:
             row[f"lm{n}_{k}_error_m"] = float(c[f"error_{k}_m"][i])
             row[f"lm{n}_{k}_sigma_m"] = float(c[f"sigma_{k}_m"][i])

@@ -65,6 +65,33 @@ def _landmark_plot(path: Path, cols: dict, strip: bool) -> None:
     plt.close(fig)
 
 
+def _strip_campaign_plot(path: Path, rows: list[dict]) -> bool:
+    """A strip campaign's landmark errors against the distance along the strip: per landmark (numbered along the
+    strip in every trial) its rms error over the trials and its predicted sigma (rms over the trials), each at
+    its mean distance; False (nothing written) without two solved trials or distances."""
+    ok = [r for r in rows if r.get("ok", True) and "lm0_along_track_km" in r]
+    n_lm = len({k.split("_")[0] for k in ok[0] if k.startswith("lm") and k.endswith("_error_m")}) if ok else 0
+    if len(ok) < 2 or n_lm == 0:
+        return False
+    plt = pyplot()
+    x = np.array([np.mean([r[f"lm{i}_along_track_km"] for r in ok]) for i in range(n_lm)])
+    order = np.argsort(x)
+    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    for ax, k in zip(axes, COORDS):
+        e = np.array([[r[f"lm{i}_{k}_error_m"] for i in range(n_lm)] for r in ok])
+        s = np.array([[r[f"lm{i}_{k}_sigma_m"] for i in range(n_lm)] for r in ok])
+        ax.plot(x[order], np.sqrt(np.mean(e**2, axis=0))[order], "o", label=f"rms error over {len(ok)} trials")
+        ax.plot(x[order], np.sqrt(np.mean(s**2, axis=0))[order], "-", label="predicted sigma")
+        ax.set_ylabel(f"{k}, m")
+        ax.set_ylim(bottom=0)
+    axes[0].legend(fontsize=7)
+    axes[-1].set_xlabel("distance along the strip, km")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return True
+
+
 def _convergence_plot(path: Path, rows: list[dict]) -> bool:
     """Each landmark coordinate's pooled sigma ratio against the number of trials (trials in their order),
     with the band for that many; False (nothing written) with fewer than 3 solved trials."""
@@ -190,6 +217,9 @@ def write_mission_report(stage: Path, scene, record: dict, cols: dict, campaign:
                              p["bias_z"]["value"]])
             parts.append(_table(["coordinate", "empirical sigma m", "predicted sigma m", "pooled ratio", "95 % band",
                                  "pooled bias z"], rows))
+            if trial_rows and record["frames"] > 3 and _strip_campaign_plot(stage / "strip.png", trial_rows):
+                parts.append("<p>Along the strip: each landmark's rms error over the trials against its predicted "
+                             "sigma:</p><img src='strip.png'>")
             if trial_rows and _convergence_plot(stage / "convergence.png", trial_rows):
                 parts.append("<p>Each pooled ratio over the first k trials, with its 95 % band for k trials:</p>"
                              "<img src='convergence.png'>")

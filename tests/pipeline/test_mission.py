@@ -209,6 +209,33 @@ def _with_in_flight(rows: list[dict], rng, *, sigma_scale: float = 1.0) -> list[
     return rows
 
 
+def _with_shares(rows: list[dict], rng, *, orbital_scale: float = 1.0) -> list[dict]:
+    """The single-model shares' columns: a common orbital error per trial (its stated share 8 m), independent
+    photogrammetric errors (6 m); ``orbital_scale``: the orbital errors that much larger than stated."""
+    for r in rows:
+        common = rng.normal(0, 8.0, 3)
+        for i in range(5):
+            for c, k in enumerate(("along", "cross", "up")):
+                r[f"sm_orbital_lm{i}_{k}_sigma_m"] = 8.0
+                r[f"sm_orbital_lm{i}_{k}_error_m"] = orbital_scale * common[c]
+                r[f"sm_photogrammetric_lm{i}_{k}_sigma_m"] = 6.0
+                r[f"sm_photogrammetric_lm{i}_{k}_error_m"] = rng.normal(0, 6.0)
+    return rows
+
+
+def test_single_model_share_tests_can_fail():
+    rng = np.random.default_rng(17)
+    good = summarise_rows(_with_shares(_rows(200, rng), rng))
+    assert set(good["single_model"]) == {"orbital", "photogrammetric"}
+    assert not [f for f in good["failures"] if "share" in f], good["failures"]
+    assert abs(good["single_model"]["orbital"]["up"]["predicted_sigma_m"] - 8.0) < 1e-9
+    # the orbital share 1.3x larger than stated: its pooled ratio fails (each trial's landmarks share one draw, so
+    # the band is the trials'), the photogrammetric one does not
+    wide = summarise_rows(_with_shares(_rows(200, rng), rng, orbital_scale=1.3))
+    bad = [f for f in wide["failures"] if "share" in f]
+    assert bad and all(f.startswith("orbital share") for f in bad), bad
+
+
 def test_in_flight_campaign_tests_can_fail():
     rng = np.random.default_rng(11)
     good = summarise_rows(_with_in_flight(_rows(120, rng), rng))["in_flight_calibration"]
@@ -260,6 +287,12 @@ def test_mission_command_campaign_resumes(tmp_path, capsys):
     assert sol["knowledge"] == "instrument team" and sol["mission"]["frames"] == 3
     camp = json.loads((out / "campaign.json").read_text())
     assert camp["trials_ok"] == 2 and "landmarks" in camp
+    # the single-model analysis from the pixels: every group's share tested, the geometric simulation's shares and
+    # GOPSS's figures beside them in the report
+    assert set(camp["single_model"]) == {"photogrammetric", "orbital", "relative"}
+    assert set(sol["geometric_simulation"]["single_model"]["groups"]) == {"photogrammetric", "orbital", "relative", "all"}
+    report = (out / "report.html").read_text()
+    assert "Single-model analysis (GOPSS 3.4.2)" in report and "GOPSS vol. 3 part 1" in report
     batches = sorted((out / "batches").iterdir())
     stamp = [b.stat().st_mtime_ns for b in batches]
     # the same command again: the batches on disk are kept, none is run again; with --products the measuring
@@ -273,20 +306,18 @@ def test_mission_command_campaign_resumes(tmp_path, capsys):
     assert "landmark_ids" in p.knowledge and not any("true" in k for k in p.knowledge)
 
 
-#: draws of the single-model analysis in the test (the landmarks of one draw share its orbit error: the rms over
-#: 200 draws has a standard error of about 1 / sqrt(2 x 200) = 5 %)
-SINGLE_MODEL_TEST_DRAWS = 200
-#: the whole's rms against the adjustment's predicted sigma: 4 standard errors of the draws' rms
-SINGLE_MODEL_TOL = 0.2
-#: the groups' squares add up to the whole's (the same draws summed, so only the cross terms of independent
-#: groups, zero in expectation, separate them: about 3 % in rms over 200 draws; 4 of their standard errors)
-ADDITIVITY_TOL = 0.12
+#: the single-model groups' predicted squares add up to the adjustment's own sigma (N^-1 N_g N^-1 summed over
+#: groups that cover every observation and constraint: round-off only)
+ADDITIVITY_REL = 1e-6
+#: the groups' errors from the pixels add up to the flight's own error: the adjustment is linear over a flight's
+#: errors (tens of metres on a 300 km range) to about 1e-3 m
+LINEARITY_M = 0.02
 
 
 @pytest.mark.mitsuba
 @pytest.mark.slow
 def test_in_flight_calibration_and_single_model():
-    from stellarframe.pipeline.mission import fly, single_model_analysis
+    from stellarframe.pipeline.mission import fly
 
     run = fly(load_scene(MISSION, ['mission.interior="in-flight"']))
     cal = run.record["team"]["in_flight_calibration"]
@@ -298,13 +329,21 @@ def test_in_flight_calibration_and_single_model():
     c = run.landmarks
     for k in ("along", "cross", "up"):
         assert np.all(np.abs(np.asarray(c[f"error_{k}_m"], float) / np.asarray(c[f"sigma_{k}_m"], float)) < Z_MAX)
-    sm = single_model_analysis(run, draws=SINGLE_MODEL_TEST_DRAWS)["groups"]
+    sm = run.record["single_model"]["groups"]
     assert set(sm) == {"photogrammetric", "orbital", "relative", "all"}
+    groups = ("photogrammetric", "orbital", "relative")
+    lm = np.asarray(c["kind"]) == "landmark"
     for k in ("along", "cross", "up"):
-        parts = math.sqrt(sum(sm[g]["rms_m"][k] ** 2 for g in ("photogrammetric", "orbital", "relative")))
-        assert abs(parts / sm["all"]["rms_m"][k] - 1) < ADDITIVITY_TOL
-        predicted = float(np.sqrt(np.mean(np.asarray(c[f"sigma_{k}_m"], float) ** 2)))
-        assert abs(sm["all"]["rms_m"][k] / predicted - 1) < SINGLE_MODEL_TOL
+        parts = math.sqrt(sum(sm[g]["predicted"]["m"][k] ** 2 for g in groups))
+        assert abs(parts / sm["all"]["predicted"]["m"][k] - 1) < ADDITIVITY_REL
+        predicted = float(np.sqrt(np.mean(np.asarray(c[f"sigma_{k}_m"], float)[lm] ** 2)))
+        assert abs(sm["all"]["predicted"]["m"][k] / predicted - 1) < ADDITIVITY_REL
+        # each group alone from the pixels: within its own predicted share, and the groups add up to the flight
+        total = sum(np.asarray(c[f"{g}_error_{k}_m"], float) for g in groups)
+        assert np.max(np.abs(total - np.asarray(c[f"error_{k}_m"], float))) < LINEARITY_M
+        for g in groups:
+            z = np.asarray(c[f"{g}_error_{k}_m"], float)[lm] / np.asarray(c[f"{g}_sigma_{k}_m"], float)[lm]
+            assert np.all(np.abs(z) < Z_MAX), (g, k, z)
 
 
 def test_products_round_trip_and_refuse_an_existing_folder(tmp_path):
