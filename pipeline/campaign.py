@@ -37,7 +37,9 @@ from .scheduling import progress_bar, run_on_dask
 __all__ = ["parse_sweeps", "trial_seed", "run_campaign", "run_batch", "summarise", "ANGLES"]
 
 ANGLES = ("ra", "dec", "swing")
-_CAMPAIGN_VERSION = 1
+#: the batches' columns' version: a folder of another version's batches is refused, not mixed (2: the workers'
+#: peak memory column)
+_CAMPAIGN_VERSION = 2
 
 
 def parse_sweeps(texts: list[str]) -> list[tuple[str, list]]:
@@ -225,8 +227,8 @@ def run_campaign(base: Scene, out: Path, trials: int, sweeps: list, *, scheduler
     if mpath.is_file():
         old = json.loads(mpath.read_text())
         if old != manifest:
-            raise StellarframeInputError(f"{out}: holds a different campaign (scene, trials, sweeps, batch size or "
-                                         "mode differ); choose another --out")
+            raise StellarframeInputError(f"{out}: holds a different campaign (scene, trials, sweeps, batch size, "
+                                         "mode or the batches' version differ); choose another --out")
     todo = [i for i in range(len(batches)) if not (bdir / f"batch-{i:05d}.parquet").is_file()]
     done_trials = len(specs) - sum(len(batches[i]) for i in todo)
     t0 = time.perf_counter()

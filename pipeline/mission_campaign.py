@@ -46,7 +46,9 @@ CALIBRATION_PARAMETERS = ("f_um", "x0_um", "y0_um", "k1", "k2")
 TAIL_3_SIGMA = float(2 * stats.norm.sf(3.0))
 ANGLES = ("omega", "phi", "kappa")
 FT_PER_M = 1.0 / 0.3048
-_VERSION = 1
+#: the batches' columns' version: another version's folder is refused, not mixed (2: the single-model shares and
+#: the distance along the track)
+_VERSION = 2
 
 
 def trial_row(run, trial: int, seed: int) -> dict:
@@ -227,8 +229,8 @@ def run_mission_campaign(base: Scene, out: Path, trials: int, *, scheduler: str 
     bdir = out / "batches"
     mpath = out / "mission-manifest.json"
     if mpath.is_file() and json.loads(mpath.read_text()) != manifest:
-        raise StellarframeInputError(f"{out}: holds a different mission campaign (scene, trials or batch size differ); "
-                                     "choose another --out")
+        raise StellarframeInputError(f"{out}: holds a different mission campaign (scene, trials, batch size or the "
+                                     "batches' version differ); choose another --out")
     todo = [i for i in range(len(batches)) if not (bdir / f"batch-{i:05d}.parquet").is_file()]
     t0 = time.perf_counter()
     if todo:
