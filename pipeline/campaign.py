@@ -179,6 +179,9 @@ def run_batch(base: Scene, specs: list, mode: str, epsfs: dict | None = None) ->
                 r = simulate_stellar(sc, cat, epsf=(epsfs or {}).get(_point_key(point)))
                 rec = r.record
                 timings = {**r.timings, "time_trial_s": time.perf_counter() - t0}
+                # the frame, its maps and detections (~200 MB at 4096^2) go now, not when the next trial's result
+                # replaces them: held through the next trial they doubled a worker's peak memory
+                del r
         except (StellarframeInputError, AttitudeError) as exc:
             # a frame the chain cannot solve is a result of the campaign, not the end of it
             rows.append({**_failed_row(trial, seed, point, mode, str(exc).splitlines()[0][:300]),

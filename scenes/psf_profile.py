@@ -194,12 +194,11 @@ def gaussian_table(sigma_px: float) -> PsfTable:
 def psf_model(scene: Scene) -> PsfModel | None:
     """The scene's PSF as tables, or None where the exact pixel-integrated Gaussian renders it (a
     Gaussian PSF on fully sensitive pixels; jitter then adds to its sigma in quadrature)."""
-    import galsim
-
     o, cam, d = scene.optics, scene.camera, scene.detector
     fill = float(d.pixel_fill_factor)
     if o.psf == "gaussian" and fill == 1.0:
         return None
+    import galsim  # here, not above: the exact Gaussian needs no tables (and a campaign worker no 25 MB of GalSim)
     jitter_px = o.jitter_um / cam.pixel_pitch_um
     r_corner2 = ((cam.width_px / 2.0) ** 2 + (cam.height_px / 2.0) ** 2)
     zones = FIELD_ZONES if o.field_defocus_waves != 0 else 1
