@@ -146,6 +146,7 @@ def _single_model_section(scene, record: dict, single: dict, geometric: dict | N
     rows = []
     for g, v in single["groups"].items():
         c = camp.get(g) if g != "all" else {k: {"empirical_rms_ft": campaign["landmarks"][k]["empirical_sigma_ft"],
+                                                 "predicted_sigma_ft": campaign["landmarks"][k]["predicted_sigma_ft"],
                                                  "pooled": campaign["landmarks"][k]["pooled"]} for k in COORDS} \
             if campaign and "landmarks" in campaign else None
         for k in COORDS:
@@ -153,10 +154,10 @@ def _single_model_section(scene, record: dict, single: dict, geometric: dict | N
             flight = v.get("flight_error", {}).get("ft", {}).get(k, "")
             if c:
                 r = c[k]["pooled"]["sigma_ratio"]
-                trial = [c[k]["empirical_rms_ft"], f"{r['value']:.3f} ({r['band'][0]:.3f}-{r['band'][1]:.3f})",
-                         f"{c[k]['pooled']['bias_z']['value']:+.2f}"]
+                trial = [c[k]["predicted_sigma_ft"], c[k]["empirical_rms_ft"],
+                         f"{r['value']:.3f} ({r['band'][0]:.3f}-{r['band'][1]:.3f})", f"{c[k]['pooled']['bias_z']['value']:+.2f}"]
             else:
-                trial = ["", "", ""]
+                trial = ["", "", "", ""]
             rows.append([g, k, v["predicted"]["ft"][k], v["predicted"]["m"][k], flight, *trial,
                          geo.get(g, {}).get("predicted", {}).get("ft", {}).get(k, ""), gopss])
     n = f"{campaign['trials_ok']} trials" if campaign and "landmarks" in campaign else "no campaign"
@@ -166,8 +167,9 @@ def _single_model_section(scene, record: dict, single: dict, geometric: dict | N
             "other groups' exact values come from the truth: an oracle study, scoring only). With a campaign, the "
             f"trials' rms of those errors and the pooled sigma ratio and bias against the share ({n}). Feet; "
             "predicted also in metres.</p>"
-            + _table(["group", "coordinate", "predicted ft", "predicted m", "this flight ft", "trials rms ft",
-                      "pooled ratio (95 % band)", "pooled bias z", "geometric simulation ft", "GOPSS 3.4.2 ft"], rows)
+            + _table(["group", "coordinate", "this flight: predicted ft", "predicted m", "error ft", "trials: predicted ft",
+                      "rms from pixels ft", "pooled ratio (95 % band)", "pooled bias z", "geometric simulation ft",
+                      "GOPSS 3.4.2 ft"], rows)
             + "<h3>Inputs (one sigma): ours, the geometric simulation's, the report's</h3>"
             + _table(["input", "this mission", "geometric simulation (triangulate)", "GOPSS vol. 3 part 1"],
                      input_sigmas(scene, record, float(record.get("sigma_image_um", float("nan"))))))
