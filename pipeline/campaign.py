@@ -32,7 +32,7 @@ from stellarframe.scenes.model import Scene
 
 from .outputs import write_parquet
 from .report import CAMPAIGN_ANGLES
-from .scheduling import progress_bar, run_on_dask
+from .scheduling import peak_rss_mb, progress_bar, run_on_dask
 
 __all__ = ["parse_sweeps", "trial_seed", "run_campaign", "run_batch", "summarise", "ANGLES"]
 
@@ -185,18 +185,10 @@ def run_batch(base: Scene, specs: list, mode: str, epsfs: dict | None = None) ->
         except (StellarframeInputError, AttitudeError) as exc:
             # a frame the chain cannot solve is a result of the campaign, not the end of it
             rows.append({**_failed_row(trial, seed, point, mode, str(exc).splitlines()[0][:300]),
-                         "resource_peak_rss_mb": _peak_rss_mb()})
+                         "resource_peak_rss_mb": peak_rss_mb()})
             continue
-        rows.append({**_row(rec, trial, seed, point, timings), "resource_peak_rss_mb": _peak_rss_mb()})
+        rows.append({**_row(rec, trial, seed, point, timings), "resource_peak_rss_mb": peak_rss_mb()})
     return rows
-
-
-def _peak_rss_mb() -> float:
-    """The worker process's peak resident memory so far (MB): a trial's row records it, as its time, so that a
-    campaign states what a worker needs (Linux reports ru_maxrss in KiB)."""
-    import resource
-
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def _write_json_atomic(path: Path, obj) -> None:

@@ -67,8 +67,8 @@ def _render_terrain(args, scene) -> int:
     u0, v0, w, h = res["window_px"]
     mpx = w * h / 1e6
     print(f"rendered {w} x {h} px ({res['tiles']} tiles, {res['rendered']} this run"
-          f"{', resumed' if res['resumed'] else ''}) in {res['wall_s']:.1f} s ({mpx / max(res['wall_s'], 1e-9):.2f} Mpx/s) "
-          f"into {Path(args.out).resolve()}")
+          f"{', resumed' if res['resumed'] else ''}) in {res['wall_s']:.1f} s ({mpx / max(res['wall_s'], 1e-9):.2f} Mpx/s), "
+          f"peak memory per worker {res['worker_peak_rss_mb_max']:.0f} MB, into {Path(args.out).resolve()}")
     return 0
 
 

@@ -9,7 +9,7 @@ import sys
 
 from stellarframe.scenes.errors import StellarframeInputError
 
-__all__ = ["dask_client", "progress_bar", "run_on_dask", "WORKER_MALLOC_ENV", "single_threaded_opencv"]
+__all__ = ["dask_client", "progress_bar", "run_on_dask", "WORKER_MALLOC_ENV", "single_threaded_opencv", "peak_rss_mb"]
 
 #: glibc's allocator in the local cluster's workers: keep what a trial frees for the next. Dask's own worker
 #: default (MALLOC_TRIM_THRESHOLD_ = 65536, the ``distributed.nanny.pre-spawn-environ`` setting) hands freed
@@ -67,6 +67,14 @@ def single_threaded_opencv():
             cv2.setNumThreads(1)
 
     return SingleThreadedOpenCV()
+
+
+def peak_rss_mb() -> float:
+    """This process's peak resident memory so far (MB): a campaign trial's row and a rendered tile's timings
+    record their worker's, so that a run states what a worker needs (Linux reports ru_maxrss in KiB)."""
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def progress_bar(done: int, total: int, what: str = "trials") -> None:

@@ -28,7 +28,7 @@ from stellarframe.scenes.loader import scene_hash, scene_to_toml
 from stellarframe.scenes.model import Scene
 from .outputs import OutputDir, write_csv, write_json
 from .provenance import provenance
-from .scheduling import progress_bar, run_on_dask
+from .scheduling import peak_rss_mb, progress_bar, run_on_dask
 
 __all__ = ["render_terrain", "terrain_truth", "reseau_calibration_table"]
 
@@ -70,6 +70,11 @@ def reseau_calibration_table(frame) -> dict:
             "sigma_um": np.full(len(r.rows), frame.scene.film.reseau_calibration_um)}
 
 
+def _tile_task(*args) -> dict:
+    """One tile on a worker (render/tiles.py ``render_tile_into``), its timings with the worker's peak memory."""
+    return {**render_tile_into(*args), "peak_rss_mb": peak_rss_mb()}
+
+
 def render_terrain(scene: Scene, out: Path, *, scheduler: str | None = None, workers: int = 1,
                    in_process: bool = False) -> dict:
     """Render a terrain scene into ``out`` (see the module docstring); returns a summary."""
@@ -105,7 +110,7 @@ def render_terrain(scene: Scene, out: Path, *, scheduler: str | None = None, wor
     progress_bar(len(tiles) - len(todo), len(tiles), "tiles")
     if todo and (in_process or (workers <= 1 and scheduler is None and len(todo) == 1)):
         for k, (i, j, win) in enumerate(todo):
-            timings.append(render_tile_into(scene, key, i, j, win, window, str(store), str(done_dir), frames))
+            timings.append(_tile_task(scene, key, i, j, win, window, str(store), str(done_dir), frames))
             progress_bar(len(tiles) - len(todo) + k + 1, len(tiles), "tiles")
     elif todo:
         def on_result(_tile, timing):
@@ -114,7 +119,7 @@ def render_terrain(scene: Scene, out: Path, *, scheduler: str | None = None, wor
 
         try:
             run_on_dask(scheduler, workers,
-                        lambda client, _: {client.submit(render_tile_into, scene, key, i, j, win, window, str(store),
+                        lambda client, _: {client.submit(_tile_task, scene, key, i, j, win, window, str(store),
                                                          str(done_dir), key=f"tile-{key[:12]}-{i}-{j}", retries=2,
                                                          pure=False): (i, j) for (i, j, win) in todo}, on_result)
         except StellarframeInputError:
@@ -127,12 +132,15 @@ def render_terrain(scene: Scene, out: Path, *, scheduler: str | None = None, wor
         raise IncompleteRunError(f"{out}: {len(missing)} of {len(tiles)} tiles did not finish (kept in {partial}); "
                                  "rerun the command to resume")
     variant = next(iter(sorted({p.read_text() for p in done_dir.iterdir()})), "unknown")
+    # the largest resident memory of a worker (or this process) over the tiles rendered by this run
+    peak_mb = max((t["peak_rss_mb"] for t in timings), default=float("nan"))
     write_csv(partial / "truth.csv", terrain_truth(frame))
     if frame.camera.reseau is not None:
         write_csv(partial / "reseau_calibration.csv", reseau_calibration_table(frame))
     write_json(partial / "provenance.json", provenance(scene, command="render", renderer="mitsuba", variant=variant,
                                                        inputs={"window_px": list(window), "tiles": len(tiles),
-                                                               "tile_px": scene.render.tile_px}))
+                                                               "tile_px": scene.render.tile_px,
+                                                               "worker_peak_rss_mb_max": peak_mb, "wall_s": wall}))
     shutil.rmtree(done_dir)
     # move everything in at once (OutputDir's commit semantics, from the partial folder)
     with target as stage:
@@ -140,4 +148,4 @@ def render_terrain(scene: Scene, out: Path, *, scheduler: str | None = None, wor
             os.replace(item, stage / item.name)
     shutil.rmtree(partial, ignore_errors=True)
     return {"tiles": len(tiles), "rendered": len(todo), "resumed": resumed, "wall_s": wall, "variant": variant,
-            "window_px": window, "timings": timings, "frame": frame}
+            "window_px": window, "timings": timings, "frame": frame, "worker_peak_rss_mb_max": peak_mb}

@@ -66,14 +66,21 @@ def value_noise(rows: np.ndarray, cols: np.ndarray, *, base_cells: float, octave
         lc = np.arange(c0, int(ic.max()) + 2, dtype=np.int64)
         lat = _hash_uniform(lr[:, None], lc[None, :], o, seed)
         jr, jc = ir - r0, ic - c0
-        v00 = lat[np.ix_(jr, jc)]
-        v01 = lat[np.ix_(jr, jc + 1)]
-        v10 = lat[np.ix_(jr + 1, jc)]
-        v11 = lat[np.ix_(jr + 1, jc + 1)]
-        a = v00 + (v01 - v00) * sc[None, :]
-        b = v10 + (v11 - v10) * sc[None, :]
+        # separable: interpolate along the columns at the lattice's rows first (few rows for a coarse octave),
+        # then along the rows; the same operations in the same order per node as the four-corner form
+        # a = v00 + (v01 - v00) sc, b = v10 + (v11 - v10) sc, a + (b - a) sr (bitwise equal), without its
+        # four 2-D gathers of the whole crop (8 s of a 2048^2 tile's 12 s at 5 um)
+        t = lat[:, jc]
+        t += (lat[:, jc + 1] - t) * sc[None, :]
+        d = t[1:] - t[:-1]
+        a = t[jr]
+        b = d[jr]
+        b *= sr[:, None]
+        a += b
+        a -= 0.5
         amp = persistence**o
-        out += amp * (a + (b - a) * sr[:, None] - 0.5)
+        a *= amp
+        out += a
         norm += amp * amp
     # a smoothstep-interpolated uniform lattice has rms ~ 0.2 (of 1/sqrt(12) = 0.289 at the nodes)
     return out / (0.2 * math.sqrt(max(norm, 1e-300)))
