@@ -183,3 +183,28 @@ def test_value_noise_crops_equal_the_whole():
     part = value_noise(rows[10:30], cols[50:70], base_cells=16, octaves=6, persistence=0.6, seed=4)
     assert np.array_equal(whole[10:30, 50:70], part)
     assert 0.5 < whole.std() < 2.0
+
+
+def test_value_noise_is_the_four_corner_smoothstep_interpolation():
+    """The separable evaluation (scenes/terrain.py) against the textbook form, node by node: each octave's lattice
+    value at the four corners of a node's cell, smoothstep weights, bilinear blend; the same numbers to the bit."""
+    from stellarframe.scenes.terrain import _hash_uniform
+
+    rows, cols = np.arange(3, 40, dtype=float), np.arange(100, 131, dtype=float)
+    got = value_noise(rows, cols, base_cells=13.7, octaves=5, persistence=0.6, seed=9)
+    out, norm = np.zeros((rows.size, cols.size)), 0.0
+    for o in range(5):
+        L = 13.7 / 2**o
+        if L < 1.0:  # finer than the grid: no such octave
+            break
+        for i, r in enumerate(rows):
+            for j, c in enumerate(cols):
+                ir, ic = math.floor(r / L), math.floor(c / L)
+                tr, tc = r / L - ir, c / L - ic
+                sr, sc = tr * tr * (3 - 2 * tr), tc * tc * (3 - 2 * tc)
+                v = [[float(_hash_uniform(np.array([ir + a]), np.array([ic + b]), o, 9)[0]) for b in (0, 1)] for a in (0, 1)]
+                top = v[0][0] + (v[0][1] - v[0][0]) * sc
+                bottom = v[1][0] + (v[1][1] - v[1][0]) * sc
+                out[i, j] += 0.6**o * (top + (bottom - top) * sr - 0.5)
+        norm += 0.6 ** (2 * o)
+    assert np.array_equal(got, out / (0.2 * math.sqrt(norm)))
