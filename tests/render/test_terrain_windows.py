@@ -26,19 +26,28 @@ pytestmark = [pytest.mark.mitsuba, pytest.mark.slow]
 POSITION_TOL_PX = 0.01
 #: stratified samples per pixel of both renders: their coverage noise on a target's edge ~0.002 px
 SPP = 1024
+#: the crosses' renders: the reseau's shadow is integrated over each pixel analytically, so only the ground
+#: under the arms is sampled (a 5 um cross measured on three spp-4 renders spreads by 0.0002 px)
+CROSS_SPP = 16
 
 
-@pytest.fixture(scope="module")
-def frame():
-    truth = mission_truth(load_scene(SCENES / "gopss-mission.toml", ["film.rms_granularity=0.0"]))
-    return truth.exposures[1].frame
+@pytest.fixture(scope="module", params=["mission, 50 um", "full resolution, 5 um"])
+def frame(request):
+    """The mission's middle exposure (50 um scan), and the full-resolution terrain frame (5 um scan,
+    scenes/gopss-terrain-full.toml: 91,440 x 45,720 px), both without grain."""
+    if request.param.startswith("mission"):
+        truth = mission_truth(load_scene(SCENES / "gopss-mission.toml", ["film.rms_granularity=0.0"]))
+        return truth.exposures[1].frame
+    from stellarframe.scenes.terrain_frame import terrain_frame
+
+    return terrain_frame(load_scene(SCENES / "gopss-terrain-full.toml", ["film.rms_granularity=0.0"]))
 
 
-def _part(fr, big: tuple, small: tuple) -> tuple[ScanWindow, ScanWindow]:
+def _part(fr, big: tuple, small: tuple, spp: int = SPP) -> tuple[ScanWindow, ScanWindow]:
     bu, bv, bw, bh = big
     su, sv, sw, sh = small
-    a, _ = render_tile(fr, big, spp=SPP, seed=1, sampler="stratified")
-    b, _ = render_tile(fr, small, spp=SPP, seed=2, sampler="stratified")
+    a, _ = render_tile(fr, big, spp=spp, seed=1, sampler="stratified")
+    b, _ = render_tile(fr, small, spp=spp, seed=2, sampler="stratified")
     cut = a[sv - bv:sv - bv + sh, su - bu:su - bu + sw]
     return ScanWindow(su, sv, cut), ScanWindow(su, sv, b)
 
@@ -68,8 +77,9 @@ def test_cross_window_equals_the_full_frame(frame):
     arm, half = s.film.reseau_arm_mm / pitch, 0.5 * s.film.reseau_line_um * 1e-3 / pitch
     h = int(math.ceil(arm)) + 10
     cu, cv = int(round(un)), int(round(vn))
-    full, win = _part(frame, (cu - 2 * h, cv - 2 * h, 4 * h, 4 * h), (cu - h, cv - h, 2 * h + 1, 2 * h + 1))
-    a = measure_cross(full, un, vn, arm, half, search_px=6)
-    b = measure_cross(win, un, vn, arm, half, search_px=6)
+    full, win = _part(frame, (cu - 2 * h, cv - 2 * h, 4 * h, 4 * h), (cu - h, cv - h, 2 * h + 1, 2 * h + 1), CROSS_SPP)
+    search = int(math.ceil(0.3 / pitch))  # the film's shrinkage moves a cross by up to 0.16 mm (pipeline/mission.py)
+    a = measure_cross(full, un, vn, arm, half, search_px=search)
+    b = measure_cross(win, un, vn, arm, half, search_px=search)
     assert a.ok and b.ok
     assert math.hypot(a.u_px - b.u_px, a.v_px - b.v_px) < POSITION_TOL_PX
