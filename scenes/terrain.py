@@ -29,17 +29,21 @@ from .model import Scene
 __all__ = ["GeoGrid", "FractalGrid", "ArrayGrid", "TerrainSource", "terrain_source", "value_noise"]
 
 M_PER_DEG_LAT = 111_132.954  # mean meridian degree (WGS84), for grid spacing only
+#: value noise is evaluated this many grid rows at a time (a few hundred kB per temporary: cache-resident)
+_NOISE_BLOCK_ROWS = 32
 
 
 def _hash_uniform(ix: np.ndarray, iy: np.ndarray, octave: int, seed: int) -> np.ndarray:
     """Uniform [0, 1) from integer lattice coordinates (splitmix64 finaliser; wrap-around intended)."""
     with np.errstate(over="ignore"):
-        z = (ix.astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15)
-             ^ iy.astype(np.uint64) * np.uint64(0xC2B2AE3D27D4EB4F)
-             ^ np.uint64((octave * 0x165667B19E3779F9 + seed * 0x27D4EB2F165667C5) & 0xFFFFFFFFFFFFFFFF))
-        z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-        z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-        z = z ^ (z >> np.uint64(31))
+        # in place after the one broadcast: the same operations, without a temporary per step
+        z = (ix.astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15)) ^ (iy.astype(np.uint64) * np.uint64(0xC2B2AE3D27D4EB4F))
+        z ^= np.uint64((octave * 0x165667B19E3779F9 + seed * 0x27D4EB2F165667C5) & 0xFFFFFFFFFFFFFFFF)
+        z ^= z >> np.uint64(30)
+        z *= np.uint64(0xBF58476D1CE4E5B9)
+        z ^= z >> np.uint64(27)
+        z *= np.uint64(0x94D049BB133111EB)
+        z ^= z >> np.uint64(31)
     return (z >> np.uint64(11)).astype(np.float64) * (1.0 / 2**53)
 
 
@@ -70,17 +74,24 @@ def value_noise(rows: np.ndarray, cols: np.ndarray, *, base_cells: float, octave
         # then along the rows; the same operations in the same order per node as the four-corner form
         # a = v00 + (v01 - v00) sc, b = v10 + (v11 - v10) sc, a + (b - a) sr (bitwise equal), without its
         # four 2-D gathers of the whole crop (8 s of a 2048^2 tile's 12 s at 5 um)
-        t = lat[:, jc]
+        # (NumPy returns a column gather in column-major order: the row gathers below need it row-major)
+        t = np.ascontiguousarray(lat[:, jc])
         t += (lat[:, jc + 1] - t) * sc[None, :]
         d = t[1:] - t[:-1]
-        a = t[jr]
-        b = d[jr]
-        b *= sr[:, None]
-        a += b
-        a -= 0.5
         amp = persistence**o
-        a *= amp
-        out += a
+        # in blocks of rows that stay in cache: one pass over the output per octave instead of seven
+        a = np.empty((min(_NOISE_BLOCK_ROWS, rows.size), cols.size))
+        b = np.empty_like(a)
+        for s in range(0, rows.size, _NOISE_BLOCK_ROWS):
+            e = min(s + _NOISE_BLOCK_ROWS, rows.size)
+            ab, bb = a[:e - s], b[:e - s]
+            np.take(t, jr[s:e], axis=0, out=ab, mode="clip")  # "clip": unbuffered (the indices are in range)
+            np.take(d, jr[s:e], axis=0, out=bb, mode="clip")
+            bb *= sr[s:e, None]
+            ab += bb
+            ab -= 0.5
+            ab *= amp
+            out[s:e] += ab
         norm += amp * amp
     # a smoothstep-interpolated uniform lattice has rms ~ 0.2 (of 1/sqrt(12) = 0.289 at the nodes)
     return out / (0.2 * math.sqrt(max(norm, 1e-300)))
