@@ -298,7 +298,8 @@ def _source_of_prior(name: str) -> str:
 def source_covariances(design: FrameDesign, obs: Observations, solution: Solution) -> dict:
     """Each error source's share of the adjustment's covariance (adjust/gauss_helmert.py ``group_covariances``,
     linearised at ``solution``): per source of :data:`SOURCES` that the adjustment holds, ``(cov_global (n1,
-    n1), cov_points (n_points, 3, 3))``, a-priori units. The shares add up to the solution's covariance; each
+    n1), cov_points (n_points, 3, 3), cov_all (n1 + 3 n_points, n1 + 3 n_points))`` (the last with every cross
+    term: globals first, then each point's 3), a-priori units. The shares add up to the solution's covariance; each
     is what that source alone contributes at the whole adjustment's weights (GOPSS 3.4.2's single-model
     analysis)."""
     parts = assemble(design, obs)
