@@ -7,10 +7,12 @@ resolution by a bicubic spline through the box centres (SExtractor's scheme).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import cv2
 import numpy as np
 
-__all__ = ["background_maps"]
+__all__ = ["background_maps", "background_mesh", "BackgroundMesh"]
 
 
 #: std of a unit Gaussian truncated at +-3 sigma (the clipped std is divided by it)
@@ -20,6 +22,8 @@ QUANTUM_RMS_ADU = 1.0 / np.sqrt(12.0)
 #: at most this many pixels per box enter the statistics (a regular subsample: 1024 values give
 #: the rms to ~2 %, and sorting 16 M pixels would dominate the detection time)
 _MAX_SAMPLES = 1024
+#: boxes whose statistics are computed together (bounds the sorted samples' memory: 512 x 1024 float64 values)
+MESH_CHUNK_BOXES = 512
 
 
 def _clipped_stats(blocks: np.ndarray, rounds: int = 5, k: float = 3.0, max_samples: int = _MAX_SAMPLES,
@@ -158,14 +162,31 @@ def _histogram_stats(values: np.ndarray, rounds: int, k: float, truncation_corre
     return bkg + lo_v, std
 
 
-def background_maps(image: np.ndarray, box_px: int = 64, *, truncation_correction: bool = True
-                    ) -> tuple[np.ndarray, np.ndarray]:
-    """Background level and rms maps of ``image`` (H, W), same shape, same units (float32).
+@dataclass(frozen=True)
+class BackgroundMesh:
+    """The box statistics of an image before interpolation: ``background`` and ``rms`` (ny, nx), median-filtered,
+    in the image's units, for an (H, W) image whose boxes cover its central (hh, ww) region from (y0, x0).
 
-    ``truncation_correction`` divides the clipped std by 0.98658 (the std of a unit Gaussian cut
-    at +-3 sigma), which makes the rms unbiased; SExtractor does not, so its emulation
-    (:mod:`.isophotal`) turns it off.
-    """
+    Its full-resolution maps (:meth:`background_map`, :meth:`rms_map`) are made on demand, each the same array
+    every time it is asked for: the detection holds one of them at a time beside its filtered image."""
+
+    background: np.ndarray
+    rms: np.ndarray
+    shape: tuple[int, int]
+    covered: tuple[int, int, int, int]  # hh, ww, y0, x0
+
+    def background_map(self) -> np.ndarray:
+        """The background level (H, W), float32."""
+        return _upsample(self.background, *self.shape, *self.covered)
+
+    def rms_map(self) -> np.ndarray:
+        """The noise rms (H, W), float32, at least 1e-6."""
+        rms_map = _upsample(self.rms, *self.shape, *self.covered)
+        return np.maximum(rms_map, np.float32(1e-6), out=rms_map)
+
+
+def background_mesh(image: np.ndarray, box_px: int = 64, *, truncation_correction: bool = True) -> BackgroundMesh:
+    """The box statistics of ``image`` (H, W) (:class:`BackgroundMesh`); :func:`background_maps` interpolates them."""
     H, W = image.shape
     box = int(max(8, min(box_px, H // 2 or 1, W // 2 or 1)))
     ny, nx = max(1, H // box), max(1, W // box)
@@ -180,8 +201,13 @@ def background_maps(image: np.ndarray, box_px: int = 64, *, truncation_correctio
     view = np.asarray(sub).reshape(ny, box, nx, box)[:, ::st, :, ::st]
     blocks = view.transpose(0, 2, 1, 3).reshape(ny * nx, -1)
     integer = bool(np.array_equal(blocks, np.round(blocks)))
-    med, rms = _clipped_stats(blocks, max_samples=max_samples, truncation_correction=truncation_correction,
-                              integer=integer)
+    # a chunk of boxes at a time (each box's statistics are its own): a 4096^2 frame's 4096 boxes at once held
+    # 170 MB of sorted samples and their cumulative sums, more than the frame's maps
+    stats = [_clipped_stats(blocks[i:i + MESH_CHUNK_BOXES], max_samples=max_samples,
+                            truncation_correction=truncation_correction, integer=integer)
+             for i in range(0, len(blocks), MESH_CHUNK_BOXES)]
+    med = np.concatenate([m for m, _ in stats])
+    rms = np.concatenate([r for _, r in stats])
     if integer:
         # integer counts (an 8-bit or 16-bit file): the noise cannot be measured below the quantum, and a flat sky
         # of one value clips to an rms of 0 (an 8-bit frame gave thousands of detections at SNR 1e8); the
@@ -194,8 +220,19 @@ def background_maps(image: np.ndarray, box_px: int = 64, *, truncation_correctio
 
         med = median_filter(med, size=3, mode="nearest")
         rms = median_filter(rms, size=3, mode="nearest")
-    rms_map = _upsample(rms, H, W, hh, ww, y0, x0)
-    return _upsample(med, H, W, hh, ww, y0, x0), np.maximum(rms_map, np.float32(1e-6), out=rms_map)
+    return BackgroundMesh(med, rms, (H, W), (hh, ww, y0, x0))
+
+
+def background_maps(image: np.ndarray, box_px: int = 64, *, truncation_correction: bool = True
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Background level and rms maps of ``image`` (H, W), same shape, same units (float32).
+
+    ``truncation_correction`` divides the clipped std by 0.98658 (the std of a unit Gaussian cut
+    at +-3 sigma), which makes the rms unbiased; SExtractor does not, so its emulation
+    (:mod:`.isophotal`) turns it off.
+    """
+    mesh = background_mesh(image, box_px, truncation_correction=truncation_correction)
+    return mesh.background_map(), mesh.rms_map()
 
 
 def _upsample(mesh: np.ndarray, H: int, W: int, hh: int, ww: int, y0: int, x0: int) -> np.ndarray:

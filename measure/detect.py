@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .background import background_maps
+from .background import background_mesh
 
 __all__ = ["Detections", "detect_stars", "FLAG_SATURATED", "FLAG_EDGE", "FLAG_BLEND"]
 
@@ -139,8 +139,17 @@ def detect_stars(image: np.ndarray, *, psf_sigma_px: float = 1.0, threshold_sigm
     if img.dtype not in (np.uint8, np.uint16, np.float32):
         img = img.astype(np.float32)
     H, W = img.shape
-    bkg, rms = background if background is not None else background_maps(img)
-    sub = cv2.subtract(img, np.asarray(bkg, np.float32), dtype=cv2.CV_32F)
+    mesh = None
+    if background is not None:
+        bkg, rms = background
+        sub = cv2.subtract(img, np.asarray(bkg, np.float32), dtype=cv2.CV_32F)
+    else:
+        # one full-resolution map at a time beside the filtered image: the background map is let go once it is
+        # subtracted and made again from its mesh when the filtered image is gone (the same array; 67 MB less at
+        # a 4096^2 frame's peak, where a campaign worker's memory is set)
+        mesh = background_mesh(img)
+        sub = cv2.subtract(img, mesh.background_map(), dtype=cv2.CV_32F)
+        rms = mesh.rms_map()
     s = max(float(psf_sigma_px), 0.5)
     k = int(2 * np.ceil(3 * s) + 1)
     # in place: each full-frame temporary is spared or let go as soon as it is used (a 4096^2 float32 frame is
@@ -182,6 +191,9 @@ def detect_stars(image: np.ndarray, *, psf_sigma_px: float = 1.0, threshold_sigm
     if np.ndim(scale):
         noise_pk = noise_pk * np.asarray(scale, np.float32)[vv, uu]
     snr_pk = filt[vv, uu] / noise_pk
+    del filt, above
+    if mesh is not None:
+        bkg = mesh.background_map()
     order = np.argsort(-snr_pk, kind="stable")
     vv, uu, snr_pk = vv[order], uu[order], snr_pk[order]
     flags = np.zeros(vv.size, np.int32)

@@ -84,7 +84,7 @@ def apply_detector(expected_e: np.ndarray, det: Detector, rng: np.random.Generat
 
     Parameters
     ----------
-    expected_e : ndarray (H, W), float
+    expected_e : ndarray (H, W), float32 or float64
         Expected electrons per pixel, sky included.
     det : Detector
     rng : numpy Generator
@@ -92,7 +92,11 @@ def apply_detector(expected_e: np.ndarray, det: Detector, rng: np.random.Generat
     noise : bool
         False gives the noise-free image (expected values, saturated and quantised).
     """
-    expected_e = np.asarray(expected_e, np.float64)
+    # float32 frames stay float32 (a block at a time is widened where the noise is drawn): a float64 copy of
+    # the frame would be the largest array of a campaign trial (134 MB at 4096^2)
+    expected_e = np.asarray(expected_e)
+    if expected_e.dtype not in (np.float32, np.float64):
+        expected_e = expected_e.astype(np.float64)
     if noise and (det.hot_pixel_fraction > 0 or det.cosmic_rays > 0):
         expected_e = expected_e + _defects(expected_e.shape, det, rng)
     adu = np.empty(expected_e.shape, adu_dtype(det.bits))

@@ -13,7 +13,7 @@ import numpy as np
 from stellarframe.scenes.gaussian_psf import pixel_integrated_gaussian
 from stellarframe.scenes.psf_profile import table_stamps
 
-__all__ = ["gaussian_pixel_weights", "splat_gaussian", "splat_table", "TABLE_BATCH"]
+__all__ = ["gaussian_pixel_weights", "splat_gaussian", "splat_table", "add_to_pixels", "TABLE_BATCH"]
 
 
 def gaussian_pixel_weights(centre_px, sigma_px, first_px, size: int) -> np.ndarray:
@@ -41,7 +41,7 @@ def gaussian_pixel_weights(centre_px, sigma_px, first_px, size: int) -> np.ndarr
 
 def splat_gaussian(shape: tuple[int, int], u_px, v_px, flux, sigma_px: float, radius_sigma: float = 6.0,
                    out: np.ndarray | None = None) -> np.ndarray:
-    """Add pixel-integrated Gaussian stars to an image (float64, same units as ``flux``).
+    """Add pixel-integrated Gaussian stars to an image (same units as ``flux``; float64 unless ``out`` is given).
 
     Parameters
     ----------
@@ -50,8 +50,8 @@ def splat_gaussian(shape: tuple[int, int], u_px, v_px, flux, sigma_px: float, ra
     sigma_px : float
     radius_sigma : float
         Stamp half-width in sigmas (6 sigma leaves < 2e-9 of the flux outside).
-    out : ndarray (H, W), optional
-        Image to add into.
+    out : ndarray (H, W), float32 or float64, optional
+        Image to add into (each pixel's stamps are summed in float64 and added once).
     """
     H, W = shape
     img = np.zeros(shape, np.float64) if out is None else out
@@ -71,8 +71,7 @@ def splat_gaussian(shape: tuple[int, int], u_px, v_px, flux, sigma_px: float, ra
     rows = v0[:, None, None] + np.arange(size)[None, :, None]
     cols, rows = np.broadcast_to(cols, stamps.shape), np.broadcast_to(rows, stamps.shape)
     ok = (cols >= 0) & (cols < W) & (rows >= 0) & (rows < H)
-    flat = rows[ok] * W + cols[ok]
-    img += np.bincount(flat, weights=stamps[ok], minlength=H * W).reshape(H, W)
+    add_to_pixels(img, rows[ok] * W + cols[ok], stamps[ok])
     return img
 
 
@@ -82,7 +81,21 @@ def _add_stamps(img, stamps, u0, v0):
     cols = np.broadcast_to(u0[:, None, None] + np.arange(size)[None, None, :], stamps.shape)
     rows = np.broadcast_to(v0[:, None, None] + np.arange(size)[None, :, None], stamps.shape)
     ok = (cols >= 0) & (cols < W) & (rows >= 0) & (rows < H)
-    img += np.bincount(rows[ok] * W + cols[ok], weights=stamps[ok], minlength=H * W).reshape(H, W)
+    add_to_pixels(img, rows[ok] * W + cols[ok], stamps[ok])
+
+
+def add_to_pixels(img: np.ndarray, flat_px: np.ndarray, values: np.ndarray) -> None:
+    """``img`` (H, W) += ``values`` (K,) at the row-major pixel indices ``flat_px`` (K,), repeated indices summed.
+
+    The sums are ``np.bincount``'s over the touched pixels only (``np.unique``'s inverse, in the input's order, so
+    each pixel's sum is bitwise a frame-sized bincount's): a frame-sized bincount would be a float64 temporary of
+    the whole frame (134 MB at 4096^2, the peak of a campaign trial's render) for every batch of stamps."""
+    if flat_px.size == 0:
+        return
+    pix, inv = np.unique(flat_px, return_inverse=True)
+    sums = np.bincount(inv, weights=values, minlength=pix.size)
+    rows, cols = np.divmod(pix, img.shape[1])
+    img[rows, cols] += sums
 
 
 #: stars per batch of table stamps (keeps the N x S x n cell-fraction arrays to tens of MB)

@@ -96,7 +96,10 @@ def render_expected(scene: Scene, fm: ForwardModel, wide: FieldStars, flux_e, tr
 
         stars_e, variant = render_expected_mitsuba(scene, fm, wide, flux_e, stars=true_stars, psf=psf)
         return stars_e + float(d.sky_e_per_px), variant
-    expected = np.full(shape, float(d.sky_e_per_px))
+    # float32, as Mitsuba's: the stamps are summed in float64 per pixel and rounded once into the frame
+    # (render/psf.py add_to_pixels; 6e-8 of the charge, far below its Poisson noise), and the frame is half
+    # the memory of a float64 one (67 MB at 4096^2, a campaign trial's largest array)
+    expected = np.full(shape, float(d.sky_e_per_px), np.float32)
     uk, vk = sub_exposure_pixels(fm, wide, smear_rotations(scene))
     k = uk.shape[1]
     fk = np.repeat(np.asarray(flux_e, float) / k, k)
