@@ -6,7 +6,10 @@ reference solution (astrometry.net + an independent solver) and the time, for (a
 its own centroid extraction and default settings, on its database built from our Hipparcos
 catalogue, and (b) stellarframe solve (our detection and Gaussian-fit centroids, tetra3rs
 lost-in-space, our identification of every field star and the plate least squares with focal
-length and radial distortion).
+length and radial distortion). Both are timed from the decoded pixels (the JPEG's decoding, the same for
+both, is shown apart) and each image is solved ``--repeats`` times by each, the median kept: a batch
+of frames runs warm, and one cold run per image measured the first touch of new memory as much as the
+solver.
 
     ./dev bench solve
 """
@@ -36,37 +39,48 @@ def main(argv=None):
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--smoke", action="store_true", help="the first two images only (the test suite's run)")
+    ap.add_argument("--repeats", type=int, default=5, help="solutions of each image by each solver (median kept)")
     args = ap.parse_args(argv)
+    repeats = 1 if args.smoke else max(1, args.repeats)
     d = ROOT / "tests" / "data" / "real" / "starfields"
     rows = list(csv.DictReader(open(d / "solutions.csv")))[: 2 if args.smoke else None]
     out = []
     db, cat = solver_database(), load_hipparcos()
-    print(f"{'image':26s} {'tetra3rs sep':>12s} {'ms':>7s} | {'stellarframe sep':>16s} {'sigma':>6s} {'stars':>5s} {'ms':>7s}")
+    print(f"{'image':26s} {'decode ms':>9s} | {'tetra3rs sep':>12s} {'ms':>7s} | {'stellarframe sep':>16s} {'sigma':>6s} "
+          f"{'stars':>5s} {'ms':>7s}")
     ok_t = ok_s = 0
     tt, ts = [], []
     for r in rows:
         ref = np.radians([float(r["ra_deg"]), float(r["dec_deg"])])
-        img = read_image(d / r["file"]).data.astype(np.float32)
         t0 = time.perf_counter()
-        ex = tetra3rs.extract_centroids(img)
-        res = db.solve_from_centroids(ex.centroids, fov_estimate_deg=float(r["fov_h_deg"]), image_shape=img.shape)
-        t_t = (time.perf_counter() - t0) * 1e3
+        image = read_image(d / r["file"], keep_integer=True)
+        t_read = (time.perf_counter() - t0) * 1e3
+        img = image.data.astype(np.float32)
+        times_t, times_s = [], []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            ex = tetra3rs.extract_centroids(img)
+            res = db.solve_from_centroids(ex.centroids, fov_estimate_deg=float(r["fov_h_deg"]), image_shape=img.shape)
+            times_t.append((time.perf_counter() - t0) * 1e3)
+            t0 = time.perf_counter()
+            rec, _ = solve_image(d / r["file"], float(r["fov_h_deg"]), db=db, catalogue=cat, image=image)
+            times_s.append((time.perf_counter() - t0) * 1e3)
+        t_t, t_s = statistics.median(times_t), statistics.median(times_s)
         sep_t = float(np.degrees(erfa.seps(np.radians(res.ra_deg), np.radians(res.dec_deg), *ref)) * 3600) if res else np.inf
-        t0 = time.perf_counter()
-        rec, _ = solve_image(d / r["file"], float(r["fov_h_deg"]), db=db, catalogue=cat)
-        t_s = (time.perf_counter() - t0) * 1e3
         sep_s = float(np.degrees(erfa.seps(np.radians(rec["ra_deg"]), np.radians(rec["dec_deg"]), *ref)) * 3600)
         ok_t += sep_t <= 30
         ok_s += sep_s <= 30
         tt.append(t_t); ts.append(t_s)
-        out.append({"file": r["file"], "tetra3rs_sep_arcsec": sep_t, "tetra3rs_ms": t_t, "stellarframe_sep_arcsec": sep_s,
-                    "stellarframe_sigma_arcsec": rec["sigma_arcsec"]["boresight"], "stars": rec["n_stars"],
-                    "stellarframe_ms": t_s})
-        print(f"{r['file']:26s} {sep_t:11.1f}\" {t_t:7.1f} | {sep_s:15.1f}\" {rec['sigma_arcsec']['boresight']:5.1f}\" "
-              f"{rec['n_stars']:5d} {t_s:7.1f}")
+        out.append({"file": r["file"], "decode_ms": t_read, "tetra3rs_sep_arcsec": sep_t, "tetra3rs_ms": t_t,
+                    "stellarframe_sep_arcsec": sep_s, "stellarframe_sigma_arcsec": rec["sigma_arcsec"]["boresight"],
+                    "stars": rec["n_stars"], "stellarframe_ms": t_s,
+                    "stellarframe_stage_ms": {k: v * 1e3 for k, v in rec["time_s"].items()}})
+        print(f"{r['file']:26s} {t_read:9.1f} | {sep_t:11.1f}\" {t_t:7.1f} | {sep_s:15.1f}\" "
+              f"{rec['sigma_arcsec']['boresight']:5.1f}\" {rec['n_stars']:5d} {t_s:7.1f}")
     print(f"within 30\": tetra3rs {ok_t}/{len(rows)}, stellarframe {ok_s}/{len(rows)}; "
           f"median time tetra3rs {statistics.median(tt):.1f} ms, "
-          f"stellarframe {statistics.median(ts):.1f} ms per image (both including centroid extraction)")
+          f"stellarframe {statistics.median(ts):.1f} ms per image, ratio {statistics.median(ts) / statistics.median(tt):.1f}x "
+          f"(both from the decoded pixels, centroid extraction included; median of {repeats} runs per image)")
     return out
 
 

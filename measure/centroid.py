@@ -195,6 +195,13 @@ def photon_weights(m, background, wb, gain):
     return wb
 
 
+#: the fit has converged when the centre moves by less than this fraction of its sigma in a step (the error left is
+#: about one step at the linear convergence of a misfit model: 1e-3 sigma, a bias 1000 trials cannot see)
+CENTRE_STEP_TOL_SIGMA = 1e-3
+#: ... or by less than this (px), whatever its sigma
+CENTRE_STEP_TOL_PX = 1e-6
+
+
 def fit_windows_lm(data, wts_b, p, model_and_jac, clip, npar: int, gain, max_iter: int):
     """Levenberg-Marquardt on all stars' windows at once; each iteration works only on the stars still moving.
 
@@ -256,7 +263,11 @@ def fit_windows_lm(data, wts_b, p, model_and_jac, clip, npar: int, gain, max_ite
         p[b], m[b], J[b], w[b], c2[b] = pn[better], mn[better], Jn[better], wn[better], c2n[better]
         lam[a] = np.where(better, lam[a] * 0.3, lam[a] * 10.0)
         moved = np.max(np.abs(step[:, :2]), axis=1)
-        done = (better & (moved < 1e-6)) | (lam[a] >= 1e8) | failed[a]
+        # converged when the centre's step is below CENTRE_STEP_TOL_SIGMA of its own precision (1 / sqrt(A_kk) is
+        # at most the centre's sigma) or CENTRE_STEP_TOL_PX: a real star is not the model, its residuals are large
+        # and Gauss-Newton converges only linearly there (a JPEG's stars at ~0.5 a step: 30 iterations to 1e-6 px)
+        tol = np.maximum(CENTRE_STEP_TOL_PX, CENTRE_STEP_TOL_SIGMA / np.sqrt(np.max(diag[:, :2], axis=1)))
+        done = (better & (moved < tol)) | (lam[a] >= 1e8) | failed[a]
         active = a[~done]
     JW = J * w[:, None, :]
     A = JW @ np.transpose(J, (0, 2, 1))

@@ -47,8 +47,9 @@ MAX_NONFINITE_FRACTION = 0.01
 MAX_PIXEL_ADU = 1e15
 
 
-def check_image(data: np.ndarray, name: str) -> np.ndarray:
-    """Refuse images that cannot be measured; return a float64 (H, W) array."""
+def check_image(data: np.ndarray, name: str, *, keep_integer: bool = False) -> np.ndarray:
+    """Refuse images that cannot be measured; return a float64 (H, W) array (``keep_integer``: an 8- or 16-bit
+    unsigned image as it is)."""
     a = np.asarray(data)
     if a.ndim == 3 and a.shape[2] in (3, 4):
         raise DataError(f"{name}: a {a.shape[2]}-channel array; give a single-channel image "
@@ -66,7 +67,7 @@ def check_image(data: np.ndarray, name: str) -> np.ndarray:
         if max(abs(int(lo)), abs(int(hi))) > MAX_PIXEL_ADU:
             raise DataError(f"{name}: pixel values up to {max(abs(int(lo)), abs(int(hi))):.3g}; expected detector "
                             f"counts (|value| <= {MAX_PIXEL_ADU:g})")
-        return a.astype(np.float64)
+        return a if keep_integer and a.dtype in (np.uint8, np.uint16) else a.astype(np.float64)
     a = a.astype(np.float64)
     finite = np.isfinite(a)
     if not finite.any():
@@ -100,8 +101,12 @@ def _card(hdr, key: str, path: Path, *, positive: bool) -> float | None:
     return f
 
 
-def read_image(path: str | Path) -> MeasuredImage:
-    """Read an image (FITS, TIFF, PNG, JPEG, or a Zarr array such as frame.zarr) as a :class:`MeasuredImage`."""
+def read_image(path: str | Path, *, keep_integer: bool = False) -> MeasuredImage:
+    """Read an image (FITS, TIFF, PNG, JPEG, or a Zarr array such as frame.zarr) as a :class:`MeasuredImage`.
+
+    ``keep_integer``: an 8- or 16-bit unsigned file's counts stay uint8 / uint16 (for a caller whose measurement
+    takes them, as the star detection and centroids do: a float64 copy of a JPEG's frame is 8x its size and
+    slows every pass over it); else float64."""
     p = Path(path)
     if p.is_dir() and (p.suffix.lower() == ".zarr" or (p / "zarr.json").exists()):
         # a terrain frame (frame.zarr, one 2-D array)
@@ -111,7 +116,7 @@ def read_image(path: str | Path) -> MeasuredImage:
             data = zarr.open_array(str(p), mode="r")[:]
         except Exception as exc:  # zarr raises several types on a corrupt store
             raise DataError(f"{p}: not a readable Zarr array ({exc.__class__.__name__}: {exc})") from None
-        return MeasuredImage(check_image(np.asarray(data), str(p)), None, None, {})
+        return MeasuredImage(check_image(np.asarray(data), str(p), keep_integer=keep_integer), None, None, {})
     if p.is_dir():
         raise DataError(f"{p}: a folder, not an image file (expected FITS, TIFF, PNG or JPEG, or a Zarr array)")
     if not p.is_file():
@@ -142,7 +147,7 @@ def read_image(path: str | Path) -> MeasuredImage:
             raise
         except Exception as exc:  # astropy raises OSError, ValueError, TypeError on corrupt files
             raise DataError(f"{p}: not a readable FITS file ({exc.__class__.__name__}: {exc})") from None
-        return MeasuredImage(check_image(data, str(p)), gain, sat, keep)
+        return MeasuredImage(check_image(data, str(p), keep_integer=keep_integer), gain, sat, keep)
     import cv2
 
     try:
@@ -157,4 +162,4 @@ def read_image(path: str | Path) -> MeasuredImage:
             raw = cv2.cvtColor(raw, cv2.COLOR_RGB2GRAY)
         else:
             raise DataError(f"{p}: unsupported {raw.shape[2]}-channel image")
-    return MeasuredImage(check_image(raw, str(p)), None, sat, {})
+    return MeasuredImage(check_image(raw, str(p), keep_integer=keep_integer), None, sat, {})

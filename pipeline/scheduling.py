@@ -20,7 +20,9 @@ __all__ = ["dask_client", "progress_bar", "run_on_dask", "WORKER_MALLOC_ENV", "s
 #: 632 MB (8 trials); glibc's own defaults 1.08 s at 736 MB (400 trials, 1.71 trials/s); the heap kept (mmap
 #: off, trimming only above 4 GiB, one arena: a task runs on a worker thread, whose own arena could not hold a
 #: 67 MB block without mmap) 0.83 s (400 trials, 2.22 trials/s) at 847 MB; since a trial's frame is freed before the
-#: next trial starts (pipeline/campaign.py ``run_batch``) the same 400 trials peak at 562 MB per worker.
+#: next trial starts (pipeline/campaign.py ``run_batch``) the same 400 trials peak at 562 MB per worker, and since no
+#: stage makes a frame-sized float64 temporary (render/psf.py ``add_to_pixels``, the float32 frame, measure/detect.py's
+#: one map at a time) at 454 MB (400 trials, 2.38 trials/s beside another campaign on one core).
 WORKER_MALLOC_ENV = (("MALLOC_MMAP_MAX_", "0"), ("MALLOC_TRIM_THRESHOLD_", str(4 * 2**30)), ("MALLOC_ARENA_MAX", "1"))
 
 

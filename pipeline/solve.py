@@ -32,7 +32,7 @@ from stellarframe.adjust.plate import project_plate, solve_plate
 from stellarframe.measure.centroid import measure_centroids
 from stellarframe.measure.detect import FLAG_EDGE, detect_stars
 from stellarframe.measure.identify import match_nearest
-from stellarframe.measure.image_io import read_image
+from stellarframe.measure.image_io import MeasuredImage, read_image
 from stellarframe.scenes.units import ARCSEC_PER_RAD
 from stellarframe.measure.lost_in_space import solve_lost_in_space, solver_database
 from stellarframe.scenes.catalog import load_hipparcos
@@ -59,22 +59,28 @@ def roll_deg(R, f_px, k1, k2, cx, cy) -> float:
 
 
 def solve_image(path, fov_deg: float, *, epoch_utc: str = "2020-01-01T00:00:00", psf_sigma_px: float = 1.5,
-                threshold_sigma: float = 5.0, mag_limit: float = 8.5, fit_k1: bool = True, db=None, catalogue=None):
-    """Solve an image; returns (solution record, stars table). ``db``: the lost-in-space database
-    (:func:`~stellarframe.measure.lost_in_space.solver_database`) and ``catalogue``: the Hipparcos catalogue
-    (:func:`~stellarframe.scenes.catalog.load_hipparcos`), each loaded here when not given; hand them in when
-    solving many images (each load takes about as long as the solution itself)."""
+                threshold_sigma: float = 5.0, mag_limit: float = 8.5, fit_k1: bool = True, db=None, catalogue=None,
+                image: MeasuredImage | None = None):
+    """Solve an image; returns (solution record, stars table).
+
+    ``path``: the image file; ``image``: its pixels already read (:func:`read_image`), when the caller has them
+    (the time then starts at the pixels, as a solver handed decoded pixels is timed). ``db``: the lost-in-space
+    database (:func:`~stellarframe.measure.lost_in_space.solver_database`) and ``catalogue``: the Hipparcos
+    catalogue (:func:`~stellarframe.scenes.catalog.load_hipparcos`), each loaded here when not given; hand them in
+    when solving many images (each load takes about as long as the solution itself)."""
     if not 1.0 <= fov_deg <= 60.0:
         raise DataError(f"--fov-deg {fov_deg}: expected the horizontal field of view in degrees (1-60)")
     t0 = time.perf_counter()
-    img = read_image(path)
+    # an 8- or 16-bit file's counts are measured as they are (no float64 copy of the frame)
+    img = image if image is not None else read_image(path, keep_integer=True)
+    t_read = time.perf_counter() - t0
     H, W = img.data.shape
     det = detect_stars(img.data, psf_sigma_px=psf_sigma_px, threshold_sigma=threshold_sigma,
                        saturation_adu=img.saturation_adu)
     cen = measure_centroids(img.data, det.u_px, det.v_px, rms=det.rms, background=det.background,
                             psf_sigma_px=psf_sigma_px, saturation_adu=img.saturation_adu)
     starlike = cen.ok & (cen.sigma_psf_px > 0.3) & (cen.sigma_psf_px < 4.0) & ((det.flags & FLAG_EDGE) == 0)
-    t_measure = time.perf_counter() - t0
+    t_measure = time.perf_counter() - t0 - t_read
     db = db or solver_database()
     t1 = time.perf_counter()
     sl = np.nonzero(starlike)[0]
@@ -106,6 +112,7 @@ def solve_image(path, fov_deg: float, *, epoch_utc: str = "2020-01-01T00:00:00",
     use = starlike.copy()
     radius = 5.0
     sol = None
+    fitted = None  # the last fit's stars and model: the same again gives the same solution
     for it in range(4):
         pu, pv = project_plate(R, dirs, f, k1, k2, cx, cy)
         inside = (pu > -5) & (pu < W + 5) & (pv > -5) & (pv < H + 5) & ((dirs @ R[2]) > 0)
@@ -119,8 +126,13 @@ def solve_image(path, fov_deg: float, *, epoch_utc: str = "2020-01-01T00:00:00",
         # centroid covariances understate real-image errors (JPEG, seeing): floor at 0.05 px
         cov = cov + np.eye(2) * 0.05**2
         # wide fields (> 15 deg) carry visible distortion beyond r^2: fit k2 there too
-        sol = solve_plate(dirs[c_idx], cen.u_px[d_idx], cen.v_px[d_idx], cov, cx, cy, f, R, fit_k1=fit_k1 and it > 0,
-                          fit_k2=fit_k1 and it > 1 and fov_deg > 15.0 and len(d_idx) >= 20)
+        flags = (fit_k1 and it > 0, fit_k1 and it > 1 and fov_deg > 15.0 and len(d_idx) >= 20)
+        key = (flags, d_idx.tobytes(), c_idx.tobytes())
+        if key == fitted:
+            break  # the same stars matched with the same model: the fit would return the solution it started from
+        sol = solve_plate(dirs[c_idx], cen.u_px[d_idx], cen.v_px[d_idx], cov, cx, cy, f, R, fit_k1=flags[0],
+                          fit_k2=flags[1])
+        fitted = key
         R, f, k1, k2 = sol.R_cam_from_icrs, sol.f_px, sol.k1, sol.k2
         res = np.hypot(sol.residuals_px[:, 0], sol.residuals_px[:, 1])
         radius = float(np.clip(4 * np.median(res), 1.0, 5.0))
@@ -158,7 +170,8 @@ def solve_image(path, fov_deg: float, *, epoch_utc: str = "2020-01-01T00:00:00",
         "residual_rms_px": float(np.sqrt(np.mean(sol.residuals_px**2))),
         "lost_in_space": {"source": lis_source, "matches": int(len(lis.hip)), "solver_time_ms": lis.time_ms,
                           "rmse_arcsec": lis.rmse_arcsec},
-        "time_s": {"measure": t_measure, "lost_in_space": t_lis, "total": t_total},
+        "time_s": {"read": t_read, "measure": t_measure, "lost_in_space": t_lis,
+                   "identify_and_plate": t_total - t_read - t_measure - t_lis, "total": t_total},
         "R_cam_from_icrs": R, "epoch_utc": epoch_utc,
         "conventions": "boresight = direction of the image centre (ICRS, catalogue frame at epoch_utc); "
                        "roll = angle of celestial north counter-clockwise from image up",
