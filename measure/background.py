@@ -116,7 +116,11 @@ def _histogram_stats(values: np.ndarray, rounds: int, k: float, truncation_corre
     if m * (span + 1) > _MAX_BINS_PER_SAMPLE * m * n + 65536:
         return None
     rows = np.arange(m)
-    t = (np.asarray(values, np.float64) - lo_v).astype(np.int64)
+    if np.issubdtype(values.dtype, np.integer):  # an 8- or 16-bit frame's counts: one pass, no float64 copy
+        t = values.astype(np.int64)
+        t -= int(lo_v)
+    else:
+        t = (np.asarray(values, np.float64) - lo_v).astype(np.int64)
     h = np.bincount((t + (rows * span)[:, None]).ravel(), minlength=m * span).reshape(m, span)
     bins = np.arange(span, dtype=np.float64)
     zero = np.zeros((m, 1))
@@ -262,13 +266,16 @@ def _upsample(mesh: np.ndarray, H: int, W: int, hh: int, ww: int, y0: int, x0: i
         return np.stack([np.interp(q, nodes, e) for e in eye], 1)
 
     def spl(yq, xq):
-        return basis(cy, yq) @ mesh @ basis(cx, xq).T
+        # in float32, the maps' own precision (the products' rounding is ~1e-7 of the level): half the time of
+        # float64's, and the full-resolution product is the map's array itself, with no cast after it
+        by, bx = basis(cy, yq).astype(np.float32), basis(cx, xq).astype(np.float32)
+        return (by @ mesh.astype(np.float32)) @ bx.T
     if H * W <= 4_000_000:
-        return np.ascontiguousarray(spl(np.arange(H, dtype=float), np.arange(W, dtype=float)), np.float32)
+        return spl(np.arange(H, dtype=float), np.arange(W, dtype=float))
     step = 8
     gy = (np.arange(-(-H // step)) + 0.5) * step - 0.5  # centres of 8 x 8 cells
     gx = (np.arange(-(-W // step)) + 0.5) * step - 0.5
-    coarse = spl(gy, gx).astype(np.float32)
+    coarse = spl(gy, gx)
     # cv2.resize samples the coarse grid at (x + 0.5) / 8 - 0.5: exactly the cell centres above
     full = cv2.resize(coarse, (len(gx) * step, len(gy) * step), interpolation=cv2.INTER_LINEAR)
     return full[:H, :W]

@@ -87,6 +87,9 @@ def filtered_noise_excess(filt: np.ndarray, rms: np.ndarray, white_gain: float, 
     return cv2.resize(ratio.astype(np.float32), (W, H), interpolation=cv2.INTER_LINEAR)
 
 
+#: frames above this many pixels let their background map go while the filtered image is held, and make it again
+#: after (a 4096^2 frame's map is 67 MB; below 4 Mpx holding it is cheaper than the second interpolation)
+MAP_REMAKE_MIN_PX = 4_000_000
 #: rows of the threshold map made at a time
 THRESHOLD_BLOCK_ROWS = 256
 #: above-threshold pixels tested for a local maximum per pass (bounds the windows' memory: 2^16 x 49 floats)
@@ -148,8 +151,13 @@ def detect_stars(image: np.ndarray, *, psf_sigma_px: float = 1.0, threshold_sigm
         # subtracted and made again from its mesh when the filtered image is gone (the same array; 67 MB less at
         # a 4096^2 frame's peak, where a campaign worker's memory is set)
         mesh = background_mesh(img)
-        sub = cv2.subtract(img, mesh.background_map(), dtype=cv2.CV_32F)
+        bkg = mesh.background_map()
+        sub = cv2.subtract(img, bkg, dtype=cv2.CV_32F)
         rms = mesh.rms_map()
+        if H * W > MAP_REMAKE_MIN_PX:
+            del bkg
+        else:
+            mesh = None  # a small frame keeps its map: making it again costs more than holding it
     s = max(float(psf_sigma_px), 0.5)
     k = int(2 * np.ceil(3 * s) + 1)
     # in place: each full-frame temporary is spared or let go as soon as it is used (a 4096^2 float32 frame is
