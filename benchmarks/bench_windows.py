@@ -1,13 +1,12 @@
 """A rendered terrain frame against the windowed read-out (render/terrain_windows.py), mark by mark: every
 reseau cross and landmark target measured on the frame (cut out of ``frame.zarr``) and on a window rendered
-on its own at the same place, as Monte Carlo trials read them out.
+on its own at the same place with the frame's sampler and sample count.
 
-The frame's grain and the window's are independent draws (render/terrain_windows.py: a window is statistically,
-not pixel for pixel, the same part of a frame), and both renders sample the ground at the scene's spp; so each
-difference has the two measurements' noise, and the test is on the mean: per kind and axis the mean difference,
-its standard error and its z, and the rms of the differences over their two stated sigmas (1 when the stated
-sigmas hold and the two are the same model). The noise-free, pixel-for-pixel comparison is
-tests/render/test_terrain_windows.py (< 0.01 px at 50 um and at 5 um).
+Film grain and sample places are functions of the scan pixel under the exposure's key (render/tiles.py
+``noise_key``), so the window is the frame's pixels, noise and all, and each mark's two measured positions must
+agree: per kind and axis the largest difference against docs/targets.md's 0.01 px, with the mean, its standard
+error and z, the rms, and the rms over the two stated sigmas. The noise-free comparison of a window with a
+larger render is tests/render/test_terrain_windows.py (< 0.01 px at 50 um and at 5 um).
 
     ./dev bench windows --frame DIR      # a frame rendered by `stellarframe render SCENE --out DIR`
     ./dev bench windows                  # renders a 4096^2 part of scenes/gopss-terrain-full.toml first
@@ -24,8 +23,9 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-#: the bound on a systematic difference between the frame's and the windows' measured positions (issue: 0.01 px)
-BIAS_BOUND_PX = 0.01
+#: the bound on the difference between a mark's position measured on the frame and on its window
+#: (docs/targets.md "Terrain frames")
+MATCH_BOUND_PX = 0.01
 
 
 def _render_part(out: Path, size: int, spp: int | None) -> Path:
@@ -91,7 +91,8 @@ def compare(frame_dir: Path, *, max_crosses: int | None = None) -> list[dict]:
         if u0 - fu < 0 or v0 - fv < 0 or u0 - fu + 2 * h + 1 > W or v0 - fv + 2 * h + 1 > H:
             continue  # not wholly inside the rendered part
         cut = ScanWindow(u0, v0, np.asarray(arr[v0 - fv:v0 - fv + 2 * h + 1, u0 - fu:u0 - fu + 2 * h + 1], np.float32))
-        win = render_window(frame, pu, pv, h, 50_000 + k, spp=scene.render.spp)
+        # the read-out with the frame's own sampler and sample count: its pixels are the frame's, noise and all
+        win = render_window(frame, pu, pv, h, 50_000 + k, spp=scene.render.spp, sampler=scene.render.sampler)
         if kind == "reseau":
             a = measure_cross(cut, un, vn, arm, half, search_px=search)
             b = measure_cross(win, un, vn, arm, half, search_px=search)
@@ -114,7 +115,7 @@ def compare(frame_dir: Path, *, max_crosses: int | None = None) -> list[dict]:
         for ax, name in ((0, "u"), (1, "v")):
             e, s = d[:, ax], d[:, 2 + ax]
             mean, se = float(np.mean(e)), float(np.std(e, ddof=1) / math.sqrt(len(e)))
-            rows.append({"kind": kind, "axis": name, "n": len(e), "mean_px": mean, "se_px": se, "z": mean / se,
+            rows.append({"kind": kind, "axis": name, "n": len(e), "mean_px": mean, "se_px": se, "z": mean / se if se > 0 else 0.0,
                          "rms_px": float(np.sqrt(np.mean(e**2))), "max_abs_px": float(np.max(np.abs(e))),
                          "rms_normalised": float(np.sqrt(np.mean((e / s) ** 2)))})
     return rows
@@ -134,9 +135,9 @@ def main(argv=None):
         rows = compare(d, max_crosses=a.max_crosses)
     print(f"frame {a.frame or 'part of gopss-terrain-full'} against its windowed read-out, {time.perf_counter() - t0:.0f} s")
     print(f"{'kind':9s} {'axis':4s} {'n':>5s} {'mean px':>9s} {'se px':>8s} {'z':>6s} {'rms px':>8s} {'max px':>8s} "
-          f"{'rms diff/sigma':>14s}  |mean| <= {BIAS_BOUND_PX} px")
+          f"{'rms diff/sigma':>14s}  max <= {MATCH_BOUND_PX} px")
     for r in rows:
-        ok = abs(r["mean_px"]) + 2 * r["se_px"] <= BIAS_BOUND_PX
+        ok = r["max_abs_px"] <= MATCH_BOUND_PX
         print(f"{r['kind']:9s} {r['axis']:4s} {r['n']:5d} {r['mean_px']:9.4f} {r['se_px']:8.4f} {r['z']:6.2f} "
               f"{r['rms_px']:8.4f} {r['max_abs_px']:8.4f} {r['rms_normalised']:14.3f}  {'yes' if ok else 'NO'}")
     return rows

@@ -276,7 +276,7 @@ def mensuration_um(scene: Scene, seed: int, n_targets: int, *, flat: bool = True
         # the grain's
         exp, _ = render_tile(fr, (wu, wv, 2 * R, 2 * R), spp=1024, seed=seed + i, sampler="stratified")
         img = np.zeros((wv + 2 * R + 1, wu + 2 * R + 1), np.float32)
-        img[wv:wv + 2 * R, wu:wu + 2 * R] = finish_tile(sc, exp, 1000 + i, seed % 1000)
+        img[wv:wv + 2 * R, wu:wu + 2 * R] = finish_tile(sc, exp, (wu, wv), (1000 + i, seed % 1000))
         cu, cv, _ = target_centroid(img, u, v, rad)
         errs.append(((cu - u) * pitch_mm, (cv - v) * pitch_mm))
     e = np.array(errs)

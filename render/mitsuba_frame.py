@@ -107,10 +107,16 @@ def frame_sensor_class() -> type:
 
         def sample_ray(self, time, sample1, sample2, sample3, active=True):
             c = self.cfg
-            cam = c.frame.camera
             # Mitsuba film samples span the tile; its pixel centres are at i + 0.5, OpenCV's at i
             u = mi.Float64(sample2.x) * c.width + (c.u0 - 0.5)
             v = mi.Float64(sample2.y) * c.height + (c.v0 - 0.5)
+            return self.ray_at(u, v, time)
+
+        def ray_at(self, u, v, time):
+            """The ray and its weight (reseau transmission, vignetting) of scan place (u, v) (Float64, OpenCV
+            pixels of the whole frame) at exposure time ``time`` (Float, [0, 1))."""
+            c = self.cfg
+            cam = c.frame.camera
             x, y = self._plate(u, v)
             if cam.reseau is not None:
                 # the reseau's exact coverage of this sample's pixel (see FrameCamera.reseau_transmission)
@@ -275,12 +281,81 @@ def render_tile(frame: TerrainFrame, window: tuple, *, spp: int | None = None, s
     with PluginRegistry() as plugins:
         d["sensor"]["type"] = plugins.add("sensor", frame_sensor_class, tile_cfg)
         mscene = mi.load_dict(d)
-    t_setup = time.perf_counter()
-    img = mi.render(mscene, spp=int(spp or scene.render.spp), seed=int(seed % 2**31))
-    out = img.numpy().astype(np.float32).reshape(h, w)
+        t_setup = time.perf_counter()
+        out = _render_pixels(mscene, (u0, v0, w, h), int(spp or scene.render.spp), int(seed) % 2**32,
+                             sampler or scene.render.sampler, scene)
     if timings is not None:
         timings.update(setup_s=t_setup - t_start, render_s=time.perf_counter() - t_setup)
     return out, variant
+
+
+#: the terrain's pixel samplers: samples drawn independently, or jittered in strata (a square sample count: strata
+#: of the pixel, and the exposure time in as many strata visited in a scrambled order)
+PIXEL_SAMPLERS = ("independent", "stratified")
+#: TEA rounds of the sample hash (Mitsuba seeds its samplers with 4; 8 pass the avalanche tests of Zafar et al.)
+TEA_ROUNDS = 8
+#: the prime stride of the exposure-time strata (stratified sampler)
+TIME_STRATUM_STRIDE = 7919
+#: odd 32-bit constants that spread the sample index over the hash's inputs
+_SPREAD = (0x9E3779B9, 0x85EBCA6B, 0xC2B2AE35)
+
+
+def _render_pixels(mscene, window: tuple, spp: int, key: int, sampler: str, scene) -> np.ndarray:
+    """The developed image (h, w) float32 of a terrain scene over scan ``window`` (u0, v0, w, h): the mean of
+    ``spp`` samples per pixel (a box filter; what ``mi.render`` gives with this film), each sample's place in its
+    pixel and its exposure time a hash of (``key``, the scan pixel, the sample's index).
+
+    Why not ``mi.render``: Mitsuba's samplers number a render's samples by their place in the film, so a window
+    and the tile that holds the same pixels draw different sample places. Addressed by the frame's own pixel,
+    a window read out with the frame's key, sampler and sample count has the frame's pixels exactly, noise
+    and all (docs/targets.md "Terrain frames"), and tiles, windows and workers agree in any order. The light is
+    Mitsuba's: each ray comes from the frame sensor (``ray_at``, float64) and its radiance from the scene's
+    ``direct`` integrator; the Sun is a delta light, so the integrator's own sampler draws nothing that matters
+    (it is seeded with ``key`` all the same)."""
+    import drjit as dr
+    import mitsuba as mi
+
+    if sampler not in PIXEL_SAMPLERS:
+        raise SceneError(f"render.sampler {sampler!r}: a terrain frame is sampled pixel by pixel, with one of "
+                         f"{', '.join(PIXEL_SAMPLERS)}", file=scene.source, table="render", key="sampler")
+    u0, v0, w, h = (int(x) for x in window)
+    sensor = mscene.sensors()[0]
+    n = w * h * spp
+    lane = dr.arange(mi.UInt32, n)
+    pixel, s = lane // spp, lane % spp
+    col = mi.UInt32(pixel % w) + mi.UInt32(u0 % 2**32)
+    row = mi.UInt32(pixel // w) + mi.UInt32(v0 % 2**32)
+    # the pixel's own two words: its row under the key, then its column under that
+    r0, r1 = mi.sample_tea_32(row, mi.UInt32(key), TEA_ROUNDS)
+    p0, p1 = mi.sample_tea_32(col ^ r1, r0, TEA_ROUNDS)
+    a0, a1 = mi.sample_tea_32(p0 ^ (s * _SPREAD[0]), p1, TEA_ROUNDS)
+    t0, _ = mi.sample_tea_32(p1 ^ (s * _SPREAD[1]), p0 ^ _SPREAD[2], TEA_ROUNDS)
+
+    def unit(x):  # 24 bits: exactly representable in float32, in [0, 1)
+        return mi.Float(x >> 8) * (1.0 / 2**24)
+
+    ju, jv, jt = unit(a0), unit(a1), unit(t0)
+    if sampler == "stratified":
+        m = int(round(math.sqrt(spp)))
+        if m * m != spp:
+            raise SceneError(f"render.spp = {spp}: the stratified sampler needs a square sample count (4, 16, 64, "
+                             "256, 1024, ...)", file=scene.source, table="render", key="spp")
+        ju = (mi.Float(s % m) + ju) / m
+        jv = (mi.Float(s // m) + jv) / m
+        # the time strata visited in an order that is not the place strata's: a prime stride of the sample index
+        # (a permutation of the strata for any count it does not divide; s x stride stays below 2^32)
+        jt = (mi.Float((s * TIME_STRATUM_STRIDE) % spp) + jt) / spp
+    u = mi.Float64(col) - 0.5 + mi.Float64(ju)
+    v = mi.Float64(row) - 0.5 + mi.Float64(jv)
+    ray, weight = sensor.ray_at(u, v, jt)
+    isampler = sensor.sampler().clone()
+    isampler.set_sample_count(spp)
+    isampler.set_samples_per_wavefront(spp)
+    isampler.seed(key, n)
+    radiance, _, _ = mscene.integrator().sample(mscene, isampler, mi.RayDifferential3f(ray), None, True)
+    value = radiance[0] * weight[0]
+    image = dr.block_reduce(dr.ReduceOp.Add, value, spp) * (1.0 / spp)
+    return np.asarray(image.numpy(), np.float32).reshape(h, w)
 
 
 #: the black surround lies this far below its white target (TARGET_LIFT_M above the ground)

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import SceneError
+from .pixel_hash import hash_uniform
 from .raster import read_raster
 from .model import Scene
 
@@ -31,20 +32,6 @@ __all__ = ["GeoGrid", "FractalGrid", "ArrayGrid", "TerrainSource", "terrain_sour
 M_PER_DEG_LAT = 111_132.954  # mean meridian degree (WGS84), for grid spacing only
 #: value noise is evaluated this many grid rows at a time (a few hundred kB per temporary: cache-resident)
 _NOISE_BLOCK_ROWS = 32
-
-
-def _hash_uniform(ix: np.ndarray, iy: np.ndarray, octave: int, seed: int) -> np.ndarray:
-    """Uniform [0, 1) from integer lattice coordinates (splitmix64 finaliser; wrap-around intended)."""
-    with np.errstate(over="ignore"):
-        # in place after the one broadcast: the same operations, without a temporary per step
-        z = (ix.astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15)) ^ (iy.astype(np.uint64) * np.uint64(0xC2B2AE3D27D4EB4F))
-        z ^= np.uint64((octave * 0x165667B19E3779F9 + seed * 0x27D4EB2F165667C5) & 0xFFFFFFFFFFFFFFFF)
-        z ^= z >> np.uint64(30)
-        z *= np.uint64(0xBF58476D1CE4E5B9)
-        z ^= z >> np.uint64(27)
-        z *= np.uint64(0x94D049BB133111EB)
-        z ^= z >> np.uint64(31)
-    return (z >> np.uint64(11)).astype(np.float64) * (1.0 / 2**53)
 
 
 def value_noise(rows: np.ndarray, cols: np.ndarray, *, base_cells: float, octaves: int, persistence: float,
@@ -68,7 +55,7 @@ def value_noise(rows: np.ndarray, cols: np.ndarray, *, base_cells: float, octave
         r0, c0 = int(ir.min()), int(ic.min())
         lr = np.arange(r0, int(ir.max()) + 2, dtype=np.int64)
         lc = np.arange(c0, int(ic.max()) + 2, dtype=np.int64)
-        lat = _hash_uniform(lr[:, None], lc[None, :], o, seed)
+        lat = hash_uniform(lr[:, None], lc[None, :], o, seed)
         jr, jc = ir - r0, ic - c0
         # separable: interpolate along the columns at the lattice's rows first (few rows for a coarse octave),
         # then along the rows; the same operations in the same order per node as the four-corner form

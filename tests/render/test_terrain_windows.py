@@ -1,12 +1,14 @@
 """The windowed read-out is the same model as the full frame (render/terrain_windows.py).
 
 A window around a landmark target and around a reseau cross is rendered on its own and as part of a larger
-tile; without the grain (the only part drawn per window) the two renders of the same pixels must agree, and
-so must the positions measured on them.
+tile: without the grain and with independent samples (another key), the two renders of the same pixels must
+agree within their sampling noise, and so must the positions measured on them; with the grain and the frame's
+own key, sampler and sample count they are the same pixels.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -83,3 +85,43 @@ def test_cross_window_equals_the_full_frame(frame):
     b = measure_cross(win, un, vn, arm, half, search_px=search)
     assert a.ok and b.ok
     assert math.hypot(a.u_px - b.u_px, a.v_px - b.v_px) < POSITION_TOL_PX
+
+
+#: a window read out with the frame's key, sampler and sample count against the frame's own pixels: the same
+#: rays and grain, so only float32 rounding of the texture crop's coordinates may differ (relative to the peak)
+SAME_PIXELS_REL_TOL = 1e-4
+
+
+@pytest.mark.parametrize("kind", ["target", "cross"])
+def test_window_is_the_frame_pixels_with_grain_and_sampling_noise(kind):
+    """With film grain on and the frame's own sampler (independent, spp 4): a window is the frame's pixels, not a
+    statistically equal draw (render/tiles.py noise_key), so every mark measures the same on both."""
+    from stellarframe.render.terrain_windows import render_window
+    from stellarframe.render.tiles import finish_tile, noise_key
+
+    truth = mission_truth(load_scene(SCENES / "gopss-mission.toml"))
+    fr = truth.exposures[1].frame
+    s = fr.scene
+    assert s.film.rms_granularity > 0 and s.render.sampler == "independent"
+    cam = s.camera
+    if kind == "target":
+        u, v, _ = fr.camera.project(fr.landmarks.local_m[:1])
+        cu, cv = int(round(u[0])), int(round(v[0]))
+        h = 12
+    else:
+        r = fr.camera.reseau
+        pitch = cam.pixel_pitch_um * 1e-3
+        k = int(np.argmin(np.hypot(*(r.nominal_mm - [20.0, 15.0]).T)))
+        cu = int(round((cam.width_px - 1) / 2 + r.nominal_mm[k, 0] / pitch))
+        cv = int(round((cam.height_px - 1) / 2 - r.nominal_mm[k, 1] / pitch))
+        h = int(math.ceil(s.film.reseau_arm_mm / pitch)) + 4
+    big = (cu - 3 * h, cv - 2 * h, 5 * h, 4 * h)  # the window off-centre in the tile: another film layout
+    exposure, _ = render_tile(fr, big, seed=noise_key(s))
+    tile = finish_tile(s, exposure, big[:2], (0, 0))
+    win = render_window(fr, cu, cv, h, 0, spp=s.render.spp, sampler=s.render.sampler)
+    cut = tile[win.v0 - big[1]:win.v0 - big[1] + 2 * h + 1, win.u0 - big[0]:win.u0 - big[0] + 2 * h + 1]
+    assert np.max(np.abs(cut - win.pixels)) <= SAME_PIXELS_REL_TOL * float(np.max(np.abs(cut)))
+    # and the grain is there: the same window under another exposure's key differs pixel by pixel
+    other = finish_tile(dataclasses.replace(s, scene=dataclasses.replace(s.scene, seed=s.scene.seed + 1)), exposure,
+                        big[:2], (0, 0))
+    assert np.std(other - tile) > 0.5 * np.std(tile - exposure)

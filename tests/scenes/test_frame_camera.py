@@ -188,7 +188,7 @@ def test_value_noise_crops_equal_the_whole():
 def test_value_noise_is_the_four_corner_smoothstep_interpolation():
     """The separable evaluation (scenes/terrain.py) against the textbook form, node by node: each octave's lattice
     value at the four corners of a node's cell, smoothstep weights, bilinear blend; the same numbers to the bit."""
-    from stellarframe.scenes.terrain import _hash_uniform
+    from stellarframe.scenes.pixel_hash import hash_uniform as _hash_uniform
 
     rows, cols = np.arange(3, 40, dtype=float), np.arange(100, 131, dtype=float)
     got = value_noise(rows, cols, base_cells=13.7, octaves=5, persistence=0.6, seed=9)
