@@ -2,7 +2,7 @@
 efficiency and a projection for 100 workers; and predicted vs actual precision over >= 2000 trials
 for qian-stellar and gopss-stellar (windowed read-out) and a shorter full-frame campaign.
 
-    ./dev bench campaign [--trials 2000] [--frames-trials 60]
+    ./dev bench campaign [--trials 2000] [--frames-trials 60] [--throughput-frames 200] [--throughput-windows 400]
 """
 
 from __future__ import annotations
@@ -33,26 +33,31 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--trials", type=int, default=2000)
     ap.add_argument("--frames-trials", type=int, default=60)
+    ap.add_argument("--throughput-frames", type=int, default=200,
+                    help="whole-frame trials per throughput run (enough that the cluster's start is a small part)")
+    ap.add_argument("--throughput-windows", type=int, default=400, help="windowed trials per throughput run")
     ap.add_argument("--smoke", action="store_true", help="the smallest sizes (the test suite's run): one worker, "
                     "a few trials, no precision campaign")
     a = ap.parse_args(argv)
-    sizes = {"windows": 4, "frames": 2} if a.smoke else {"windows": 400, "frames": 12}
+    sizes = {"windows": 4, "frames": 2} if a.smoke else {"windows": a.throughput_windows, "frames": a.throughput_frames}
     workers = (1,) if a.smoke else (1, 2)
     if a.smoke:
         a.trials = a.frames_trials = 0
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         print("Throughput (qian-stellar, analytic renderer; wall time of the whole command incl. cluster start)")
-        print(f"{'mode':8s} {'workers':>7s} {'trials':>6s} {'wall s':>8s} {'trials/s':>9s} {'in-worker s/trial':>18s}")
+        print(f"{'mode':8s} {'workers':>7s} {'trials':>6s} {'wall s':>8s} {'trials/s':>9s} {'in-worker s/trial':>18s} "
+              f"{'worker peak MB':>14s}")
         rates = {}
         for mode, n in sizes.items():
             for w in workers:
                 wall, s = _campaign("qian-stellar.toml", n, mode, w, max(1, n // (4 * w)), Path(tmp) / f"t-{mode}-{w}")
                 per = s["points"][0]["time_trial_s_median"]
+                peak = s["points"][0]["worker_peak_rss_mb_max"]
                 rates[(mode, w)] = n / wall
-                print(f"{mode:8s} {w:7d} {n:6d} {wall:8.2f} {n / wall:9.2f} {per:18.4f}")
+                print(f"{mode:8s} {w:7d} {n:6d} {wall:8.2f} {n / wall:9.2f} {per:18.4f} {peak:14.0f}")
                 rows.append({"mode": mode, "workers": w, "trials": n, "wall_s": wall, "trials_per_s": n / wall,
-                             "in_worker_s_per_trial": per})
+                             "in_worker_s_per_trial": per, "worker_peak_rss_mb_max": peak})
             if len(workers) < 2:
                 continue
             eff = rates[(mode, 2)] / (2 * rates[(mode, 1)])
