@@ -128,6 +128,15 @@ def _validate_terrain(scene: Scene) -> None:
     if scene.platform.kind != "orbit":
         raise SceneError('a terrain camera flies: set platform.kind = "orbit" (GOPSS eqs. 3.1-3.2)',
                          file=file, table="platform", key="kind")
+    r = scene.render
+    # a terrain frame is sampled pixel by pixel (render/mitsuba_frame.py _render_pixels): Mitsuba's own samplers
+    # are not used there
+    if r.sampler not in ("independent", "stratified"):
+        raise SceneError(f'"{r.sampler}": a terrain frame is sampled pixel by pixel; expected "independent" or '
+                         '"stratified"', file=file, table="render", key="sampler")
+    if r.sampler == "stratified" and math.isqrt(r.spp) ** 2 != r.spp:
+        raise SceneError(f"{r.spp}: the stratified sampler needs a square sample count (4, 16, 64, 256, 1024, ...)",
+                         file=file, table="render", key="spp")
     w_mm = cam.width_px * cam.pixel_pitch_um * 1e-3
     h_mm = cam.height_px * cam.pixel_pitch_um * 1e-3
     if f.reseau:

@@ -290,6 +290,19 @@ def test_a_terrain_render_against_no_scheduler_leaves_nothing(tmp_path, capsys):
     _nothing_beside(tmp_path, set())
 
 
+@pytest.mark.parametrize("override,words", [
+    ('render.sampler="ldsampler"', ["[render] sampler", "pixel by pixel", '"independent" or "stratified"']),
+    ('render.sampler="stratified"', ["[render] spp", "square sample count"]),  # the scene's spp is 4: set 5
+])
+def test_a_terrain_sampler_it_cannot_use_is_refused_before_any_work(tmp_path, capsys, override, words):
+    """A terrain frame is sampled pixel by pixel (render/mitsuba_frame.py): Mitsuba's other samplers, and a
+    stratified sampler's non-square sample count, are refused at load, with nothing written."""
+    out = tmp_path / "t"
+    sets = ["--set", override] + (["--set", "render.spp=5"] if "stratified" in override else [])
+    _refused(capsys, ["render", str(SCENES / "gopss-terrain.toml"), "--out", str(out), *sets], words)
+    _nothing_beside(tmp_path, set())
+
+
 @pytest.mark.parametrize("command", ["measure", "solve", "reseau"])
 def test_an_input_inside_the_folder_that_would_be_replaced_is_refused(tmp_path, capsys, command):
     """``measure DIR/image.fits --out DIR``: replacing DIR as a whole would delete the image it measured."""
