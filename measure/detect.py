@@ -153,10 +153,11 @@ def detect_stars(image: np.ndarray, *, psf_sigma_px: float = 1.0, threshold_sigm
         mesh = background_mesh(img)
         bkg = mesh.background_map()
         sub = cv2.subtract(img, bkg, dtype=cv2.CV_32F)
+        remake = H * W > MAP_REMAKE_MIN_PX
+        if remake:
+            del bkg  # before the rms map is made: one full-resolution map at a time
         rms = mesh.rms_map()
-        if H * W > MAP_REMAKE_MIN_PX:
-            del bkg
-        else:
+        if not remake:
             mesh = None  # a small frame keeps its map: making it again costs more than holding it
     s = max(float(psf_sigma_px), 0.5)
     k = int(2 * np.ceil(3 * s) + 1)
