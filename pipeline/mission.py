@@ -596,11 +596,11 @@ def score(measured: MissionMeasured, products: MissionProducts, truth: MissionTr
     cols["along_track_km"] = (sol.points - design.meta["first_station"]) @ design.meta["heading_local"] / 1e3
     # GOPSS 3.4.2's single-model analysis from this flight's pixels (pipeline/single_model.py): each group's
     # predicted share and its own error with the other groups exact
-    single, per_point = single_model_analysis(design, obs, sol)
-    for g, v in per_point.items():
+    single, per_group = single_model_analysis(design, obs, sol)
+    for g, v in per_group.items():
         for c, axis in enumerate(("along", "cross", "up")):
-            cols[f"{g}_error_{axis}_m"] = v["error"][:, c]
-            cols[f"{g}_sigma_{axis}_m"] = v["sigma"][:, c]
+            cols[f"{g}_error_{axis}_m"] = v["error"].points_acu_m[:, c]
+            cols[f"{g}_sigma_{axis}_m"] = v["sigma"].points_acu_m[:, c]
     ii, st, an = design.layout()
     sig_g = np.sqrt(np.diag(sol.cov_global))
     ang_err = (sol.x_global[an].reshape(-1, 3) - ang_true) / RAD_PER_ARCSEC
@@ -650,7 +650,11 @@ def score(measured: MissionMeasured, products: MissionProducts, truth: MissionTr
                          "stellar_prior_error_arcsec": dict(zip(("omega", "phi", "kappa"), prior_err[j].tolist())),
                          "stellar_prior_sigma_arcsec": dict(zip(("omega", "phi", "kappa"),
                                                                 (np.sqrt(np.diag(design.angle_cov))[3 * j:3 * j + 3]
-                                                                 / RAD_PER_ARCSEC).tolist()))}
+                                                                 / RAD_PER_ARCSEC).tolist())),
+                         # each group's share of this frame's orientation (pipeline/single_model.py)
+                         "single_model": {g: {q: dict(zip(("omega", "phi", "kappa"),
+                                                          (v[q].angles_rad[j] / RAD_PER_ARCSEC).tolist()))
+                                              for q in ("error", "sigma")} for g, v in per_group.items()}}
                         for j in range(nf)],
         "camera": {"error_um": ((sol.x_global[ii] - [cam.principal_point_mm[0], cam.principal_point_mm[1],
                                                      cam.focal_length_mm]) * 1e3).tolist(),

@@ -47,8 +47,8 @@ TAIL_3_SIGMA = float(2 * stats.norm.sf(3.0))
 ANGLES = ("omega", "phi", "kappa")
 FT_PER_M = 1.0 / 0.3048
 #: the batches' columns' version: another version's folder is refused, not mixed (2: the single-model shares and
-#: the distance along the track)
-_VERSION = 2
+#: the distance along the track; 3: the groups' shares of the orientation)
+_VERSION = 3
 
 
 def trial_row(run, trial: int, seed: int) -> dict:
@@ -71,6 +71,9 @@ def trial_row(run, trial: int, seed: int) -> dict:
         for a in ANGLES:
             row[f"f{o['frame']}_{a}_error_arcsec"] = float(o["error_arcsec"][a])
             row[f"f{o['frame']}_{a}_sigma_arcsec"] = float(o["sigma_arcsec"][a])
+            for g, v in o["single_model"].items():  # the groups' shares of the orientation
+                row[f"sm_{g}_f{o['frame']}_{a}_error_arcsec"] = float(v["error"][a])
+                row[f"sm_{g}_f{o['frame']}_{a}_sigma_arcsec"] = float(v["sigma"][a])
     for name, e, s in zip(rec["camera"]["parameters"], rec["camera"]["error_um"], rec["camera"]["sigma_um"]):
         row[f"camera_{name}_error_um"] = float(e)
         row[f"camera_{name}_sigma_um"] = float(s)
@@ -188,6 +191,17 @@ def summarise_rows(rows: list[dict]) -> dict:
             emp, pred = float(np.sqrt(np.mean(e**2))), float(np.sqrt(np.mean(s**2)))
             single[g][k] = {"pooled": pooled, "empirical_rms_m": emp, "predicted_sigma_m": pred,
                             "empirical_rms_ft": emp * FT_PER_M, "predicted_sigma_ft": pred * FT_PER_M}
+        if f"sm_{g}_f0_omega_error_arcsec" not in ok[0]:
+            continue
+        for a in ANGLES:  # the group's share of every frame's orientation
+            e = np.array([[r[f"sm_{g}_f{j}_{a}_error_arcsec"] for j in range(n_f)] for r in ok])
+            s = np.array([[r[f"sm_{g}_f{j}_{a}_sigma_arcsec"] for j in range(n_f)] for r in ok])
+            pooled = _pooled(e / s, f"{g} share, orientation {a}")
+            failures += [f"{g} share, orientation {a} {name} {v['value']:.4g} outside {v['band']}"
+                         for name, v in (("pooled sigma ratio", pooled["sigma_ratio"]), ("pooled bias z", pooled["bias_z"]))
+                         if not v["passed"]]
+            single[g][a] = {"pooled": pooled, "empirical_rms_arcsec": float(np.sqrt(np.mean(e**2))),
+                            "predicted_sigma_arcsec": float(np.sqrt(np.mean(s**2)))}
     ori: dict = {}
     for a in ANGLES:
         e = np.array([[r[f"f{j}_{a}_error_arcsec"] for j in range(n_f)] for r in ok])

@@ -35,7 +35,7 @@ from stellarframe.adjust.gauss_helmert import Solution
 
 from .triangulate import landmark_errors_acu, landmark_axes
 
-__all__ = ["SINGLE_MODEL_SOURCES", "OBSERVATION_FIELDS", "predicted_shares", "pixel_shares", "single_model_analysis",
+__all__ = ["SINGLE_MODEL_SOURCES", "OBSERVATION_FIELDS", "GroupShare", "predicted_shares", "pixel_shares", "single_model_analysis",
            "groups_of"]
 
 #: GOPSS 3.4.2's groups: which of the adjustment's error sources (adjust/frame_adjustment.py SOURCES) each holds
@@ -56,32 +56,49 @@ def groups_of(design: FrameDesign) -> tuple[str, ...]:
     return tuple(g for g in SINGLE_MODEL_SOURCES if g != "control" or bool(np.any(design.control)))
 
 
-def predicted_shares(design: FrameDesign, obs: Observations, solution: Solution) -> dict:
-    """Per group of :func:`groups_of`: each point's predicted sigma (n_points, 3) m along track, across and up,
-    from that group's share of the covariance (module docstring)."""
+@dataclasses.dataclass(frozen=True)
+class GroupShare:
+    """One group's part of a flight's result: per located point (n_points, 3) m along track, across and up, and
+    per frame (n_frames, 3) rad in omega, phi, kappa (GOPSS eq. 3.7). A sigma (:func:`predicted_shares`) or an
+    error (:func:`pixel_shares`)."""
+
+    points_acu_m: np.ndarray
+    angles_rad: np.ndarray
+
+
+def predicted_shares(design: FrameDesign, obs: Observations, solution: Solution) -> dict[str, GroupShare]:
+    """Per group of :func:`groups_of`: its predicted sigmas, from that group's share of the covariance (module
+    docstring): each point's along / across / up and each frame's omega, phi, kappa."""
     shares = source_covariances(design, obs, solution)
     ax = landmark_axes(design, solution.points)
+    an = design.layout()[2]
     out = {}
     for g in groups_of(design):
-        cov = sum((shares[s][1] for s in SINGLE_MODEL_SOURCES[g] if s in shares), np.zeros_like(solution.cov_points))
+        own = [shares[s] for s in SINGLE_MODEL_SOURCES[g] if s in shares]
+        cov = sum((c[1] for c in own), np.zeros_like(solution.cov_points))
+        cov_g = sum((c[0] for c in own), np.zeros_like(solution.cov_global))
         acu = np.einsum("pij,pjk,plk->pil", ax, cov, ax)
-        out[g] = np.sqrt(np.maximum(np.einsum("pii->pi", acu), 0.0))
+        out[g] = GroupShare(np.sqrt(np.maximum(np.einsum("pii->pi", acu), 0.0)),
+                            np.sqrt(np.maximum(np.diag(cov_g)[an], 0.0)).reshape(-1, 3))
     return out
 
 
-def pixel_shares(design: FrameDesign, obs: Observations) -> dict:
-    """Per group of :func:`groups_of`: each point's error (n_points, 3) m along, across and up when only that
-    group's observations carry the flight's own errors (``obs``: what the flight measured) and every other
-    group's are exact (``design``'s truth projected through the adjustment's model). Needs the truth: scoring
-    only."""
+def pixel_shares(design: FrameDesign, obs: Observations) -> dict[str, GroupShare]:
+    """Per group of :func:`groups_of`: each point's error along, across and up and each frame's orientation
+    error when only that group's observations carry the flight's own errors (``obs``: what the flight measured)
+    and every other group's are exact (``design``'s truth projected through the adjustment's model). Needs the
+    truth: scoring only."""
     exact = simulate_observations(design, np.random.default_rng(0), sources=(), photo_cov_mm2=obs.photo_cov_mm2)
+    an = design.layout()[2]
     # the exact observations' own solution: the reference (the adjustment's convergence floor, ~1e-4 sigma)
-    ref = landmark_errors_acu(design, build_and_solve(design, exact, covariance=False).points)
+    ref_sol = build_and_solve(design, exact, covariance=False)
+    ref = landmark_errors_acu(design, ref_sol.points)
     out = {}
     for g in groups_of(design):
         fields = {OBSERVATION_FIELDS[s]: getattr(obs, OBSERVATION_FIELDS[s]) for s in SINGLE_MODEL_SOURCES[g]}
         sol = build_and_solve(design, dataclasses.replace(exact, **fields), covariance=False)
-        out[g] = landmark_errors_acu(design, sol.points) - ref
+        out[g] = GroupShare(landmark_errors_acu(design, sol.points) - ref,
+                            (sol.x_global[an] - ref_sol.x_global[an]).reshape(-1, 3))
     return out
 
 
@@ -92,12 +109,11 @@ def _rms(a: np.ndarray) -> dict:
 
 
 def single_model_analysis(design: FrameDesign, obs: Observations, solution: Solution, *, scored: bool = True
-                          ) -> tuple[dict, dict]:
+                          ) -> tuple[dict, dict[str, dict]]:
     """One flight's single-model table: per group its sources, its predicted rms over the landmarks (m, ft) and,
     when ``scored`` (the design holds the truth), this flight's own error from the pixels with only that group
     on (:func:`pixel_shares`); "all": the adjustment's own sigma and error. The predicted groups' squares add
-    up to all's. Returns the table and per group the points' ``sigma`` and (scored) ``error`` (n_points, 3) m
-    along, across and up."""
+    up to all's. Returns the table and per group the :class:`GroupShare` ``sigma`` and (scored) ``error``."""
     lm = ~np.asarray(design.control, bool)
     pred = predicted_shares(design, obs, solution)
     ax = landmark_axes(design, solution.points)
@@ -107,11 +123,13 @@ def single_model_analysis(design: FrameDesign, obs: Observations, solution: Solu
                            + ("; this flight's error with only that group's measured errors on (the other groups "
                               "exact, from the truth: oracle)" if scored else ""), "groups": {}}
     act = pixel_shares(design, obs) if scored else {}
-    per_point = {g: {"sigma": pred[g], "error": act.get(g)} for g in pred}
+    per_group = {g: {"sigma": pred[g], "error": act.get(g)} for g in pred}
     for g in (*pred, "all"):
         sources = SINGLE_MODEL_SOURCES[g] if g != "all" else tuple(s for h in pred for s in SINGLE_MODEL_SOURCES[h])
-        rec = {"sources": list(sources), "predicted": _rms((pred[g] if g != "all" else sig_all)[lm])}
+        rec = {"sources": list(sources),
+               "predicted": _rms((pred[g].points_acu_m if g != "all" else sig_all)[lm])}
         if scored:
-            rec["flight_error"] = _rms((act[g] if g != "all" else landmark_errors_acu(design, solution.points))[lm])
+            rec["flight_error"] = _rms((act[g].points_acu_m if g != "all"
+                                        else landmark_errors_acu(design, solution.points))[lm])
         out["groups"][g] = rec
-    return out, per_point
+    return out, per_group

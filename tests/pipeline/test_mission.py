@@ -209,9 +209,11 @@ def _with_in_flight(rows: list[dict], rng, *, sigma_scale: float = 1.0) -> list[
     return rows
 
 
-def _with_shares(rows: list[dict], rng, *, orbital_scale: float = 1.0) -> list[dict]:
+def _with_shares(rows: list[dict], rng, *, orbital_scale: float = 1.0, kappa_scale: float = 1.0) -> list[dict]:
     """The single-model shares' columns: a common orbital error per trial (its stated share 8 m), independent
-    photogrammetric errors (6 m); ``orbital_scale``: the orbital errors that much larger than stated."""
+    photogrammetric errors (6 m); per frame the photogrammetric share of the orientation (1.0" a common part
+    of every frame's, 0.5" each frame's own). ``orbital_scale``: the orbital errors that much larger than stated;
+    ``kappa_scale``: the photogrammetric kappa errors that much larger."""
     for r in rows:
         common = rng.normal(0, 8.0, 3)
         for i in range(5):
@@ -220,6 +222,12 @@ def _with_shares(rows: list[dict], rng, *, orbital_scale: float = 1.0) -> list[d
                 r[f"sm_orbital_lm{i}_{k}_error_m"] = orbital_scale * common[c]
                 r[f"sm_photogrammetric_lm{i}_{k}_sigma_m"] = 6.0
                 r[f"sm_photogrammetric_lm{i}_{k}_error_m"] = rng.normal(0, 6.0)
+        common_ang = rng.normal(0, 1.0, 3)
+        for j in range(3):
+            for c, a in enumerate(("omega", "phi", "kappa")):
+                r[f"sm_photogrammetric_f{j}_{a}_sigma_arcsec"] = math.hypot(1.0, 0.5)
+                r[f"sm_photogrammetric_f{j}_{a}_error_arcsec"] = ((kappa_scale if a == "kappa" else 1.0)
+                                                                 * (common_ang[c] + rng.normal(0, 0.5)))
     return rows
 
 
@@ -234,6 +242,11 @@ def test_single_model_share_tests_can_fail():
     wide = summarise_rows(_with_shares(_rows(200, rng), rng, orbital_scale=1.3))
     bad = [f for f in wide["failures"] if "share" in f]
     assert bad and all(f.startswith("orbital share") for f in bad), bad
+    # the groups' shares of the orientation: a kappa share 1.4x its stated sigma fails, and only it
+    assert abs(good["single_model"]["photogrammetric"]["kappa"]["predicted_sigma_arcsec"] - math.hypot(1.0, 0.5)) < 1e-9
+    wide = summarise_rows(_with_shares(_rows(200, rng), rng, kappa_scale=1.4))
+    bad = [f for f in wide["failures"] if "share, orientation" in f]
+    assert bad and all(f.startswith("photogrammetric share, orientation kappa") for f in bad), bad
 
 
 def test_in_flight_campaign_tests_can_fail():
