@@ -93,12 +93,17 @@ def trial_row(run, trial: int, seed: int) -> dict:
 
 
 def _run_batch(base: Scene, specs: list, sigma_sys_um: float, template: dict) -> list[dict]:
-    """A batch of trials on a worker; a trial that fails is a row that says why (the campaign reports it)."""
+    """A batch of trials on a worker; a trial that fails is a row that says why (the campaign reports it).
+    ``template``: the row of a trial flown already (the campaign's first, flown before the cluster starts): that
+    trial is not flown again (same scene and seed, same row)."""
     from stellarframe.scenes.catalog import load_hipparcos
 
     catalog = load_hipparcos()
     rows = []
     for trial, seed in specs:
+        if trial == template["trial"] and seed == template["seed"]:
+            rows.append(dict(template))
+            continue
         try:
             run = fly(with_seed(base, seed), catalog=catalog, sigma_systematic_um=sigma_sys_um)
             rows.append(trial_row(run, trial, seed))
@@ -248,9 +253,10 @@ def run_mission_campaign(base: Scene, out: Path, trials: int, *, scheduler: str 
     todo = [i for i in range(len(batches)) if not (bdir / f"batch-{i:05d}.parquet").is_file()]
     t0 = time.perf_counter()
     if todo:
-        # one trial here first: its row is the template of a failed trial's, and a scene that cannot fly
-        # fails before a cluster starts
-        template = trial_row(fly(with_seed(base, specs[0][1]), sigma_systematic_um=sigma_sys_um), 0, specs[0][1])
+        # the first trial to do flown here first: its row is the template of a failed trial's (and that trial's
+        # own row: its batch does not fly it again), and a scene that cannot fly fails before a cluster starts
+        first, first_seed = batches[todo[0]][0]
+        template = trial_row(fly(with_seed(base, first_seed), sigma_systematic_um=sigma_sys_um), first, first_seed)
         done = trials - sum(len(batches[i]) for i in todo)
 
         def prepare(client):

@@ -5,6 +5,7 @@ with GOPSS 3.4.2's single-model figures and the geometric simulation of ``stella
 from __future__ import annotations
 
 import html
+import math
 from types import MappingProxyType
 from pathlib import Path
 
@@ -175,6 +176,28 @@ def _single_model_section(scene, record: dict, single: dict, geometric: dict | N
                      input_sigmas(scene, record, float(record.get("sigma_image_um", float("nan"))))))
 
 
+def _orientation_campaign_table(campaign: dict) -> str:
+    """The campaign's orientation per angle, pooled over the frames: the whole adjustment's and each group's
+    share (pipeline/single_model.py), empirical rms against predicted sigma with the pooled ratio and bias."""
+    rows = []
+    for a in ("omega", "phi", "kappa"):
+        o = campaign["orientation"][a]
+        per = o["per_frame"]
+        emp = math.sqrt(sum(f["empirical_sigma_arcsec"] ** 2 for f in per) / len(per))
+        pred = math.sqrt(sum(f["predicted_sigma_arcsec"] ** 2 for f in per) / len(per))
+        entries = [("all", emp, pred, o["pooled"])]
+        entries += [(g, v[a]["empirical_rms_arcsec"], v[a]["predicted_sigma_arcsec"], v[a]["pooled"])
+                    for g, v in (campaign.get("single_model") or {}).items() if a in v]
+        for g, e, p, pooled in entries:
+            r = pooled["sigma_ratio"]
+            rows.append([a, g, e, p, f"{r['value']:.3f} ({r['band'][0]:.3f}-{r['band'][1]:.3f})",
+                         f"{pooled['bias_z']['value']:+.2f}"])
+    return ("<h3>Orientation over the trials, pooled over the frames</h3><p>Each group's share: the error from "
+            "the pixels with only that group on (an oracle study) against its predicted share.</p>"
+            + _table(["angle", "group", "empirical rms \"", "predicted sigma \"", "pooled ratio (95 % band)",
+                      "pooled bias z"], rows))
+
+
 def write_mission_report(stage: Path, scene, record: dict, cols: dict, campaign: dict | None,
                          geometric: dict | None, single_model: dict | None = None,
                          rows: list[dict] | None = None) -> None:
@@ -219,6 +242,7 @@ def write_mission_report(stage: Path, scene, record: dict, cols: dict, campaign:
                              p["bias_z"]["value"]])
             parts.append(_table(["coordinate", "empirical sigma m", "predicted sigma m", "pooled ratio", "95 % band",
                                  "pooled bias z"], rows))
+            parts.append(_orientation_campaign_table(sm))
             if trial_rows and record["frames"] > 3 and _strip_campaign_plot(stage / "strip.png", trial_rows):
                 parts.append("<p>Along the strip: each landmark's rms error over the trials against its predicted "
                              "sigma:</p><img src='strip.png'>")

@@ -35,7 +35,8 @@ from stellarframe.adjust.gauss_helmert import Solution
 
 from .triangulate import landmark_errors_acu, landmark_axes
 
-__all__ = ["SINGLE_MODEL_SOURCES", "OBSERVATION_FIELDS", "GroupShare", "predicted_shares", "pixel_shares", "single_model_analysis",
+__all__ = ["SINGLE_MODEL_SOURCES", "OBSERVATION_FIELDS", "GroupShare", "predicted_shares", "pixel_shares",
+           "single_model_analysis",
            "groups_of"]
 
 #: GOPSS 3.4.2's groups: which of the adjustment's error sources (adjust/frame_adjustment.py SOURCES) each holds

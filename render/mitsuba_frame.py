@@ -75,6 +75,13 @@ def frame_sensor_class() -> type:
             c = self.cfg
             self.px = mi.Float64(c.plate_x)
             self.py = mi.Float64(c.plate_y)
+            # the window's grid as opaque variables, not literals: every window of a frame then traces the same
+            # kernel, which Dr.Jit compiles once (a literal per window cost a ~1 s LLVM build per window)
+            self.grid_u0 = dr.opaque(mi.Float64, c.grid_u0)
+            self.grid_v0 = dr.opaque(mi.Float64, c.grid_v0)
+            self.grid_nx = dr.opaque(mi.UInt32, c.grid_nx)
+            self.grid_ix_max = dr.opaque(mi.Float64, c.grid_nx - 2)
+            self.grid_iy_max = dr.opaque(mi.Float64, c.grid_ny - 2)
             r = c.frame.camera.reseau
             if r is not None:
                 self.rx = mi.Float64(np.ascontiguousarray(r.true_mm[:, 0]))
@@ -85,14 +92,13 @@ def frame_sensor_class() -> type:
             return dr.gather(mi.Float64, self.rx, ii), dr.gather(mi.Float64, self.ry, ii)
 
         def _plate(self, u, v):
-            c = self.cfg
-            gx = (u - c.grid_u0) / GRID_PX
-            gy = (v - c.grid_v0) / GRID_PX
-            ix = dr.clip(dr.floor(gx), 0, c.grid_nx - 2)
-            iy = dr.clip(dr.floor(gy), 0, c.grid_ny - 2)
+            gx = (u - self.grid_u0) / GRID_PX
+            gy = (v - self.grid_v0) / GRID_PX
+            ix = dr.clip(dr.floor(gx), 0, self.grid_ix_max)
+            iy = dr.clip(dr.floor(gy), 0, self.grid_iy_max)
             fx, fy = gx - ix, gy - iy
-            i00 = mi.UInt32(iy * c.grid_nx + ix)
-            i01, i10 = i00 + 1, i00 + c.grid_nx
+            i00 = mi.UInt32(iy) * self.grid_nx + mi.UInt32(ix)
+            i01, i10 = i00 + 1, i00 + self.grid_nx
             i11 = i10 + 1
             out = []
             for arr in (self.px, self.py):
@@ -213,13 +219,40 @@ def _mesh(frame: TerrainFrame, fp: tuple):
         "type": "bitmap", "bitmap": mi.Bitmap(tex), "raw": True, "filter_type": "bilinear", "wrap_mode": "clamp"}}})
     props = mi.Properties()
     props["bsdf"] = bsdf
-    mesh = mi.Mesh("terrain", nr * nc, faces.shape[0], props, has_vertex_normals=False, has_vertex_texcoords=True)
+    # two vertices no face uses, at the corners of the whole frame's ground box: every tile's and window's scene
+    # then has the frame's bounds, which Mitsuba's directional emitter bakes into the kernel (its bounding
+    # sphere): one kernel for all of a frame's tiles and windows instead of an LLVM build (~1 s) for each
+    local = np.concatenate([local, _frame_ground_box_local(frame)])
+    uv = np.concatenate([uv, np.full((2, 2), 0.5)])
+    mesh = mi.Mesh("terrain", nr * nc + 2, faces.shape[0], props, has_vertex_normals=False, has_vertex_texcoords=True)
     params = mi.traverse(mesh)
     params["vertex_positions"] = mi.Float(local.astype(np.float32).ravel())
     params["faces"] = mi.UInt32(faces.ravel())
     params["vertex_texcoords"] = mi.Float(uv.astype(np.float32).ravel())
     params.update()
     return mesh, tex
+
+
+#: the frame's ground box: this many DEM spacings beyond the whole frame's footprint (a tile's crop reaches 2 spacings
+#: and its cells' rounding 2 more) ...
+GROUND_BOX_MARGIN_SPACINGS = 6.0
+#: ... and this far below and above the ground's lowest and highest heights, m
+GROUND_BOX_PAD_M = 1000.0
+
+
+def _frame_ground_box_local(frame: TerrainFrame) -> np.ndarray:
+    """(2, 3) float: the lowest and highest corner, in the frame's local system (m), of a box that holds every
+    tile's DEM crop: the whole frame's footprint (:data:`GROUND_BOX_MARGIN_SPACINGS` beyond) from the lowest to
+    the highest ground height (:data:`GROUND_BOX_PAD_M` beyond), the Earth's curvature included (a 5 x 5 grid of
+    the footprint at both heights)."""
+    cam = frame.scene.camera
+    lat_min, lat_max, lon_min, lon_max = frame.footprint_deg(
+        (0, 0, cam.width_px, cam.height_px), margin_m=GROUND_BOX_MARGIN_SPACINGS * frame.scene.terrain.dem_spacing_m)
+    lat, lon = np.meshgrid(np.linspace(lat_min, lat_max, 5), np.linspace(lon_min, lon_max, 5), indexing="ij")
+    corners = [ecef_from_geodetic(np.radians(lat), np.radians(lon), np.full(lat.shape, h))
+               for h in (frame.source.h_min_m - GROUND_BOX_PAD_M, frame.source.h_max_m + GROUND_BOX_PAD_M)]
+    local = frame.camera.geom.local_from_ecef(np.concatenate(corners).reshape(-1, 3))
+    return np.stack([local.min(axis=0) - GROUND_BOX_PAD_M, local.max(axis=0) + GROUND_BOX_PAD_M])
 
 
 def _target(center, e1, e2, radius, albedo):
@@ -268,11 +301,9 @@ def render_tile(frame: TerrainFrame, window: tuple, *, spp: int | None = None, s
         "terrain": mesh,
     }
     lm = frame.landmarks
-    lat_min, lat_max, lon_min, lon_max = fp
     t = scene.terrain
+    # every landmark in every tile and window (not only those it may see): the same shapes, so the same kernel
     for i in range(len(lm.ids)):
-        if not (lat_min <= lm.lat_deg[i] <= lat_max and lon_min <= lm.lon_deg[i] <= lon_max):
-            continue  # each tile loads only the landmarks it may see
         up = np.cross(lm.east_local[i], lm.north_local[i])
         c = lm.local_m[i]
         d[f"gcp{i}"] = _target(c, lm.east_local[i], lm.north_local[i], 0.5 * lm.size_m, t.landmark_albedo)
@@ -323,10 +354,13 @@ def _render_pixels(mscene, window: tuple, spp: int, key: int, sampler: str, scen
     n = w * h * spp
     lane = dr.arange(mi.UInt32, n)
     pixel, s = lane // spp, lane % spp
-    col = mi.UInt32(pixel % w) + mi.UInt32(u0 % 2**32)
-    row = mi.UInt32(pixel // w) + mi.UInt32(v0 % 2**32)
+    # the window's place, width and key as opaque variables: one kernel for every window of a frame (literals
+    # would make Dr.Jit build a kernel per window, ~1 s of LLVM each)
+    width = dr.opaque(mi.UInt32, w)
+    col = pixel % width + dr.opaque(mi.UInt32, u0 % 2**32)
+    row = pixel // width + dr.opaque(mi.UInt32, v0 % 2**32)
     # the pixel's own two words: its row under the key, then its column under that
-    r0, r1 = mi.sample_tea_32(row, mi.UInt32(key), TEA_ROUNDS)
+    r0, r1 = mi.sample_tea_32(row, dr.opaque(mi.UInt32, key), TEA_ROUNDS)
     p0, p1 = mi.sample_tea_32(col ^ r1, r0, TEA_ROUNDS)
     a0, a1 = mi.sample_tea_32(p0 ^ (s * _SPREAD[0]), p1, TEA_ROUNDS)
     t0, _ = mi.sample_tea_32(p1 ^ (s * _SPREAD[1]), p0 ^ _SPREAD[2], TEA_ROUNDS)
