@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import least_squares
+from scipy.signal import correlate
 
 from stellarframe.scenes.errors import StellarframeInputError
 
@@ -88,21 +89,25 @@ def _sandwich_covariance(J: np.ndarray, res: np.ndarray, shape: tuple, lag_px: i
     ``B (sum_l w_l C(l) M(l)) B`` with ``B = (J^T J)^-1``, ``C(l)`` the residuals' autocovariance at lag l,
     ``M(l) = sum_p J(p) J(p + l)^T`` and Bartlett weights ``w_l`` over lags up to ``lag_px`` (the spatial
     form of Newey and West's estimator; with white residuals it is the usual ``s^2 (J^T J)^-1``, scaled by
-    n / (n - p) for the parameters fitted). Why by hand: no library computes it on an image grid."""
+    n / (n - p) for the parameters fitted). Why by hand: no library computes it on an image grid.
+
+    The sum over lags is one correlation per parameter: ``sum_l K(l) M_ab(l) = sum_p J_a(p) (J_b * K)(p)``
+    with the kernel ``K(l) = w_l C(l)`` and both the autocovariance and ``J_b * K`` correlations of the
+    zero-padded grids (SciPy's ``correlate``: exactly the pairs of pixels that overlap at each lag)."""
     n, p = J.shape
     H, W = shape
+    L = int(lag_px)
     R = res.reshape(H, W)
     Ji = J.T.reshape(p, H, W)
     B = np.linalg.inv(J.T @ J)
-    meat = np.zeros((p, p))
-    for dy in range(-lag_px, lag_px + 1):
-        for dx in range(-lag_px, lag_px + 1):
-            ys, yd = slice(max(0, -dy), H - max(0, dy)), slice(max(0, dy), H - max(0, -dy) if dy < 0 else H)
-            xs, xd = slice(max(0, -dx), W - max(0, dx)), slice(max(0, dx), W - max(0, -dx) if dx < 0 else W)
-            w = (1 - abs(dx) / (lag_px + 1)) * (1 - abs(dy) / (lag_px + 1))
-            c = float(np.sum(R[ys, xs] * R[yd, xd])) / n
-            M = np.einsum("aij,bij->ab", Ji[:, ys, xs], Ji[:, yd, xd])
-            meat += w * c * M
+    auto = correlate(R, R, mode="full")  # (2H - 1, 2W - 1): lag (0, 0) at (H - 1, W - 1)
+    C = np.zeros((2 * L + 1, 2 * L + 1))
+    ly, lx = min(L, H - 1), min(L, W - 1)  # lags beyond the grid have no pairs
+    C[L - ly:L + ly + 1, L - lx:L + lx + 1] = auto[H - 1 - ly:H + ly, W - 1 - lx:W + lx] / n
+    bartlett = 1.0 - np.abs(np.arange(-L, L + 1)) / (L + 1)
+    K = np.outer(bartlett, bartlett) * C
+    JK = np.stack([correlate(Ji[b], K, mode="same") for b in range(p)])
+    meat = np.einsum("aij,bij->ab", Ji, JK)
     meat = 0.5 * (meat + meat.T)
     return B @ meat @ B * n / max(n - p, 1)
 
