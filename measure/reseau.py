@@ -51,6 +51,26 @@ def _overlap(a, h, half):
     return np.clip(np.minimum(a + h, half) - np.maximum(a - h, -half), 0.0, None)
 
 
+def _overlap_slope(a, h, half):
+    """d _overlap(a, h, half) / d a: +1 where only the upper end is inside, -1 where only the lower end is,
+    0 where both or neither move the overlap (piecewise linear: its derivative almost everywhere)."""
+    inside = (np.minimum(a + h, half) - np.maximum(a - h, -half)) > 0.0
+    return np.where(inside, (a + h < half).astype(float) - (a - h > -half).astype(float), 0.0)
+
+
+def _cross_model_centre_slopes(uc: float, vc: float, arm_px: float, half_px: float, U: np.ndarray, V: np.ndarray
+                               ) -> tuple[np.ndarray, np.ndarray]:
+    """d :func:`cross_model` / d uc and d vc, each the shape of U."""
+    ax, ay = U - uc, V - vc
+    oxa, oxh = _overlap(ax, 0.5, arm_px), _overlap(ax, 0.5, half_px)
+    oya, oyh = _overlap(ay, 0.5, arm_px), _overlap(ay, 0.5, half_px)
+    sxa, sxh = _overlap_slope(ax, 0.5, arm_px), _overlap_slope(ax, 0.5, half_px)
+    sya, syh = _overlap_slope(ay, 0.5, arm_px), _overlap_slope(ay, 0.5, half_px)
+    d_ax = sxa * oyh + sxh * oya - sxh * oyh
+    d_ay = oxa * syh + oxh * sya - oxh * syh
+    return -d_ax, -d_ay
+
+
 def cross_model(uc: float, vc: float, arm_px: float, half_px: float, U: np.ndarray, V: np.ndarray) -> np.ndarray:
     """Fraction of each pixel (centres U, V; unit square) covered by a cross centred at (uc, vc)
     with arms of length ``arm_px`` and lines of half-width ``half_px``."""
@@ -142,12 +162,30 @@ def fit_cross(img: np.ndarray, u0: float, v0: float, arm_px: float, half_px: flo
             bg = bsub * (b0 / b) * (1.0 + bu * (U - iu) / b + bv * (V - iv) / b)
         return bg * (1.0 - depth * cross_model(uc, vc, arm, half, U, V))
 
+    def jacobian(p):
+        # the fixed-shape model's derivatives (the residuals' Jacobian, divided by ``scale`` as they are); a free
+        # shape falls back to finite differences
+        uc, vc, depth, b0, bu, bv = p[:6]
+        cov = cross_model(uc, vc, arm_px, half_px, U, V)
+        du, dv = _cross_model_centre_slopes(uc, vc, arm_px, half_px, U, V)
+        trans = 1.0 - depth * cov
+        if bsub is None:
+            bg = b0 + bu * (U - iu) + bv * (V - iv)
+            dbg = (np.ones_like(U), U - iu, V - iv)
+        else:
+            tilt = 1.0 + bu * (U - iu) / b + bv * (V - iv) / b
+            bg = bsub * (b0 / b) * tilt
+            dbg = (bsub / b * tilt, bsub * (b0 / b) * (U - iu) / b, bsub * (b0 / b) * (V - iv) / b)
+        cols = [-bg * depth * du, -bg * depth * dv, -bg * cov, dbg[0] * trans, dbg[1] * trans, dbg[2] * trans]
+        return np.stack([c.ravel() for c in cols], axis=1) / scale
+
     p0 = [u0, v0, 0.5, b, 0.0, 0.0] + ([arm_px, half_px] if free_shape else [])
     lo = [u0 - 3, v0 - 3, -0.5, -np.inf, -np.inf, -np.inf] + ([0.5 * arm_px, 0.1] if free_shape else [])
     hi = [u0 + 3, v0 + 3, 1.5, np.inf, np.inf, np.inf] + ([2.0 * arm_px, max(3.0, 3 * half_px)] if free_shape else [])
     p0 = np.clip(p0, np.array(lo) + 1e-9, np.array(hi) - 1e-9)
     try:
         r = least_squares(lambda p: (model(p) - sub).ravel() / scale, p0, bounds=(lo, hi),
+                          jac="2-point" if free_shape else jacobian,
                           x_scale=[0.1, 0.1, 0.1, b, b * 1e-3 + 1e-9, b * 1e-3 + 1e-9] + ([0.5, 0.1] if free_shape else []))
     except ValueError:
         return _NO_FIT
