@@ -27,6 +27,12 @@ class DrJitArrays:
         self.where = dr.select
         self._tables: dict[int, tuple[np.ndarray, object]] = {}
 
+    def opaque(self, value: float):
+        """A Python float as an opaque Float64: a kernel parameter instead of a literal in its code, so that
+        kernels that differ only in such constants (one camera's pose or calibration and another's) are one
+        kernel to Dr.Jit, built once. NumPy's side of the same code leaves the float as it is (:func:`lift`)."""
+        return self.dr.opaque(self.mi.Float64, float(value))
+
     def _table(self, arr: np.ndarray):
         # keyed by the array's identity and holding it, so the id cannot be reused while cached
         hit = self._tables.get(id(arr))

@@ -33,6 +33,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .kernels import lift
+
 __all__ = ["US1976_LAYERS", "standard_atmosphere", "refractivity", "RefractionTable", "ray_at_top",
            "straight_to_radius"]
 
@@ -135,7 +137,7 @@ class RefractionTable:
         if xp is np:
             k = np.arange(self.dpsi_rad.size) * self.alpha_step_rad
             return np.interp(alpha, k, self.dpsi_rad)
-        return xp.interp_table(self.dpsi_rad, alpha / self.alpha_step_rad)
+        return xp.interp_table(self.dpsi_rad, alpha / xp.opaque(self.alpha_step_rad))
 
 
 def ray_at_top(cam, up, d, table: RefractionTable | None, r_top_m: float, xp=np):
@@ -154,10 +156,12 @@ def ray_at_top(cam, up, d, table: RefractionTable | None, r_top_m: float, xp=np)
     # at nadir the plane is undefined; any tangent works because sin(alpha) = 0 there
     tx, ty, tz = tx * inv, ty * inv, tz * inv
     alpha = xp.arctan2(sin_a, cos_a)
-    n_top = 1.0 if table is None else table.n_top
-    sin_zt = rc * sin_a / (n_top * r_top_m)
+    c = lift(xp)  # the constants as Dr.Jit kernel parameters (scenes/kernels.py)
+    n_top = c(1.0 if table is None else table.n_top)
+    r_top = c(r_top_m)
+    sin_zt = rc * sin_a / (n_top * r_top)
     zt = xp.arcsin(sin_zt)
-    z_vac = xp.arcsin(rc * sin_a / r_top_m)
+    z_vac = xp.arcsin(rc * sin_a / r_top)
     psi = z_vac - alpha
     if table is not None:
         psi = psi + table.interp(alpha, xp)
@@ -165,7 +169,7 @@ def ray_at_top(cam, up, d, table: RefractionTable | None, r_top_m: float, xp=np)
     ux, uy, uz = cp * up[0] + sp * tx, cp * up[1] + sp * ty, cp * up[2] + sp * tz
     wx, wy, wz = -sp * up[0] + cp * tx, -sp * up[1] + cp * ty, -sp * up[2] + cp * tz
     cz, sz = xp.cos(zt), xp.sin(zt)
-    point = (r_top_m * ux, r_top_m * uy, r_top_m * uz)
+    point = (r_top * ux, r_top * uy, r_top * uz)
     direction = (-cz * ux + sz * wx, -cz * uy + sz * wy, -cz * uz + sz * wz)
     return point, direction
 

@@ -23,7 +23,7 @@ import numpy as np
 from .atmosphere import RefractionTable, ray_at_top
 from .film import FilmModel, ReseauLayout, Scanner, reseau_layout
 from .frame_geometry import FrameGeometry, frame_geometry
-from .kernels import distort_xy, lorentz_aberrate_xyz, undistort_xy
+from .kernels import distort_xy, lift, lorentz_aberrate_xyz, tilt_coefficients, undistort_xy
 from .model import Scene
 
 __all__ = ["FrameCamera"]
@@ -231,27 +231,32 @@ class FrameCamera:
         """Rays (origin, direction), local axes, that light the plate point (x_mm, y_mm) at exposure
         fraction t in [0, 1): the origin lies at the top of the relief (or at the camera when the
         refraction is off, the same straight line). Components as 3-tuples of ``xp`` arrays."""
-        mx, my = self.motion_mm
+        # the camera's constants as kernel parameters in Dr.Jit (kernels.lift): one kernel for every exposure
+        c = lift(xp)
+        mx, my = (c(m) for m in self.motion_mm)
         # the image moves by m (t - 1/2) over the exposure: the terrain that lands on x at t was
         # at x - m (t - 1/2) in the mid-exposure (truth) geometry
         xs = x_mm - mx * (t - 0.5)
         ys = y_mm - my * (t - 0.5)
-        xd = (xs - self.x0_mm) / self.f_mm
-        yd = -(ys - self.y0_mm) / self.f_mm
-        xn, yn = undistort_xy(xd, yd, self.coeffs)
+        f, x0, y0 = c(self.f_mm), c(self.x0_mm), c(self.y0_mm)
+        xd = (xs - x0) / f
+        yd = -(ys - y0) / f
+        k = tuple(float(q) for q in self.coeffs)
+        tilt = tilt_coefficients(k[12], k[13]) if (k[12] != 0.0 or k[13] != 0.0) else None
+        xn, yn = undistort_xy(xd, yd, tuple(c(q) for q in k), tilt=None if tilt is None else tuple(c(q) for q in tilt))
         inv = 1.0 / xp.sqrt(xn * xn + yn * yn + 1.0)
         X, Y, Z = xn * inv, yn * inv, inv
-        R = self.geom.R_cam_from_local
-        dx = float(R[0, 0]) * X + float(R[1, 0]) * Y + float(R[2, 0]) * Z
-        dy = float(R[0, 1]) * X + float(R[1, 1]) * Y + float(R[2, 1]) * Z
-        dz = float(R[0, 2]) * X + float(R[1, 2]) * Y + float(R[2, 2]) * Z
+        R = [[c(self.geom.R_cam_from_local[i, j]) for j in range(3)] for i in range(3)]
+        dx = R[0][0] * X + R[1][0] * Y + R[2][0] * Z
+        dy = R[0][1] * X + R[1][1] * Y + R[2][1] * Z
+        dz = R[0][2] * X + R[1][2] * Y + R[2][2] * Z
         if self.aberration:
             dx, dy, dz = lorentz_aberrate_xyz(dx, dy, dz, tuple(-float(b) for b in self.geom.beta), xp)
-        cam = tuple(float(c) for c in self.cam_geo)
-        up = tuple(float(c) for c in self.up)
+        cam = tuple(c(q) for q in self.cam_geo)
+        up = tuple(c(q) for q in self.up)
         point, direction = ray_at_top(cam, up, (dx, dy, dz), self.table, self.r_top_m, xp)
         e = self.centre
-        origin = (point[0] + float(e[0]), point[1] + float(e[1]), point[2] + float(e[2]))
+        origin = (point[0] + c(e[0]), point[1] + c(e[1]), point[2] + c(e[2]))
         return origin, direction
 
     def reseau_transmission(self, xc_mm, yc_mm, hx_mm, hy_mm, xp=np, gather=None):

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["aberrate_xyz", "lorentz_aberrate_xyz", "refract_xyz", "distort_xy", "undistort_xy",
+__all__ = ["lift", "aberrate_xyz", "lorentz_aberrate_xyz", "refract_xyz", "distort_xy", "undistort_xy",
            "tilt_coefficients"]
 
 # ERFA's guards in eraAtioq (the formula is used down to ~3 deg elevation)
@@ -42,6 +42,12 @@ def aberrate_xyz(px, py, pz, v_c: tuple, w2, xp, bm1=None):
     return qx / n, qy / n, qz / n
 
 
+def lift(xp):
+    """The function that makes a kernel's Python-float constants parameters of ``xp``'s kernels: Dr.Jit's
+    opaque variables (render/drjit_arrays.py ``DrJitArrays.opaque``), the float itself for NumPy."""
+    return getattr(xp, "opaque", float)
+
+
 def lorentz_aberrate_xyz(px, py, pz, beta: tuple, xp):
     """Exact special-relativistic aberration of unit source directions for an observer moving at
     ``beta`` (units of c) in the frame where the directions are given.
@@ -51,10 +57,12 @@ def lorentz_aberrate_xyz(px, py, pz, beta: tuple, xp):
     an exact inverse, the same call with ``-beta``, which the terrain sensor uses to map pixels
     back to rays (no gravitational term: the terrain is seen from 300 km).
     """
-    bx, by, bz = beta
-    b2 = float(bx * bx + by * by + bz * bz)
+    bx, by, bz = (float(b) for b in beta)
+    b2 = bx * bx + by * by + bz * bz
     gamma = 1.0 / math.sqrt(1.0 - b2)
     g = gamma / (gamma + 1.0)
+    c = lift(xp)
+    bx, by, bz, gamma, g = c(bx), c(by), c(bz), c(gamma), c(g)
     nb = px * bx + py * by + pz * bz
     den = 1.0 / (1.0 + nb)
     qx = (px / gamma + bx + g * nb * bx) * den
