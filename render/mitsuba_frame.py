@@ -241,10 +241,10 @@ GROUND_BOX_PAD_M = 1000.0
 
 
 def _frame_ground_box_local(frame: TerrainFrame) -> np.ndarray:
-    """(2, 3) float: the lowest and highest corner, in the frame's local system (m), of a box that holds every
-    tile's DEM crop: the whole frame's footprint (:data:`GROUND_BOX_MARGIN_SPACINGS` beyond) from the lowest to
-    the highest ground height (:data:`GROUND_BOX_PAD_M` beyond), the Earth's curvature included (a 5 x 5 grid of
-    the footprint at both heights)."""
+    """(2, 3) float: the lowest and highest corner, in the frame's local system (m), of a cube about its origin
+    that holds every tile's DEM crop: the whole frame's footprint (:data:`GROUND_BOX_MARGIN_SPACINGS` beyond)
+    from the lowest to the highest ground height (:data:`GROUND_BOX_PAD_M` beyond), the Earth's curvature
+    included (a 5 x 5 grid of the footprint at both heights), its half-side rounded up to a power of two."""
     cam = frame.scene.camera
     lat_min, lat_max, lon_min, lon_max = frame.footprint_deg(
         (0, 0, cam.width_px, cam.height_px), margin_m=GROUND_BOX_MARGIN_SPACINGS * frame.scene.terrain.dem_spacing_m)
@@ -252,21 +252,44 @@ def _frame_ground_box_local(frame: TerrainFrame) -> np.ndarray:
     corners = [ecef_from_geodetic(np.radians(lat), np.radians(lon), np.full(lat.shape, h))
                for h in (frame.source.h_min_m - GROUND_BOX_PAD_M, frame.source.h_max_m + GROUND_BOX_PAD_M)]
     local = frame.camera.geom.local_from_ecef(np.concatenate(corners).reshape(-1, 3))
-    return np.stack([local.min(axis=0) - GROUND_BOX_PAD_M, local.max(axis=0) + GROUND_BOX_PAD_M])
+    # a cube about the local origin whose half-side is the next power of two: the same for every exposure and
+    # trial of a scene (their boxes differ by kilometres), so the same kernel
+    half_m = 2.0 ** math.ceil(math.log2(float(np.max(np.abs(local))) + GROUND_BOX_PAD_M))
+    return np.array([[-half_m] * 3, [half_m] * 3])
 
 
-def _target(center, e1, e2, radius, albedo):
-    """A flat disk target (Mitsuba's unit ``disk``: radius 1 in its xy-plane) facing up."""
-    from mitsuba import ScalarTransform4f as T
+#: sides of the polygon a landmark's disk is rendered as: its edge is within 5e-5 of the radius of the disk of the
+#: same area (1.8 cm on a 700 m target, 0.004 px at a 5 um scan)
+TARGET_POLYGON_SIDES = 256
 
-    m = np.eye(4)
-    m[:3, 0] = e1 * radius
-    m[:3, 1] = e2 * radius
-    m[:3, 2] = np.cross(e1, e2)
-    m[:3, 3] = center
-    return {"type": "disk", "to_world": T(m.tolist()),
-            "bsdf": {"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": {"type": "uniform",
-                                                                                      "value": float(albedo)}}}}
+
+def _disks_mesh(name: str, centres: np.ndarray, e1: np.ndarray, e2: np.ndarray, radius_m: float, albedo: float):
+    """Flat disks (centres (n, 3) m, in-plane unit axes e1, e2 (n, 3)) as one Mitsuba mesh: regular polygons of
+    :data:`TARGET_POLYGON_SIDES` with the disk's area, a fan about each centre, two-sided diffuse ``albedo``.
+
+    Why a mesh and not Mitsuba's ``disk``: a disk's placement is compiled into the kernel as constants, so every
+    trial's landmarks (and every set of them a window sees) would need its own LLVM build (~1 s); a mesh's
+    vertices are data, and one kernel serves every trial."""
+    import mitsuba as mi
+
+    n, k = len(centres), TARGET_POLYGON_SIDES
+    r_poly = radius_m * math.sqrt(2.0 * math.pi / (k * math.sin(2.0 * math.pi / k)))
+    ang = 2.0 * math.pi * np.arange(k) / k
+    rim = (centres[:, None, :] + r_poly * (np.cos(ang)[None, :, None] * e1[:, None, :]
+                                           + np.sin(ang)[None, :, None] * e2[:, None, :]))
+    verts = np.concatenate([centres[:, None, :], rim], axis=1).reshape(-1, 3)
+    base = (k + 1) * np.arange(n)[:, None]
+    j = np.arange(k)[None, :]
+    faces = np.stack([base + 0 * j, base + 1 + j, base + 1 + (j + 1) % k], axis=-1).reshape(-1, 3).astype(np.uint32)
+    props = mi.Properties()
+    props["bsdf"] = mi.load_dict({"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": {
+        "type": "uniform", "value": float(albedo)}}})
+    mesh = mi.Mesh(name, verts.shape[0], faces.shape[0], props, has_vertex_normals=False, has_vertex_texcoords=False)
+    params = mi.traverse(mesh)
+    params["vertex_positions"] = mi.Float(verts.astype(np.float32).ravel())
+    params["faces"] = mi.UInt32(faces.ravel())
+    params.update()
+    return mesh
 
 
 def render_tile(frame: TerrainFrame, window: tuple, *, spp: int | None = None, seed: int = 0,
@@ -302,13 +325,14 @@ def render_tile(frame: TerrainFrame, window: tuple, *, spp: int | None = None, s
     }
     lm = frame.landmarks
     t = scene.terrain
-    # every landmark in every tile and window (not only those it may see): the same shapes, so the same kernel
-    for i in range(len(lm.ids)):
-        up = np.cross(lm.east_local[i], lm.north_local[i])
-        c = lm.local_m[i]
-        d[f"gcp{i}"] = _target(c, lm.east_local[i], lm.north_local[i], 0.5 * lm.size_m, t.landmark_albedo)
-        d[f"gcp{i}_surround"] = _target(c - 0.5 * TARGET_GAP_M * up, lm.east_local[i], lm.north_local[i],
-                                        1.5 * lm.size_m, t.surround_albedo)
+    if len(lm.ids):
+        # every landmark in every tile and window (not only those it may see): the same shapes, so the same kernel
+        e1, e2 = np.asarray(lm.east_local, float), np.asarray(lm.north_local, float)
+        up = np.cross(e1, e2)
+        c = np.asarray(lm.local_m, float)
+        d["targets"] = _disks_mesh("targets", c, e1, e2, 0.5 * lm.size_m, t.landmark_albedo)
+        d["surrounds"] = _disks_mesh("surrounds", c - 0.5 * TARGET_GAP_M * up, e1, e2, 1.5 * lm.size_m,
+                                     t.surround_albedo)
     with PluginRegistry() as plugins:
         d["sensor"]["type"] = plugins.add("sensor", frame_sensor_class, tile_cfg)
         mscene = mi.load_dict(d)
