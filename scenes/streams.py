@@ -28,7 +28,7 @@ STREAMS = MappingProxyType({
     # the mission (scenes/mission.py, pipeline/mission.py)
     "mission_landmarks": 20, "relative_orientation": 21, "mission_stellar": 22, "mission_windows": 23,
     "mission_calibration": 24, "mission_ephemeris": 25, "mission_control": 26,
-    "mission_single_model": 27,
+    # 27 was the single-model analysis's Monte Carlo propagation (replaced by its exact shares): not to be reused
     # studies
     "budget": 88, "budget_spacing": 89, "gopss_case": 91, "triangulate_case": 92, "triangulate_trial": 93,
 })
