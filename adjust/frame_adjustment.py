@@ -339,9 +339,14 @@ def _intersect(design, x1, fr, pt, photo, n_pts):
             A += P
             b += P @ S[j]
         if len(sel) < 2:
-            # one ray or none: no intersection; the solver reports the point as undetermined
-            # unless a constraint holds it
-            out[p] = S[fr[sel[0]]] if len(sel) else 0.0
+            # one ray or none: no intersection; the solver reports the point as undetermined unless a constraint
+            # holds it. One ray: a point on it at the camera's height (in front of the camera, so that its
+            # projection is finite)
+            if len(sel):
+                S1 = S[fr[sel[0]]]
+                out[p] = S1 + d * (np.linalg.norm(S1 - design.sphere_centre) - design.sphere_radius_m)
+            else:
+                out[p] = 0.0
             continue
         out[p] = np.linalg.solve(A, b)
     return out

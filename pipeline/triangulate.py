@@ -112,7 +112,7 @@ def monte_carlo(scene: Scene, trials: int) -> dict:
     return {"trials": trials, "wall_s": wall, "time_per_trial_s": wall / trials,
             "ratio_global": dict(zip(names, ratio_g.tolist())),
             "ratio_points_min": float(ratio_p.min()), "ratio_points_max": float(ratio_p.max()),
-            "ratio_points_median": float(np.median(ratio_p)),
+            "ratio_points_median": float(np.median(ratio_p)), "point_coordinates": int(ratio_p.size),
             "ratio_global_min": float(ratio_g.min()), "ratio_global_max": float(ratio_g.max()),
             "chi2_rejection_rate": float(np.mean(np.array(pvals) < 0.05))}
 

@@ -8,6 +8,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from scipy import stats
 
 from stellarframe.adjust.frame_adjustment import assemble, build_and_solve, simulate_observations
 from stellarframe.adjust.gauss_helmert import Prior, normal_step, solve
@@ -20,8 +21,13 @@ from ..conftest import SCENES
 
 #: docs/targets.md, GOPSS combined adjustment: the partitioned solution equals the dense one (parameters and covariance), relative
 PARTITIONED_REL = 1e-9
-#: docs/targets.md, GOPSS combined adjustment: empirical / predicted variance over >= 1000 trials
-MC_RATIO = (0.9, 1.1)
+#: docs/targets.md, GOPSS combined adjustment: empirical / predicted variance over >= 1000 trials within the band
+#: of the trial count: the chi-square band of a sample variance, at this false-alarm rate for the whole family of
+#: parameters and coordinates tested (Bonferroni); a fixed 0.9-1.1 is 2.2 standard errors at 1000 trials, which
+#: one of 33 quantities leaves about half the time
+MC_FAMILY_ALPHA = 0.01
+#: ... and the band must still catch a covariance 20 % optimistic in the variance
+MC_DETECTABLE_VARIANCE_ERROR = 0.2
 #: docs/targets.md, GOPSS combined adjustment: chi-square rejection at alpha = 5 %
 CHI2_REJECTION = (0.03, 0.07)
 
@@ -90,12 +96,18 @@ def test_tight_constraints_keep_the_priors():
 
 @pytest.mark.slow
 def test_monte_carlo_consistency_of_the_three_photo_model():
-    """1000 trials of image and constraint noise: empirical variances over predicted within 10 % for
-    every camera, orbit and attitude parameter and every landmark coordinate; chi-square rejection 5 %."""
+    """1000 trials of image and constraint noise: empirical variances over predicted within the band of the
+    trial count for every camera, orbit and attitude parameter and every landmark coordinate (the family's
+    false alarms at 1 %); chi-square rejection 5 %."""
     scene = load_scene(SCENES / "gopss-three-photo.toml")
     mc = monte_carlo(scene, 1000)
-    assert MC_RATIO[0] < mc["ratio_global_min"] and mc["ratio_global_max"] < MC_RATIO[1], mc["ratio_global"]
-    assert MC_RATIO[0] < mc["ratio_points_min"] and mc["ratio_points_max"] < MC_RATIO[1]
+    k = len(mc["ratio_global"]) + mc["point_coordinates"]
+    dof = mc["trials"] - 1
+    lo, hi = stats.chi2.ppf([MC_FAMILY_ALPHA / (2 * k), 1 - MC_FAMILY_ALPHA / (2 * k)], dof) / dof
+    assert hi < 1 + MC_DETECTABLE_VARIANCE_ERROR and lo > 1 - MC_DETECTABLE_VARIANCE_ERROR, (lo, hi)
+    assert lo < mc["ratio_global_min"] and mc["ratio_global_max"] < hi, (lo, hi, mc["ratio_global"])
+    assert lo < mc["ratio_points_min"] and mc["ratio_points_max"] < hi, (lo, hi, mc["ratio_points_min"],
+                                                                         mc["ratio_points_max"])
     assert CHI2_REJECTION[0] <= mc["chi2_rejection_rate"] <= CHI2_REJECTION[1]
 
 

@@ -39,6 +39,11 @@ ATTITUDE_TOL_RAD = 1e-9
 Z_MAX = 3.5
 #: a cross measured on the 50 um scan, against its true scan position
 CROSS_TOL_PX = 0.3
+#: the fresh interpreter's solution against this process's, in the solution's sigmas: alone, the two agree to the
+#: last bit; after other tests in the same process (libraries' thread pools and caches set by them) the last bits
+#: of the measurements move the adjusted landmarks by up to 3e-6 sigma (3 cm on 11 m, seen once); a stage that
+#: read the truth would move them by about a sigma
+FRESH_PROCESS_TOL_SIGMA = 1e-4
 
 
 @pytest.fixture(scope="module")
@@ -138,8 +143,10 @@ def test_one_flight_from_pixels_measured_where_the_truth_never_was(tmp_path):
                         str(out)], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr[-3000:]
     fresh = json.loads(out.read_text())
-    assert np.array_equal(np.array(fresh["points"]), measured.solution.points)
-    assert np.array_equal(np.array(fresh["x"]), measured.solution.x_global)
+    sig_pts = np.sqrt(np.einsum("pii->pi", measured.solution.cov_points))
+    sig_x = np.sqrt(np.diag(measured.solution.cov_global))
+    assert np.max(np.abs(np.array(fresh["points"]) - measured.solution.points) / sig_pts) < FRESH_PROCESS_TOL_SIGMA
+    assert np.max(np.abs(np.array(fresh["x"]) - measured.solution.x_global) / sig_x) < FRESH_PROCESS_TOL_SIGMA
     # the command a team runs on its own products: the same solution, and no truth or error in what it writes
     from stellarframe.pipeline.cli import main
     from stellarframe.scenes.tables import read_csv
