@@ -132,12 +132,20 @@ def _normals(blocks, priors, x1, X, l_hat, linearise=None):
     return N11, C1, N12, N22, C2, lin
 
 
+#: a ground point's 3 x 3 normal matrix this ill-conditioned is not determined (one ray gives rank 2: its
+#: condition number is then ~1e16 or infinite; two rays about 1 / (their convergence angle)^2)
+POINT_CONDITION_MAX = 1e12
+
+
 def _schur(N11, C1, N12, N22, C2, *, covariance: bool):
     npts = N22.shape[0]
+    cond = np.linalg.cond(N22) if npts else np.zeros(0)
     try:
+        if np.any(~(cond < POINT_CONDITION_MAX)):
+            raise np.linalg.LinAlgError
         N22i = np.linalg.inv(N22) if npts else N22
     except np.linalg.LinAlgError:
-        bad = [i for i in range(npts) if abs(np.linalg.det(N22[i])) < 1e-300]
+        bad = [i for i in range(npts) if not cond[i] < POINT_CONDITION_MAX]
         raise StellarframeInputError(f"singular geometry: ground point(s) {bad[:5]} are not determined (seen in "
                                      "fewer than two photographs and not constrained)") from None
     # Q_p = N12_p N22_p^-1, (n1, 3) per point (GOPSS eq. 3.61, transposed)
