@@ -127,6 +127,18 @@ def _pooled(z: np.ndarray, name: str) -> dict:
     return {"sigma_ratio": ratio.record(), "bias_z": bias.record(), "items": int(z.shape[1])}
 
 
+def _share(ok: list[dict], prefixes: list[str], unit: str, name: str, failures: list[str]) -> tuple[dict, float, float]:
+    """One group's share over the trials: columns ``PREFIX_error_UNIT`` / ``PREFIX_sigma_UNIT`` per item, the
+    pooled test (:func:`_pooled`, its failures appended to ``failures``), the empirical rms and predicted sigma."""
+    e = np.array([[r[f"{p}_error_{unit}"] for p in prefixes] for r in ok])
+    s = np.array([[r[f"{p}_sigma_{unit}"] for p in prefixes] for r in ok])
+    pooled = _pooled(e / s, name)
+    failures += [f"{name} {what} {v['value']:.4g} outside {v['band']}"
+                 for what, v in (("pooled sigma ratio", pooled["sigma_ratio"]), ("pooled bias z", pooled["bias_z"]))
+                 if not v["passed"]]
+    return pooled, float(np.sqrt(np.mean(e**2))), float(np.sqrt(np.mean(s**2)))
+
+
 def _in_flight_summary(ok: list[dict]) -> dict | None:
     """Per in-flight calibration parameter: the sigma ratio, the bias z of the normalised errors (the sigmas
     vary little between trials, so the normalised mean is the test) and the rate of errors beyond 3 sigma
@@ -187,26 +199,16 @@ def summarise_rows(rows: list[dict]) -> dict:
             continue
         single[g] = {}
         for k in COORDS:
-            e = np.array([[r[f"sm_{g}_lm{i}_{k}_error_m"] for i in range(n_lm)] for r in ok])
-            s = np.array([[r[f"sm_{g}_lm{i}_{k}_sigma_m"] for i in range(n_lm)] for r in ok])
-            pooled = _pooled(e / s, f"{g} share, landmark {k}")
-            failures += [f"{g} share, landmark {k} {name} {v['value']:.4g} outside {v['band']}"
-                         for name, v in (("pooled sigma ratio", pooled["sigma_ratio"]), ("pooled bias z", pooled["bias_z"]))
-                         if not v["passed"]]
-            emp, pred = float(np.sqrt(np.mean(e**2))), float(np.sqrt(np.mean(s**2)))
+            pooled, emp, pred = _share(ok, [f"sm_{g}_lm{i}_{k}" for i in range(n_lm)], "m", f"{g} share, landmark {k}",
+                                       failures)
             single[g][k] = {"pooled": pooled, "empirical_rms_m": emp, "predicted_sigma_m": pred,
                             "empirical_rms_ft": emp * FT_PER_M, "predicted_sigma_ft": pred * FT_PER_M}
         if f"sm_{g}_f0_omega_error_arcsec" not in ok[0]:
             continue
         for a in ANGLES:  # the group's share of every frame's orientation
-            e = np.array([[r[f"sm_{g}_f{j}_{a}_error_arcsec"] for j in range(n_f)] for r in ok])
-            s = np.array([[r[f"sm_{g}_f{j}_{a}_sigma_arcsec"] for j in range(n_f)] for r in ok])
-            pooled = _pooled(e / s, f"{g} share, orientation {a}")
-            failures += [f"{g} share, orientation {a} {name} {v['value']:.4g} outside {v['band']}"
-                         for name, v in (("pooled sigma ratio", pooled["sigma_ratio"]), ("pooled bias z", pooled["bias_z"]))
-                         if not v["passed"]]
-            single[g][a] = {"pooled": pooled, "empirical_rms_arcsec": float(np.sqrt(np.mean(e**2))),
-                            "predicted_sigma_arcsec": float(np.sqrt(np.mean(s**2)))}
+            pooled, emp, pred = _share(ok, [f"sm_{g}_f{j}_{a}" for j in range(n_f)], "arcsec",
+                                       f"{g} share, orientation {a}", failures)
+            single[g][a] = {"pooled": pooled, "empirical_rms_arcsec": emp, "predicted_sigma_arcsec": pred}
     ori: dict = {}
     for a in ANGLES:
         e = np.array([[r[f"f{j}_{a}_error_arcsec"] for j in range(n_f)] for r in ok])
