@@ -24,6 +24,7 @@ the station alone (distance to the osculating sphere minus the terrain height at
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -33,9 +34,10 @@ from stellarframe.scenes.frame_geometry import collinearity_plate_mm
 from stellarframe.scenes.rotations import gopss_R, gopss_angles, rotvec_matrix
 from .gauss_helmert import ConditionBlock, Prior, Solution, group_covariances, solve
 from .orbit import ELEMENT_STEPS
+from .shared_errors import SharedErrors, shared_covariance
 
 __all__ = ["FrameDesign", "Observations", "build_and_solve", "assemble", "simulate_observations", "angles_jacobian_rotvec",
-           "source_covariances", "SOURCES"]
+           "source_covariances", "shared_error_covariance", "SOURCES"]
 
 _I1, _I2 = np.eye(1), np.eye(2)
 
@@ -95,6 +97,9 @@ class Observations:
     #: (n_obs, 2, 2) mm^2: each photo coordinate pair's own covariance (measured points); None: the
     #: design's ``sigma_image_mm`` for all
     photo_cov_mm2: np.ndarray | None = None
+    #: errors the photo observations share (adjust/shared_errors.py: the reseau's calibration, one cross's
+    #: measurement), beyond ``photo_cov_mm2``'s own parts; None: independent observations
+    shared: SharedErrors | None = None
 
 
 def station_positions(design: FrameDesign, x1):
@@ -188,8 +193,59 @@ def angles_jacobian_rotvec(angles) -> np.ndarray:
 def build_and_solve(design: FrameDesign, obs: Observations, *, dense: bool = False, covariance: bool = True) -> Solution:
     """The combined adjustment of one simulated (or real) set of observations."""
     parts = assemble(design, obs)
-    return solve(parts["blocks"], parts["priors"], parts["x0"], parts["X0"], dense=dense, covariance=covariance,
-                 **parts["options"])
+    sol = solve(parts["blocks"], parts["priors"], parts["x0"], parts["X0"], dense=dense, covariance=covariance,
+                **parts["options"])
+    if not covariance or obs.shared is None:
+        return sol
+    # the shared errors' cross terms (adjust/shared_errors.py): the estimate is the same, its covariance grows
+    n1 = sol.x_global.size
+    npts = sol.points.shape[0]
+    C = _full_covariance(sol) + shared_error_covariance(design, obs, sol, parts)
+    return dataclasses.replace(
+        sol, cov_global=C[:n1, :n1],
+        cov_points=np.array([C[n1 + 3 * p:n1 + 3 * p + 3, n1 + 3 * p:n1 + 3 * p + 3] for p in range(npts)]).reshape(npts, 3, 3),
+        cov_global_points=np.stack([C[:n1, n1 + 3 * p:n1 + 3 * p + 3] for p in range(npts)], axis=1) if npts else None)
+
+
+def _full_covariance(sol: Solution) -> np.ndarray:
+    """The solution's covariance as one matrix (globals first, then each point's 3); the points' mutual terms,
+    which the partitioned solution does not keep, are zero here (only the shared errors' term fills them)."""
+    n1, npts = sol.x_global.size, sol.points.shape[0]
+    C = np.zeros((n1 + 3 * npts, n1 + 3 * npts))
+    C[:n1, :n1] = sol.cov_global
+    for p in range(npts):
+        s = slice(n1 + 3 * p, n1 + 3 * p + 3)
+        C[s, s] = sol.cov_points[p]
+        if sol.cov_global_points is not None:
+            C[:n1, s] = sol.cov_global_points[:, p]
+            C[s, :n1] = sol.cov_global_points[:, p].T
+    return C
+
+
+def shared_error_covariance(design: FrameDesign, obs: Observations, solution: Solution, parts: dict | None = None
+                            ) -> np.ndarray:
+    """What ``obs.shared`` adds to the adjustment's covariance (adjust/shared_errors.py), linearised at
+    ``solution``: (n1 + 3 n_points, n1 + 3 n_points), globals first, a-priori units; zero without shared
+    errors."""
+    n1, npts = solution.x_global.size, solution.points.shape[0]
+    n = n1 + 3 * npts
+    if obs.shared is None:
+        return np.zeros((n, n))
+    parts = parts or assemble(design, obs)
+    blocks, lin = parts["blocks"], parts["options"]["linearise"]
+    n_obs = len(design.visible)
+    if len(obs.shared.loadings) != n_obs:
+        raise StellarframeInputError(f"shared errors: {len(obs.shared.loadings)} loadings for {n_obs} photo observations")
+    evals = lin([b.l_obs.copy() for b in blocks], solution.x_global, solution.points)
+    T = np.zeros((n_obs, n, 2))
+    for k in range(n_obs):
+        _, A, B1, B2 = evals[k]
+        W = np.linalg.inv(A @ blocks[k].cov_l @ A.T)
+        p = blocks[k].point
+        T[k, :n1] = B1.T @ W
+        T[k, n1 + 3 * p:n1 + 3 * p + 3] = B2.T @ W
+    Ninv, _ = group_covariances(blocks, parts["priors"], solution.x_global, solution.points, {}, linearise=lin)
+    return shared_covariance(Ninv, T, obs.shared)
 
 
 def assemble(design: FrameDesign, obs: Observations) -> dict:
@@ -310,6 +366,8 @@ def source_covariances(design: FrameDesign, obs: Observations, solution: Solutio
               for s in SOURCES if s in src_b or s in src_p}
     _, shares = group_covariances(parts["blocks"], parts["priors"], solution.x_global, solution.points, groups,
                                   linearise=parts["options"]["linearise"])
+    if obs.shared is not None:  # the shared errors are the photo coordinates' (their cross terms)
+        shares["image"] = shares["image"] + shared_error_covariance(design, obs, solution, parts)
     n1 = solution.x_global.size
     npts = solution.points.shape[0]
     out = {}

@@ -40,6 +40,7 @@ import numpy as np
 
 from stellarframe.adjust.attitude import euler_jacobian
 from stellarframe.adjust.frame_adjustment import FrameDesign, Observations, build_and_solve
+from stellarframe.adjust.shared_errors import SharedErrors
 from stellarframe.adjust.orbit import OrbitArc, elements_covariance, elements_from_state
 from stellarframe.measure.terrain_points import (PlateCorrections, cell_corners, film_corrected_mm, ideal_photo_mm,
                                                  measure_cross, measure_target)
@@ -295,7 +296,7 @@ def _measure_frame(scans: TerrainScans, reseau: dict, corr: PlateCorrections, sc
         rec = {"index": int(i), "u_px": tm.u_px, "v_px": tm.v_px, "sigma_px": tm.sigma_px}
         if not tm.ok:
             rec["flag"] = "target not measured"
-            out.append((i, math.nan, math.nan, None, rec))
+            out.append((i, math.nan, math.nan, None, rec, []))
             continue
         x_nom, y_nom = (tm.u_px - cu) * pitch_mm, -(tm.v_px - cv) * pitch_mm
         q = cell_corners(x_nom, y_nom, nominal, float(reseau["pitch_mm"]))
@@ -312,18 +313,57 @@ def _measure_frame(scans: TerrainScans, reseau: dict, corr: PlateCorrections, sc
             fits.append((m, crosses[key]))
         if sum(c.ok for _, c in fits) < 3:
             rec["flag"] = "fewer than 3 reseau crosses measured in the cell"
-            out.append((i, math.nan, math.nan, None, rec))
+            out.append((i, math.nan, math.nan, None, rec, []))
             continue
         qm = np.array([m for m, _ in fits])
         c = film_corrected_mm(tm, [f for _, f in fits], rows[qm], cols[qm], calibration)
+        # the errors this point shares with others (adjust/shared_errors.py): each used cross's calibration
+        # (the one reseau of every exposure) and its measurement (this exposure's), at the point's cell weights
+        used = [(m, f) for m, f in fits if f.ok]
+        w = cell_weights(x_nom, y_nom, nominal[[m for m, _ in used]])
+        shared = []
+        for (m, f), wm in zip(used, w):
+            key = (int(rows[m]), int(cols[m]))
+            shared.append((("reseau", *key), float(wm), scene.film.reseau_calibration_um * 1e-3))
+            shared.append((("cross", *key), float(wm), math.hypot(f.sigma_u_px, f.sigma_v_px) / math.sqrt(2) * pitch_mm))
         x, y = ideal_photo_mm(c.x_mm, c.y_mm, corr)
         s2 = sigma_sys_um**2 * 1e-6
         cov = np.diag([c.sigma_x_mm[0] ** 2 + s2, c.sigma_y_mm[0] ** 2 + s2])
         rec.update({"x_mm": float(x[0]), "y_mm": float(y[0]), "sigma_film_um": [float(c.sigma_x_mm[0] * 1e3),
                                                                               float(c.sigma_y_mm[0] * 1e3)],
                     "crosses": len(fits), "film_correction": c.method})
-        out.append((i, float(x[0]), float(y[0]), cov, rec))
+        out.append((i, float(x[0]), float(y[0]), cov, rec, shared))
     return out, crosses
+
+
+def cell_weights(x_mm: float, y_mm: float, corners_mm: np.ndarray) -> np.ndarray:
+    """The interpolation weights (q,) of plate point (x, y) mm in its reseau cell's ``corners_mm`` (q, 2), as the
+    film correction uses them (measure/film_correction.py): bilinear in four corners, barycentric (the affine)
+    in three; they sum to one."""
+    P = np.asarray(corners_mm, float)
+    if len(P) == 4:
+        lo, hi = P.min(axis=0), P.max(axis=0)
+        a, b = (np.array([x_mm, y_mm]) - lo) / np.maximum(hi - lo, 1e-12)
+        return np.array([(a if px > lo[0] + 1e-9 else 1 - a) * (b if py > lo[1] + 1e-9 else 1 - b) for px, py in P])
+    A = np.vstack([P.T, np.ones(len(P))])
+    return np.linalg.lstsq(A, np.array([x_mm, y_mm, 1.0]), rcond=None)[0]
+
+
+def _shared_errors(shared_by: list) -> SharedErrors:
+    """The observations' shared error sources (adjust/shared_errors.py) from each one's [(key, weight, sigma)]."""
+    index: dict = {}
+    sigma: list = []
+    loads = []
+    for sh in shared_by:
+        row = []
+        for key, w, sg in sh:
+            if key not in index:
+                index[key] = len(sigma)
+                sigma.append(sg)
+            row.append((index[key], w))
+        loads.append(tuple(row))
+    names = tuple(f"{k[0]} r{k[1]:02d}c{k[2]:02d}" + (f" frame {k[3]}" if len(k) > 3 else "") for k in index)
+    return SharedErrors(names, np.array(sigma, float), tuple(loads))
 
 
 def stellar_attitudes(frames, mounts_nominal, catalog: Catalog, sigma_mount_rad: float) -> TeamAttitude:
@@ -517,7 +557,7 @@ def measure_and_adjust(products: MissionProducts, catalog: Catalog, sigma_system
         ang_team[j] = _angles(Rt, O[j])
         J[3 * j:3 * j + 3, 3 * j:3 * j + 3] = _angles_jacobian(Rt, O[j])
     angle_cov = J @ att.cov_rotvec_rad2 @ J.T
-    visible, photo, cov, point_recs, crosses = [], [], [], [], {}
+    visible, photo, cov, point_recs, crosses, shared_by = [], [], [], [], {}, []
     for j in range(nf):
         S = geo["stations"][j]
         up = (S - geo["sphere_centre"]) / np.linalg.norm(S - geo["sphere_centre"])
@@ -530,13 +570,16 @@ def measure_and_adjust(products: MissionProducts, catalog: Catalog, sigma_system
             aberration_on=eff.aberration, refraction_on=eff.refraction)
         pts, cr = _measure_frame(products.scans[j], k["reseau"][j], corr, scene, k["seen_by"][j], sigma_systematic_um)
         crosses[j] = cr
-        for i, x, y, c, rec in pts:
+        for i, x, y, c, rec, sh in pts:
             point_recs.append({"frame": j, **rec})
             if c is None:
                 continue
             visible.append((j, int(i)))
             photo.append((x, y))
             cov.append(c)
+            # a cross's measurement is this exposure's; the reseau's calibration is every exposure's
+            shared_by.append([((kind, r, c_) if kind == "reseau" else (kind, r, c_, j), wm, sg)
+                              for (kind, r, c_), wm, sg in sh])
     t_terrain = time.perf_counter()
     ids = list(k["landmark_ids"])
     n_pts = len(ids)
@@ -563,7 +606,7 @@ def measure_and_adjust(products: MissionProducts, catalog: Catalog, sigma_system
     survey = datum.local_from_ecef(np.asarray(k["survey_ecef_m"], float))
     survey[~design.control] = 0.0
     obs = Observations(np.array(photo), np.array([pp_team[0], pp_team[1], f_team]), np.asarray(k["elements"], float),
-                       ang_team, survey, photo_cov_mm2=np.array(cov))
+                       ang_team, survey, photo_cov_mm2=np.array(cov), shared=_shared_errors(shared_by))
     t1 = time.perf_counter()
     sol = build_and_solve(design, obs)
     timings = {"in_flight_calibration_s": t_cal - t0, "stellar_s": t_stellar - t_cal, "terrain_s": t_terrain - t_stellar,

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stellarframe.scenes.film import stream
+from stellarframe.scenes.film import exposure_key, stream
 from stellarframe.scenes.pixel_hash import hash_normal
 from stellarframe.scenes.streams import stream_seed
 from stellarframe.scenes.model import Scene
@@ -73,9 +73,10 @@ def grain_sigma(scene: Scene) -> float:
 
 def noise_key(scene: Scene) -> int:
     """The 32-bit key of a terrain exposure's pixel-addressed random numbers (its film grain here, its render's
-    sample places in render/mitsuba_frame.py): one per scene seed, so that every tile and every window of one
-    exposure draws the same numbers for the same scan pixel (scenes/pixel_hash.py)."""
-    return stream_seed(scene.scene.seed, "noise")
+    sample places in render/mitsuba_frame.py): one per scene seed and exposure (scenes/film.py
+    ``exposure_key``), so that every tile and every window of one exposure draws the same numbers for the same
+    scan pixel (scenes/pixel_hash.py) and another exposure of the sequence its own."""
+    return stream_seed(scene.scene.seed, "noise", *exposure_key(scene, "noise"))
 
 
 #: the grain's salt in the pixel hash (scenes/pixel_hash.py)

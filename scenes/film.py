@@ -29,12 +29,27 @@ import numpy as np
 from . import streams
 from .model import Scene
 
-__all__ = ["RandomField", "FilmModel", "Scanner", "ReseauLayout", "reseau_layout", "stream"]
+__all__ = ["RandomField", "FilmModel", "Scanner", "ReseauLayout", "reseau_layout", "stream", "exposure_key",
+           "PER_EXPOSURE_STREAMS"]
 
 #: sub-streams of the scene seed (numpy SeedSequence spawn keys), one per random part of a frame
+#: the random parts of a terrain frame that belong to one exposure (a new piece of film, pressed flat again and
+#: scanned again: docs/mission.md "One camera, many exposures"); the reseau, the scanner's error and the ground
+#: belong to the camera and the world, the same in every exposure
+PER_EXPOSURE_STREAMS = frozenset({"film", "unflatness", "noise"})
+
+
+def exposure_key(scene: Scene, name: str) -> tuple[int, ...]:
+    """The extra stream key of random part ``name`` in ``scene``'s exposure: ``(exposure,)`` for a per-exposure
+    part of an exposure after the first (:data:`PER_EXPOSURE_STREAMS`), else none (a single frame's draws and a
+    sequence's first exposure are the same)."""
+    return (int(scene.scene.exposure),) if name in PER_EXPOSURE_STREAMS and scene.scene.exposure > 0 else ()
+
+
 def stream(scene: Scene, name: str, *extra: int) -> np.random.Generator:
-    """The generator of one random part of a terrain frame (scenes/streams.py)."""
-    return streams.stream(scene.scene.seed, name, *extra)
+    """The generator of one random part of a terrain frame (scenes/streams.py), per exposure where the part is
+    (:func:`exposure_key`)."""
+    return streams.stream(scene.scene.seed, name, *exposure_key(scene, name), *extra)
 
 
 @dataclass(frozen=True)

@@ -134,8 +134,9 @@ def _exposure_scene(scene: Scene, index: int, dt_s: float) -> tuple[Scene, float
         E -= (E - e * math.sin(E) - M) / (1 - e * math.cos(E))
     nu_j = 2 * math.atan2(math.sqrt(1 + e) * math.sin(E / 2), math.sqrt(1 - e) * math.cos(E / 2))
     base = _dt.datetime.fromisoformat(scene.scene.epoch_utc.strip().rstrip("Z"))
+    # its own piece of film, flatness and grain (scenes/film.py PER_EXPOSURE_STREAMS); the same reseau and ground
     info = dataclasses.replace(scene.scene, epoch_utc=_iso(base + _dt.timedelta(microseconds=round(dt * 1e6))),
-                               name=f"{scene.scene.name} exposure {index}")
+                               name=f"{scene.scene.name} exposure {index}", exposure=int(index))
     plat = dataclasses.replace(scene.platform, true_anomaly_deg=(math.degrees(nu_j) + 180.0) % 360.0 - 180.0)
     return dataclasses.replace(scene, scene=info, platform=plat), dt
 

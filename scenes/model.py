@@ -59,6 +59,10 @@ class SceneInfo:
     name: str = spec("unnamed", kind="str")
     seed: int = spec(0, kind="int", ge=0, le=2**63 - 1, doc="random seed of the detector noise")
     epoch_utc: str = spec(kind="str", doc='ISO-8601 UTC instant, e.g. "2026-06-01T00:00:00"')
+    exposure: int = spec(0, kind="int", ge=0, le=10**6,
+                         doc="the exposure's index in a sequence of one camera (a mission's frames): the film's "
+                             "deformation, its unflatness and its grain are drawn per exposure; the reseau, the "
+                             "scanner and the ground are the same for every exposure")
 
 
 @dataclass(frozen=True, kw_only=True)
