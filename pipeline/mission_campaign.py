@@ -10,8 +10,8 @@ the band its trial count allows (adjust/consistency.py), and the chi-square reje
 
 Pooled figures: the landmarks of one trial share the attitude and orbit errors, so they are not independent
 samples. The pooled sigma ratio is sqrt(mean z^2) over trials and landmarks; its band comes from the
-trial-to-trial spread of each trial's mean z^2 (the trials are independent); the pooled bias is the t-test of
-each trial's mean z.
+trial-to-trial spread of each trial's mean z^2 (the trials are independent), rescaled to the null hypothesis's
+(:func:`_pooled`); the pooled bias is the t-test of each trial's mean z.
 """
 
 from __future__ import annotations
@@ -115,11 +115,17 @@ def _run_batch(base: Scene, specs: list, sigma_sys_um: float, template: dict) ->
 
 
 def _pooled(z: np.ndarray, name: str) -> dict:
-    """Pooled sigma ratio and bias of normalised errors z (trials, items) (module docstring)."""
+    """Pooled sigma ratio and bias of normalised errors z (trials, items) (module docstring).
+
+    The band is the null hypothesis's (ratio 1): the spread of the trials' mean z^2 scales with the ratio's
+    fourth power, so the observed spread is divided by the observed mean z^2 before it sets the band. Without
+    that, a ratio below 1 shrinks its own band (a common draw per trial, 16 trials at 0.70 against a band of
+    0.85-1.13, where the chi-square band of 16 draws is 0.66-1.34) and one above 1 widens it. The band is then
+    the same for z and for any multiple of z (tests/pipeline/test_mission.py)."""
     n = z.shape[0]
     q = np.mean(z**2, axis=1)
     r2 = float(np.mean(q))
-    se = float(np.std(q, ddof=1) / math.sqrt(n)) if n > 1 else math.nan
+    se = float(np.std(q, ddof=1) / math.sqrt(n)) / r2 if n > 1 and r2 > 0 else math.nan
     t = stats.t.ppf(0.975, max(n - 1, 1))
     lo, hi = math.sqrt(max(1 - t * se, 0.0)), math.sqrt(1 + t * se)
     ratio = TestResult(f"{name} pooled sigma ratio", math.sqrt(r2), (lo, hi), n, bool(lo <= math.sqrt(r2) <= hi))

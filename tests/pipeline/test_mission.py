@@ -207,6 +207,22 @@ def test_campaign_tests_can_fail():
     assert any("pooled sigma ratio" in f for f in wide["failures"])
 
 
+def test_pooled_band_is_the_null_hypothesis_band():
+    # the band of a pooled ratio is set under ratio 1: the same for the errors and for any multiple of them, so
+    # errors 0.7x their sigmas (a common draw per trial: 16 trials) are tested against the band of 16 draws
+    rng = np.random.default_rng(8)
+    rows = _rows(16, rng)
+    low = [dict(r) for r in rows]
+    for r in low:
+        for k in r:
+            if k.endswith("_error_m") or k.endswith("_error_arcsec"):
+                r[k] *= 0.7
+    a, b = summarise_rows(rows), summarise_rows(low)
+    for k in ("along", "cross", "up"):
+        ra, rb = a["landmarks"][k]["pooled"]["sigma_ratio"], b["landmarks"][k]["pooled"]["sigma_ratio"]
+        assert np.allclose(ra["band"], rb["band"], rtol=1e-12) and abs(rb["value"] - 0.7 * ra["value"]) < 1e-12
+
+
 def _with_in_flight(rows: list[dict], rng, *, sigma_scale: float = 1.0) -> list[dict]:
     for r in rows:
         for name, s in zip(CALIBRATION_PARAMETERS, (0.066, 0.054, 0.087, 1.4e-6, 2.0e-6)):
