@@ -207,6 +207,22 @@ def test_campaign_tests_can_fail():
     assert any("pooled sigma ratio" in f for f in wide["failures"])
 
 
+def test_cell_weights_interpolate_the_cell():
+    # the shared errors' weights (adjust/shared_errors.py) are the film correction's: they sum to one, are
+    # non-negative inside the cell and reproduce the point's own place from the corners' (bilinear and affine)
+    from stellarframe.pipeline.mission import cell_weights
+
+    corners = np.array([[10.0, 20.0], [20.0, 20.0], [10.0, 30.0], [20.0, 30.0]])
+    rng = np.random.default_rng(3)
+    for x, y in rng.uniform([10, 20], [20, 30], (20, 2)):
+        for P in (corners, corners[[0, 1, 3]]):
+            w = cell_weights(x, y, P)
+            assert abs(w.sum() - 1.0) < 1e-12
+            # bilinear weights are non-negative in the cell (three corners' affine weights may not be)
+            assert len(P) == 3 or np.all(w > -1e-12)
+            assert np.allclose(w @ P, [x, y], atol=1e-9)
+
+
 def test_pooled_band_is_the_null_hypothesis_band():
     # the band of a pooled ratio is set under ratio 1: the same for the errors and for any multiple of them, so
     # errors 0.7x their sigmas (a common draw per trial: 16 trials) are tested against the band of 16 draws
