@@ -302,7 +302,8 @@ def running_ratio(e, s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def pooled_running_ratio(q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A pooled sigma ratio over the first k trials, k = 2..n, from each trial's mean squared normalised error
     ``q`` (n,) over correlated items (a mission's landmarks): ``(k, ratio, lo, hi)`` with the band
-    ``sqrt(1 +- t_{0.975, k-1} se_k)`` from the spread of q over those k trials (as the campaign's test)."""
+    ``sqrt(1 +- t_{0.975, k-1} se_k)`` from the spread of q over those k trials divided by their mean q (the null
+    hypothesis's band, as the campaign's test: pipeline/mission_campaign.py ``_pooled``)."""
     from scipy import stats
 
     q = np.asarray(q, float)
@@ -310,7 +311,7 @@ def pooled_running_ratio(q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     c1, c2 = np.cumsum(q)[1:], np.cumsum(q * q)[1:]
     mean = c1 / k
     sd = np.sqrt(np.maximum((c2 - k * mean**2) / (k - 1), 0.0))
-    half = stats.t.ppf(0.975, k - 1) * sd / np.sqrt(k)
+    half = stats.t.ppf(0.975, k - 1) * sd / np.sqrt(k) / np.where(mean > 0, mean, np.inf)
     return k, np.sqrt(mean), np.sqrt(np.maximum(1 - half, 0.0)), np.sqrt(1 + half)
 
 
