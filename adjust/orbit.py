@@ -19,7 +19,7 @@ import numpy as np
 from stellarframe.scenes.earth import GM_EARTH_M3_S2, OMEGA_EARTH_RAD_S
 from stellarframe.scenes.platform import kepler_ab
 
-__all__ = ["kepler_positions", "OrbitArc", "elements_from_state", "elements_covariance"]
+__all__ = ["kepler_positions", "kepler_elements_at", "OrbitArc", "elements_from_state", "elements_covariance"]
 
 def _solve_kepler(M, e):
     E = M + e * np.sin(M)
@@ -41,6 +41,18 @@ def kepler_positions(el, dt_s) -> np.ndarray:
     E = _solve_kepler(M0 + n * np.asarray(dt_s, float), e)
     AB = kepler_ab(a, e, inc, raan, argp)
     return (AB @ np.stack([np.cos(E) - e, np.sin(E)])).T
+
+
+def kepler_elements_at(el, dt_s: float) -> tuple[float, float, float, float, float, float]:
+    """The classical elements (a m, e, i, raan, argp, true anomaly rad) of the element set ``el`` (a, ex, ey,
+    i, raan, u0) moved ``dt_s`` s along its Keplerian arc: the same ellipse and place as
+    :func:`kepler_positions` (scenes/platform.py ``orbit_elements``' order, for a ``[platform]`` table)."""
+    a, ex, ey, inc, raan, u0 = (float(x) for x in el)
+    e = math.hypot(ex, ey)
+    argp = math.atan2(ey, ex)
+    E = float(_solve_kepler(u0 - argp + math.sqrt(GM_EARTH_M3_S2 / a**3) * float(dt_s), e))
+    nu = 2 * math.atan2(math.sqrt(1 + e) * math.sin(E / 2), math.sqrt(1 - e) * math.cos(E / 2))
+    return a, e, inc, raan, argp, nu
 
 
 def elements_from_state(r, v) -> np.ndarray:

@@ -41,7 +41,7 @@ import numpy as np
 from stellarframe.adjust.attitude import euler_jacobian
 from stellarframe.adjust.frame_adjustment import FrameDesign, Observations, build_and_solve
 from stellarframe.adjust.shared_errors import SharedErrors
-from stellarframe.adjust.orbit import OrbitArc, elements_covariance, elements_from_state
+from stellarframe.adjust.orbit import OrbitArc, elements_covariance, elements_from_state, kepler_elements_at
 from stellarframe.measure.terrain_points import (PlateCorrections, cell_corners, film_corrected_mm, ideal_photo_mm,
                                                  measure_cross, measure_target)
 from stellarframe.render.stars import StarRender, render_star_field
@@ -164,14 +164,15 @@ def acquire(scene: Scene, catalog: Catalog) -> tuple[MissionProducts, MissionTru
     dist_team = simulated_distortion_calibration(scene, cal_rng, CALIBRATION_POINTS, CALIBRATION_SIGMA_UM)
     calibration = calibration_rendered = None
     if scene.mission.interior == "in-flight":
-        calibration, calibration_rendered = _calibration_frame(truth, catalog, pp_team, f_team, dist_team)
-    # the stellar frames
+        calibration, calibration_rendered = _calibration_frame(truth, catalog, pp_team, f_team, dist_team, el_team)
+    # the stellar frames, each with what the team knows of it: its a-priori attitude, its calibrated camera and
+    # the orbit its ephemeris gives (for the aberration and parallax corrections), not the orbit flown
     stellar, stellar_rendered = [], []
-    for e in truth.exposures:
+    for e, dt in zip(truth.exposures, dts):
         frames, rendered = [], []
         for sc in e.stellar:
             rs = render_star_field(sc, catalog)
-            frames.append(StellarFrame(stellar_image(rs, sc), team_scene(sc)))
+            frames.append(StellarFrame(stellar_image(rs, sc), with_team_orbit(team_scene(sc), el_team, dt)))
             rendered.append(rs)
         stellar.append(tuple(frames))
         stellar_rendered.append(rendered)
@@ -431,7 +432,7 @@ def _angles_jacobian(R_cam_from_L: np.ndarray, O: np.ndarray, step: float = 1e-7
     return J
 
 
-def _calibration_frame(truth: MissionTruth, catalog: Catalog, pp_mm, f_mm: float, distortion
+def _calibration_frame(truth: MissionTruth, catalog: Catalog, pp_mm, f_mm: float, distortion, el_team
                        ) -> tuple[StellarFrame, StarRender]:
     """The in-flight calibration frame (scenes/mission.py ``calibration_star_scene``) rendered, with the team's
     pre-flight camera (``pp_mm``, ``f_mm``, ``distortion``) and the pre-flight sigmas as its knowledge: the
@@ -449,8 +450,9 @@ def _calibration_frame(truth: MissionTruth, catalog: Catalog, pp_mm, f_mm: float
     sig_k = pre_flight_distortion_sigma(truth.scene)
     pre = with_interior(dataclasses.replace(sc, calibration=dataclasses.replace(
         sc.calibration, sigma_k1=sig_k[0], sigma_k2=sig_k[1], values="given")), delta)
-    # the team's knowledge of the frame: its a-priori attitude and the pre-flight camera as given (no draw)
-    return StellarFrame(stellar_image(rendered, sc), prior_attitude_scene(pre)), rendered
+    # the team's knowledge of the frame: its a-priori attitude, the pre-flight camera as given (no draw) and the
+    # ephemeris' orbit at the middle exposure (the elements' epoch)
+    return StellarFrame(stellar_image(rendered, sc), with_team_orbit(prior_attitude_scene(pre), el_team, 0.0)), rendered
 
 
 def in_flight_calibration(frame: StellarFrame, catalog: Catalog) -> dict:
@@ -735,6 +737,18 @@ def fly(scene: Scene, *, catalog: Catalog | None = None, sigma_systematic_um: fl
     run.record["timings"] = {"acquire_s": t1 - t0, **measured.timings, "measure_and_adjust_s": t2 - t1,
                              "total_s": time.perf_counter() - t0}
     return run
+
+
+def with_team_orbit(scene: Scene, el_team, dt_s: float) -> Scene:
+    """The scene with its ``[platform]`` the orbit the team's ephemeris gives (``el_team``: adjust/orbit.py's
+    (a, ex, ey, i, raan, u0) at the middle exposure) ``dt_s`` s from its epoch, on its Keplerian arc: what a stellar
+    frame's aberration and parallax corrections know of the camera's motion (scenes/forward.py
+    ``observer_state``), where the rendered frame used the orbit flown."""
+    a_m, e, i, raan, argp, nu = kepler_elements_at(el_team, dt_s)
+    plat = dataclasses.replace(scene.platform, kind="orbit", altitude_km=None, a_km=a_m * 1e-3, e=e,
+                               i_deg=math.degrees(i), raan_deg=math.degrees(raan), argp_deg=math.degrees(argp),
+                               true_anomaly_deg=math.degrees(nu), velocity_km_s=None)
+    return dataclasses.replace(scene, platform=plat)
 
 
 def with_seed(scene: Scene, seed: int) -> Scene:

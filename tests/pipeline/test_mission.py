@@ -17,7 +17,7 @@ import erfa
 import numpy as np
 import pytest
 
-from stellarframe.adjust.orbit import OrbitArc, elements_from_state
+from stellarframe.adjust.orbit import OrbitArc, elements_covariance, elements_from_state
 from stellarframe.pipeline.cli import main
 from stellarframe.pipeline.mission_campaign import CALIBRATION_PARAMETERS, summarise_rows
 from stellarframe.scenes.loader import load_scene
@@ -44,6 +44,10 @@ CROSS_TOL_PX = 0.3
 #: of the measurements move the adjusted landmarks by up to 3e-6 sigma (3 cm on 11 m, seen once); a stage that
 #: read the truth would move them by about a sigma
 FRESH_PROCESS_TOL_SIGMA = 1e-4
+#: the team's orbit from the true elements against the orbit flown, both Keplerian (the exposures' epochs are
+#: rounded to the microsecond: 7.7 mm at 7.7 km/s)
+TEAM_ORBIT_TOL_M = 0.01
+TEAM_ORBIT_TOL_M_S = 1e-5
 
 
 @pytest.fixture(scope="module")
@@ -88,6 +92,27 @@ def test_stellar_cameras_follow_their_mounts(truth):
     # the true mounts differ from the calibrated ones by the calibration error (2" per axis)
     d = [math.degrees(math.acos((np.trace(T @ N.T) - 1) / 2)) * 3600 for T, N in zip(truth.mounts_true, truth.mounts_nominal)]
     assert all(0.01 < x < 15 for x in d)
+
+
+def test_the_stellar_frames_team_knows_the_ephemeris_not_the_orbit(truth):
+    """A stellar frame's aberration and parallax corrections use the orbit the team's ephemeris gives
+    (pipeline/mission.py ``with_team_orbit``): from the true elements it is the orbit flown at every exposure;
+    from a draw of the ephemeris' errors it is off by those errors, not by zero."""
+    from stellarframe.pipeline.mission import with_team_orbit
+
+    mid = truth.exposures[len(truth.exposures) // 2]
+    el_true = elements_from_state(*orbit_state(mid.terrain.platform))
+    a = truth.scene.adjustment
+    el_off = np.random.default_rng(3).multivariate_normal(
+        el_true, elements_covariance(el_true, a.sigma_orbit_position_m, a.sigma_orbit_velocity_m_s))
+    for e in truth.exposures:
+        for sc in e.stellar:
+            r0, v0 = orbit_state(sc.platform)
+            r1, v1 = orbit_state(with_team_orbit(sc, el_true, e.dt_s - mid.dt_s).platform)
+            assert np.linalg.norm(r1 - r0) < TEAM_ORBIT_TOL_M and np.linalg.norm(v1 - v0) < TEAM_ORBIT_TOL_M_S
+            r2, v2 = orbit_state(with_team_orbit(sc, el_off, e.dt_s - mid.dt_s).platform)
+            assert 10 * TEAM_ORBIT_TOL_M < np.linalg.norm(r2 - r0) < 10 * a.sigma_orbit_position_m
+            assert 10 * TEAM_ORBIT_TOL_M_S < np.linalg.norm(v2 - v0) < 10 * a.sigma_orbit_velocity_m_s
 
 
 #: the measuring stage run in a fresh interpreter from the products on disk, with every source of the truth
@@ -173,6 +198,11 @@ def test_one_flight_from_pixels_measured_where_the_truth_never_was(tmp_path):
         assert x["ok"] and max(abs(e) for e in x["error_px"]) < CROSS_TOL_PX
     for s in rec["stellar"]:
         assert s["n_stars"] >= 20 and s["chi2_pvalue"] > 1e-3
+    # each stellar frame's team scene holds the ephemeris' orbit, not the one flown (which the renderer used)
+    for frames, e in zip(products.stellar, truth.exposures):
+        for f, sc in zip(frames, e.stellar):
+            assert f.team.platform != sc.platform
+            assert np.linalg.norm(orbit_state(f.team.platform)[0] - orbit_state(sc.platform)[0]) > TEAM_ORBIT_TOL_M
 
 
 def _rows(n: int, rng, *, bias_m: float = 0.0, sigma_scale: float = 1.0) -> list[dict]:
