@@ -12,6 +12,14 @@ Pooled figures: the landmarks of one trial share the attitude and orbit errors, 
 samples. The pooled sigma ratio is sqrt(mean z^2) over trials and landmarks; its band comes from the
 trial-to-trial spread of each trial's mean z^2 (the trials are independent), rescaled to the null hypothesis's
 (:func:`_pooled`); the pooled bias is the t-test of each trial's mean z.
+
+The single-model groups' errors add up to the whole (pipeline/single_model.py), and the groups are independent
+(each is drawn from streams of its own: scenes/streams.py), so the whole's variance is the sum of the shares' and
+every cross term ``2 e_g e_h`` between two groups is zero in expectation. :func:`_cross_terms` tests that, per
+pair, coordinate and angle: each trial's mean of ``2 e_g e_h / s^2`` over the items (``s`` the whole's sigma, so
+the term is a part of the pooled ratio's square) against zero with its standard error over the trials. A failure
+says two groups share an error source the model books as independent; a pooled ratio whose excess sits in those
+terms while every share passes is, on that evidence, chance among independent errors.
 """
 
 from __future__ import annotations
@@ -145,6 +153,24 @@ def _share(ok: list[dict], prefixes: list[str], unit: str, name: str, failures: 
     return pooled, float(np.sqrt(np.mean(e**2))), float(np.sqrt(np.mean(s**2)))
 
 
+def _cross_terms(ok: list[dict], groups: list[str], items: list[str], unit: str, name: str,
+                 failures: list[str]) -> dict:
+    """Per pair of ``groups``: the cross term of their errors in the whole's pooled ratio (module docstring),
+    ``items`` the column stems (``lm0_along``, ``f0_kappa``, ...): each trial's mean over the items of
+    ``2 e_g e_h / s^2`` (``sm_G_ITEM_error_UNIT``, the whole's ``ITEM_sigma_UNIT``), tested against zero (bias
+    test over the trials); failures appended to ``failures``."""
+    s = np.array([[r[f"{i}_sigma_{unit}"] for i in items] for r in ok])
+    e = {g: np.array([[r[f"sm_{g}_{i}_error_{unit}"] for i in items] for r in ok]) / s for g in groups}
+    out = {}
+    for a, g in enumerate(groups):
+        for h in groups[a + 1:]:
+            test, mean, se = bias_test(np.mean(2 * e[g] * e[h], axis=1), name=f"{name} {g} x {h} cross term z")
+            out[f"{g} x {h}"] = {"mean": mean, "standard_error": se, "z": test.record()}
+            if not test.passed:
+                failures.append(test.describe())
+    return out
+
+
 def _in_flight_summary(ok: list[dict]) -> dict | None:
     """Per in-flight calibration parameter: the sigma ratio, the bias z of the normalised errors (the sigmas
     vary little between trials, so the normalised mean is the test) and the rate of errors beyond 3 sigma
@@ -215,6 +241,15 @@ def summarise_rows(rows: list[dict]) -> dict:
             pooled, emp, pred = _share(ok, [f"sm_{g}_f{j}_{a}" for j in range(n_f)], "arcsec",
                                        f"{g} share, orientation {a}", failures)
             single[g][a] = {"pooled": pooled, "empirical_rms_arcsec": emp, "predicted_sigma_arcsec": pred}
+    cross: dict = {}
+    groups = list(single)
+    if len(groups) > 1:
+        for k in COORDS:
+            cross[k] = _cross_terms(ok, groups, [f"lm{i}_{k}" for i in range(n_lm)], "m", f"landmark {k}", failures)
+        if all(a in single[g] for g in groups for a in ANGLES):
+            for a in ANGLES:
+                cross[a] = _cross_terms(ok, groups, [f"f{j}_{a}" for j in range(n_f)], "arcsec", f"orientation {a}",
+                                        failures)
     ori: dict = {}
     for a in ANGLES:
         e = np.array([[r[f"f{j}_{a}_error_arcsec"] for j in range(n_f)] for r in ok])
@@ -234,7 +269,7 @@ def summarise_rows(rows: list[dict]) -> dict:
     chi = rate_test(int(sum(r["chi2_pvalue"] < 0.05 for r in ok)), n, 0.05, name="chi-square rejection rate")
     if not chi.passed:
         failures.append(chi.describe())
-    out.update({"landmarks": lm, "single_model": single,
+    out.update({"landmarks": lm, "single_model": single, "single_model_cross_terms": cross,
                 "orientation": ori, "chi2_rejection": chi.record(), "in_flight_calibration": in_flight,
                 "cross_z_rms_median": float(np.median([r["cross_z_rms"] for r in ok])),
                 "target_error_rms_px_median": float(np.median([r["target_error_rms_px"] for r in ok])),

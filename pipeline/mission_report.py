@@ -198,6 +198,20 @@ def _orientation_campaign_table(campaign: dict) -> str:
                       "pooled bias z"], rows))
 
 
+def _cross_terms_table(campaign: dict) -> str:
+    """The single-model groups' cross terms over the trials (pipeline/mission_campaign.py ``_cross_terms``): per
+    coordinate or angle and pair, the mean part of the whole's squared pooled ratio, its standard error and z."""
+    cross = campaign.get("single_model_cross_terms") or {}
+    rows = [[q, pair, v["mean"], v["standard_error"], f"{v['z']['value']:+.2f}"]
+            for q, pairs in cross.items() for pair, v in pairs.items()]
+    if not rows:
+        return ""
+    return ("<h3>Cross terms between the groups</h3><p>The groups' errors add up to the whole, so the whole's squared "
+            "pooled ratio is the shares' squares plus these terms, each trial's mean of 2 e<sub>g</sub> e<sub>h</sub> / "
+            "sigma<sup>2</sup>; independent groups have them zero (tested: |z| &le; 3).</p>"
+            + _table(["coordinate or angle", "groups", "mean", "standard error", "z"], rows))
+
+
 def write_mission_report(stage: Path, scene, record: dict, cols: dict, campaign: dict | None,
                          geometric: dict | None, single_model: dict | None = None,
                          rows: list[dict] | None = None) -> None:
@@ -243,6 +257,7 @@ def write_mission_report(stage: Path, scene, record: dict, cols: dict, campaign:
             parts.append(_table(["coordinate", "empirical sigma m", "predicted sigma m", "pooled ratio", "95 % band",
                                  "pooled bias z"], rows))
             parts.append(_orientation_campaign_table(sm))
+            parts.append(_cross_terms_table(sm))
             if trial_rows and record["frames"] > 3 and _strip_campaign_plot(stage / "strip.png", trial_rows):
                 parts.append("<p>Along the strip: each landmark's rms error over the trials against its predicted "
                              "sigma:</p><img src='strip.png'>")

@@ -19,7 +19,7 @@ import pytest
 
 from stellarframe.adjust.orbit import OrbitArc, elements_covariance, elements_from_state
 from stellarframe.pipeline.cli import main
-from stellarframe.pipeline.mission_campaign import CALIBRATION_PARAMETERS, summarise_rows
+from stellarframe.pipeline.mission_campaign import CALIBRATION_PARAMETERS, COORDS, summarise_rows
 from stellarframe.scenes.loader import load_scene
 from stellarframe.scenes.mission import mission_truth
 from stellarframe.scenes.platform import orbit_state
@@ -375,6 +375,9 @@ def test_mission_command_campaign_resumes(tmp_path, capsys):
     assert set(sol["geometric_simulation"]["single_model"]["groups"]) == {"photogrammetric", "orbital", "relative", "all"}
     report = (out / "report.html").read_text()
     assert "Single-model analysis (GOPSS 3.4.2)" in report and "GOPSS vol. 3 part 1" in report
+    # the groups' cross terms, in campaign.json and the report: three pairs per coordinate and angle
+    assert {len(v) for v in camp["single_model_cross_terms"].values()} == {3}
+    assert "Cross terms between the groups" in report and "photogrammetric x orbital" in report
     batches = sorted((out / "batches").iterdir())
     stamp = [b.stat().st_mtime_ns for b in batches]
     # the same command again: the batches on disk are kept, none is run again; with --products the measuring
@@ -444,3 +447,29 @@ def test_products_round_trip_and_refuse_an_existing_folder(tmp_path):
     with pytest.raises(DataError, match="exists"):
         write_products(tmp_path / "p", p)
     assert sorted(x.name for x in tmp_path.iterdir()) == ["p"]
+
+
+#: the part of the orbital error a shared source puts into the photogrammetric one in the test below: the
+#: photogrammetric share's own ratio moves by ~1 % (sqrt(6^2 + (0.15 x 8)^2) / 6 = 1.02, within its band), the
+#: cross term by ~5 standard errors
+SHARED_ORBITAL_PART = 0.15
+
+
+def test_single_model_cross_terms_can_fail():
+    # independent groups: their cross term in the whole's pooled ratio is zero within its standard error ...
+    rng = np.random.default_rng(23)
+    good = summarise_rows(_with_shares(_rows(200, rng), rng))
+    ct = good["single_model_cross_terms"]
+    assert set(ct) == set(COORDS)  # the orbital group has no orientation columns here
+    assert not [f for f in good["failures"] if "cross term" in f], good["failures"]
+    # ... and a source shared by two groups (a part of the orbit's error in the photo coordinates) fails it in
+    # every coordinate, while the photogrammetric share's own sigma ratio still passes
+    shared = _with_shares(_rows(200, rng), rng)
+    for r in shared:
+        for i in range(5):
+            for k in COORDS:
+                r[f"sm_photogrammetric_lm{i}_{k}_error_m"] += SHARED_ORBITAL_PART * r[f"sm_orbital_lm{i}_{k}_error_m"]
+    out = summarise_rows(shared)
+    bad = [f for f in out["failures"] if "cross term" in f]
+    assert len(bad) == 3 and all("photogrammetric x orbital" in f for f in bad), out["failures"]
+    assert all(out["single_model"]["photogrammetric"][k]["pooled"]["sigma_ratio"]["passed"] for k in COORDS)
