@@ -19,7 +19,8 @@ every cross term ``2 e_g e_h`` between two groups is zero in expectation. :func:
 pair, coordinate and angle: each trial's mean of ``2 e_g e_h / s^2`` over the items (``s`` the whole's sigma, so
 the term is a part of the pooled ratio's square) against zero with its standard error over the trials. A failure
 says two groups share an error source the model books as independent; a pooled ratio whose excess sits in those
-terms while every share passes is, on that evidence, chance among independent errors.
+terms while every share and every cross term passes is consistent with chance among independent errors (more
+trials decide: the strip's kappa looked so over 28 trials and failed again over 56, docs/mission.md).
 """
 
 from __future__ import annotations
