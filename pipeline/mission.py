@@ -715,8 +715,39 @@ def score(measured: MissionMeasured, products: MissionProducts, truth: MissionTr
                  "sigma_relative_arcsec": scene.adjustment.sigma_relative_arcsec, "interior": scene.mission.interior,
                  "in_flight_calibration": in_flight},
         "single_model": single,
+        "draws": normalised_draws(design, obs, truth, k, extras["elements_true"], scene),
     }
     return MissionRun(design, obs, sol, cols, record)
+
+
+def normalised_draws(design: FrameDesign, obs, truth: MissionTruth, knowledge: dict, elements_true,
+                     scene: Scene) -> dict[str, list[float]]:
+    """Scoring only: this flight's draws of the low-dimensional error sources, each whitened by the covariance
+    the adjustment books for it, so that each component is N(0, 1) when the simulation draws what it states.
+
+    ``mounts`` (3 per stellar camera): the mounts' calibration errors ``m_s`` (the mount flown is
+    ``exp([m_s]x) N_s``) over ``adjustment.sigma_relative_arcsec``; ``orbit`` (6): the ephemeris' element errors
+    whitened by their covariance (Cholesky); ``camera`` (3): the interior prior's (x0, y0, f) errors whitened by
+    its covariance; ``control`` (3 per control point): the survey's errors over ``adjustment.sigma_control_m``.
+    A campaign tests these draws' own sigma ratios (pipeline/mission_campaign.py): a group's share that fails
+    while its draws fail alike was unlucky in its draws, not wrong in its propagation. The photo coordinates'
+    errors (the reseau calibration, the grain) are many per trial and are not summarised here."""
+    a = scene.adjustment
+    sig_m = a.sigma_relative_arcsec * RAD_PER_ARCSEC
+    mounts = [(_rotvec(np.asarray(t) @ np.asarray(n).T) / sig_m).tolist()
+              for t, n in zip(truth.mounts_true, truth.mounts_nominal)]
+    d_el = np.asarray(knowledge["elements"], float) - np.asarray(elements_true, float)
+    orbit = np.linalg.solve(np.linalg.cholesky(np.asarray(knowledge["elements_cov"], float)), d_el)
+    cam = scene.camera
+    d_ip = np.asarray(obs.interior_prior, float) - [cam.principal_point_mm[0], cam.principal_point_mm[1],
+                                                    cam.focal_length_mm]
+    C_ip = (design.interior_cov_mm2 if design.interior_cov_mm2 is not None
+            else np.diag(np.array([a.sigma_principal_point_um, a.sigma_principal_point_um, a.sigma_focal_um]) ** 2 * 1e-6))
+    camera = np.linalg.solve(np.linalg.cholesky(np.asarray(C_ip, float)), d_ip)
+    ctrl = np.asarray(design.control, bool)
+    control = (np.asarray(obs.control_prior, float)[ctrl] - np.asarray(design.points_true, float)[ctrl]) / a.sigma_control_m
+    return {"mounts": [v for m in mounts for v in m], "orbit": orbit.tolist(), "camera": camera.tolist(),
+            "control": control.ravel().tolist()}
 
 
 def fly(scene: Scene, *, catalog: Catalog | None = None, sigma_systematic_um: float | None = None) -> MissionRun:

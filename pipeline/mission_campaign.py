@@ -56,8 +56,8 @@ TAIL_3_SIGMA = float(2 * stats.norm.sf(3.0))
 ANGLES = ("omega", "phi", "kappa")
 FT_PER_M = 1.0 / 0.3048
 #: the batches' columns' version: another version's folder is refused, not mixed (2: the single-model shares and
-#: the distance along the track; 3: the groups' shares of the orientation)
-_VERSION = 3
+#: the distance along the track; 3: the groups' shares of the orientation; 4: the error sources' own draws)
+_VERSION = 4
 
 
 def trial_row(run, trial: int, seed: int) -> dict:
@@ -96,6 +96,9 @@ def trial_row(run, trial: int, seed: int) -> dict:
             row[f"in_flight_{name}_sigma"] = float(s)
         row["in_flight_stars"] = int(cal["n_stars"])
         row["in_flight_chi2_pvalue"] = float(cal["chi2_pvalue"])
+    for name, z in rec["draws"].items():  # the error sources' own draws, whitened (scoring: mission.normalised_draws)
+        for i, v in enumerate(z):
+            row[f"draw_{name}_{i}"] = float(v)
     cr = [x for x in rec["crosses"] if x["ok"]]
     row["cross_z_rms"] = float(np.sqrt(np.mean([(e / s) ** 2 for x in cr for e, s in zip(x["error_px"], x["sigma_px"])])))
     return row
@@ -169,6 +172,25 @@ def _cross_terms(ok: list[dict], groups: list[str], items: list[str], unit: str,
             out[f"{g} x {h}"] = {"mean": mean, "standard_error": se, "z": test.record()}
             if not test.passed:
                 failures.append(test.describe())
+    return out
+
+
+def _draws_summary(ok: list[dict]) -> dict:
+    """The error sources' own draws (pipeline/mission.py ``normalised_draws``: each component N(0, 1) when the
+    simulation draws what it states): per source, each component's sigma ratio over the trials and all of them
+    pooled, against their chi-square bands (the components are independent). Context for the groups' shares, not
+    a test of the adjustment, so none is listed among the failures: a share whose ratio fails with its draws'
+    (the strip's relative omega at 1.19 over 56 trials, its mounts' x components at 1.12 and 1.13, docs/mission.md)
+    was dealt unusual draws; one that fails while its draws pass points at the propagation."""
+    cols = sorted((k for k in ok[0] if k.startswith("draw_")), key=lambda k: (k.rsplit("_", 1)[0], int(k.rsplit("_", 1)[1])))
+    out = {}
+    for name in dict.fromkeys(k.rsplit("_", 1)[0][len("draw_"):] for k in cols):
+        own = [k for k in cols if k.rsplit("_", 1)[0] == f"draw_{name}"]
+        if not own or not all(k in r for r in ok for k in own):
+            continue
+        z = np.array([[r[k] for k in own] for r in ok])
+        out[name] = {"per_component": [sigma_ratio_test(z[:, i], name=f"{name} draw {i}").record() for i in range(z.shape[1])],
+                     "all": sigma_ratio_test(z.ravel(), name=f"{name} draws").record()}
     return out
 
 
@@ -271,6 +293,7 @@ def summarise_rows(rows: list[dict]) -> dict:
     if not chi.passed:
         failures.append(chi.describe())
     out.update({"landmarks": lm, "single_model": single, "single_model_cross_terms": cross,
+                "draws": _draws_summary(ok),
                 "orientation": ori, "chi2_rejection": chi.record(), "in_flight_calibration": in_flight,
                 "cross_z_rms_median": float(np.median([r["cross_z_rms"] for r in ok])),
                 "target_error_rms_px_median": float(np.median([r["target_error_rms_px"] for r in ok])),

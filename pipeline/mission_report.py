@@ -212,6 +212,21 @@ def _cross_terms_table(campaign: dict) -> str:
             + _table(["coordinate or angle", "groups", "mean", "standard error", "z"], rows))
 
 
+def _draws_table(campaign: dict) -> str:
+    """The error sources' own draws over the trials (pipeline/mission_campaign.py ``_draws_summary``): per source
+    all its components' sigma ratio and each component's, with their chi-square bands."""
+    draws = campaign.get("draws") or {}
+    rows = [[name, "all", v["all"]["value"], f"{v['all']['band'][0]:.3f}-{v['all']['band'][1]:.3f}"]
+            + [", ".join(f"{c['value']:.3f}" for c in v["per_component"])] for name, v in draws.items()]
+    if not rows:
+        return ""
+    return ("<h3>The error sources' own draws</h3><p>Each source's draws whitened by the covariance the adjustment "
+            "books for it (the mounts, the ephemeris, the camera constants, the survey): their rms over the trials. "
+            "Context for the groups' shares, not a test of the adjustment: a share that fails with its draws was "
+            "dealt unusual draws.</p>"
+            + _table(["source", "components", "sigma ratio", "95 % band", "per component"], rows))
+
+
 def write_mission_report(stage: Path, scene, record: dict, cols: dict, campaign: dict | None,
                          geometric: dict | None, single_model: dict | None = None,
                          rows: list[dict] | None = None) -> None:
@@ -258,6 +273,7 @@ def write_mission_report(stage: Path, scene, record: dict, cols: dict, campaign:
                                  "pooled bias z"], rows))
             parts.append(_orientation_campaign_table(sm))
             parts.append(_cross_terms_table(sm))
+            parts.append(_draws_table(sm))
             if trial_rows and record["frames"] > 3 and _strip_campaign_plot(stage / "strip.png", trial_rows):
                 parts.append("<p>Along the strip: each landmark's rms error over the trials against its predicted "
                              "sigma:</p><img src='strip.png'>")

@@ -24,6 +24,7 @@ from stellarframe.scenes.loader import load_scene
 from stellarframe.scenes.mission import mission_truth
 from stellarframe.scenes.platform import orbit_state
 from stellarframe.scenes.rotations import R_cam_from_icrs_qian
+from stellarframe.scenes.streams import stream
 from stellarframe.scenes.terrain_frame import landmarks_at
 from stellarframe.scenes.timescales import parse_epoch_utc
 
@@ -48,6 +49,9 @@ FRESH_PROCESS_TOL_SIGMA = 1e-4
 #: rounded to the microsecond: 7.7 mm at 7.7 km/s)
 TEAM_ORBIT_TOL_M = 0.01
 TEAM_ORBIT_TOL_M_S = 1e-5
+#: a whitened draw against its stream's unit normal: the mounts come back through a rotation matrix and SciPy's
+#: rotation vector (~1e-10 of a 2" draw), the camera constants through mm sums (~1e-9 of a 5 um draw)
+DRAW_TOL = 1e-6
 
 
 @pytest.fixture(scope="module")
@@ -198,6 +202,15 @@ def test_one_flight_from_pixels_measured_where_the_truth_never_was(tmp_path):
         assert x["ok"] and max(abs(e) for e in x["error_px"]) < CROSS_TOL_PX
     for s in rec["stellar"]:
         assert s["n_stars"] >= 20 and s["chi2_pvalue"] > 1e-3
+    # the error sources' own draws, whitened from what the scoring holds (the matrices flown, the ephemeris, the
+    # team's camera constants), are the named streams' unit normals (scenes/mission.py, acquire's calibration)
+    dr = rec["draws"]
+    mounts = np.concatenate([stream(scene.scene.seed, "relative_orientation", s).standard_normal(3)
+                             for s in range(len(truth.mounts_nominal))])
+    np.testing.assert_allclose(dr["mounts"], mounts, rtol=0, atol=DRAW_TOL)
+    cal = stream(scene.scene.seed, "mission_calibration").standard_normal(3)
+    np.testing.assert_allclose(dr["camera"], cal, rtol=0, atol=DRAW_TOL)
+    assert len(dr["orbit"]) == 6 and np.all(np.isfinite(dr["orbit"])) and dr["control"] == []
     # each stellar frame's team scene holds the ephemeris' orbit, not the one flown (which the renderer used)
     for frames, e in zip(products.stellar, truth.exposures):
         for f, sc in zip(frames, e.stellar):
@@ -453,6 +466,22 @@ def test_products_round_trip_and_refuse_an_existing_folder(tmp_path):
 #: photogrammetric share's own ratio moves by ~1 % (sqrt(6^2 + (0.15 x 8)^2) / 6 = 1.02, within its band), the
 #: cross term by ~5 standard errors
 SHARED_ORBITAL_PART = 0.15
+
+
+def test_draws_summary_can_fail_and_is_not_a_failure():
+    # unit-normal draws pass their chi-square band; draws 1.3x too large fail it (n = 200 x 6: band +-0.04), and
+    # neither is listed among the campaign's failures (the draws are context for the shares, not a test of them)
+    rng = np.random.default_rng(31)
+    for scale, passed in ((1.0, True), (1.3, False)):
+        rows = _rows(200, rng)
+        for r in rows:
+            for i, v in enumerate(scale * rng.standard_normal(6)):
+                r[f"draw_mounts_{i}"] = float(v)
+        out = summarise_rows(rows)
+        d = out["draws"]["mounts"]
+        assert d["all"]["passed"] is passed and d["all"]["n"] == 1200
+        assert abs(d["all"]["value"] - scale) < 0.05 and len(d["per_component"]) == 6
+        assert not [f for f in out["failures"] if "draw" in f]
 
 
 def test_single_model_cross_terms_can_fail():
