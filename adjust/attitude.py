@@ -98,8 +98,9 @@ class AttitudeSolution:
     w_max: np.ndarray
     calibration: dict | None = None
     notes: list = field(default_factory=list)
-    #: the part of both covariances above that the interior-orientation calibration's errors carry
-    #: (adjust/interior_calibration.py); None: a perfect calibration
+    #: the part of both covariances above that the calibrated weather's errors carry, propagated after the fit (a
+    #: ground site's pressure and temperature, adjust/interior_calibration.py; the interior orientation's errors are
+    #: adjusted, in the covariances themselves); None: none propagated
     cov_euler_calibration_rad2: np.ndarray | None = None
     #: the global (overall model) test of Baarda's procedure, on all input stars before data snooping:
     #: chi-square and its p-value (the snooped chi2 above is biased low, having lost its largest residuals)

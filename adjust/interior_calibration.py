@@ -11,13 +11,18 @@ seed's own stream (scenes/streams.py ``interior_calibration``), so that a campai
 errors as its predicted covariance does (an ensemble of calibrated cameras; a per-campaign draw would be a
 fixed bias that a sigma-ratio test cannot see).
 
-The principal distance and principal point enter the adjustment as weighted unknowns
-(``solve_attitude(self_calibrate=True)``: constrained to the calibrated values with the calibration's
-sigmas), so the attitude's covariance and the global chi-square test both carry their errors. The
-distortion coefficients' and the weather's errors reach the attitude's covariance as ``G Sigma G^T``, G the
-attitude's sensitivity to k1, k2, pressure and temperature by central differences of the whole adjustment
-(one sigma either way); their residual pattern is not in the chi-square test's model, which therefore
-flags a miscalibration larger than the centroid noise.
+The principal distance, the principal point and the radial distortion k1, k2 enter the adjustment as
+weighted unknowns (``solve_attitude(self_calibrate=True)``: constrained to the calibrated values with the
+calibration's sigmas, their derivatives ``ForwardModel.interior_jacobian``), so the attitude's covariance and
+the global chi-square test both carry their errors: a k1 error leaves a radial pattern in the residuals that
+the attitude cannot take up, and with k1 only propagated (``G Sigma G^T`` after the fit) that pattern was
+outside the test's model, which then rejected correctly calibrated frames (tests/adjust/
+test_interior_calibration.py: 100 % of 400 frames at a pattern of three times the centroid noise, 5 % now).
+The weather's errors move the stars' apparent directions, not the interior orientation: they reach the
+attitude's covariance as ``G Sigma G^T``, G the attitude's sensitivity to pressure and temperature by central
+differences of the whole adjustment (one sigma either way), in ``cov_euler_calibration_rad2``; their
+refraction pattern (the field's differential refraction scaled by a few per cent) is not in the chi-square
+test's model.
 """
 
 from __future__ import annotations
@@ -81,27 +86,35 @@ def _angles(sol: AttitudeSolution) -> np.ndarray:
 #: a principal-distance or principal-point prior of zero (a perfect calibration of that parameter) is
 #: held at this sigma instead (mm, 1 nm): it fixes the parameter; 1e-9 mm made the normal matrix singular
 EXACT_PRIOR_MM = 1e-6
+#: a k1 or k2 prior of zero is held at this sigma (the in-flight calibration's floor, calibrate_in_flight)
+EXACT_DISTORTION_PRIOR = 1e-12
 
 
 def attitude_with_calibration(scene: Scene, u, v, cov_px2, stars: StarSet, R0=None) -> AttitudeSolution:
     """The attitude from identified stars with the team's camera ``scene`` (already the calibrated one,
-    :func:`calibrated_scene`), its covariance carrying the calibration's errors (the distortion's part
-    also in ``cov_euler_calibration_rad2``)."""
+    :func:`calibrated_scene`), its covariance and its chi-square carrying the interior calibration's errors
+    (f, x0, y0, k1, k2 adjusted as weighted unknowns), its covariance the weather's too (that part also in
+    ``cov_euler_calibration_rad2``)."""
     sig = calibration_sigmas(scene)
     if not sig.any():
         return attitude_from_pixels(ForwardModel(scene), u, v, cov_px2, stars, R0=R0)
-    prior = tuple(max(s * 1e-3, EXACT_PRIOR_MM) for s in sig[:3]) if sig[:3].any() else None
+    interior = sig[:5].any()
+    prior = tuple(max(s * 1e-3, EXACT_PRIOR_MM) for s in sig[:3]) if interior else None
+    # a zero sigma of k1 or k2 holds it (as a zero f or principal-point sigma does): 1e-12 is far below any
+    # coefficient's effect and keeps the normal matrix regular
+    dist = tuple(max(float(s), EXACT_DISTORTION_PRIOR) for s in sig[3:5]) if sig[3:5].any() else None
 
     def solve(sc, uu, vv, cc, ss, r0):
-        return attitude_from_pixels(ForwardModel(sc), uu, vv, cc, ss, R0=r0, calibration_prior_mm=prior)
+        return attitude_from_pixels(ForwardModel(sc), uu, vv, cc, ss, R0=r0, calibration_prior_mm=prior,
+                                    distortion_prior=dist)
 
     sol = solve(scene, u, v, cov_px2, stars, R0)
-    if not sig[3:].any():
+    if not sig[5:].any():
         return sol
     u, v, cov = np.asarray(u, float)[sol.used], np.asarray(v, float)[sol.used], np.asarray(cov_px2, float)[sol.used]
     used = stars.take(sol.used)
     G = np.zeros((3, sig.size))
-    for j in 3 + np.nonzero(sig[3:])[0]:
+    for j in 5 + np.nonzero(sig[5:])[0]:
         step = np.zeros(sig.size)
         step[j] = sig[j]
         hi = solve(with_interior(scene, step), u, v, cov, used, sol.R_cam_from_icrs)
@@ -137,7 +150,7 @@ def calibrate_in_flight(scene: Scene, u, v, cov_px2, stars: StarSet, R0=None) ->
     (``sigma_pressure_hpa``, ``sigma_temperature_c``) are not propagated here."""
     sig = calibration_sigmas(scene)
     prior = tuple(max(s_ * 1e-3, EXACT_PRIOR_MM) for s_ in sig[:3])
-    dist_prior = tuple(max(float(s_), 1e-12) for s_ in sig[3:5])
+    dist_prior = tuple(max(float(s_), EXACT_DISTORTION_PRIOR) for s_ in sig[3:5])
     sol = attitude_from_pixels(ForwardModel(scene), u, v, cov_px2, stars, R0=R0, calibration_prior_mm=prior,
                                distortion_prior=dist_prior)
     c = sol.calibration

@@ -185,7 +185,7 @@ def solution_record(sol: AttitudeSolution, ids, truth_scene: Scene | None) -> di
         "rejected": [{"id": str(ids[k]), "reason": "w-test (Baarda data snooping, alpha0 = 0.1 %)"}
                      for k in sol.rejected],
         "calibration": sol.calibration,
-        "covariance_interior_calibration_rad2": sol.cov_euler_calibration_rad2,
+        "covariance_weather_calibration_rad2": sol.cov_euler_calibration_rad2,
         "R_cam_from_icrs": sol.R_cam_from_icrs, "notes": sol.notes,
         "conventions": "Qian eq. (1) angles: ra = alpha0, dec = delta0, swing = kappa0; sigma_arcsec.ra is "
                        "M_alpha0 (not multiplied by cos delta0); covariance = Q m0^2 (Qian eq. 4)",

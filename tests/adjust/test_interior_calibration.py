@@ -205,3 +205,51 @@ def test_an_in_flight_calibration_recovers_the_interior_orientation_with_its_cov
     for k in range(5):
         assert abs(z[:, k].mean()) <= zq / np.sqrt(IN_FLIGHT_TRIALS), (k, z[:, k].mean())
         assert lo <= np.mean(z[:, k] ** 2) <= hi, (k, np.mean(z[:, k] ** 2))
+
+
+#: frames of the distortion-calibration check (a k1, k2 draw and centroid noise each)
+DISTORTION_TRIALS = 400
+#: the calibration's k1 sigma there: a one-sigma error moves the stars 0.071 px rms on the 8-degree half-field, 2.4x
+#: the centroid noise (0.03 px), a pattern the global chi-square sees (k2's sigma is half of it)
+DISTORTION_SIGMA_K1 = 3e-3
+#: the global test's significance, whose rejection rate is tested
+GLOBAL_TEST_ALPHA = 0.05
+
+
+def test_a_distortion_calibrations_errors_are_in_the_covariance_and_in_the_global_chi_square():
+    """A calibration's k1, k2 errors leave a radial pattern the attitude cannot take up. Adjusted as weighted unknowns
+    (constrained to the calibrated values with their sigmas), the global chi-square test rejects alpha of the frames
+    (its binomial 99.9 % band over the trials) and the stated covariance matches the Monte Carlo (each angle's mean
+    square error over its stated variance in the chi-square band, the mean within 3.29 standard errors). Propagated
+    after the fit instead (G Sigma G^T), the test rejected 86 % of these correctly calibrated frames and the right
+    ascension's stated sigma was 1.26x too small."""
+    from scipy import stats
+
+    from stellarframe.adjust.interior_calibration import attitude_with_calibration, calibrated_scene
+    from stellarframe.scenes.rotations import qian_angles
+
+    sc = _scene(f"calibration.sigma_k1={DISTORTION_SIGMA_K1}", f"calibration.sigma_k2={DISTORTION_SIGMA_K1 / 2}",
+                "camera.distortion.k1=-0.08")
+    fm, stars, u, v = _synthetic_stars(sc, n=100, half_field_deg=8.0)
+    sigma_px = 0.03
+    cov = np.broadcast_to(np.eye(2) * sigma_px**2, (len(u), 2, 2)).copy()
+    truth = qian_angles(fm.R_cam_from_icrs)
+    rng = np.random.default_rng(17)
+    err, pred, pvalue = [], [], []
+    for k in range(DISTORTION_TRIALS):
+        team = calibrated_scene(dataclasses.replace(sc, scene=dataclasses.replace(sc.scene, seed=3000 + k)))
+        assert team.camera.distortion.k1 != sc.camera.distortion.k1
+        sol = attitude_with_calibration(team, u + rng.normal(0, sigma_px, len(u)), v + rng.normal(0, sigma_px, len(v)),
+                                        cov, stars, R0=fm.R_cam_from_icrs)
+        d = np.array([sol.ra_rad, sol.dec_rad, sol.swing_rad]) - truth
+        err.append((d + np.pi) % (2 * np.pi) - np.pi)
+        pred.append(np.diag(sol.cov_euler_apriori_rad2))
+        pvalue.append(sol.chi2_global_pvalue)
+    err, pred = np.array(err), np.mean(pred, axis=0)
+    rejected = int(np.sum(np.array(pvalue) < GLOBAL_TEST_ALPHA))
+    lo_n, hi_n = stats.binom.ppf([ALPHA / 2, 1 - ALPHA / 2], DISTORTION_TRIALS, GLOBAL_TEST_ALPHA)
+    assert lo_n <= rejected <= hi_n, (rejected, lo_n, hi_n)
+    lo, hi = stats.chi2.ppf([ALPHA / 2, 1 - ALPHA / 2], DISTORTION_TRIALS) / DISTORTION_TRIALS
+    for k in range(3):
+        assert lo <= np.mean(err[:, k] ** 2) / pred[k] <= hi, (k, np.sqrt(np.mean(err[:, k] ** 2) / pred[k]))
+        assert abs(err[:, k].mean()) <= stats.norm.ppf(1 - ALPHA / 2) * np.sqrt(pred[k] / DISTORTION_TRIALS)
