@@ -729,8 +729,9 @@ def normalised_draws(design: FrameDesign, obs, truth: MissionTruth, knowledge: d
     ``exp([m_s]x) N_s``) over ``adjustment.sigma_relative_arcsec``; ``orbit`` (6): the ephemeris' element errors
     whitened by their covariance (Cholesky); ``camera`` (3): the interior prior's (x0, y0, f) errors whitened by
     its covariance; ``control`` (3 per control point): the survey's errors over ``adjustment.sigma_control_m``.
-    A campaign tests these draws' own sigma ratios (pipeline/mission_campaign.py): a group's share that fails
-    while its draws fail alike was unlucky in its draws, not wrong in its propagation. The photo coordinates'
+    A campaign reports these draws' own sigma ratios beside the shares, as context, never as a failure
+    (pipeline/mission_campaign.py): a group's share that fails while its draws fail alike was unlucky in its
+    draws, not wrong in its propagation. The photo coordinates'
     errors (the reseau calibration, the grain) are many per trial and are not summarised here."""
     a = scene.adjustment
     sig_m = a.sigma_relative_arcsec * RAD_PER_ARCSEC
