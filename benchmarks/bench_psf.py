@@ -5,7 +5,8 @@ run with photutils' PSF photometry.
 For a defocused PSF (0.6 waves on the Qian camera), a focused Airy pattern (lambda/D = 2.25 px), the
 defocused PSF behind a central obstruction of 0.3 (a sub-pixel ring) and an undersampled Airy pattern
 (lambda/D = 1.35 px), the
-effective PSF is calibrated once from 8 exposures of one field of 144 stars dithered by up to 3 px
+effective PSF is calibrated once from 32 exposures (the chain's ``measure.psf_calibration_frames``) of one
+field of 144 stars dithered by up to 3 px
 (measure/epsf_repeatability.py ``calibrated_epsf``, as the chain does: the ePSF, its pixel-phase bias from
 the dithers, its floor);
 then for SNR 20, 50, 100, 300 each cell holds --stars stars at random sub-pixel phases (sky 50 e-, read
@@ -34,7 +35,7 @@ from peers import have, missing_note
 ROOT = Path(__file__).resolve().parents[1]
 SKY_E, READ_E = 50.0, 5.0
 #: the calibration's dithered exposures of one field, and the dither (px, uniform in each axis)
-CALIBRATION_EXPOSURES, DITHER_PX = 8, 3.0
+CALIBRATION_EXPOSURES, DITHER_PX = 32, 3.0
 PSFS = {"defocused 0.6 waves": ['optics.psf="airy"', "optics.defocus_waves=0.6"],
         "Airy lambda/D 2.25 px": ['optics.psf="airy"', "optics.aperture_mm=3.0"],
         # a sub-pixel ring (a star tracker's obstructed, defocused lens) and an undersampled Airy core
@@ -77,6 +78,8 @@ def _photutils(img, u0, v0, epsf):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--stars", type=int, default=200)
+    ap.add_argument("--calibration-exposures", type=int, default=CALIBRATION_EXPOSURES,
+                    help="dithered exposures of the calibration field (default %(default)s)")
     ap.add_argument("--smoke", action="store_true", help="the smallest sizes (the test suite's run): one PSF, one "
                     "calibration exposure, SNR 50, 20 stars")
     args = ap.parse_args(argv)
@@ -108,7 +111,7 @@ def main(argv=None):
         # dithered by up to DITHER_PX (new sub-pixel phases), as pipeline/psf_calibration.py does
         u, v, size = _grid(144, 40, rng)
         flux = np.exp(rng.uniform(np.log(300), np.log(30000), u.size))
-        for _ in range(2 if args.smoke else CALIBRATION_EXPOSURES):
+        for _ in range(2 if args.smoke else args.calibration_exposures):
             du, dv = rng.uniform(-DITHER_PX, DITHER_PX, 2)
             img = _image(psf, u + du, v + dv, flux, size, rng)
             det = detect_stars(img, psf_sigma_px=0.8, threshold_sigma=5.0)

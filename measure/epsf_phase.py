@@ -87,23 +87,46 @@ def _axis_fit(groups: list, axis: int) -> tuple[np.ndarray, np.ndarray, float, i
         for k, (c, ia, ib) in enumerate(others):
             put(c, ib, np.array([col[int(i)] for i in ia]), n_star + npoly * (m0 + k), ref_pos[ia])
     keep = np.isfinite(y) & np.isfinite(var) & (var > 0)
-    x = np.zeros(A.shape[1])
+    # each row's star: its one unit entry among the first n_star columns
+    sid = np.argmax(A[:, :n_star] != 0, axis=1)
+    B = A[:, n_star:]  # the maps' and the bias's columns
+    wt = 1.0 / np.where(var > 0, var, np.inf)
+
+    def solve(keep):
+        """The weighted fit with every star's place eliminated (Frisch-Waugh-Lovell: within each star, the rows
+        less their weighted mean): the same estimate and the same covariance of the other parameters as the
+        whole design, whose per-star columns made it a dense (rows x stars) least squares of ~1 min at 32
+        exposures instead of a (rows x maps) one. Returns the other parameters, the stars' places and the
+        reduced normal matrix."""
+        wk = np.where(keep, wt, 0.0)
+        sw = np.bincount(sid, wk, minlength=n_star)
+        sw_safe = np.where(sw > 0, sw, 1.0)
+        mean_y = np.bincount(sid, wk * np.where(keep, y, 0.0), minlength=n_star) / sw_safe
+        mean_B = np.stack([np.bincount(sid, wk * B[:, j], minlength=n_star) for j in range(B.shape[1])], 1) / sw_safe[:, None]
+        sq = np.sqrt(wk[keep])
+        Bw = (B[keep] - mean_B[sid[keep]]) * sq[:, None]
+        yw = (y[keep] - mean_y[sid[keep]]) * sq
+        # the normal equations: the columns are polynomials of coordinates normalised to +-0.5 and sines, well
+        # conditioned, and (rows x maps) SVDs took 3 s each at 32 exposures
+        N = Bw.T @ Bw
+        xb = np.linalg.lstsq(N, Bw.T @ yw, rcond=None)[0]
+        places = mean_y - mean_B @ xb
+        return xb, places, N
+
     for _ in range(5):
-        w = 1.0 / np.sqrt(var[keep])
-        x = np.linalg.lstsq(A[keep] * w[:, None], y[keep] * w, rcond=None)[0]
-        z = np.abs(y - A @ x) / np.sqrt(np.where(var > 0, var, np.inf))
+        xb, places, _N = solve(keep)
+        z = np.abs(y - places[sid] - B @ xb) / np.sqrt(np.where(var > 0, var, np.inf))
         nk = keep & (z < CLIP_SIGMA)
         if np.array_equal(nk, keep):
             break
         keep = nk
-    w = 1.0 / np.sqrt(var[keep])
-    Aw = A[keep] * w[:, None]
-    res = (y[keep] - A[keep] @ x) * w
+    xb, places, N = solve(keep)
+    res = (y[keep] - places[sid[keep]] - B[keep] @ xb) * np.sqrt(wt[keep])
     dof = max(int(keep.sum()) - A.shape[1], 1)
     # a fit worse than its weights (the ePSF's noise, which the stated variances leave out) widens the
     # coefficients' covariance; a better one does not narrow it
-    C = np.linalg.pinv(Aw.T @ Aw)[-K2:, -K2:] * max(1.0, float(res @ res) / dof)
-    c = x[-K2:]
+    C = np.linalg.pinv(N)[-K2:, -K2:] * max(1.0, float(res @ res) / dof)
+    c = xb[-K2:]
     return c, C, float(c @ np.linalg.solve(C, c)), int(keep.sum())
 
 

@@ -372,9 +372,11 @@ class MeasureSettings:
                          doc="auto: gaussian-fit for a Gaussian design (optics.psf), epsf-fit (the frame's own effective "
                              "PSF) for a diffraction design; the team knows its lens's kind, not its parameters; isophotal, "
                              "xwin: SExtractor's X_IMAGE, XWIN_IMAGE with its own extraction")
-    psf_calibration_frames: int = spec(8, kind="int", ge=0, le=1000, scenes=STELLAR,
+    psf_calibration_frames: int = spec(32, kind="int", ge=0, le=1000, scenes=STELLAR,
                                        doc="epsf-fit: the team's PSF calibration, an effective PSF built from this many "
-                                           "exposures of the camera at nearby pointings (0: from the frame's own stars)")
+                                           "exposures of the camera at nearby pointings (0: from the frame's own stars); "
+                                           "32 keep the ePSF's own noise within 1.10x of the bound at SNR 300 (8: "
+                                           "1.14-1.33x, docs/star-path.md)")
     detect_threshold_sigma: float = spec(5.0, gt=0, le=1e4, scenes=STELLAR)
     match_radius_px: float = spec(3.0, gt=0, le=1e4, doc="identification radius around predictions", scenes=STELLAR)
     oracle: bool = spec(False, kind="bool", scenes=STELLAR,

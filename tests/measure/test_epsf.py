@@ -2,7 +2,7 @@
 the bound against the Gaussian closed form, and the ePSF fit of a defocused and of an Airy PSF, built from
 calibration exposures, against the bound and its own stated errors (bands from the number of stars).
 
-The chain's calibration (measure/epsf_repeatability.py ``calibrated_epsf``: eight exposures of one field
+The chain's calibration (measure/epsf_repeatability.py ``calibrated_epsf``: 32 exposures of one field
 dithered by a few px, so the ePSF's pixel-phase bias can be seen and taken off, measure/epsf_phase.py) is
 checked on those two and on the two that the halves alone did not meet (docs/star-path.md "PSF"): the
 defocused image behind a central obstruction of 0.3 (a sub-pixel ring: mean z^2 1.83 before) and an
@@ -151,13 +151,14 @@ def test_calibrated_epsf_fit_states_its_errors(calibrated_fit):
 #: obstruction of 0.3 (a sub-pixel ring) and an undersampled Airy core (lambda/D = 1.35 px: a 5 mm aperture)
 DITHERED_PSFS = {**PSFS, "obscured ring": ["optics.defocus_waves=0.6", "optics.obscuration=0.3"],
                  "undersampled airy": ["optics.defocus_waves=0.0", "optics.aperture_mm=5.0"]}
-#: the calibration: exposures of one field, dithered uniformly by up to this many px per axis
-DITHERED_EXPOSURES, DITHER_PX = 8, 3.0
+#: the calibration: exposures of one field (the chain's default, measure.psf_calibration_frames: with 8 the obscured
+#: ring's rms was 1.100x the bound, its ePSF's noise), dithered uniformly by up to this many px per axis
+DITHERED_EXPOSURES, DITHER_PX = 32, 3.0
 
 
 @pytest.fixture(scope="module", params=sorted(DITHERED_PSFS))
 def dithered_fit(request):
-    """As :func:`calibrated_fit`, with the chain's calibration: the ePSF of eight dithered exposures of one
+    """As :func:`calibrated_fit`, with the chain's calibration: the ePSF of 32 dithered exposures of one
     field, its pixel-phase bias taken off and its floor measured (``calibrated_epsf``)."""
     from stellarframe.measure.epsf import EpsfFrame
     from stellarframe.measure.epsf_repeatability import calibrated_epsf
@@ -181,11 +182,7 @@ def dithered_fit(request):
 
 
 @pytest.mark.slow
-def test_dithered_calibration_fit_is_near_the_true_psf_bound(dithered_fit, request):
-    if "obscured ring" in request.node.callspec.id:
-        # not met: 1.100x measured (1.10 the target); the ring's floor (1.2 / 0.8 mpx) is what the spline's
-        # knots cannot represent, and more calibration stars do not lower it (150 per exposure: 1.101x)
-        pytest.skip("the obscured ring's rms is 1.100x the bound, not below 1.10x: docs/star-path.md")
+def test_dithered_calibration_fit_is_near_the_true_psf_bound(dithered_fit):
     _assert_near_bound(*dithered_fit[1:])
 
 
