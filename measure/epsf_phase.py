@@ -102,7 +102,8 @@ def _axis_fit(groups: list, axis: int) -> tuple[np.ndarray, np.ndarray, float, i
         sw = np.bincount(sid, wk, minlength=n_star)
         sw_safe = np.where(sw > 0, sw, 1.0)
         mean_y = np.bincount(sid, wk * np.where(keep, y, 0.0), minlength=n_star) / sw_safe
-        mean_B = np.stack([np.bincount(sid, wk * B[:, j], minlength=n_star) for j in range(B.shape[1])], 1) / sw_safe[:, None]
+        Bk = np.where(keep[:, None], B, 0.0)  # a row left out may hold NaN (0 x NaN would reach its star's mean)
+        mean_B = np.stack([np.bincount(sid, wk * Bk[:, j], minlength=n_star) for j in range(B.shape[1])], 1) / sw_safe[:, None]
         sq = np.sqrt(wk[keep])
         Bw = (B[keep] - mean_B[sid[keep]]) * sq[:, None]
         yw = (y[keep] - mean_y[sid[keep]]) * sq
