@@ -17,7 +17,7 @@ calibration's sigmas, their derivatives ``ForwardModel.interior_jacobian``), so 
 the global chi-square test both carry their errors: a k1 error leaves a radial pattern in the residuals that
 the attitude cannot take up, and with k1 only propagated (``G Sigma G^T`` after the fit) that pattern was
 outside the test's model, which then rejected correctly calibrated frames (tests/adjust/
-test_interior_calibration.py: 100 % of 400 frames at a pattern of three times the centroid noise, 5 % now).
+test_interior_calibration.py: 88 % of 400 frames at a pattern of 2.4 times the centroid noise, 4.5 % now).
 The weather's errors move the stars' apparent directions, not the interior orientation: they reach the
 attitude's covariance as ``G Sigma G^T``, G the attitude's sensitivity to pressure and temperature by central
 differences of the whole adjustment (one sigma either way), in ``cov_euler_calibration_rad2``; their
