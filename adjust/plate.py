@@ -2,9 +2,9 @@
 
 For an image with no camera calibration the model is the canonical projection with
 ``u = cx + f x_n (1 + k1 r^2 + k2 r^4)`` (x_n = X/Z, r^2 = x_n^2 + y_n^2, principal point at the
-image centre), solved by ``scipy.optimize.least_squares`` (Levenberg-Marquardt on the pixel
-residuals weighted by each star's centroid covariance, with a robust-loss first pass that
-identification errors cannot dominate). The rotation is a rotation vector on a reference attitude
+image centre), solved by Levenberg-Marquardt (:func:`levenberg_marquardt`) on the pixel residuals
+weighted by each star's centroid covariance, with a robust-loss (soft-L1) first pass that
+identification errors cannot dominate. The rotation is a rotation vector on a reference attitude
 (no gimbal lock), converted to (alpha0, delta0, kappa0) with the analytic Euler Jacobian; the
 covariance is ``(J^T W J)^-1`` scaled by the a-posteriori variance factor (Qian eq. 4).
 """
@@ -15,12 +15,12 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from scipy import optimize, stats
+from scipy import stats
 
 from stellarframe.scenes.rotations import attitude_from_R_cam_from_icrs
 from .attitude import AttitudeError, euler_jacobian
 
-__all__ = ["PlateSolution", "solve_plate", "project_plate"]
+__all__ = ["PlateSolution", "solve_plate", "project_plate", "levenberg_marquardt"]
 
 
 @dataclass(frozen=True)
@@ -70,30 +70,95 @@ def plate_jacobian(R, dirs, f_px, k1, k2, rotvec, f0_px, fit_k1, fit_k2) -> np.n
     r2 = xn * xn + yn * yn
     s = 1 + k1 * r2 + k2 * r2 * r2
     g = 2 * (k1 + 2 * k2 * r2)                      # ds/dxn = g xn, ds/dyn = g yn
-    d_norm = np.empty((len(X), 2, 2))                # d(u, v)/d(xn, yn)
-    d_norm[:, 0, 0] = f_px * (s + g * xn * xn)
-    d_norm[:, 0, 1] = d_norm[:, 1, 0] = f_px * g * xn * yn
-    d_norm[:, 1, 1] = f_px * (s + g * yn * yn)
-    d_cam = np.zeros((len(X), 2, 3))                 # d(xn, yn)/dX
-    d_cam[:, 0, 0] = d_cam[:, 1, 1] = inv_z
-    d_cam[:, 0, 2] = -xn * inv_z
-    d_cam[:, 1, 2] = -yn * inv_z
-    # dX/d(rotvec) = -[X]x J_l(rotvec)
-    skew = np.zeros((len(X), 3, 3))
-    skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -X[:, 2], X[:, 1], -X[:, 0]
-    skew[:, 1, 0], skew[:, 2, 0], skew[:, 2, 1] = X[:, 2], -X[:, 1], X[:, 0]
-    d_rot = -np.einsum("nab,nbc,cd->nad", d_norm @ d_cam, skew, _left_jacobian(np.asarray(rotvec, float)))
-    cols = [d_rot, (f0_px * s)[:, None, None] * np.stack([xn, yn], 1)[:, :, None]]
+    # d(u, v)/d(xn, yn) @ d(xn, yn)/dX, row by row: M (n, 2, 3)
+    M = np.empty((len(X), 2, 3))
+    a, b = f_px * (s + g * xn * xn), f_px * g * xn * yn
+    c = f_px * (s + g * yn * yn)
+    M[:, 0, 0], M[:, 0, 1], M[:, 0, 2] = a * inv_z, b * inv_z, -(a * xn + b * yn) * inv_z
+    M[:, 1, 0], M[:, 1, 1], M[:, 1, 2] = b * inv_z, c * inv_z, -(b * xn + c * yn) * inv_z
+    # dX/d(rotvec) = -[X]x J_l(rotvec), and m^T (-[X]x) = (X x m)^T for each row m of M
+    x0, x1, x2 = X[:, 0, None], X[:, 1, None], X[:, 2, None]
+    cr = np.empty((len(X), 2, 3))
+    cr[:, :, 0] = x1 * M[:, :, 2] - x2 * M[:, :, 1]
+    cr[:, :, 1] = x2 * M[:, :, 0] - x0 * M[:, :, 2]
+    cr[:, :, 2] = x0 * M[:, :, 1] - x1 * M[:, :, 0]
+    J = np.empty((len(X), 2, 4 + int(fit_k1) + int(fit_k2)))
+    J[:, :, :3] = cr @ _left_jacobian(np.asarray(rotvec, float))
+    xy = np.stack([xn, yn], 1)
+    J[:, :, 3] = (f0_px * s)[:, None] * xy
     if fit_k1:
-        cols.append((f_px * r2)[:, None, None] * np.stack([xn, yn], 1)[:, :, None])
+        J[:, :, 4] = (f_px * r2)[:, None] * xy
     if fit_k2:
-        cols.append((f_px * r2 * r2)[:, None, None] * np.stack([xn, yn], 1)[:, :, None])
-    return np.concatenate(cols, axis=2)
+        J[:, :, 4 + int(fit_k1)] = (f_px * r2 * r2)[:, None] * xy
+    return J
+
+
+#: soft-L1 scale of the robust first pass, in whitened residual units (sigmas): residuals within it count as in
+#: least squares, a misidentified star's (tens of sigmas) only as its square root
+ROBUST_SCALE = 3.0
+#: a pass has converged when no parameter steps by more than this fraction of its own precision 1 / sqrt(A_kk):
+#: the robust pass only has to reach the least-squares basin, the least-squares pass goes on to 1e-6
+STEP_TOL_SIGMA_ROBUST = 1e-2
+STEP_TOL_SIGMA = 1e-6
+#: iterations per pass at most (a plate solution from lost-in-space converges in 3-8)
+MAX_ITERATIONS = 100
+
+
+def levenberg_marquardt(resid, jac, p0, *, robust: bool, step_tol_sigma: float, max_iter: int = MAX_ITERATIONS):
+    """Minimise ``sum(rho(r_i^2))`` over p for whitened residuals ``r = resid(p)`` (m,) with Jacobian ``jac(p)``
+    (m, n): Levenberg-Marquardt with Marquardt's diagonal scaling; ``robust`` uses the soft-L1 loss
+    ``rho(z) = 2 c^2 (sqrt(1 + z / c^2) - 1)`` (c = :data:`ROBUST_SCALE`) by iteratively reweighted least squares
+    (weights ``rho'(z) = 1 / sqrt(1 + z / c^2)``), otherwise least squares.
+
+    Returns (p, r, J) at the solution. Written here rather than calling ``scipy.optimize.least_squares``: the plate
+    problem has 4-6 unknowns and 40-400 residuals, and SciPy's per-iteration Python overhead (its trust-region
+    bookkeeping) made up 85 % of the plate solution's time, 3-5 ms a call against 0.3 ms here; the minimum is the
+    same (tests/adjust/test_plate.py compares the two)."""
+    p = np.array(p0, float)
+    c2 = ROBUST_SCALE**2
+
+    def cost(r):
+        if robust:
+            return float(2 * c2 * np.sum(np.sqrt(1 + r * r / c2) - 1))
+        return float(r @ r)
+
+    r = resid(p)
+    c = cost(r)
+    lam = 1e-3
+    for _ in range(max_iter):
+        J = jac(p)
+        JW = J / np.sqrt(1 + r * r / c2)[:, None] if robust else J
+        A = JW.T @ J
+        g = JW.T @ r
+        d = np.maximum(np.diag(A), 1e-300)
+        while True:
+            try:
+                step = -np.linalg.solve(A + lam * np.diag(d), g)
+            except np.linalg.LinAlgError:
+                step = None
+            if step is not None:
+                pn = p + step
+                rn = resid(pn)
+                cn = cost(rn)
+                if cn <= c:
+                    break
+            lam *= 10.0
+            if lam > 1e12:  # no step lowers the cost: p is the minimum to the arithmetic's precision
+                return p, r, J
+        p, r, c = pn, rn, cn
+        lam = max(lam * 0.3, 1e-12)
+        if np.all(np.abs(step) * np.sqrt(d) <= step_tol_sigma):
+            break
+    return p, r, jac(p)
 
 
 def solve_plate(dirs, u, v, cov_px2, cx: float, cy: float, f0: float, R0, *, fit_k1: bool = True,
-                fit_k2: bool = False) -> PlateSolution:
-    """Least-squares attitude, focal length and radial distortion from identified stars."""
+                fit_k2: bool = False, robust_start: bool = True) -> PlateSolution:
+    """Least-squares attitude, focal length and radial distortion from identified stars.
+
+    ``robust_start``: reach the least-squares basin by a soft-L1 pass first (a start from lost-in-space, where a
+    misidentified star may sit far out); False starts the least-squares pass at ``R0``, ``f0`` directly (a start
+    that is already a plate solution of nearly the same stars). Both end at the same least-squares minimum."""
     dirs = np.asarray(dirs, float)
     u = np.asarray(u, float)
     v = np.asarray(v, float)
@@ -123,20 +188,19 @@ def solve_plate(dirs, u, v, cov_px2, cx: float, cy: float, f0: float, R0, *, fit
         return -np.einsum("nji,njk->nik", L, d_pix).reshape(2 * n, npar)
 
     p0 = np.zeros(npar)
-    # the analytic Jacobian: SciPy's finite differences took 80 % of a real image's plate solution
-    # the robust pass only has to reach the basin (tolerances 1e-5): the LM pass after it converges to 1e-8
-    first = optimize.least_squares(resid, p0, jac=jac, loss="soft_l1", f_scale=3.0, method="trf", x_scale="jac",
-                                   ftol=1e-5, xtol=1e-5)
-    sol = optimize.least_squares(resid, first.x, jac=jac, method="lm", x_scale="jac")
-    J = sol.jac
-    chi2 = float(sol.fun @ sol.fun)
+    # the analytic Jacobian (finite differences took 80 % of a real image's plate solution); the robust pass only
+    # has to reach the basin, the least-squares pass after it converges
+    if robust_start:
+        p0, _, _ = levenberg_marquardt(resid, jac, p0, robust=True, step_tol_sigma=STEP_TOL_SIGMA_ROBUST)
+    x, fun, J = levenberg_marquardt(resid, jac, p0, robust=False, step_tol_sigma=STEP_TOL_SIGMA)
+    chi2 = float(fun @ fun)
     red = 2 * n - npar
     vf = chi2 / red
     try:
         cov = np.linalg.inv(J.T @ J) * vf
     except np.linalg.LinAlgError:
         raise AttitudeError("the plate parameters are not determined by these stars (singular normal matrix)") from None
-    R, f, k1, k2 = unpack(sol.x)
+    R, f, k1, k2 = unpack(x)
     Je = euler_jacobian(R)
     a, d, k = attitude_from_R_cam_from_icrs(R)
     pu, pv = project_plate(R, dirs, f, k1, k2, cx, cy)

@@ -130,8 +130,9 @@ def solve_image(path, fov_deg: float, *, epoch_utc: str = "2020-01-01T00:00:00",
         key = (flags, d_idx.tobytes(), c_idx.tobytes())
         if key == fitted:
             break  # the same stars matched with the same model: the fit would return the solution it started from
+        # the first fit starts from lost-in-space (robust start); each later one from the previous fit
         sol = solve_plate(dirs[c_idx], cen.u_px[d_idx], cen.v_px[d_idx], cov, cx, cy, f, R, fit_k1=flags[0],
-                          fit_k2=flags[1])
+                          fit_k2=flags[1], robust_start=sol is None)
         fitted = key
         R, f, k1, k2 = sol.R_cam_from_icrs, sol.f_px, sol.k1, sol.k2
         res = np.hypot(sol.residuals_px[:, 0], sol.residuals_px[:, 1])

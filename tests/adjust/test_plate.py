@@ -36,3 +36,60 @@ def test_plate_jacobian_matches_differences(rotvec):
     # without k2, without k1: the columns drop out in order
     J4 = plate_jacobian(rotvec_matrix(p[:3]) @ R0, dirs, f0 * (1 + p[3]), p[4], p[5], p[:3], f0, False, False)
     np.testing.assert_array_equal(J4, J[:, :, :4])
+
+
+#: both minimisers converge to 1e-6 of each parameter's sigma or better; 1e-4 sigma is far below any difference
+#: a user could see and far above the convergence left in either
+SAME_MINIMUM_TOL_SIGMA = 1e-4
+
+
+def test_solve_plate_reaches_scipys_least_squares_minimum():
+    """The plate solution's own Levenberg-Marquardt against ``scipy.optimize.least_squares`` (MINPACK's LM, tight
+    tolerances) on the same whitened problem: a 60-star frame with centroid noise, a 0.2 deg start error, focal
+    length and k1 free, and one misidentified star 40 px off that the robust start must not be led by."""
+    from scipy.optimize import least_squares
+
+    from stellarframe.adjust.plate import solve_plate
+
+    rng = np.random.default_rng(11)
+    R_true = rotvec_matrix(np.array([0.5, -0.8, 1.9]))
+    n = 60
+    xy = rng.uniform(-0.15, 0.15, (n, 2))
+    cam = np.column_stack([xy, np.ones(n)])
+    cam /= np.linalg.norm(cam, axis=1)[:, None]
+    dirs = cam @ R_true
+    f_true, k1_true, cx, cy = 1500.0, -0.05, 256.0, 256.0
+    u, v = project_plate(R_true, dirs, f_true, k1_true, 0.0, cx, cy)
+    sig = rng.uniform(0.1, 0.4, n)
+    u = u + rng.normal(0, 1, n) * sig
+    v = v + rng.normal(0, 1, n) * sig
+    u[7] += 40.0
+    cov = np.zeros((n, 2, 2))
+    cov[:, 0, 0] = cov[:, 1, 1] = sig**2
+    R0 = rotvec_matrix(np.radians([0.2, -0.1, 0.15])) @ R_true
+    sol = solve_plate(dirs, u, v, cov, cx, cy, 1490.0, R0, fit_k1=True)
+
+    def resid(p):
+        R = rotvec_matrix(p[:3]) @ R0
+        pu, pv = project_plate(R, dirs, 1490.0 * (1 + p[3]), p[4], 0.0, cx, cy)
+        return np.concatenate([(u - pu) / sig, (v - pv) / sig])
+
+    ref = least_squares(resid, np.zeros(5), method="lm", xtol=1e-14, ftol=1e-14, gtol=1e-14)
+    R_ref = rotvec_matrix(ref.x[:3]) @ R0
+    # the attitude's difference as a small rotation, the focal length and k1, each in units of its sigma
+    d_rot = np.array(cv2_rodrigues(sol.R_cam_from_icrs @ R_ref.T))
+    sig_rot = np.sqrt(np.diag(sol.cov_params)[:3])
+    assert np.all(np.abs(d_rot) / sig_rot < SAME_MINIMUM_TOL_SIGMA)
+    f_ref = 1490.0 * (1 + ref.x[3])
+    assert abs(sol.f_px - f_ref) / (1490.0 * np.sqrt(sol.cov_params[3, 3])) < SAME_MINIMUM_TOL_SIGMA
+    assert abs(sol.k1 - ref.x[4]) / np.sqrt(sol.cov_params[4, 4]) < SAME_MINIMUM_TOL_SIGMA
+    np.testing.assert_allclose(sol.chi2, ref.fun @ ref.fun, rtol=1e-9)
+    # the same without the robust start, from the same attitude
+    sol2 = solve_plate(dirs, u, v, cov, cx, cy, 1490.0, R0, fit_k1=True, robust_start=False)
+    np.testing.assert_allclose(sol2.chi2, sol.chi2, rtol=1e-9)
+
+
+def cv2_rodrigues(R):
+    import cv2
+
+    return cv2.Rodrigues(np.ascontiguousarray(R))[0].ravel()
