@@ -92,27 +92,51 @@ def _chi2(d, m, w):
     return acc
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})
 def _normal(J, w, d, m, npar, A, g):
-    """A = J W J^T (npar, npar) and g = J W (d - m) (npar,), in place."""
+    """A = J W J^T (npar, npar) and g = J W (d - m) (npar,), in place. Each entry is one sum over the pixels, which
+    the compiler may reassociate (vector lanes): only the sums' rounding changes."""
+    P = m.size
     for a in range(npar):
-        g[a] = 0.0
-        for b in range(npar):
-            A[a, b] = 0.0
-    for k in range(m.size):
-        wk = w[k]
-        if wk == 0.0:
-            continue
-        rk = wk * (d[k] - m[k])
-        for a in range(npar):
-            ja = J[a, k]
-            g[a] += ja * rk
-            wja = wk * ja
-            for b in range(a + 1):
-                A[a, b] += wja * J[b, k]
-    for a in range(npar):
-        for b in range(a):
-            A[b, a] = A[a, b]
+        acc = 0.0
+        for k in range(P):
+            acc += J[a, k] * w[k] * (d[k] - m[k])
+        g[a] = acc
+        for b in range(a + 1):
+            acc = 0.0
+            for k in range(P):
+                acc += J[a, k] * w[k] * J[b, k]
+            A[a, b] = acc
+            A[b, a] = acc
+
+
+@numba.njit(cache=True, nogil=True)
+def _solve_in_place(M, b, n):
+    """Solve ``M x = b`` for the leading n x n block by Gaussian elimination with partial pivoting (LAPACK's
+    dgesv's algorithm; its call cost more than the 5 x 5 elimination itself); ``b`` becomes x, ``M`` is spoilt.
+    Returns False for an exactly singular matrix (a zero pivot), as dgesv does."""
+    for k in range(n):
+        piv = k
+        for i in range(k + 1, n):
+            if abs(M[i, k]) > abs(M[piv, k]):
+                piv = i
+        if M[piv, k] == 0.0:
+            return False
+        if piv != k:
+            for j in range(n):
+                M[k, j], M[piv, j] = M[piv, j], M[k, j]
+            b[k], b[piv] = b[piv], b[k]
+        for i in range(k + 1, n):
+            f = M[i, k] / M[k, k]
+            for j in range(k + 1, n):
+                M[i, j] -= f * M[k, j]
+            b[i] -= f * b[k]
+    for k in range(n - 1, -1, -1):
+        acc = b[k]
+        for j in range(k + 1, n):
+            acc -= M[k, j] * b[j]
+        b[k] = acc / M[k, k]
+    return True
 
 
 @numba.njit(cache=True, nogil=True)
@@ -127,6 +151,7 @@ def _fit_one(data, wb, q, half, npar, gain, max_iter, tol_sigma, tol_px, cov):
     mn = np.empty(P); Jn = np.empty((npar, P)); wn = np.empty(P)
     A = np.empty((npar, npar)); g = np.empty(npar); Ad = np.empty((npar, npar)); diag = np.empty(npar)
     qn = np.empty(5)
+    step = np.empty(npar)
     _model(q, half, npar, Ex, Ey, dx, dy, sx, sy, m, J)
     _weights(m, q[3], wb, gain, w)
     c2 = _chi2(data, m, w)
@@ -139,9 +164,9 @@ def _fit_one(data, wb, q, half, npar, gain, max_iter, tol_sigma, tol_px, cov):
             for b in range(npar):
                 Ad[a, b] = A[a, b]
             Ad[a, a] += lam * diag[a]
-        try:
-            step = np.linalg.solve(Ad, g)
-        except Exception:  # noqa: BLE001 - Numba raises one generic error for a singular system
+        for a in range(npar):
+            step[a] = g[a]
+        if not _solve_in_place(Ad, step, npar):
             failed = True
             break
         for a in range(5):

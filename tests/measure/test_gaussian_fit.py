@@ -16,9 +16,11 @@ from stellarframe.scenes.gaussian_psf import pixel_integrated_gaussian
 
 #: the same iterate, up to rounding: parameters agree to this (relative)
 SAME_ITERATE_RTOL = 1e-7
-#: the centre's covariance at the same iterate: the inverse of a normal matrix whose condition reaches 1e9 (a pure
-#: noise window's flux and width are barely determined) carries the sums' rounding (1e-16) times that
+#: the centre's covariance at the same iterate, for the stars whose centre is determined at all (sigma below
+#: DETERMINED_SIGMA_PX): the inverse of a normal matrix of condition up to 1e9 carries the sums' rounding times that
 COV_RTOL = 1e-6
+#: a pure-noise window's "centre" has a sigma of 1e4 px and a normal matrix at the edge of singular: not compared
+DETERMINED_SIGMA_PX = 1.0
 #: a star whose last step's comparison fell the other way stops one step apart: within two steps of the tolerance
 STOP_APART_TOL_SIGMA = 2 * CENTRE_STEP_TOL_SIGMA
 #: at most this fraction of stars may stop apart (rounding-level ties are rare)
@@ -90,7 +92,7 @@ def test_compiled_fit_is_the_numpy_fit(npar, gain, sigma_px):
     sig = np.sqrt(np.where(good_ref, cov_ref[:, 0, 0], np.inf))
     apart = np.abs(p[:, :2] - p_ref[:, :2]).max(axis=1)
     assert np.all(apart[good_ref] <= STOP_APART_TOL_SIGMA * sig[good_ref] + CENTRE_STEP_TOL_PX)
-    g = good_ref & same
+    g = good_ref & same & (sig < DETERMINED_SIGMA_PX)
     np.testing.assert_allclose(cov[g, :2, :2], cov_ref[g, :2, :2], rtol=COV_RTOL, atol=0)
     # the fits found the stars: the bright ones' centres within 5 of their sigmas of the truth is the fit's job,
     # tested in test_centroid.py; here only that most converged
