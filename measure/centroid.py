@@ -3,12 +3,11 @@
 Estimators (``method``):
 
 - ``"gaussian-fit"``: weighted Gauss-Newton / Levenberg-Marquardt fit of a pixel-integrated
-  Gaussian (u, v, flux F, background B, sigma) to each star's window (the model of scenes/gaussian_psf.py;
-  the iteration compiled in measure/gaussian_fit.py). Weights are the inverse
+  Gaussian (u, v, flux F, background B, sigma) to each star's window. Weights are the inverse
   model variance, ``var = (model - B) / gain + rms_bkg^2`` (photon noise of the star plus the
   background's measured noise); saturated pixels get zero weight. The covariance is the inverse
-  Fisher information ``(J^T W J)^-1`` at the solution. Each star's 5 x 5 normal equations are summed in
-  compiled code (no per-star Python loop).
+  Fisher information ``(J^T W J)^-1`` at the solution. All stars iterate together as a batch of
+  5 x 5 normal equations (no per-star Python loop).
 - ``"windowed"``: SExtractor's XWIN iteration, ``x <- x + 2 sum(w I (x_i - x)) / sum(w I)`` with a
   Gaussian window of the pixel-integrated PSF's width sqrt(sigma^2 + 1/12); error from SExtractor's
   ERRX2WIN formula.
@@ -23,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .gaussian_fit import fit_gaussian_windows
+from stellarframe.scenes.gaussian_psf import pixel_integrated_gaussian
 
 __all__ = ["Centroids", "measure_centroids", "extract_windows", "fit_windows_lm", "photon_weights", "moment_centre"]
 
@@ -68,6 +67,14 @@ def extract_windows(image: np.ndarray, u0, v0, half: int, fill=np.nan) -> np.nda
     if bad.any():
         win = np.where(bad, fill, win)
     return win.reshape(len(u0), size, size)
+
+
+def _pix_integrated(centre, sigma, edges_lo):
+    """1-D pixel-integrated Gaussian and its derivatives wrt centre and sigma.
+
+    centre, sigma: (N,); edges_lo: (N, S) lower pixel edges. Returns E, dE/dc, dE/ds (N, S).
+    """
+    return pixel_integrated_gaussian(centre[:, None], sigma[:, None], edges_lo, derivatives=True)
 
 
 def moment_centre(win, bkg_win, half):
@@ -272,14 +279,14 @@ def fit_windows_lm(data, wts_b, p, model_and_jac, clip, npar: int, gain, max_ite
 
 
 def _gauss_fit(win, var_b, valid, u0, v0, half, s0, bkg0, gain, max_iter, fit_sigma=True):
-    """The pixel-integrated Gaussian fit (:func:`fit_windows_lm`'s iteration, compiled in
-    :func:`~.gaussian_fit.fit_gaussian_windows`), parameters (u, v, F, B, sigma); with
+    """The pixel-integrated Gaussian fit (:func:`fit_windows_lm`), parameters (u, v, F, B, sigma); with
     ``fit_sigma`` False sigma stays at ``s0`` (a known PSF: at low SNR the free width costs a few per
     cent of centroid variance)."""
     n = u0.size
     npar = 5 if fit_sigma else 4
     size = 2 * half + 1
     P = size * size
+    edges_row = np.arange(-half, half + 1, dtype=float) - 0.5
     data = np.where(valid, win, 0.0).reshape(n, P)
     # start: moments for the centre, the window sum for the flux
     hm = min(half, int(np.ceil(2 * s0)))
@@ -288,9 +295,28 @@ def _gauss_fit(win, var_b, valid, u0, v0, half, s0, bkg0, gain, max_iter, fit_si
     p = np.stack([np.clip(du, -1, 1), np.clip(dv, -1, 1), np.maximum(F, 1e-3), bkg0, np.full(n, s0)], 1)
     wts_b = np.where(valid & np.isfinite(var_b), 1.0 / np.where(var_b > 0, var_b, np.inf), 0.0).reshape(n, P)
 
-    # compiled, one star at a time (measure/gaussian_fit.py): the same iteration as fit_windows_lm with this model
-    p, cov, good = fit_gaussian_windows(data, wts_b, p, half, npar, gain, max_iter, CENTRE_STEP_TOL_SIGMA,
-                                        CENTRE_STEP_TOL_PX)
+    def model_and_jac(p):
+        k = len(p)
+        edges = np.broadcast_to(edges_row, (k, size))
+        Ex, dEx_du, dEx_ds = _pix_integrated(p[:, 0], p[:, 4], edges)
+        Ey, dEy_dv, dEy_ds = _pix_integrated(p[:, 1], p[:, 4], edges)
+        F_ = p[:, 2][:, None, None]
+        psf = Ey[:, :, None] * Ex[:, None, :]
+        m = (F_ * psf + p[:, 3][:, None, None]).reshape(k, P)
+        J = np.empty((k, npar, P))
+        J[:, 0] = (F_ * Ey[:, :, None] * dEx_du[:, None, :]).reshape(k, P)
+        J[:, 1] = (F_ * dEy_dv[:, :, None] * Ex[:, None, :]).reshape(k, P)
+        J[:, 2] = psf.reshape(k, P)
+        J[:, 3] = 1.0
+        if npar == 5:
+            J[:, 4] = (F_ * (dEy_ds[:, :, None] * Ex[:, None, :] + Ey[:, :, None] * dEx_ds[:, None, :])).reshape(k, P)
+        return m, J
+
+    def clip(pn):
+        pn[:, 4] = np.clip(pn[:, 4], 0.25, 3 * half)
+        pn[:, 0:2] = np.clip(pn[:, 0:2], -half, half)
+
+    p, cov, good = fit_windows_lm(data, wts_b, p, model_and_jac, clip, npar, gain, max_iter)
     ok = good & (p[:, 2] > 0) & (np.abs(p[:, 0]) < half - 0.5) & (np.abs(p[:, 1]) < half - 0.5)
     flux = p[:, 2]
     snr = flux / np.sqrt(np.where(np.isfinite(cov[:, 2, 2]) & (cov[:, 2, 2] > 0), cov[:, 2, 2], np.inf))
