@@ -72,9 +72,9 @@ def extract_windows(image: np.ndarray, u0, v0, half: int, fill=np.nan) -> np.nda
 def _pix_integrated(centre, sigma, edges_lo):
     """1-D pixel-integrated Gaussian and its derivatives wrt centre and sigma.
 
-    centre, sigma: (N,); edges_lo: (N, S) lower pixel edges. Returns E, dE/dc, dE/ds (N, S).
+    centre, sigma: (N,); edges_lo: (S,) or (N, S) lower edges of adjacent pixels. Returns E, dE/dc, dE/ds (N, S).
     """
-    return pixel_integrated_gaussian(centre[:, None], sigma[:, None], edges_lo, derivatives=True)
+    return pixel_integrated_gaussian(centre[:, None], sigma[:, None], edges_lo, derivatives=True, adjacent=True)
 
 
 def moment_centre(win, bkg_win, half):
@@ -297,9 +297,8 @@ def _gauss_fit(win, var_b, valid, u0, v0, half, s0, bkg0, gain, max_iter, fit_si
 
     def model_and_jac(p):
         k = len(p)
-        edges = np.broadcast_to(edges_row, (k, size))
-        Ex, dEx_du, dEx_ds = _pix_integrated(p[:, 0], p[:, 4], edges)
-        Ey, dEy_dv, dEy_ds = _pix_integrated(p[:, 1], p[:, 4], edges)
+        Ex, dEx_du, dEx_ds = _pix_integrated(p[:, 0], p[:, 4], edges_row)
+        Ey, dEy_dv, dEy_ds = _pix_integrated(p[:, 1], p[:, 4], edges_row)
         F_ = p[:, 2][:, None, None]
         psf = Ey[:, :, None] * Ex[:, None, :]
         m = (F_ * psf + p[:, 3][:, None, None]).reshape(k, P)

@@ -92,22 +92,25 @@ def filtered_noise_excess(filt: np.ndarray, rms: np.ndarray, white_gain: float, 
 MAP_REMAKE_MIN_PX = 4_000_000
 #: rows of the threshold map made at a time
 THRESHOLD_BLOCK_ROWS = 256
-#: frames up to this many pixels find their local maxima by one dilation of the whole filtered image (two more
-#: frame-sized images: 32 MB at 4 Mpx), larger ones from windows around the above-threshold pixels
+#: frames up to this many pixels may find their local maxima by one dilation of the whole filtered image (two more
+#: frame-sized images: 32 MB at 4 Mpx), larger ones always from windows around the above-threshold pixels
 LOCAL_MAX_DILATE_MAX_PX = 4_000_000
+#: ... and do when the candidates' windows would cost more: a candidate's 7 x 7 window took 0.35 us, the dilation
+#: 1.1-1.6 ns a pixel (the 13 real star fields of tests/data/real/starfields, 0.26-2.1 Mpx, 1,200-15,000 candidates)
+DILATE_PX_PER_CANDIDATE = 300
 #: above-threshold pixels tested for a local maximum per pass (bounds the windows' memory: 2^16 x 49 floats)
 PEAK_CHUNK = 1 << 16
 
 
 def _local_maxima(filt: np.ndarray, above: np.ndarray, r: int) -> tuple[np.ndarray, np.ndarray]:
     """(u, v) of the above-threshold pixels that equal the maximum of ``filt`` over their (2r + 1)^2 box (the
-    box clipped to the image), in row-major order: ``filt >= cv2.dilate(filt, box)`` masked by ``above``; above
-    :data:`LOCAL_MAX_DILATE_MAX_PX` from windows around the few candidate pixels instead of two frame-sized images
-    (134 MB at 4096^2)."""
+    box clipped to the image), in row-major order: ``filt >= cv2.dilate(filt, box)`` masked by ``above``, or the
+    same from windows around the candidate pixels where they are few (:data:`DILATE_PX_PER_CANDIDATE`) or the
+    frame is large (:data:`LOCAL_MAX_DILATE_MAX_PX`: two frame-sized images are 134 MB at 4096^2)."""
     H, W = filt.shape
-    if H * W <= LOCAL_MAX_DILATE_MAX_PX:
-        # a small frame: the dilated image is cheaper than the windows (a foreground's 10^4 above-threshold pixels
-        # gathered 49 values each); cv2.dilate's border ignores the outside, as the clipped box does
+    if H * W <= LOCAL_MAX_DILATE_MAX_PX and cv2.countNonZero(above) * DILATE_PX_PER_CANDIDATE > H * W:
+        # many candidates (a foreground's 10^4 above-threshold pixels gathered 49 values each): one dilation of the
+        # frame is cheaper than their windows; cv2.dilate's border ignores the outside, as the clipped box does
         box_max = cv2.dilate(filt, np.ones((2 * r + 1, 2 * r + 1), np.uint8))
         peak = cv2.bitwise_and(above, cv2.compare(filt, box_max, cv2.CMP_GE))
         pts = cv2.findNonZero(peak)

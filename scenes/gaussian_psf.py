@@ -21,7 +21,8 @@ _SQRT2 = float(np.sqrt(2.0))
 _INV_SQRT2PI = float(1.0 / np.sqrt(2.0 * np.pi))
 
 
-def pixel_integrated_gaussian(centre_px, sigma_px, edges_lo_px, *, derivatives: bool = False):
+def pixel_integrated_gaussian(centre_px, sigma_px, edges_lo_px, *, derivatives: bool = False,
+                              adjacent: bool = False):
     """Fractions of a 1-D Gaussian's flux in pixels, and optionally their derivatives.
 
     Parameters
@@ -32,6 +33,10 @@ def pixel_integrated_gaussian(centre_px, sigma_px, edges_lo_px, *, derivatives: 
         Lower edge of each pixel, pixels (pixel i spans [e, e + 1]).
     derivatives : bool
         Also return dE/dcentre and dE/dsigma.
+    adjacent : bool
+        The pixels along the last axis are adjacent, ``edges_lo_px[..., i + 1] == edges_lo_px[..., i] + 1`` exactly
+        (half-integer edges are): each edge's erf and exp is then evaluated once, not once for each of its two
+        pixels. The arguments are the same numbers, so the result is the same to the bit, in half the time.
 
     Returns
     -------
@@ -44,6 +49,16 @@ def pixel_integrated_gaussian(centre_px, sigma_px, edges_lo_px, *, derivatives: 
     s = np.asarray(sigma_px, float)
     e0 = np.asarray(edges_lo_px, float)
     s2 = _SQRT2 * s
+    if adjacent:
+        e = np.concatenate([e0, e0[..., -1:] + 1.0], axis=-1)  # every edge: the pixels' lower ones and the last upper
+        erf_e = erf((e - c) / s2)
+        E = 0.5 * erf_e[..., 1:] - 0.5 * erf_e[..., :-1]
+        if not derivatives:
+            return E
+        t = (e - c) / s
+        pe = _INV_SQRT2PI * np.exp(-0.5 * t * t)
+        t0, t1, p0, p1 = t[..., :-1], t[..., 1:], pe[..., :-1], pe[..., 1:]
+        return E, -(p1 - p0) / s, -(t1 * p1 - t0 * p0) / s
     E = 0.5 * erf((e0 + 1.0 - c) / s2) - 0.5 * erf((e0 - c) / s2)
     if not derivatives:
         return E
