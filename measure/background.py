@@ -204,7 +204,8 @@ def background_mesh(image: np.ndarray, box_px: int = 64, *, truncation_correctio
     st = max(1, int(np.sqrt(box * box / max_samples)))
     view = np.asarray(sub).reshape(ny, box, nx, box)[:, ::st, :, ::st]
     blocks = view.transpose(0, 2, 1, 3).reshape(ny * nx, -1)
-    integer = bool(np.array_equal(blocks, np.round(blocks)))
+    # an 8- or 16-bit file's counts are whole by their type; a float image is tested (a rendered frame in ADU)
+    integer = bool(np.issubdtype(blocks.dtype, np.integer) or np.array_equal(blocks, np.round(blocks)))
     # a chunk of boxes at a time (each box's statistics are its own): a 4096^2 frame's 4096 boxes at once held
     # 170 MB of sorted samples and their cumulative sums, more than the frame's maps
     stats = [_clipped_stats(blocks[i:i + MESH_CHUNK_BOXES], max_samples=max_samples,
