@@ -98,9 +98,9 @@ class AttitudeSolution:
     w_max: np.ndarray
     calibration: dict | None = None
     notes: list = field(default_factory=list)
-    #: the part of both covariances above that the calibrated weather's errors carry, propagated after the fit (a
-    #: ground site's pressure and temperature, adjust/interior_calibration.py; the interior orientation's errors are
-    #: adjusted, in the covariances themselves); None: none propagated
+    #: the part of the a-priori covariance above that the direction parameters' prior errors carry (a ground site's
+    #: calibrated pressure and temperature, adjusted as weighted unknowns: adjust/interior_calibration.py), the share
+    #: ``J (N^-1 P N^-1) J^T`` of their prior weights P; None: no such parameters
     cov_euler_calibration_rad2: np.ndarray | None = None
     #: the global (overall model) test of Baarda's procedure, on all input stars before data snooping:
     #: chi-square and its p-value (the snooped chi2 above is biased low, having lost its largest residuals)
@@ -187,13 +187,14 @@ def _check_inputs(s, x, y, C):
                             "origin): the rotation about it is undetermined")
 
 
-def _adjust(s, x, y, W, f_mm, R, calib, prior, max_iter, tol_rad, G=None):
+def _adjust(s, x, y, W, f_mm, R, calib, prior, max_iter, tol_rad, G=None, f_column=True):
     """Gauss-Newton on the stars given; returns R, calibration, N, residuals, A, iterations.
 
     ``G`` (n, 2, 3): d(measured ideal x, y) / d(f, x0, y0) at the stars' pixels (the camera's
     ``interior_jacobian``); the model is then ``x = pinhole(f + df) - G (df, x0, y0)``: a calibration error
     moves the measured coordinates through the undistortion, not only the pinhole. Default: 0 for f and -I
-    for the principal point (the plain collinearity equations, x = x0 + f X / Z)."""
+    for the principal point (the plain collinearity equations, x = x0 + f X / Z). ``f_column`` False: the
+    calibration's first parameter is not the principal distance (no interior unknowns, only ``G``'s)."""
     n = len(s)
     npar = 3 if calib is None else 3 + len(calib)
     it = 0
@@ -203,7 +204,7 @@ def _adjust(s, x, y, W, f_mm, R, calib, prior, max_iter, tol_rad, G=None):
         G[:, 0, 1] = G[:, 1, 2] = -1.0
 
     def linearise(R, cal):
-        f = f_mm + cal[0]
+        f = f_mm + cal[0] if f_column else f_mm
         X, xc, yc = _project(R, s, f)
         if np.any(X[:, 2] <= 0):
             raise AttitudeError("a star lies behind the camera for the approximate attitude")
@@ -213,8 +214,9 @@ def _adjust(s, x, y, W, f_mm, R, calib, prior, max_iter, tol_rad, G=None):
         if npar > 3:
             model = model - np.einsum("nij,j->ni", G, cal)
             A[:, :, 3:] = -G
-            A[:, 0, 3] += X[:, 0] / X[:, 2]
-            A[:, 1, 3] += X[:, 1] / X[:, 2]
+            if f_column:
+                A[:, 0, 3] += X[:, 0] / X[:, 2]
+                A[:, 1, 3] += X[:, 1] / X[:, 2]
         r = np.stack([x, y], 1) - model
         N = np.einsum("nki,nkl,nlj->ij", A, W, A)
         if npar > 3:  # calibration priors as weighted pseudo-observations
@@ -226,10 +228,13 @@ def _adjust(s, x, y, W, f_mm, R, calib, prior, max_iter, tol_rad, G=None):
         b = np.einsum("nki,nkl,nl->i", A, W, r)
         if npar > 3:
             b[3:] += (np.array(calib, float) - cal) / np.asarray(prior, float) ** 2
-        ev = np.linalg.eigvalsh(N)
+        # the condition of the normal matrix scaled to a unit diagonal: its unknowns' units (radians, mm, a
+        # parameter in sigmas) cannot make a determined geometry look singular
+        dn = np.sqrt(np.maximum(np.diag(N), 1e-300))
+        ev = np.linalg.eigvalsh(N / np.outer(dn, dn))
         if not ev[0] > 1e-12 * ev[-1]:
             raise AttitudeError(f"rank-deficient geometry ({n} stars): the normal matrix has condition "
-                                f"{ev[-1] / max(ev[0], 1e-300):.2g}")
+                                f"{ev[-1] / max(ev[0], 1e-300):.2g} (scaled to a unit diagonal)")
         step = np.linalg.solve(N, b)
         R = rotvec_matrix(step[:3]) @ R
         if npar > 3:
@@ -257,7 +262,7 @@ def solve_attitude(directions_icrs, x_mm, y_mm, cov_mm2, f_mm: float, R0: np.nda
                    max_iter: int = 20, tol_rad: float = 1e-13, snooping: bool = False,
                    w_critical: float = W_CRITICAL_0001, self_calibrate: bool = False,
                    calibration_prior_mm=(1.0, 1.0, 1.0), interior_jacobian=None,
-                   distortion_prior=None) -> AttitudeSolution:
+                   distortion_prior=None, direction_jacobian_mm=None, direction_prior=None) -> AttitudeSolution:
     """Solve the attitude from identified stars.
 
     Parameters
@@ -277,13 +282,21 @@ def solve_attitude(directions_icrs, x_mm, y_mm, cov_mm2, f_mm: float, R0: np.nda
         Baarda data snooping: remove, one at a time, the star with the largest |w| > ``w_critical``.
     self_calibrate : bool
         Also estimate f, x0, y0, constrained to their nominal values (f_mm, 0, 0) with the prior
-        sigmas ``calibration_prior_mm`` (needs a wide, well-spread field to be worth it).
+        sigmas ``calibration_prior_mm`` (needs a wide, well-spread field to be worth it); with
+        ``calibration_prior_mm`` None, only the direction parameters below.
     interior_jacobian : ndarray (n, 2, 3) or (n, 2, 5), optional
         With ``self_calibrate``: d(x, y) / d(f, x0, y0[, k1, k2]) of the measured coordinates at their pixels
         (``ForwardModel.interior_jacobian``); default: the plain shift and scale.
     distortion_prior : (float, float), optional
         With ``self_calibrate`` and a 5-column ``interior_jacobian``: also adjust k1, k2, constrained to the
         camera's values with these sigmas (an in-flight calibration from a star field, GOPSS 3.2.3).
+    direction_jacobian_mm : ndarray (n, 2, k), optional
+        With ``self_calibrate``: d(model x, y) / d(q) of k parameters q of the stars' apparent directions (a
+        ground site's pressure and temperature, which the refraction correction takes), mm per unit of q at the
+        starting attitude; q is adjusted too, constrained to zero with the sigmas ``direction_prior`` (k,), so
+        the covariance and the chi-square carry their errors. The stars' model is linear in q to the precision
+        of a refraction correction's change over a few sigma of the weather (its second derivative is ~1e-4 of
+        the first).
     """
     s = np.asarray(directions_icrs, float)
     x = np.asarray(x_mm, float)
@@ -293,20 +306,34 @@ def solve_attitude(directions_icrs, x_mm, y_mm, cov_mm2, f_mm: float, R0: np.nda
     n_in = len(s)
     keep = np.arange(n_in)
     rejected = []
-    prior_all = tuple(calibration_prior_mm)
+    prior_all = tuple(calibration_prior_mm) if calibration_prior_mm is not None else ()
+    if self_calibrate and not prior_all and direction_jacobian_mm is None:
+        raise ValueError("self_calibrate needs calibration_prior_mm or direction_jacobian_mm")
     if self_calibrate and distortion_prior is not None:
         if interior_jacobian is None or np.shape(interior_jacobian)[-1] != 5:
             raise ValueError("distortion_prior needs the 5-column interior_jacobian (f, x0, y0, k1, k2)")
         prior_all = prior_all + tuple(distortion_prior)
     elif interior_jacobian is not None:
         interior_jacobian = np.asarray(interior_jacobian, float)[:, :, :3]
+    n_interior = len(prior_all)
+    if direction_jacobian_mm is not None:
+        if not self_calibrate:
+            raise ValueError("direction_jacobian_mm needs self_calibrate (its parameters are weighted unknowns)")
+        if not n_interior:
+            interior_jacobian = np.zeros((n_in, 2, 0))
+        elif interior_jacobian is None:  # the plain shift and scale (_adjust's default)
+            interior_jacobian = np.zeros((n_in, 2, 3))
+            interior_jacobian[:, 0, 1] = interior_jacobian[:, 1, 2] = -1.0
+        # the model is x = pinhole - G cal: a direction parameter's column of G is minus its derivative
+        interior_jacobian = np.concatenate([interior_jacobian, -np.asarray(direction_jacobian_mm, float)], axis=2)
+        prior_all = prior_all + tuple(float(q) for q in direction_prior)
     calib0 = (0.0,) * len(prior_all) if self_calibrate else None
     npar = 3 + len(prior_all) if self_calibrate else 3
     while True:
         W = np.linalg.inv(C[keep])
         G = None if interior_jacobian is None else np.asarray(interior_jacobian, float)[keep]
         R, cal, N, r, A, it, n_con = _adjust(s[keep], x[keep], y[keep], W, f_mm, np.array(R0, float),
-                                             calib0, prior_all, max_iter, tol_rad, G)
+                                             calib0, prior_all, max_iter, tol_rad, G, f_column=n_interior > 0)
         red = 2 * len(keep) + n_con - npar
         w = _w_statistics(A, W, N, r) if red > 0 else np.zeros((len(keep), 2))
         wmax = np.max(np.abs(w), axis=1)
@@ -339,20 +366,31 @@ def solve_attitude(directions_icrs, x_mm, y_mm, cov_mm2, f_mm: float, R0: np.nda
     wfull = np.full(n_in, np.nan)
     wfull[keep] = wmax
     calibration = None
+    cov_direction = None
     if self_calibrate:
         sc = np.sqrt(np.diag(Ninv[3:, 3:]) * vf)
-        calibration = {"f_mm": f_mm + cal[0], "x0_mm": cal[1], "y0_mm": cal[2],
-                       "sigma_f_mm": sc[0], "sigma_x0_mm": sc[1], "sigma_y0_mm": sc[2]}
-        if len(cal) == 5:  # corrections to the camera's k1, k2
+        calibration = {}
+        if n_interior:
+            calibration = {"f_mm": f_mm + cal[0], "x0_mm": cal[1], "y0_mm": cal[2],
+                           "sigma_f_mm": sc[0], "sigma_x0_mm": sc[1], "sigma_y0_mm": sc[2]}
+        if n_interior == 5:  # corrections to the camera's k1, k2
             calibration.update({"dk1": cal[3], "dk2": cal[4], "sigma_k1": sc[3], "sigma_k2": sc[4],
-                                "covariance": (Ninv[3:, 3:] * vf).tolist()})
+                                "covariance": (Ninv[3:3 + n_interior, 3:3 + n_interior] * vf).tolist()})
+        if len(cal) > n_interior:  # the direction parameters' corrections and sigmas, and their share
+            calibration.update({"direction_parameters": cal[n_interior:].tolist(),
+                                "sigma_direction_parameters": sc[n_interior:].tolist()})
+            P = np.zeros_like(N)
+            k = np.arange(3 + n_interior, npar)
+            P[k, k] = 1.0 / np.asarray(prior_all[n_interior:], float) ** 2
+            cov_direction = J @ (Ninv @ P @ Ninv)[:3, :3] @ J.T
     return AttitudeSolution(
         R_cam_from_icrs=R, ra_rad=alpha, dec_rad=delta, swing_rad=kappa,
         cov_euler_rad2=J @ Nrv @ J.T * vf, cov_euler_apriori_rad2=J @ Nrv @ J.T, cov_rotvec_rad2=Nrv * vf,
         m0_um=float(sigma_ref_mm * np.sqrt(vf) * 1e3), sigma_ref_um=sigma_ref_mm * 1e3, n_stars=len(keep),
         redundancy=red, chi2=chi2, chi2_pvalue=float(stats.chi2.sf(chi2, red)) if red > 0 else float("nan"),
         residuals_um=r * 1e3, iterations=it, used=keep, rejected=np.array(rejected, dtype=np.int64),
-        w_max=wfull, calibration=calibration, notes=notes, chi2_global=chi2_0, chi2_global_pvalue=p_0)
+        w_max=wfull, calibration=calibration, notes=notes, chi2_global=chi2_0, chi2_global_pvalue=p_0,
+        cov_euler_calibration_rad2=cov_direction)
 
 
 def catalog_covariance_mm2(R_cam_from_icrs, f_mm: float, stars: StarSet, directions) -> np.ndarray:
@@ -373,7 +411,8 @@ def catalog_covariance_mm2(R_cam_from_icrs, f_mm: float, stars: StarSet, directi
 
 
 def attitude_from_pixels(camera: ForwardModel, u, v, cov_px2, stars: StarSet, R0=None, *,
-                         calibration_prior_mm=None, distortion_prior=None) -> AttitudeSolution:
+                         calibration_prior_mm=None, distortion_prior=None, direction_jacobian_mm=None,
+                         direction_prior=None) -> AttitudeSolution:
     """Least-squares attitude from identified stars: pixels (n,) with covariances (n, 2, 2) px^2 and
     their catalogue stars, through the camera interface (``camera.ideal_from_pixel``).
 
@@ -383,15 +422,19 @@ def attitude_from_pixels(camera: ForwardModel, u, v, cov_px2, stars: StarSet, R0
     (default: the camera's). ``calibration_prior_mm``: (f, x0, y0) sigmas of the camera's calibrated
     interior orientation; given, those three are adjusted too, constrained to the camera's values with
     these sigmas (weighted unknowns), so the attitude's covariance carries the calibration's errors;
-    ``distortion_prior`` (k1, k2 sigmas) adjusts those two as well (an in-flight calibration).
+    ``distortion_prior`` (k1, k2 sigmas) adjusts those two as well (an in-flight calibration);
+    ``direction_jacobian_mm`` and ``direction_prior`` add parameters of the stars' apparent directions
+    (:func:`solve_attitude`), with the interior's.
     """
     directions = camera.apparent(stars)
     x, y, cov = camera.ideal_from_pixel(u, v, cov_px2)
     R_start = camera.R_cam_from_icrs if R0 is None else np.asarray(R0, float)
     cov = cov + catalog_covariance_mm2(R_start, camera.intrinsics.focal_length_mm, stars, directions)
-    if calibration_prior_mm is None:
+    if calibration_prior_mm is None and direction_jacobian_mm is None:
         return solve_attitude(directions, x, y, cov, camera.intrinsics.focal_length_mm, R_start, snooping=True)
+    prior = None if calibration_prior_mm is None else tuple(float(c) for c in calibration_prior_mm)
     return solve_attitude(directions, x, y, cov, camera.intrinsics.focal_length_mm, R_start, snooping=True,
-                          self_calibrate=True, calibration_prior_mm=tuple(float(c) for c in calibration_prior_mm),
+                          self_calibrate=True, calibration_prior_mm=prior,
                           interior_jacobian=camera.interior_jacobian(u, v, distortion=distortion_prior is not None),
-                          distortion_prior=distortion_prior)
+                          distortion_prior=distortion_prior, direction_jacobian_mm=direction_jacobian_mm,
+                          direction_prior=direction_prior)

@@ -18,11 +18,11 @@ the global chi-square test both carry their errors: a k1 error leaves a radial p
 the attitude cannot take up, and with k1 only propagated (``G Sigma G^T`` after the fit) that pattern was
 outside the test's model, which then rejected correctly calibrated frames (tests/adjust/
 test_interior_calibration.py: 88 % of 400 frames at a pattern of 2.4 times the centroid noise, 4.5 % now).
-The weather's errors move the stars' apparent directions, not the interior orientation: they reach the
-attitude's covariance as ``G Sigma G^T``, G the attitude's sensitivity to pressure and temperature by central
-differences of the whole adjustment (one sigma either way), in ``cov_euler_calibration_rad2``; their
-refraction pattern (the field's differential refraction scaled by a few per cent) is not in the chi-square
-test's model.
+The weather's errors move the stars' apparent directions, not the interior orientation: pressure and
+temperature are weighted unknowns too (in units of their sigmas, constrained to the calibrated values), their
+derivatives the refraction correction's by central differences over one sigma (:func:`weather_jacobian_mm`), so
+their refraction pattern (the field's differential refraction scaled by a few per cent) is in the covariance and
+in the chi-square test's model; their share of the covariance is ``cov_euler_calibration_rad2``.
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ from stellarframe.scenes.streams import stream
 from .attitude import AttitudeSolution, attitude_from_pixels
 
 __all__ = ["CALIBRATION_PARAMETERS", "calibration_sigmas", "with_interior", "calibrated_scene",
-           "attitude_with_calibration", "EXACT_PRIOR_MM", "InFlightCalibration", "calibrate_in_flight"]
+           "attitude_with_calibration", "weather_jacobian_mm", "EXACT_PRIOR_MM", "InFlightCalibration", "calibrate_in_flight"]
 
 #: the calibrated parameters, in order: principal distance (um), principal point x0, y0 (um), k1, k2, the
 #: site's pressure (hPa) and temperature (C); new ones go at the end (a trial's draws keep their order)
@@ -79,10 +79,6 @@ def calibrated_scene(scene: Scene) -> Scene:
     return with_interior(scene, rng.standard_normal(sig.size) * sig)
 
 
-def _angles(sol: AttitudeSolution) -> np.ndarray:
-    return np.array([sol.ra_rad, sol.dec_rad, sol.swing_rad])
-
-
 #: a principal-distance or principal-point prior of zero (a perfect calibration of that parameter) is
 #: held at this sigma instead (mm, 1 nm): it fixes the parameter; 1e-9 mm made the normal matrix singular
 EXACT_PRIOR_MM = 1e-6
@@ -90,41 +86,47 @@ EXACT_PRIOR_MM = 1e-6
 EXACT_DISTORTION_PRIOR = 1e-12
 
 
-def attitude_with_calibration(scene: Scene, u, v, cov_px2, stars: StarSet, R0=None) -> AttitudeSolution:
-    """The attitude from identified stars with the team's camera ``scene`` (already the calibrated one,
-    :func:`calibrated_scene`), its covariance and its chi-square carrying the interior calibration's errors
-    (f, x0, y0, k1, k2 adjusted as weighted unknowns), its covariance the weather's too (that part also in
-    ``cov_euler_calibration_rad2``)."""
+def weather_jacobian_mm(scene: Scene, stars: StarSet, R_cam_from_icrs, which) -> np.ndarray:
+    """(n, 2, k) d(model x, y) / d(q_j) of the stars in Qian's film frame at the attitude given, for the weather
+    parameters ``which`` (indices into :data:`CALIBRATION_PARAMETERS`: 5 pressure, 6 temperature) in units of
+    their calibration sigma (q_j = error / sigma_j): central differences of the refraction correction over one
+    sigma either way (ERFA ``refco`` through the forward model's apparent places), mm."""
     sig = calibration_sigmas(scene)
-    if not sig.any():
-        return attitude_from_pixels(ForwardModel(scene), u, v, cov_px2, stars, R0=R0)
-    interior = sig[:5].any()
-    prior = tuple(max(s * 1e-3, EXACT_PRIOR_MM) for s in sig[:3]) if interior else None
-    # a zero sigma of k1 or k2 holds it (as a zero f or principal-point sigma does): 1e-12 is far below any
-    # coefficient's effect and keeps the normal matrix regular
-    dist = tuple(max(float(s), EXACT_DISTORTION_PRIOR) for s in sig[3:5]) if sig[3:5].any() else None
-
-    def solve(sc, uu, vv, cc, ss, r0):
-        return attitude_from_pixels(ForwardModel(sc), uu, vv, cc, ss, R0=r0, calibration_prior_mm=prior,
-                                    distortion_prior=dist)
-
-    sol = solve(scene, u, v, cov_px2, stars, R0)
-    if not sig[5:].any():
-        return sol
-    u, v, cov = np.asarray(u, float)[sol.used], np.asarray(v, float)[sol.used], np.asarray(cov_px2, float)[sol.used]
-    used = stars.take(sol.used)
-    G = np.zeros((3, sig.size))
-    for j in 5 + np.nonzero(sig[5:])[0]:
+    f_mm = scene.camera.focal_length_mm
+    R = np.asarray(R_cam_from_icrs, float)
+    cols = []
+    for j in which:
         step = np.zeros(sig.size)
         step[j] = sig[j]
-        hi = solve(with_interior(scene, step), u, v, cov, used, sol.R_cam_from_icrs)
-        lo = solve(with_interior(scene, -step), u, v, cov, used, sol.R_cam_from_icrs)
-        d = _angles(hi) - _angles(lo)
-        d[0] = (d[0] + np.pi) % (2 * np.pi) - np.pi
-        G[:, j] = d / (2 * sig[j])
-    C = G @ np.diag(sig**2) @ G.T
-    return dataclasses.replace(sol, cov_euler_rad2=sol.cov_euler_rad2 + C,
-                               cov_euler_apriori_rad2=sol.cov_euler_apriori_rad2 + C, cov_euler_calibration_rad2=C)
+        ends = []
+        for sc in (with_interior(scene, step), with_interior(scene, -step)):
+            X = ForwardModel(sc).apparent(stars) @ R.T
+            ends.append(np.stack([f_mm * X[:, 0] / X[:, 2], f_mm * X[:, 1] / X[:, 2]], 1))
+        cols.append((ends[0] - ends[1]) / 2.0)
+    return np.stack(cols, axis=2)
+
+
+def attitude_with_calibration(scene: Scene, u, v, cov_px2, stars: StarSet, R0=None) -> AttitudeSolution:
+    """The attitude from identified stars with the team's camera ``scene`` (already the calibrated one,
+    :func:`calibrated_scene`), its covariance and its chi-square carrying the calibration's errors: f, x0, y0,
+    k1, k2 and a ground site's pressure and temperature adjusted as weighted unknowns (the weather's share of
+    the covariance also in ``cov_euler_calibration_rad2``)."""
+    sig = calibration_sigmas(scene)
+    fm = ForwardModel(scene)
+    if not sig.any():
+        return attitude_from_pixels(fm, u, v, cov_px2, stars, R0=R0)
+    # a zero sigma holds its parameter: f, x0, y0 at 1 nm, k1 or k2 at 1e-12 (far below any effect, and the normal
+    # matrix stays regular); with no interior sigma at all, none of them is adjusted
+    interior = sig[:5].any()
+    prior = tuple(max(s * 1e-3, EXACT_PRIOR_MM) for s in sig[:3]) if interior else None
+    dist = tuple(max(float(s), EXACT_DISTORTION_PRIOR) for s in sig[3:5]) if sig[3:5].any() else None
+    weather = 5 + np.nonzero(sig[5:])[0]
+    if not weather.size:
+        return attitude_from_pixels(fm, u, v, cov_px2, stars, R0=R0, calibration_prior_mm=prior, distortion_prior=dist)
+    R_start = fm.R_cam_from_icrs if R0 is None else np.asarray(R0, float)
+    return attitude_from_pixels(fm, u, v, cov_px2, stars, R0=R0, calibration_prior_mm=prior, distortion_prior=dist,
+                                direction_jacobian_mm=weather_jacobian_mm(scene, stars, R_start, weather),
+                                direction_prior=(1.0,) * weather.size)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -120,10 +120,10 @@ ALPHA = 1e-3
 
 
 def test_the_weathers_error_reaches_the_covariance_as_a_monte_carlo_of_it_shows():
-    """A ground site's barometer (5 hPa) and thermometer (2 C) errors, propagated (G Sigma G^T) into the
-    attitude's covariance, against a Monte Carlo of the adjustment over the weather's draws with exact centroids
-    (only the refraction correction errs): per angle, the empirical variance within the chi-square band of
-    the predicted one and the mean error within 3.29 standard errors of zero."""
+    """A ground site's barometer (5 hPa) and thermometer (2 C) errors, adjusted as weighted unknowns: their share of
+    the attitude's covariance (``cov_euler_calibration_rad2``) against a Monte Carlo of the adjustment over the
+    weather's draws with exact centroids (only the refraction correction errs): per angle, the empirical variance
+    within the chi-square band of the predicted one and the mean error within 3.29 standard errors of zero."""
     from scipy import stats
 
     from stellarframe.adjust.interior_calibration import calibrated_scene
@@ -216,6 +216,42 @@ DISTORTION_SIGMA_K1 = 3e-3
 GLOBAL_TEST_ALPHA = 0.05
 
 
+def _global_test_monte_carlo(sc, n_stars: int, half_field_deg: float, sigma_px: float, seed: int):
+    """DISTORTION_TRIALS frames of the same stars, each with the team's calibration drawn (seed + k) and centroid
+    noise: (frames the global test rejects at GLOBAL_TEST_ALPHA, errors (trials, 3), mean stated variances (3,))."""
+    from stellarframe.adjust.interior_calibration import attitude_with_calibration, calibrated_scene
+    from stellarframe.scenes.rotations import qian_angles
+
+    fm, stars, u, v = _synthetic_stars(sc, n=n_stars, half_field_deg=half_field_deg)
+    cov = np.broadcast_to(np.eye(2) * sigma_px**2, (len(u), 2, 2)).copy()
+    truth = qian_angles(fm.R_cam_from_icrs)
+    rng = np.random.default_rng(seed)
+    err, pred, pvalue = [], [], []
+    for k in range(DISTORTION_TRIALS):
+        team = calibrated_scene(dataclasses.replace(sc, scene=dataclasses.replace(sc.scene, seed=seed + k)))
+        assert team != sc
+        sol = attitude_with_calibration(team, u + rng.normal(0, sigma_px, len(u)), v + rng.normal(0, sigma_px, len(v)),
+                                        cov, stars, R0=fm.R_cam_from_icrs)
+        d = np.array([sol.ra_rad, sol.dec_rad, sol.swing_rad]) - truth
+        err.append((d + np.pi) % (2 * np.pi) - np.pi)
+        pred.append(np.diag(sol.cov_euler_apriori_rad2))
+        pvalue.append(sol.chi2_global_pvalue)
+    return int(np.sum(np.array(pvalue) < GLOBAL_TEST_ALPHA)), np.array(err), np.mean(pred, axis=0)
+
+
+def _assert_global_test_and_covariance(rejected, err, pred):
+    """The global test rejects alpha of the frames (binomial 99.9 % band), and per angle the mean square error over
+    the stated variance is in the chi-square band of the trials, the mean error within 3.29 standard errors."""
+    from scipy import stats
+
+    lo_n, hi_n = stats.binom.ppf([ALPHA / 2, 1 - ALPHA / 2], DISTORTION_TRIALS, GLOBAL_TEST_ALPHA)
+    assert lo_n <= rejected <= hi_n, (rejected, lo_n, hi_n)
+    lo, hi = stats.chi2.ppf([ALPHA / 2, 1 - ALPHA / 2], DISTORTION_TRIALS) / DISTORTION_TRIALS
+    for k in range(3):
+        assert lo <= np.mean(err[:, k] ** 2) / pred[k] <= hi, (k, np.sqrt(np.mean(err[:, k] ** 2) / pred[k]))
+        assert abs(err[:, k].mean()) <= stats.norm.ppf(1 - ALPHA / 2) * np.sqrt(pred[k] / DISTORTION_TRIALS)
+
+
 def test_a_distortion_calibrations_errors_are_in_the_covariance_and_in_the_global_chi_square():
     """A calibration's k1, k2 errors leave a radial pattern the attitude cannot take up. Adjusted as weighted unknowns
     (constrained to the calibrated values with their sigmas), the global chi-square test rejects alpha of the frames
@@ -223,33 +259,27 @@ def test_a_distortion_calibrations_errors_are_in_the_covariance_and_in_the_globa
     square error over its stated variance in the chi-square band, the mean within 3.29 standard errors). Propagated
     after the fit instead (G Sigma G^T), the test rejected 86 % of these correctly calibrated frames and the right
     ascension's stated sigma was 1.26x too small."""
-    from scipy import stats
-
-    from stellarframe.adjust.interior_calibration import attitude_with_calibration, calibrated_scene
-    from stellarframe.scenes.rotations import qian_angles
-
     sc = _scene(f"calibration.sigma_k1={DISTORTION_SIGMA_K1}", f"calibration.sigma_k2={DISTORTION_SIGMA_K1 / 2}",
                 "camera.distortion.k1=-0.08")
-    fm, stars, u, v = _synthetic_stars(sc, n=100, half_field_deg=8.0)
-    sigma_px = 0.03
-    cov = np.broadcast_to(np.eye(2) * sigma_px**2, (len(u), 2, 2)).copy()
-    truth = qian_angles(fm.R_cam_from_icrs)
-    rng = np.random.default_rng(17)
-    err, pred, pvalue = [], [], []
-    for k in range(DISTORTION_TRIALS):
-        team = calibrated_scene(dataclasses.replace(sc, scene=dataclasses.replace(sc.scene, seed=3000 + k)))
-        assert team.camera.distortion.k1 != sc.camera.distortion.k1
-        sol = attitude_with_calibration(team, u + rng.normal(0, sigma_px, len(u)), v + rng.normal(0, sigma_px, len(v)),
-                                        cov, stars, R0=fm.R_cam_from_icrs)
-        d = np.array([sol.ra_rad, sol.dec_rad, sol.swing_rad]) - truth
-        err.append((d + np.pi) % (2 * np.pi) - np.pi)
-        pred.append(np.diag(sol.cov_euler_apriori_rad2))
-        pvalue.append(sol.chi2_global_pvalue)
-    err, pred = np.array(err), np.mean(pred, axis=0)
-    rejected = int(np.sum(np.array(pvalue) < GLOBAL_TEST_ALPHA))
-    lo_n, hi_n = stats.binom.ppf([ALPHA / 2, 1 - ALPHA / 2], DISTORTION_TRIALS, GLOBAL_TEST_ALPHA)
-    assert lo_n <= rejected <= hi_n, (rejected, lo_n, hi_n)
-    lo, hi = stats.chi2.ppf([ALPHA / 2, 1 - ALPHA / 2], DISTORTION_TRIALS) / DISTORTION_TRIALS
-    for k in range(3):
-        assert lo <= np.mean(err[:, k] ** 2) / pred[k] <= hi, (k, np.sqrt(np.mean(err[:, k] ** 2) / pred[k]))
-        assert abs(err[:, k].mean()) <= stats.norm.ppf(1 - ALPHA / 2) * np.sqrt(pred[k] / DISTORTION_TRIALS)
+    _assert_global_test_and_covariance(*_global_test_monte_carlo(sc, 100, 8.0, 0.03, 3000))
+
+
+#: a site whose weather is barely known (pressure to 50 hPa, temperature to 20 K: a guess from the altitude and the
+#: season): on the 8-degree half-field 35 deg from the zenith a one-sigma error of either leaves 0.017-0.021 px rms
+#: of differential refraction that the attitude cannot take up (scripts: the weather Jacobian less its attitude
+#: part), about twice the centroid noise below; at 5 hPa and 2 K it is 0.001 px, invisible to any test
+POOR_WEATHER = ("calibration.sigma_pressure_hpa=50.0", "calibration.sigma_temperature_c=20.0",
+                "sky.catalog_errors=false")
+#: the centroid noise of the weather check (px)
+WEATHER_CENTROID_PX = 0.01
+
+
+def test_a_sites_weather_errors_are_in_the_covariance_and_in_the_global_chi_square():
+    """A ground site's pressure and temperature errors scale the refraction correction, whose differential part
+    across the field the attitude cannot take up. Adjusted as weighted unknowns (in sigmas, their derivatives the
+    refraction correction's), the global test rejects alpha of the frames and the stated covariance matches the
+    Monte Carlo, as for the distortion above: 19 of 400 frames rejected (band 7-36), sigma ratios 1.013 / 0.992 /
+    1.019 (band 0.885-1.118), bias z +0.06 / -0.65 / +0.32. Propagated after the fit instead (G Sigma G^T), the
+    test rejected 353 of these 400 correctly calibrated frames and the swing's stated sigma was 1.37x too large."""
+    sc = load_scene(SCENES / "ground-calibration.toml", list(POOR_WEATHER))
+    _assert_global_test_and_covariance(*_global_test_monte_carlo(sc, 100, 8.0, WEATHER_CENTROID_PX, 5000))
