@@ -80,9 +80,12 @@ def main(argv=None):
     ap.add_argument("--stars", type=int, default=200)
     ap.add_argument("--calibration-exposures", type=int, default=CALIBRATION_EXPOSURES,
                     help="dithered exposures of the calibration field (default %(default)s)")
-    ap.add_argument("--smoke", action="store_true", help="the smallest sizes (the test suite's run): one PSF, one "
-                    "calibration exposure, SNR 50, 20 stars")
+    ap.add_argument("--smoke", action="store_true", help="the smallest sizes (the test suite's run): one PSF, two "
+                    "calibration exposures, SNR 50, 20 stars")
     args = ap.parse_args(argv)
+    if args.calibration_exposures < 2:
+        # the calibration's halves (its own error) and the pixel-phase bias's out-of-sample dithers need two
+        ap.error(f"--calibration-exposures {args.calibration_exposures}: expected at least 2 exposures")
     if args.smoke:
         args.stars = 20
     psfs = dict(list(PSFS.items())[:1]) if args.smoke else PSFS
