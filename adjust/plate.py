@@ -111,9 +111,10 @@ def levenberg_marquardt(resid, jac, p0, *, robust: bool, step_tol_sigma: float, 
     (weights ``rho'(z) = 1 / sqrt(1 + z / c^2)``), otherwise least squares.
 
     Returns (p, r, J) at the solution. Written here rather than calling ``scipy.optimize.least_squares``: the plate
-    problem has 4-6 unknowns and 40-400 residuals, and SciPy's per-iteration Python overhead (its trust-region
-    bookkeeping) made up 85 % of the plate solution's time, 3-5 ms a call against 0.3 ms here; the minimum is the
-    same (tests/adjust/test_plate.py compares the two)."""
+    problem has 4-6 unknowns and 40-400 residuals, where SciPy's per-iteration bookkeeping in Python (its trust
+    region, its robust loss's rescaling) outweighs the arithmetic: its robust TRF pass and LM pass took 2.7x as long
+    on a 52-star plate as these two (11-12 ms against 4-5 ms a solution, on the 2-core machine while it was busy);
+    the minimum is the same (tests/adjust/test_plate.py compares the two)."""
     p = np.array(p0, float)
     c2 = ROBUST_SCALE**2
 
