@@ -294,9 +294,9 @@ def solve_attitude(directions_icrs, x_mm, y_mm, cov_mm2, f_mm: float, R0: np.nda
         With ``self_calibrate``: d(model x, y) / d(q) of k parameters q of the stars' apparent directions (a
         ground site's pressure and temperature, which the refraction correction takes), mm per unit of q at the
         starting attitude; q is adjusted too, constrained to zero with the sigmas ``direction_prior`` (k,), so
-        the covariance and the chi-square carry their errors. The stars' model is linear in q to the precision
-        of a refraction correction's change over a few sigma of the weather (its second derivative is ~1e-4 of
-        the first).
+        the covariance and the chi-square carry their errors. The model is taken as linear in q: a refraction
+        correction is proportional to the pressure and to about 1 / T, so over one sigma the curvature left out is
+        about sigma_T / T of the weather's own effect (0.7 % at 2 K).
     """
     s = np.asarray(directions_icrs, float)
     x = np.asarray(x_mm, float)

@@ -8,9 +8,11 @@ from stellarframe.measure.detect import PEAK_CHUNK, _local_maxima
 
 
 @pytest.mark.parametrize("r", [1, 2, 3])
-def test_local_maxima_equal_the_dilation_formulation(r, monkeypatch):
+@pytest.mark.parametrize("per_candidate", [0, 10**9], ids=["windows", "dilation"])
+def test_local_maxima_equal_the_dilation_formulation(r, per_candidate, monkeypatch):
     """``filt >= cv2.dilate(filt, box)`` masked by the threshold (OpenCV's dilation ignores the border) against
-    the windows around the candidates: plateaus, the image's edges and corners, chunked passes."""
+    both of _local_maxima's ways (the windows around the candidates, forced by DILATE_PX_PER_CANDIDATE = 0, and
+    its own dilation): plateaus, the image's edges and corners, chunked passes."""
     import stellarframe.measure.detect as detect
 
     rng = np.random.default_rng(r)
@@ -21,6 +23,7 @@ def test_local_maxima_equal_the_dilation_formulation(r, monkeypatch):
     dil = cv2.dilate(f, np.ones((2 * r + 1, 2 * r + 1), np.uint8))
     ref = np.asarray(cv2.findNonZero(cv2.bitwise_and(above, cv2.compare(f, dil, cv2.CMP_GE)))).reshape(-1, 2)
     monkeypatch.setattr(detect, "PEAK_CHUNK", 997)  # several passes, the last one short
+    monkeypatch.setattr(detect, "DILATE_PX_PER_CANDIDATE", per_candidate)
     u, v = _local_maxima(f, above, r)
     assert len(u) > 100 and np.array_equal(ref[:, 0], u) and np.array_equal(ref[:, 1], v)
     assert PEAK_CHUNK >= 1 << 16
@@ -30,3 +33,4 @@ def test_no_pixel_above_the_threshold_gives_no_peak():
     f = np.zeros((20, 30), np.float32)
     u, v = _local_maxima(f, np.zeros((20, 30), np.uint8), 2)
     assert u.size == 0 and v.size == 0
+
