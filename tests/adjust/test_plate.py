@@ -41,12 +41,16 @@ def test_plate_jacobian_matches_differences(rotvec):
 #: both minimisers converge to 1e-6 of each parameter's sigma or better; 1e-4 sigma is far below any difference
 #: a user could see and far above the convergence left in either
 SAME_MINIMUM_TOL_SIGMA = 1e-4
+#: the two minima's chi-square agree to this (relative): both stop within 1e-6 sigma of the minimum, where the
+#: chi-square differs from it by ~1e-12 of itself
+SAME_MINIMUM_CHI2_RTOL = 1e-9
 
 
 def test_solve_plate_reaches_scipys_least_squares_minimum():
     """The plate solution's own Levenberg-Marquardt against ``scipy.optimize.least_squares`` (MINPACK's LM, tight
     tolerances) on the same whitened problem: a 60-star frame with centroid noise, a 0.2 deg start error, focal
-    length and k1 free, and one misidentified star 40 px off that the robust start must not be led by."""
+    length and k1 free, and one misidentified star 40 px off (the robust start passes it by; the least-squares
+    minimum both reach includes it). Without the robust start, the same minimum."""
     from scipy.optimize import least_squares
 
     from stellarframe.adjust.plate import solve_plate
@@ -83,10 +87,10 @@ def test_solve_plate_reaches_scipys_least_squares_minimum():
     f_ref = 1490.0 * (1 + ref.x[3])
     assert abs(sol.f_px - f_ref) / (1490.0 * np.sqrt(sol.cov_params[3, 3])) < SAME_MINIMUM_TOL_SIGMA
     assert abs(sol.k1 - ref.x[4]) / np.sqrt(sol.cov_params[4, 4]) < SAME_MINIMUM_TOL_SIGMA
-    np.testing.assert_allclose(sol.chi2, ref.fun @ ref.fun, rtol=1e-9)
+    np.testing.assert_allclose(sol.chi2, ref.fun @ ref.fun, rtol=SAME_MINIMUM_CHI2_RTOL)
     # the same without the robust start, from the same attitude
     sol2 = solve_plate(dirs, u, v, cov, cx, cy, 1490.0, R0, fit_k1=True, robust_start=False)
-    np.testing.assert_allclose(sol2.chi2, sol.chi2, rtol=1e-9)
+    np.testing.assert_allclose(sol2.chi2, sol.chi2, rtol=SAME_MINIMUM_CHI2_RTOL)
 
 
 def cv2_rodrigues(R):
