@@ -127,8 +127,10 @@ def main(argv=None):
               + ("not measured" if pb is None else
                  f"p = {pb.pvalue[0]:.1e} / {pb.pvalue[1]:.1e} (u / v), "
                  + ("taken off" if any(np.any(np.asarray(c) != 0) for c in pb.coefficients_px) else "not significant"))
-              + "; floor " + ("not measured" if epsf.floor_px is None else
-                              f"{1e3 * epsf.floor_px[0]:.2f} / {1e3 * epsf.floor_px[1]:.2f} mpx"))
+              + "; floor " + ("not measured" if epsf.floor_measured_px is None else
+                              f"{1e3 * epsf.floor_measured_px[0]:.2f} / {1e3 * epsf.floor_measured_px[1]:.2f} mpx, "
+                              f"{epsf.floor_stars:.1f} stars carry it, "
+                              + ("applied" if epsf.floor_px is not None else "not applied")))
         for snr in (50,) if args.smoke else (20, 50, 100, 300):
             u, v, size = _grid(args.stars, 30, rng)
             F = _flux_for_snr(snr, max(sigma, 0.5))

@@ -187,8 +187,8 @@ def _windowed(win, bkg, var_b, valid, u0, v0, half, s0, gain, max_iter):
 
 
 def photon_weights(m, background, wb, gain):
-    """Inverse variances of window pixels (k, P): the background's measured ``1 / wb`` plus the star's photon
-    noise ``(m - B) / gain`` at the model ``m`` (no photon term without a gain)."""
+    """Inverse variances of window pixels (k, P): the background's measured ``1 / wb`` plus the photon noise
+    ``(m - B) / gain`` of the light above the sky ``B`` (k,) at the model ``m`` (no photon term without a gain)."""
     if gain:
         star = np.maximum(m - background[:, None], 0.0) / gain
         return np.where(wb > 0, 1.0 / (1.0 / np.where(wb > 0, wb, 1.0) + star), 0.0)
@@ -202,7 +202,7 @@ CENTRE_STEP_TOL_SIGMA = 1e-3
 CENTRE_STEP_TOL_PX = 1e-6
 
 
-def fit_windows_lm(data, wts_b, p, model_and_jac, clip, npar: int, gain, max_iter: int):
+def fit_windows_lm(data, wts_b, p, model_and_jac, clip, npar: int, gain, max_iter: int, sky=None):
     """Levenberg-Marquardt on all stars' windows at once; each iteration works only on the stars still moving.
 
     Parameters
@@ -219,6 +219,13 @@ def fit_windows_lm(data, wts_b, p, model_and_jac, clip, npar: int, gain, max_ite
         Parameters fitted (the first ``npar`` columns).
     gain : float or None
         e-/ADU for the photon-noise weights (:func:`photon_weights`).
+    sky : ndarray (N,), optional
+        The sky level whose noise ``wts_b`` states (the frame's background map at each star, ADU): the photon
+        noise is that of the light above it. None: the fitted background (column 3), which is the sky where
+        the model holds the whole star (a Gaussian). An ePSF is cut a few pixels out, and its fitted
+        background also takes the halo beyond the cut (an Airy pattern's 1/r^3 wings: ~1 % of the peak);
+        that light is photons too, and leaving it out of the variance overstated a bright star's Fisher
+        information by 17 % (docs/star-path.md "PSF").
 
     Returns
     -------
@@ -229,7 +236,7 @@ def fit_windows_lm(data, wts_b, p, model_and_jac, clip, npar: int, gain, max_ite
     lam = np.full(n, 1e-3)
     eye = np.eye(npar)
     m, J = model_and_jac(p)
-    w = photon_weights(m, p[:, 3], wts_b, gain)
+    w = photon_weights(m, p[:, 3] if sky is None else sky, wts_b, gain)
     c2 = (w * (data - m) ** 2).sum(axis=1)
     active = np.arange(n)
     failed = np.zeros(n, bool)
@@ -256,7 +263,7 @@ def fit_windows_lm(data, wts_b, p, model_and_jac, clip, npar: int, gain, max_ite
         pn[:, :npar] += step
         clip(pn)
         mn, Jn = model_and_jac(pn)
-        wn = photon_weights(mn, pn[:, 3], wts_b[a], gain)
+        wn = photon_weights(mn, pn[:, 3] if sky is None else sky[a], wts_b[a], gain)
         c2n = (wn * (da - mn) ** 2).sum(axis=1)
         better = c2n <= c2[a]
         b = a[better]

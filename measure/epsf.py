@@ -70,6 +70,9 @@ class EffectivePsf:
     #: centroids between exposures (measure/epsf_repeatability.py); None: not measured
     floor_px: tuple | None = None
     floor_residuals: int = 0
+    #: the floor as measured, applied or not, and how many stars carried it (measure/epsf_repeatability.py)
+    floor_measured_px: tuple | None = None
+    floor_stars: float = 0.0
     #: the centroids' pixel-phase bias (dithered calibration exposures, measure/epsf_phase.py); None: not measured
     phase_bias: PhaseBias | None = None
 
@@ -89,6 +92,8 @@ class EffectivePsf:
                 "model_sigma_px": list(self.model_sigma_px),
                 "repeatability_floor_px": None if self.floor_px is None else list(self.floor_px),
                 "repeatability_residuals": self.floor_residuals,
+                "repeatability_floor_measured_px": None if self.floor_measured_px is None else list(self.floor_measured_px),
+                "repeatability_floor_stars": self.floor_stars,
                 "phase_bias": None if self.phase_bias is None else self.phase_bias.record()}
 
     def centroid_sigma_px(self) -> np.ndarray:
@@ -204,12 +209,13 @@ def build_epsf(frames, *, width_guess_px: float, snr_min: float = EPSF_SNR_MIN, 
     if n < n_min:
         return None
     # per frame: the chosen stars' windows, fitted parameters (u, v, F, B) starting from the Gaussian fit
-    wins, rmss, stars = [], [], []
+    wins, rmss, skies, stars = [], [], [], []
     for fr, k in chosen:
         c = fr.centroids
         u0, v0 = np.rint(c.u_px[k]).astype(np.int64), np.rint(c.v_px[k]).astype(np.int64)
         wins.append(extract_windows(fr.image, u0, v0, half))
         rmss.append(extract_windows(fr.rms, u0, v0, half, fill=np.inf))
+        skies.append(extract_windows(fr.background, u0, v0, half, fill=0.0))
         stars.append(np.c_[c.u_px[k] - u0, c.v_px[k] - v0, c.flux[k], c.background[k]])
     off = np.arange(-half, half + 1, dtype=float)
     # interior knots inside the sampled square |dx|, |dy| < half - 1/2 (knots beyond the samples leave the
@@ -230,12 +236,14 @@ def build_epsf(frames, *, width_guess_px: float, snr_min: float = EPSF_SNR_MIN, 
     def surface(take) -> EffectivePsf:
         """The spline ePSF through the samples of the stars ``take`` (a boolean array per frame), recentred."""
         xs, ys, zs, ws = [], [], [], []
-        for (fr, _k), win, rw, p, t in zip(chosen, wins, rmss, stars, take):
-            win, rw, p = win[t], rw[t], p[t]
+        for (fr, _k), win, rw, sky, p, t in zip(chosen, wins, rmss, skies, stars, take):
+            win, rw, sky, p = win[t], rw[t], sky[t], p[t]
             gain = fr.gain_e_per_adu
             dx = np.broadcast_to(off[None, None, :] - p[:, 0, None, None], win.shape)
             dy = np.broadcast_to(off[None, :, None] - p[:, 1, None, None], win.shape)
-            var = rw**2 + (np.maximum(win - p[:, 3, None, None], 0.0) / gain if gain else 0.0)
+            # the photon noise of the light above the sky (the fitted background also holds the halo beyond the
+            # cut-out, which is photons too: measure/centroid.py fit_windows_lm)
+            var = rw**2 + (np.maximum(win - sky, 0.0) / gain if gain else 0.0)
             ok = np.isfinite(win) & np.isfinite(var) & (var > 0) & (np.abs(dx) < reach) & (np.abs(dy) < reach)
             F = p[:, 2, None, None]
             xs.append(dx[ok]); ys.append(dy[ok])
@@ -374,7 +382,8 @@ def fit_epsf(image: np.ndarray, u0, v0, epsf: EffectivePsf, *, rms: np.ndarray, 
     def clip(pn):
         pn[:, 0:2] = np.clip(pn[:, 0:2], -half, half)
 
-    p, cov, good = fit_windows_lm(data, wts_b, p, model_and_jac, clip, 4, gain_e_per_adu, max_iter)
+    # the photon noise of all the light above the frame's sky, the halo the fitted background takes included
+    p, cov, good = fit_windows_lm(data, wts_b, p, model_and_jac, clip, 4, gain_e_per_adu, max_iter, sky=bkg0)
     ok = good & (p[:, 2] > 0) & (np.abs(p[:, 0]) < half - 0.5) & (np.abs(p[:, 1]) < half - 0.5)
     flux = p[:, 2]
     snr = flux / np.sqrt(np.where(np.isfinite(cov[:, 2, 2]) & (cov[:, 2, 2] > 0), cov[:, 2, 2], np.inf))

@@ -26,7 +26,8 @@ state plus the ePSF's error at both phases.
 
 The floor (u, v) is the half-ePSFs' extra error over what their own halves state; the calibrated ePSF from
 all the exposures (:func:`calibrated_epsf`) carries it scaled to its own star count and adds it to its model
-error in quadrature (pipeline/psf_calibration.py).
+error in quadrature (pipeline/psf_calibration.py), where at least ``FLOOR_STARS_MIN`` stars carry it; it is
+recorded either way.
 """
 
 from __future__ import annotations
@@ -42,12 +43,18 @@ from .epsf import EffectivePsf, EpsfFrame, build_epsf, fit_epsf
 from .epsf_phase import combined, corrected, measure_phase_bias
 from .exposure_pairs import map_monomials, match_exposures
 
-__all__ = ["repeatability_floor", "calibrated_epsf", "CLIP_SIGMA", "PAIRS_MIN"]
+__all__ = ["repeatability_floor", "calibrated_epsf", "CLIP_SIGMA", "PAIRS_MIN", "FLOOR_STARS_MIN"]
 
 #: residuals beyond this many stated sigmas are not the ePSF's error (blends, mismatches)
 CLIP_SIGMA = 5.0
 #: fewer matched stars than this in all pairs: no floor is measured
 PAIRS_MIN = 40
+#: the floor is applied only where at least this many stars carry it: the likelihood weights each residual by
+#: 1 / its variance^2, so the brightest few stars of a pair hold all its information, and they are the same
+#: stars in every pair. On the Qian field (32 exposures) two stars did: the floor came out 0 in u and 2.9 mpx in
+#: v, while the true ePSF's error (its fits to the rendered PSF at 256 phases) was 0.93 / 0.74 mpx beside the
+#: halves' 0.63 / 0.78 (docs/star-path.md "PSF"). Two stars' phase errors are not the ePSF's.
+FLOOR_STARS_MIN = 10
 
 
 def _matched(a: Centroids, b: Centroids, ok_a: np.ndarray, ok_b: np.ndarray):
@@ -102,9 +109,18 @@ def _floor_axis(pairs: list, axis: int) -> float:
     return brentq(score, 0.0, hi, xtol=1e-14, rtol=1e-8)
 
 
+def _stars_carrying(pairs: list, axis: int) -> float:
+    """How many stars carry the floor's information along ``axis``: per pair, the effective number of the
+    score's weights 1 / var^2, ``(sum w)^2 / sum w^2``; the median over the pairs (the same stars repeat in
+    every pair, so the pairs' count does not add to it)."""
+    n = [np.sum(w) ** 2 / np.sum(w * w) for w in (1.0 / var[:, axis] ** 2 for _, _, var in pairs)]
+    return float(np.median(n))
+
+
 def repeatability_floor(fits_a: list[tuple[Centroids, np.ndarray]], fits_b: list[tuple[Centroids, np.ndarray]]
-                        ) -> tuple[tuple[float, float], int] | None:
-    """The ePSF's error not stated by its fits (u, v), px, and the number of residuals that measured it.
+                        ) -> tuple[tuple[float, float], int, float] | None:
+    """The ePSF's error not stated by its fits (u, v), px, the number of residuals that measured it and the
+    number of stars that carry it (the smaller axis's, :func:`_stars_carrying`).
 
     Parameters
     ----------
@@ -119,7 +135,7 @@ def repeatability_floor(fits_a: list[tuple[Centroids, np.ndarray]], fits_b: list
     if n < PAIRS_MIN:
         return None
     s = tuple(float(np.sqrt(_floor_axis(pairs, k))) for k in range(2))
-    return (s[0], s[1]), int(n)
+    return (s[0], s[1]), int(n), min(_stars_carrying(pairs, k) for k in range(2))
 
 
 def _fit_out_of_sample(frames: list[EpsfFrame], epsf: EffectivePsf) -> list[tuple[Centroids, np.ndarray]]:
@@ -158,11 +174,14 @@ def calibrated_epsf(frames: list[EpsfFrame], *, width_guess_px: float) -> Effect
     got = repeatability_floor(fits_a, fits_b)
     if got is None:
         return epsf
-    (fu, fv), n = got
+    (fu, fv), n, carriers = got
     # The half-ePSFs' unstated error is taken to be their noise that the halves' median does not state (the
     # bright stars' share: their fits weight the core, where the ePSF is noisiest): it scales as 1 / stars,
     # so the ePSF of all the exposures carries it in the ratio of the star counts. (A smoothing error of the
     # spline would not scale; a 100-trial defocus campaign with the unscaled floor stated the centroid errors
     # 3-6 % too large, docs/star-path.md "PSF".)
     scale = float(np.sqrt(0.5 * (ea.n_stars + eb.n_stars) / epsf.n_stars))
-    return dataclasses.replace(epsf, floor_px=(fu * scale, fv * scale), floor_residuals=n)
+    floor = (fu * scale, fv * scale)
+    applied = carriers >= FLOOR_STARS_MIN
+    return dataclasses.replace(epsf, floor_px=floor if applied else None, floor_residuals=n,
+                               floor_measured_px=floor, floor_stars=carriers)

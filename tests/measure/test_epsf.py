@@ -177,7 +177,7 @@ def dithered_fit(request):
         det, free = _measure(img)
         frames.append(EpsfFrame(img, det.background, det.rms, 1.0, free, det.flags))
     epsf = calibrated_epsf(frames, width_guess_px=float(np.median(frames[0].centroids.sigma_psf_px)))
-    assert epsf is not None and epsf.phase_bias is not None and epsf.floor_px is not None
+    assert epsf is not None and epsf.phase_bias is not None and epsf.floor_measured_px is not None
     return _scored_on_fresh_exposures(psf, epsf)  # fresh exposures of other fields
 
 
@@ -190,3 +190,64 @@ def test_dithered_calibration_fit_is_near_the_true_psf_bound(dithered_fit):
 def test_dithered_calibration_fit_is_unbiased_and_states_its_errors(dithered_fit):
     _assert_unbiased(dithered_fit[0])
     _assert_states_errors(dithered_fit[0])
+
+
+#: the halo test: a focused Airy pattern (lambda/D = 2.25 px, whose 1/r^3 halo holds ~1 % of the peak beyond the
+#: ePSF's cut-out) at SNR ~ 900, where the fitted background's halo level (~280 e-) is 3.7x the sky's variance
+#: (75 e^2), as on the Qian Airy campaign's brightest stars (3.1x); N_HALO_STARS x 2 normalised errors
+HALO_FLUX_E, N_HALO_STARS = 1.0e6, 400
+
+
+def _edge_levelled_epsf(psf):
+    """The true PSF as the ePSF builder leaves it: pixel-integrated, sampled every 1 / EPSF_OVERSAMPLING px
+    out to the builder's cut-out, with the level at the cut-out's edge taken off (the builder's samples are
+    taken above each star's fitted local background, which holds the halo beyond the cut). No error of its
+    own: what remains in a fit is the noise model's."""
+    import dataclasses
+
+    from stellarframe.measure.epsf import EPSF_OVERSAMPLING, _normalised
+    from stellarframe.scenes.psf_profile import table_stamps
+
+    o, half = EPSF_OVERSAMPLING, 5
+    n = 2 * half * o + 1
+    data = np.empty((n, n))
+    c = 100
+    for a in range(o):
+        for b in range(o):
+            # a star at c - a/o, c - b/o puts the pixel c + i at offset i + a/o (and the same along v)
+            st, c0, r0 = table_stamps(psf.tables[0], np.array([c - a / o]), np.array([c - b / o]), 1.0)
+            cols = np.arange(-half, half + 1) + c - c0[0]
+            rows = np.arange(-half, half + 1) + c - r0[0]
+            block = st[0][np.ix_(rows, cols)]
+            ia, ib = np.arange(a, n, o), np.arange(b, n, o)
+            data[np.ix_(ib, ia)] = block[: len(ib), : len(ia)]
+    g = (np.arange(n) - half * o) / o
+    edge = np.maximum(np.abs(g)[None, :], np.abs(g)[:, None]) >= half - 1e-9
+    e = _normalised(np.clip(data - data[edge].mean(), 0.0, None), 1)
+    return dataclasses.replace(e, n_stars=1)
+
+
+def test_a_bright_stars_halo_is_photon_noise_in_the_stated_errors():
+    """The fitted local background of an ePSF fit holds the halo beyond the cut-out (~1 % of an Airy peak);
+    its photons are noise like the star's. With the photon noise taken above the fitted background instead of
+    the sky, the normalised errors' mean square was 1.37 here (band 0.84-1.17), 1.05 with it above the sky
+    (docs/star-path.md "PSF")."""
+    from stellarframe.measure.epsf import fit_epsf
+    from stellarframe.render.psf import splat_table
+
+    psf = _psf("optics.defocus_waves=0.0", "optics.aperture_mm=3.0")
+    epsf = _edge_levelled_epsf(psf)
+    rng = np.random.default_rng(11)
+    n_side, spacing = 20, 60
+    size = n_side * spacing + 60
+    g = np.arange(N_HALO_STARS)
+    u = 30 + (g % n_side) * spacing + rng.uniform(0, 1, g.size)
+    v = 30 + (g // n_side) * spacing + rng.uniform(0, 1, g.size)
+    expected = splat_table((size, size), u, v, np.full(g.size, HALO_FLUX_E), psf, np.zeros(g.size, int),
+                           out=np.full((size, size), SKY_E))
+    img = rng.poisson(expected) + rng.normal(0.0, READ_E, expected.shape)
+    rms, sky = np.full(img.shape, np.hypot(np.sqrt(SKY_E), READ_E)), np.full(img.shape, SKY_E)
+    c = fit_epsf(img, np.rint(u), np.rint(v), epsf, rms=rms, background=sky, gain_e_per_adu=1.0)
+    assert c.ok.all() and np.median(c.snr) > 600
+    z = np.r_[(c.u_px - u) / c.sigma_u_px, (c.v_px - v) / c.sigma_v_px]
+    _assert_states_errors(z)

@@ -2,6 +2,7 @@
 (measure/epsf_repeatability.py), on synthetic centroid sets whose extra error is known."""
 
 import numpy as np
+import pytest
 
 from stellarframe.measure.centroid import Centroids
 from stellarframe.measure.epsf_repeatability import repeatability_floor
@@ -39,11 +40,12 @@ def _exposure(rng, truth_uv, shift, rot_rad, sigma_px, floor_px):
     return cen, np.ones(n, bool)
 
 
-def _halves(seed, floor_px):
+def _halves(seed, floor_px, n_bright=None):
     rng = np.random.default_rng(seed)
     truth = rng.uniform(100, 4000, (N_STARS, 2))
-    # stated sigmas of a field: most stars faint (0.02-0.03 px), a fifth bright (0.003 px)
-    sigma = np.where(rng.uniform(size=N_STARS) < 0.2, 0.003, rng.uniform(0.02, 0.03, N_STARS))
+    # stated sigmas of a field: most stars faint (0.02-0.03 px), a fifth bright (0.003 px) or ``n_bright`` of them
+    bright = rng.uniform(size=N_STARS) < 0.2 if n_bright is None else np.arange(N_STARS) < n_bright
+    sigma = np.where(bright, 0.003, rng.uniform(0.02, 0.03, N_STARS))
     frames = [_exposure(rng, truth, rng.normal(0, 2, 2), rng.normal(0, 1e-3), sigma, floor_px) for _ in range(2 * N_FRAMES)]
     return frames[0::2], frames[1::2]
 
@@ -65,3 +67,25 @@ def test_too_few_repeating_stars_measure_nothing():
     a, b = _halves(2, FLOOR_PX)
     few = [(c, ok & (np.arange(len(ok)) < 3)) for c, ok in a]
     assert repeatability_floor(few, b) is None
+
+
+#: the faint stars' share of the count: each weighs ((2 x 0.003^2) / (2 x 0.02^2))^2 ~ 5e-4 of a bright one, the
+#: hundred of a pair together ~0.05 of one, which adds ~0.1 to a count of one or two stars
+CARRIERS_ABS_TOL = 0.15
+
+
+def test_the_stars_that_carry_the_floor_are_counted():
+    """Each pair's information on the floor is its bright stars' (the score weights a residual by 1 / var^2): the
+    count is theirs however many pairs there are, so that two stars are not taken for an ePSF's error."""
+    from stellarframe.measure.epsf_repeatability import FLOOR_STARS_MIN
+    from stellarframe.measure.exposure_pairs import match_exposures
+
+    counts = []
+    for n_bright in (2, 30):
+        a, b = _halves(5, FLOOR_PX, n_bright)
+        # the bright stars each pair matched (the median pair's; the random field's close pairs do not match)
+        matched = np.median([np.sum(match_exposures(ca, cb, oka, okb)[0] < n_bright) for ca, oka in a for cb, okb in b])
+        counts.append(repeatability_floor(a, b)[2])
+        assert counts[-1] == pytest.approx(matched, abs=CARRIERS_ABS_TOL)
+    # the gate tells the two fields apart
+    assert counts[0] < FLOOR_STARS_MIN <= counts[1]
