@@ -51,9 +51,10 @@ CLIP_SIGMA = 5.0
 PAIRS_MIN = 40
 #: the floor is applied only where at least this many stars carry it: the likelihood weights each residual by
 #: 1 / its variance^2, so the brightest few stars of a pair hold all its information, and they are the same
-#: stars in every pair. On the Qian field (32 exposures) two stars did: the floor came out 0 in u and 2.9 mpx in
-#: v, while the true ePSF's error (its fits to the rendered PSF at 256 phases) was 0.93 / 0.74 mpx beside the
-#: halves' 0.63 / 0.78 (docs/star-path.md "PSF"). Two stars' phase errors are not the ePSF's.
+#: stars in every pair. On the Qian field (32 exposures) two stars did: the floor, scaled to the whole
+#: calibration, came out 0 in u and 2.1 mpx in v (2.9 mpx for the half-ePSFs), while the true ePSF's error (its
+#: fits to the rendered PSF at 256 phases) was 0.93 / 0.74 mpx beside the halves' 0.63 / 0.78
+#: (docs/star-path.md "PSF"). Two stars' phase errors are not the ePSF's.
 FLOOR_STARS_MIN = 10
 
 
