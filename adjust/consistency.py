@@ -8,7 +8,9 @@ a tolerance chosen to pass:
 - sigma ratio: rms of the normalised errors e / sigma over N trials; N r^2 is chi-square with N degrees
   of freedom when the sigmas are right, so the 95 % band is sqrt(chi2_{0.025, 0.975}(N) / N);
 - bias: the mean error over its standard error s / sqrt(N) is Student-t with N - 1 degrees of freedom;
-  it fails beyond ``z_max`` (3 by default: 0.3 % false alarms per angle);
+  it fails beyond ``z_max`` (3 by default: 0.3 % false alarms per angle). Where every trial shares one draw
+  of an error (a calibration made once per campaign) of stated sigma c, the mean's null distribution is
+  N(0, s^2 / N + c^2), and z is taken against that;
 - a rate (chi-square rejections, normalised errors beyond 3.29): k of N against the nominal p0, the band
   p0 +- 3 sqrt(p0 (1 - p0) / N) of the binomial (0.3 % false alarms).
 """
@@ -61,13 +63,18 @@ def sigma_ratio_test(normalised_errors, name: str = "sigma ratio", level: float 
     return TestResult(name, r, (lo, hi), n, bool(lo <= r <= hi))
 
 
-def bias_test(errors, name: str = "bias z", z_max: float = BIAS_Z_MAX) -> tuple[TestResult, float, float]:
-    """(test of z = mean / standard error within +-z_max, the mean, its standard error)."""
+def bias_test(errors, name: str = "bias z", z_max: float = BIAS_Z_MAX,
+              common_sigma: float = 0.0) -> tuple[TestResult, float, float]:
+    """(test of z = mean / standard error within +-z_max, the mean, its standard error of the trials alone).
+
+    ``common_sigma``: the stated sigma of an error every trial shares (one draw per campaign), in the errors'
+    unit; z is then the mean over sqrt(se^2 + common_sigma^2)."""
     e = np.asarray(errors, float)
     n = int(e.size)
     mean = float(np.mean(e)) if n else math.nan
     se = float(np.std(e, ddof=1) / math.sqrt(n)) if n > 1 else math.nan
-    z = mean / se if se > 0 else math.nan
+    scale = math.hypot(se, common_sigma) if n > 1 else math.nan
+    z = mean / scale if scale > 0 else math.nan
     return TestResult(name, z, (-z_max, z_max), n, bool(abs(z) <= z_max)), mean, se
 
 

@@ -106,12 +106,21 @@ def weather_jacobian_mm(scene: Scene, stars: StarSet, R_cam_from_icrs, which) ->
     return np.stack(cols, axis=2)
 
 
-def attitude_with_calibration(scene: Scene, u, v, cov_px2, stars: StarSet, R0=None) -> AttitudeSolution:
+def attitude_with_calibration(scene: Scene, u, v, cov_px2, stars: StarSet, R0=None,
+                              common_shift_sigma_px=None) -> AttitudeSolution:
     """The attitude from identified stars with the team's camera ``scene`` (already the calibrated one,
     :func:`calibrated_scene`), its covariance and its chi-square carrying the calibration's errors: f, x0, y0,
     k1, k2 and a ground site's pressure and temperature adjusted as weighted unknowns (the weather's share of
-    the covariance also in ``cov_euler_calibration_rad2``)."""
-    sig = calibration_sigmas(scene)
+    the covariance also in ``cov_euler_calibration_rad2``).
+
+    ``common_shift_sigma_px`` (u, v): the sigma of an error every centroid shares (the PSF calibration's zero,
+    measure/epsf_exposure_groups.py). A common shift of the measured pixels is a shift of the principal point
+    through the same undistortion, so it joins the principal point's prior variance (u along film x, v along y)."""
+    sig = calibration_sigmas(scene).copy()
+    if common_shift_sigma_px is not None:
+        pitch_um = scene.camera.pixel_pitch_um
+        sig[1] = float(np.hypot(sig[1], float(common_shift_sigma_px[0]) * pitch_um))
+        sig[2] = float(np.hypot(sig[2], float(common_shift_sigma_px[1]) * pitch_um))
     fm = ForwardModel(scene)
     if not sig.any():
         return attitude_from_pixels(fm, u, v, cov_px2, stars, R0=R0)

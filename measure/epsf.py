@@ -65,7 +65,14 @@ class EffectivePsf:
     converged: bool
     width_px: float  # rms width along an axis (px), from the samples
     n_frames: int = 1
-    model_sigma_px: tuple = (0.0, 0.0)  # the ePSF's own error as a centroid error (u, v), px, by halves
+    #: the ePSF's noise as a centroid error (u, v), px: by halves of the stars (build_epsf), or for a calibration
+    #: of several exposures by halves of the exposures (measure/epsf_exposure_groups.py)
+    model_sigma_px: tuple = (0.0, 0.0)
+    #: the estimate by halves of the stars, kept when model_sigma_px is the exposures' (px); None: the same
+    star_halves_sigma_px: tuple | None = None
+    #: the uncertainty of the ePSF's zero (u, v), px: a shift common to every star it fits, like a principal-point
+    #: error (measure/epsf_exposure_groups.py); None: not measured
+    zero_sigma_px: tuple | None = None
     #: the error the halves do not see (what the spline cannot represent), px, by the repeatability of the
     #: centroids between exposures (measure/epsf_repeatability.py); None: not measured
     floor_px: tuple | None = None
@@ -90,6 +97,8 @@ class EffectivePsf:
                           f"{self.n_stars} stars in {self.n_frames} exposure(s)", "n_stars": self.n_stars,
                 "n_frames": self.n_frames, "converged": self.converged, "width_px": self.width_px,
                 "model_sigma_px": list(self.model_sigma_px),
+                "star_halves_sigma_px": None if self.star_halves_sigma_px is None else list(self.star_halves_sigma_px),
+                "zero_sigma_px": None if self.zero_sigma_px is None else list(self.zero_sigma_px),
                 "repeatability_floor_px": None if self.floor_px is None else list(self.floor_px),
                 "repeatability_residuals": self.floor_residuals,
                 "repeatability_floor_measured_px": None if self.floor_measured_px is None else list(self.floor_measured_px),
@@ -97,9 +106,16 @@ class EffectivePsf:
                 "phase_bias": None if self.phase_bias is None else self.phase_bias.record()}
 
     def centroid_sigma_px(self) -> np.ndarray:
-        """The ePSF's whole error as a centroid error (u, v), px: its noise and its floor in quadrature."""
+        """The ePSF's whole error as a centroid error (u, v), px: its noise and its floor in quadrature.
+
+        The floor is measured beyond what the half-ePSFs' star halves state, so it adds to the star halves'
+        estimate; where the noise comes from halves of the exposures, which see part of what the floor sees,
+        the larger of the two totals is the error (measure/epsf_exposure_groups.py)."""
         floor = np.zeros(2) if self.floor_px is None else np.asarray(self.floor_px, float)
-        return np.hypot(np.asarray(self.model_sigma_px, float), floor)
+        model = np.asarray(self.model_sigma_px, float)
+        if self.star_halves_sigma_px is None:
+            return np.hypot(model, floor)
+        return np.maximum(model, np.hypot(np.asarray(self.star_halves_sigma_px, float), floor))
 
 
 #: harmonics of the pixel-phase bias model (:class:`PhaseBias`)

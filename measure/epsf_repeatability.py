@@ -40,6 +40,7 @@ from scipy.optimize import brentq
 from .centroid import Centroids
 from .detect import FLAG_BLEND, FLAG_EDGE, FLAG_SATURATED
 from .epsf import EffectivePsf, EpsfFrame, build_epsf, fit_epsf
+from .epsf_exposure_groups import exposure_halves_sigma, zero_sigma
 from .epsf_phase import combined, corrected, measure_phase_bias
 from .exposure_pairs import map_monomials, match_exposures
 
@@ -152,7 +153,8 @@ def _fit_out_of_sample(frames: list[EpsfFrame], epsf: EffectivePsf) -> list[tupl
 
 def calibrated_epsf(frames: list[EpsfFrame], *, width_guess_px: float) -> EffectivePsf | None:
     """The ePSF of all the exposures with its whole error: its noise by halves of the stars
-    (:func:`~.epsf.build_epsf`) and, with two exposures or more, its pixel-phase bias from the dithers
+    (:func:`~.epsf.build_epsf`) and, with two exposures or more, by halves of the exposures
+    (:mod:`.epsf_exposure_groups`, the larger of the two) with the uncertainty of its zero, its pixel-phase bias from the dithers
     (:mod:`.epsf_phase`, taken off every centroid it fits) and the floor the halves do not see beyond that,
     measured by the repeatability of out-of-sample centroids between exposures (alternate exposures build the
     two ePSFs). None when the exposures hold too few bright stars."""
@@ -164,6 +166,14 @@ def calibrated_epsf(frames: list[EpsfFrame], *, width_guess_px: float) -> Effect
     eb = build_epsf(half_b, width_guess_px=width_guess_px)
     if ea is None or eb is None:
         return epsf
+    # the noise by halves of the exposures, which share no pixel (measure/epsf_exposure_groups.py); never less
+    # than the halves of the stars state
+    by_exposures = exposure_halves_sigma(epsf, ea, eb, frames)
+    if by_exposures is not None:
+        epsf = dataclasses.replace(epsf, star_halves_sigma_px=epsf.model_sigma_px,
+                                   model_sigma_px=tuple(map(float, np.maximum(by_exposures, epsf.model_sigma_px))))
+    # the zero's uncertainty, common to every star (a campaign that calibrates once sees it as a bias)
+    epsf = dataclasses.replace(epsf, zero_sigma_px=zero_sigma(epsf, frames, width_guess_px=width_guess_px))
     fits_a, fits_b = _fit_out_of_sample(half_a, eb), _fit_out_of_sample(half_b, ea)
     # the pixel-phase bias the dithers show (measure/epsf_phase.py), checked by a second round on the corrected
     # centroids; the floor is then what remains beyond it

@@ -34,12 +34,14 @@ from .outputs import write_parquet
 from .report import CAMPAIGN_ANGLES
 from .scheduling import peak_rss_mb, progress_bar, run_on_dask
 
-__all__ = ["parse_sweeps", "trial_seed", "run_campaign", "run_batch", "summarise", "ANGLES"]
+__all__ = ["parse_sweeps", "trial_seed", "run_campaign", "run_batch", "summarise", "psf_zero_sigma_arcsec", "ANGLES"]
 
 ANGLES = ("ra", "dec", "swing")
 #: the batches' columns' version: a folder of another version's batches is refused, not mixed (2: the workers'
-#: peak memory column)
-_CAMPAIGN_VERSION = 2
+#: peak memory column; 3: the ePSF zero's share of each angle's sigma)
+_CAMPAIGN_VERSION = 3
+#: the angles whose share of the PSF calibration's zero a row carries (``sigma_psf_zero_{angle}_arcsec``)
+_ZERO_ANGLES = ("ra", "dec", "swing", "ra_cosdec")
 
 
 def parse_sweeps(texts: list[str]) -> list[tuple[str, list]]:
@@ -85,6 +87,25 @@ def _toml_value(v) -> str:
     return repr(v)
 
 
+def psf_zero_sigma_arcsec(rec: dict, epsf, scene: Scene) -> dict:
+    """Per angle (ra, dec, swing, ra cos dec) the attitude's sigma, arcsec, from the uncertainty of the PSF
+    calibration's zero (``EffectivePsf.zero_sigma_px``, measure/epsf_exposure_groups.py): a shift (du, dv) px
+    common to every star is a rotation of (dv, du) pitch / f about the camera's x and y axes (to first order
+    at the field's centre), carried to the angles by their analytic Jacobian (adjust/attitude.py
+    ``euler_jacobian``). Zero where the frame was not measured with a calibrated zero (no such error stated)."""
+    if epsf is None or getattr(epsf, "zero_sigma_px", None) is None:
+        return {a: 0.0 for a in _ZERO_ANGLES}
+    from stellarframe.adjust.attitude import euler_jacobian
+    from stellarframe.scenes.units import ARCSEC_PER_RAD
+
+    rad_per_px = scene.camera.pixel_pitch_um * 1e-3 / scene.camera.focal_length_mm
+    su, sv = (float(x) * rad_per_px for x in epsf.zero_sigma_px)
+    J = euler_jacobian(np.asarray(rec["R_cam_from_icrs"], float))
+    sig = np.sqrt(np.diag(J @ np.diag([sv * sv, su * su, 0.0]) @ J.T)) * ARCSEC_PER_RAD
+    return {"ra": float(sig[0]), "dec": float(sig[1]), "swing": float(sig[2]),
+            "ra_cosdec": float(sig[0] * np.cos(np.radians(rec["dec_deg"])))}
+
+
 def _row(rec: dict, trial: int, seed: int, point: dict, timings: dict) -> dict:
     tr = rec["truth"]
     row = {"trial": trial, "seed": seed}
@@ -125,6 +146,7 @@ def _failed_row(trial: int, seed: int, point: dict, mode: str, reason: str) -> d
     row.update(error_ra_cosdec_arcsec=nan, sigma_apriori_ra_cosdec_arcsec=nan, ra_deg=nan, dec_deg=nan, swing_deg=nan,
                m0_um=nan, n_stars=0, redundancy=0, chi2=nan, chi2_pvalue=nan, chi2_global_pvalue=nan, n_rejected=0)
     row.update({f"centroid_{k}": 0 for k in ("n", "sumsq_u", "sumsq_v", "beyond_u", "beyond_v")})
+    row.update({f"sigma_psf_zero_{a}_arcsec": nan for a in _ZERO_ANGLES})
     row.update({k: nan for k in TIMING_KEYS[mode]})
     row["failed"] = reason or "failed"
     return row
@@ -172,13 +194,16 @@ def run_batch(base: Scene, specs: list, mode: str, epsfs: dict | None = None) ->
                 from .windows import simulate_windows
 
                 rec = simulate_windows(sc, cat, memo)
-                timings = {"time_trial_s": time.perf_counter() - t0}
+                timings = {"time_trial_s": time.perf_counter() - t0,
+                           **{f"sigma_psf_zero_{a}_arcsec": v for a, v in psf_zero_sigma_arcsec(rec, None, sc).items()}}
             else:
                 from .stellar import simulate_stellar
 
-                r = simulate_stellar(sc, cat, epsf=(epsfs or {}).get(_point_key(point)))
+                epsf = (epsfs or {}).get(_point_key(point))
+                r = simulate_stellar(sc, cat, epsf=epsf)
                 rec = r.record
-                timings = {**r.timings, "time_trial_s": time.perf_counter() - t0}
+                timings = {**r.timings, "time_trial_s": time.perf_counter() - t0,
+                           **{f"sigma_psf_zero_{a}_arcsec": v for a, v in psf_zero_sigma_arcsec(rec, epsf, sc).items()}}
                 # the frame, its maps and detections (~200 MB at 4096^2) go now, not when the next trial's result
                 # replaces them: held through the next trial they doubled a worker's peak memory
                 del r
@@ -309,11 +334,19 @@ def summarise(out: Path, base: Scene, expected: int, keys: list[str], *, wall_s:
             s = np.array([r[sig_key] for r in rs])
             # the rms of the normalised errors (they should have zero mean: the bias test says so)
             ratio = sigma_ratio_test(e / s, f"{a}: empirical / predicted sigma")
-            bias, mean, se = bias_test(e, f"{a}: bias z (mean error / standard error)")
+            # the PSF calibration is drawn once per campaign: its zero's error is one draw that every trial shares,
+            # so the mean error's null distribution holds its stated variance too (adjust/consistency.py)
+            zs = np.array([r.get(f"sigma_psf_zero_{a}_arcsec", np.nan) for r in rs], float)
+            common = float(np.sqrt(np.mean(zs[np.isfinite(zs)] ** 2))) if np.isfinite(zs).any() else 0.0  # old rows: none
+            name = f"{a}: bias z (mean error / standard error" + (
+                ", the PSF calibration's zero included)" if common > 0 else ")")
+            bias, mean, se = bias_test(e, name, common_sigma=common)
             pt["angles"][a] = {"empirical_over_predicted": ratio.value, "band95": list(ratio.band),
                                "empirical_arcsec": float(np.sqrt(np.mean(e**2))),
                                "predicted_arcsec": float(np.sqrt(np.mean(s**2))),
                                "mean_error_arcsec": mean, "mean_error_standard_error_arcsec": se,
+                               "psf_zero_sigma_arcsec": common,
+                               "bias_z_trials_alone": mean / se if se > 0 else float("nan"),
                                "bias_z": bias.value, "bias_z_max": bias.band[1]}
             tests += [ratio, bias]
         p = np.array([r["chi2_pvalue"] for r in rs])

@@ -577,6 +577,11 @@ def cmd_campaign(args) -> int:
               f"(95 % band {a['dec']['band95'][0]:.3f}-{a['dec']['band95'][1]:.3f}); "
               f"global chi2 test rejects {100 * p['chi2_global_reject_rate_5pct']:.1f} %; bias z "
               f"{a['ra_cosdec']['bias_z']:+.2f} / {a['dec']['bias_z']:+.2f} / {a['swing']['bias_z']:+.2f}")
+        if any(a[k].get("psf_zero_sigma_arcsec", 0.0) > 0 for k in a):
+            alone = " / ".join(f"{a[k]['bias_z_trials_alone']:+.2f}" for k in ("ra_cosdec", "dec", "swing"))
+            zero = " / ".join(f"{a[k]['psf_zero_sigma_arcsec'] * 1e3:.2f}" for k in ("ra_cosdec", "dec", "swing"))
+            print(f"{par}: bias z with the PSF calibration's zero (drawn once) in its standard error; against the "
+                  f"trials alone {alone} (the zero's sigma {zero} mas)")
     for t in summary["failed_tests"]:
         print(f"FAILED {t}")
     print(f"{'all tests pass' if summary['all_tests_pass'] else str(len(summary['failed_tests'])) + ' test(s) fail'}; "

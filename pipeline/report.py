@@ -259,7 +259,9 @@ def write_campaign_report(out: Path, summary: dict, budget: dict | None = None) 
     for p in pts:
         cells = "".join(f"<td>{p['angles'][a]['empirical_over_predicted']:.3f} "
                         f"[{p['angles'][a]['band95'][0]:.3f}, {p['angles'][a]['band95'][1]:.3f}]; "
-                        f"z {p['angles'][a].get('bias_z', float('nan')):+.2f}</td>" for a in angles)
+                        f"z {p['angles'][a].get('bias_z', float('nan')):+.2f}"
+                        + (f" (trials alone {p['angles'][a]['bias_z_trials_alone']:+.2f})"
+                           if p['angles'][a].get('psf_zero_sigma_arcsec', 0.0) > 0 else "") + "</td>" for a in angles)
         par = html.escape(", ".join(f"{k}={v}" for k, v in p["parameters"].items()) or "nominal")
         rej = 100 * p.get("chi2_global_reject_rate_5pct", p["chi2_reject_rate_5pct"])
         rows.append(f"<tr><td>{par}</td><td>{p['trials']}</td>{cells}<td>{rej:.1f} %</td></tr>")
@@ -268,7 +270,9 @@ def write_campaign_report(out: Path, summary: dict, budget: dict | None = None) 
 td,th{{border:1px solid #ccc;padding:.2em .6em;text-align:right}}</style></head><body>
 <h1>Campaign: {html.escape(str(summary['scene']))}</h1>
 <p>{summary['trials_total']} trials. Empirical / predicted (a-priori) sigma per angle with its 95 % band,
-and the bias z = mean error / its standard error (a bias when |z| > 3).</p>
+and the bias z = mean error / its standard error (a bias when |z| > 3). Where the PSF was calibrated once for the
+campaign, that standard error holds the stated uncertainty of the calibration's zero, which every trial shares; the
+z against the trials alone is shown beside it.</p>
 {_tests_section(summary)}
 <table><tr><th>point</th><th>trials</th><th>alpha0 cos delta0</th><th>delta0</th><th>kappa0</th>
 <th>global chi2 test rejects (5 %)</th></tr>

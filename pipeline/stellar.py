@@ -308,7 +308,9 @@ def measure_stellar(image: MeasuredImage, team: Scene, catalog: Catalog, *, sett
     m = _identified_solution(
         det, cen, psf, table, fi.det, fi.stars, ident, team,
         lambda use, st: attitude_with_calibration(team, cen.u_px[use], cen.v_px[use], cen.cov_px2[use], st,
-                                                  R0=fi.R_cam_from_icrs), fi.catalogue_stars_in_field)
+                                                  R0=fi.R_cam_from_icrs,
+                                                  common_shift_sigma_px=getattr(psf, "zero_sigma_px", None)),
+        fi.catalogue_stars_in_field)
     return dataclasses.replace(m, timings={"measure_s": t1 - t0, "adjust_s": time.perf_counter() - t1})
 
 
