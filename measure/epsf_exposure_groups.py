@@ -27,7 +27,9 @@ an ePSF of ``m`` stars has ``n / m`` times the error variance of the whole's ``n
   mean offset over the phases, and ``sigma_zero^2 = var(zeros, ddof=1) * n_group / n``: a ``g - 1``
   degrees-of-freedom estimate (its relative error ~ 1 / sqrt(2 (g - 1)) in sigma: 27 % with 8 groups). On the
   Qian field's 32 exposures, 8 groups; the focused Airy calibration's true zero error (the truth diagnostic)
-  was 0.05-0.12 mpx per axis.
+  was 0.05-0.12 mpx per axis against a stated 0.29 / 0.21. The spread cannot see a bias common to every group:
+  with few stars (12 exposures of 100 stars) the builder's zero was off by ~0.4 mpx, twice the stated sigma
+  (docs/star-path.md "PSF").
 
 The larger of the two fluxes' estimates is stated, per axis.
 """

@@ -34,3 +34,21 @@ def test_rates_against_their_binomial_band():
     t = rate_test(140, 2000, 0.05)  # 7 %: beyond 5 +- 1.46 %
     assert not t.passed and abs(t.band[1] - 0.0646) < 1e-3
     assert abs(TAIL_P - 0.001) < 2e-5
+
+
+def test_a_shared_draw_of_stated_sigma_is_in_the_bias_tests_null_and_an_unstated_one_is_caught():
+    """A calibration drawn once per campaign: every trial shares one draw c ~ N(0, s_c^2). Over many campaigns the
+    bias test against the trials alone rejects far beyond its 0.3 %; with s_c in its standard error it holds its
+    false-alarm rate; and a shared error far beyond the stated s_c still fails."""
+    rng = np.random.default_rng(14)
+    s_c, campaigns, trials = 0.1, 400, 2000  # s_c / (1 / sqrt(2000)) = 4.5 standard errors of the trials alone
+    alone = with_c = 0
+    for _ in range(campaigns):
+        z = rng.standard_normal(trials) + s_c * rng.standard_normal()
+        alone += not bias_test(z)[0].passed
+        with_c += not bias_test(z, common_sigma=s_c)[0].passed
+    # with the shared draw stated: 0.27 % expected, 1.2 false alarms in 400 campaigns; 8 is beyond its 0.99999 quantile
+    assert with_c <= 8
+    assert alone > campaigns / 3  # P(|N(0, 1 + 4.5^2)| > 3) = 0.51
+    big = rng.standard_normal(trials) + 5 * s_c
+    assert not bias_test(big, common_sigma=s_c)[0].passed

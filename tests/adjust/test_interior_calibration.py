@@ -283,3 +283,30 @@ def test_a_sites_weather_errors_are_in_the_covariance_and_in_the_global_chi_squa
     test rejected 353 of these 400 correctly calibrated frames and the swing's stated sigma was 1.37x too large."""
     sc = load_scene(SCENES / "ground-calibration.toml", list(POOR_WEATHER))
     _assert_global_test_and_covariance(*_global_test_monte_carlo(sc, 100, 8.0, WEATHER_CENTROID_PX, 5000))
+
+
+def test_a_common_centroid_shift_is_stated_as_the_shift_moves_the_attitude():
+    """The PSF calibration's zero (a shift every centroid shares, measure/epsf_exposure_groups.py) joins the
+    principal point's prior: the variance it adds to each angle is the square of what shifting every pixel by
+    that sigma does to the solved attitude, and the campaign's analytic share (pipeline/campaign.py
+    ``psf_zero_sigma_arcsec``, a rotation through the Euler angles' Jacobian) is the same figure."""
+    from stellarframe.adjust.interior_calibration import attitude_with_calibration
+    from stellarframe.measure.epsf import EffectivePsf
+    from stellarframe.pipeline.campaign import psf_zero_sigma_arcsec
+    from stellarframe.scenes.units import ARCSEC_PER_RAD
+
+    sc = _scene()
+    fm, stars, u, v = _synthetic_stars(sc)
+    cov = np.broadcast_to(np.eye(2) * 0.03**2, (len(u), 2, 2)).copy()
+    base = attitude_with_calibration(sc, u, v, cov, stars)
+    for shift in ((0.3, 0.0), (0.0, 0.2)):
+        stated = attitude_with_calibration(sc, u, v, cov, stars, common_shift_sigma_px=shift)
+        added = np.diag(stated.cov_euler_apriori_rad2 - base.cov_euler_apriori_rad2)[:2]
+        moved = attitude_with_calibration(sc, u + shift[0], v + shift[1], cov, stars)
+        d = np.array([moved.ra_rad - base.ra_rad, moved.dec_rad - base.dec_rad])
+        assert added == pytest.approx(d**2, rel=NARROW_FIELD_REL_TOL, abs=NARROW_FIELD_REL_TOL * float(d @ d))
+        epsf = EffectivePsf(np.zeros((3, 3)), 6, 0, True, 1.0, zero_sigma_px=shift)
+        rec = {"R_cam_from_icrs": base.R_cam_from_icrs, "dec_deg": float(np.degrees(base.dec_rad))}
+        share = psf_zero_sigma_arcsec(rec, epsf, sc)
+        assert [share["ra"], share["dec"]] == pytest.approx(np.abs(d) * ARCSEC_PER_RAD, rel=NARROW_FIELD_REL_TOL,
+                                                             abs=NARROW_FIELD_REL_TOL * float(np.hypot(*d)) * ARCSEC_PER_RAD)

@@ -178,18 +178,53 @@ def dithered_fit(request):
         frames.append(EpsfFrame(img, det.background, det.rms, 1.0, free, det.flags))
     epsf = calibrated_epsf(frames, width_guess_px=float(np.median(frames[0].centroids.sigma_psf_px)))
     assert epsf is not None and epsf.phase_bias is not None and epsf.floor_measured_px is not None
-    return _scored_on_fresh_exposures(psf, epsf)  # fresh exposures of other fields
+    assert epsf.zero_sigma_px is not None
+    # scored at the bright stars' flux, one of the two at which the zero's sigma is stated (the larger of the two)
+    zero_z = _true_zero_px(psf, epsf, float(np.quantile(flux, 0.9))) / np.asarray(epsf.zero_sigma_px)
+    return (*_scored_on_fresh_exposures(psf, epsf), zero_z)  # fresh exposures of other fields
+
+
+#: phases per axis of the true PSF's noise-free stars that score the calibrated ePSF's zero
+ZERO_SCORE_PHASES = 12
+
+
+def _true_zero_px(psf, epsf, flux_e):
+    """The calibrated ePSF's zero error (u, v), px: its fits' mean offset from noise-free stars of the true PSF
+    at ZERO_SCORE_PHASES^2 phases (a scoring step that reads the truth)."""
+    from stellarframe.measure.epsf import fit_epsf
+    from stellarframe.render.psf import splat_table
+
+    step, n = 30, ZERO_SCORE_PHASES
+    ph = (np.arange(n) + 0.5) / n - 0.5
+    pu, pv = (a.ravel() for a in np.meshgrid(ph, ph))
+    u = step + (np.arange(pu.size) % n) * step + pu
+    v = step + (np.arange(pu.size) // n) * step + pv
+    size = (n + 1) * step
+    img = splat_table((size, size), u, v, np.full(u.size, flux_e), psf, np.zeros(u.size, int),
+                      out=np.full((size, size), SKY_E))
+    c = fit_epsf(img, np.rint(u), np.rint(v), epsf, rms=np.full((size, size), READ_E),
+                 background=np.full((size, size), SKY_E), gain_e_per_adu=1.0)
+    assert c.ok.all()
+    return np.array([np.mean(c.u_px - u), np.mean(c.v_px - v)])
 
 
 @pytest.mark.slow
 def test_dithered_calibration_fit_is_near_the_true_psf_bound(dithered_fit):
-    _assert_near_bound(*dithered_fit[1:])
+    _assert_near_bound(*dithered_fit[1:3])
 
 
 @pytest.mark.slow
 def test_dithered_calibration_fit_is_unbiased_and_states_its_errors(dithered_fit):
     _assert_unbiased(dithered_fit[0])
     _assert_states_errors(dithered_fit[0])
+
+
+@pytest.mark.slow
+def test_dithered_calibration_states_the_uncertainty_of_its_zero(dithered_fit):
+    """The zero's true error over its stated sigma (measure/epsf_exposure_groups.py ``zero_sigma``) is a unit
+    normal per axis: within the two-sided 1 - ALPHA quantile (3.29). Over six independent calibrations each of
+    the defocused and the Airy PSF (docs/star-path.md "PSF") the mean z^2 was 0.68 and 0.87."""
+    assert np.all(np.abs(dithered_fit[3]) <= stats.norm.ppf(1 - ALPHA / 2)), dithered_fit[3]
 
 
 #: the halo test: a focused Airy pattern (lambda/D = 2.25 px, whose 1/r^3 halo holds ~1 % of the peak beyond the
