@@ -42,7 +42,8 @@ import numpy as np
 
 from .epsf import EPSF_FINE_KNOTS_MIN, EPSF_SNR_MIN, EffectivePsf, EpsfFrame, build_epsf, fit_epsf
 
-__all__ = ["exposure_halves_sigma", "zero_sigma", "PHASES", "BRIGHT_QUANTILE", "GROUPS_MAX", "GROUPS_MIN"]
+__all__ = ["SyntheticStars", "synthetic_stars", "exposure_halves_sigma", "zero_sigma", "PHASES", "BRIGHT_QUANTILE",
+           "GROUPS_MAX", "GROUPS_MIN"]
 
 #: sub-pixel phases per axis of the noise-free stars (12 x 12 = 144 stars: the ePSFs' difference is a smooth
 #: surface over the phase square, and its mean square over this grid settles to ~1 % beyond 8 x 8)
@@ -56,7 +57,7 @@ GROUPS_MIN = 3
 
 
 @dataclass(frozen=True)
-class _SyntheticStars:
+class SyntheticStars:
     """Noise-free stars drawn from an ePSF on a mosaic (per flux an image (H, W)), their integer places (N,)
     and sub-pixel phases (N,), px, the flat background and noise maps (H, W), ADU, and the gain, e-/ADU."""
 
@@ -80,7 +81,7 @@ class _SyntheticStars:
         return out
 
 
-def _synthetic_stars(full: EffectivePsf, frames: list[EpsfFrame]) -> _SyntheticStars | None:
+def synthetic_stars(full: EffectivePsf, frames: list[EpsfFrame]) -> SyntheticStars | None:
     """The noise-free stars of ``full`` at the calibration's fluxes, sky and noise; None without a bright star."""
     f = [fr.centroids.flux[fr.centroids.ok & (fr.centroids.snr >= EPSF_SNR_MIN)] for fr in frames]
     flux = np.concatenate(f) if f else np.zeros(0)
@@ -110,17 +111,14 @@ def _synthetic_stars(full: EffectivePsf, frames: list[EpsfFrame]) -> _SyntheticS
         for k in range(pu.size):
             image[v0[k] - reach:v0[k] + reach + 1, u0[k] - reach:u0[k] + reach + 1] += F * unit[k]
         images.append(image)
-    return _SyntheticStars(tuple(images), u0, v0, pu, pv, background, np.full((size, size), noise),
+    return SyntheticStars(tuple(images), u0, v0, pu, pv, background, np.full((size, size), noise),
                            frames[0].gain_e_per_adu)
 
 
 def exposure_halves_sigma(full: EffectivePsf, ea: EffectivePsf, eb: EffectivePsf,
-                          frames: list[EpsfFrame]) -> tuple[float, float] | None:
+                          stars: SyntheticStars) -> tuple[float, float]:
     """The ePSF ``full``'s noise as a centroid error (u, v), px, from the ePSFs ``ea`` and ``eb`` built from
-    alternate exposures of ``frames`` (the module's docstring); None when no star is bright enough."""
-    stars = _synthetic_stars(full, frames)
-    if stars is None:
-        return None
+    alternate exposures (the module's docstring), fitted to ``stars`` (:func:`synthetic_stars` of ``full``)."""
     n_half = 0.5 * (ea.n_stars + eb.n_stars)
     worst = np.zeros(2)
     for da, db in zip(stars.fits(ea), stars.fits(eb)):
@@ -131,15 +129,14 @@ def exposure_halves_sigma(full: EffectivePsf, ea: EffectivePsf, eb: EffectivePsf
     return float(worst[0]), float(worst[1])
 
 
-def zero_sigma(full: EffectivePsf, frames: list[EpsfFrame], *, width_guess_px: float) -> tuple[float, float] | None:
+def zero_sigma(full: EffectivePsf, frames: list[EpsfFrame], stars: SyntheticStars, *,
+               width_guess_px: float) -> tuple[float, float] | None:
     """The uncertainty (u, v), px, of the zero of ``full`` (the ePSF of all of ``frames``): the spread of the
-    zeros of ePSFs built from every ``g``-th exposure (the module's docstring); None where fewer than
-    ``GROUPS_MIN`` groups would each hold ``EPSF_FINE_KNOTS_MIN`` stars, or a group builds no ePSF."""
+    zeros of ePSFs built from every ``g``-th exposure, fitted to ``stars`` (:func:`synthetic_stars` of ``full``;
+    the module's docstring); None where fewer than ``GROUPS_MIN`` groups would each hold ``EPSF_FINE_KNOTS_MIN``
+    stars, or a group builds no ePSF."""
     g = min(GROUPS_MAX, len(frames), full.n_stars // EPSF_FINE_KNOTS_MIN)
     if g < GROUPS_MIN:
-        return None
-    stars = _synthetic_stars(full, frames)
-    if stars is None:
         return None
     groups = [build_epsf(frames[k::g], width_guess_px=width_guess_px) for k in range(g)]
     if any(g is None for g in groups):

@@ -40,7 +40,7 @@ from scipy.optimize import brentq
 from .centroid import Centroids
 from .detect import FLAG_BLEND, FLAG_EDGE, FLAG_SATURATED
 from .epsf import EffectivePsf, EpsfFrame, build_epsf, fit_epsf
-from .epsf_exposure_groups import exposure_halves_sigma, zero_sigma
+from .epsf_exposure_groups import exposure_halves_sigma, synthetic_stars, zero_sigma
 from .epsf_phase import combined, corrected, measure_phase_bias
 from .exposure_pairs import map_monomials, match_exposures
 
@@ -168,12 +168,14 @@ def calibrated_epsf(frames: list[EpsfFrame], *, width_guess_px: float) -> Effect
         return epsf
     # the noise by halves of the exposures, which share no pixel (measure/epsf_exposure_groups.py); never less
     # than the halves of the stars state
-    by_exposures = exposure_halves_sigma(epsf, ea, eb, frames)
-    if by_exposures is not None:
+    # both fit the same noise-free stars drawn from the whole ePSF (none without a bright star)
+    stars = synthetic_stars(epsf, frames)
+    if stars is not None:
+        by_exposures = exposure_halves_sigma(epsf, ea, eb, stars)
         epsf = dataclasses.replace(epsf, star_halves_sigma_px=epsf.model_sigma_px,
                                    model_sigma_px=tuple(map(float, np.maximum(by_exposures, epsf.model_sigma_px))))
-    # the zero's uncertainty, common to every star (a campaign that calibrates once sees it as a bias)
-    epsf = dataclasses.replace(epsf, zero_sigma_px=zero_sigma(epsf, frames, width_guess_px=width_guess_px))
+        # the zero's uncertainty, common to every star (a campaign that calibrates once sees it as a bias)
+        epsf = dataclasses.replace(epsf, zero_sigma_px=zero_sigma(epsf, frames, stars, width_guess_px=width_guess_px))
     fits_a, fits_b = _fit_out_of_sample(half_a, eb), _fit_out_of_sample(half_b, ea)
     # the pixel-phase bias the dithers show (measure/epsf_phase.py), checked by a second round on the corrected
     # centroids; the floor is then what remains beyond it

@@ -106,7 +106,9 @@ def psf_zero_sigma_arcsec(rec: dict, epsf, scene: Scene) -> dict:
             "ra_cosdec": float(sig[0] * np.cos(np.radians(rec["dec_deg"])))}
 
 
-def _row(rec: dict, trial: int, seed: int, point: dict, timings: dict) -> dict:
+def _row(rec: dict, trial: int, seed: int, point: dict, timings: dict, zero_sigma_arcsec: dict) -> dict:
+    """A solved trial's row; ``timings``: its ``time_*`` columns; ``zero_sigma_arcsec``: the PSF calibration
+    zero's share per angle (:func:`psf_zero_sigma_arcsec`)."""
     tr = rec["truth"]
     row = {"trial": trial, "seed": seed}
     for k, v in point.items():
@@ -125,6 +127,7 @@ def _row(rec: dict, trial: int, seed: int, point: dict, timings: dict) -> dict:
     c = tr.get("centroids", {})
     row.update({f"centroid_{k}": c.get(k, 0) for k in ("n", "sumsq_u", "sumsq_v", "beyond_u", "beyond_v")})
     row.update(timings)
+    row.update({f"sigma_psf_zero_{a}_arcsec": v for a, v in zero_sigma_arcsec.items()})
     row["failed"] = ""
     return row
 
@@ -194,16 +197,16 @@ def run_batch(base: Scene, specs: list, mode: str, epsfs: dict | None = None) ->
                 from .windows import simulate_windows
 
                 rec = simulate_windows(sc, cat, memo)
-                timings = {"time_trial_s": time.perf_counter() - t0,
-                           **{f"sigma_psf_zero_{a}_arcsec": v for a, v in psf_zero_sigma_arcsec(rec, None, sc).items()}}
+                timings = {"time_trial_s": time.perf_counter() - t0}
+                zero = psf_zero_sigma_arcsec(rec, None, sc)
             else:
                 from .stellar import simulate_stellar
 
                 epsf = (epsfs or {}).get(_point_key(point))
                 r = simulate_stellar(sc, cat, epsf=epsf)
                 rec = r.record
-                timings = {**r.timings, "time_trial_s": time.perf_counter() - t0,
-                           **{f"sigma_psf_zero_{a}_arcsec": v for a, v in psf_zero_sigma_arcsec(rec, epsf, sc).items()}}
+                timings = {**r.timings, "time_trial_s": time.perf_counter() - t0}
+                zero = psf_zero_sigma_arcsec(rec, epsf, sc)
                 # the frame, its maps and detections (~200 MB at 4096^2) go now, not when the next trial's result
                 # replaces them: held through the next trial they doubled a worker's peak memory
                 del r
@@ -212,7 +215,7 @@ def run_batch(base: Scene, specs: list, mode: str, epsfs: dict | None = None) ->
             rows.append({**_failed_row(trial, seed, point, mode, str(exc).splitlines()[0][:300]),
                          "resource_peak_rss_mb": peak_rss_mb()})
             continue
-        rows.append({**_row(rec, trial, seed, point, timings), "resource_peak_rss_mb": peak_rss_mb()})
+        rows.append({**_row(rec, trial, seed, point, timings, zero), "resource_peak_rss_mb": peak_rss_mb()})
     return rows
 
 
