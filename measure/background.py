@@ -121,7 +121,9 @@ def _histogram_stats(values: np.ndarray, rounds: int, k: float, truncation_corre
         t -= int(lo_v)
     else:
         t = (np.asarray(values, np.float64) - lo_v).astype(np.int64)
-    h = np.bincount((t + (rows * span)[:, None]).ravel(), minlength=m * span).reshape(m, span)
+    # each row's bins after the previous row's, added in place (a second (m, n) int64 array cost a 1.2 Mpx frame 1 ms)
+    t += (rows * span)[:, None]
+    h = np.bincount(t.ravel(), minlength=m * span).reshape(m, span)
     bins = np.arange(span, dtype=np.float64)
     zero = np.zeros((m, 1))
     cnt_below = np.concatenate([zero, np.cumsum(h, axis=1, dtype=np.float64)], 1)     # C[v] = #{t < v}
@@ -178,14 +180,15 @@ class BackgroundMesh:
     rms: np.ndarray
     shape: tuple[int, int]
     covered: tuple[int, int, int, int]  # hh, ww, y0, x0
+    interpolant: MeshInterpolant
 
     def background_map(self) -> np.ndarray:
         """The background level (H, W), float32."""
-        return _upsample(self.background, *self.shape, *self.covered)
+        return _upsample(self.background, self.interpolant)
 
     def rms_map(self) -> np.ndarray:
         """The noise rms (H, W), float32, at least 1e-6."""
-        rms_map = _upsample(self.rms, *self.shape, *self.covered)
+        rms_map = _upsample(self.rms, self.interpolant)
         return np.maximum(rms_map, np.float32(1e-6), out=rms_map)
 
 
@@ -225,7 +228,7 @@ def background_mesh(image: np.ndarray, box_px: int = 64, *, truncation_correctio
 
         med = median_filter(med, size=3, mode="nearest")
         rms = median_filter(rms, size=3, mode="nearest")
-    return BackgroundMesh(med, rms, (H, W), (hh, ww, y0, x0))
+    return BackgroundMesh(med, rms, (H, W), (hh, ww, y0, x0), mesh_interpolant(ny, nx, H, W, hh, ww, y0, x0))
 
 
 def background_maps(image: np.ndarray, box_px: int = 64, *, truncation_correction: bool = True
@@ -240,21 +243,30 @@ def background_maps(image: np.ndarray, box_px: int = 64, *, truncation_correctio
     return mesh.background_map(), mesh.rms_map()
 
 
-def _upsample(mesh: np.ndarray, H: int, W: int, hh: int, ww: int, y0: int, x0: int) -> np.ndarray:
-    """Bicubic-spline interpolation through the box centres, extrapolated to the edges (as
-    SExtractor does); evaluated on a grid of 8 px and resampled bilinearly for large images."""
-    ny, nx = mesh.shape
-    if ny * nx == 1:
-        return np.full((H, W), float(mesh[0, 0]), np.float32)
+@dataclass(frozen=True)
+class MeshInterpolant:
+    """The linear map from a mesh's box values to its full-resolution map: ``rows`` (Hq, ny) @ mesh @ ``cols``.T
+    (nx, Wq), float32, evaluated on the pixels (``step`` 1) or on the centres of ``step`` x ``step`` cells and
+    resampled bilinearly; None for a single box, a single row or a single column of boxes (interpolated directly).
+    Made once per mesh: the background and the rms maps are the same map of different values."""
+
+    rows: np.ndarray | None
+    cols: np.ndarray | None
+    step: int
+    shape: tuple[int, int]
+    nodes: tuple[np.ndarray, np.ndarray]  # the box centres (cy (ny,), cx (nx,)), px
+
+
+def mesh_interpolant(ny: int, nx: int, H: int, W: int, hh: int, ww: int, y0: int, x0: int) -> MeshInterpolant:
+    """:class:`MeshInterpolant` of an (ny, nx) mesh whose boxes cover the (hh, ww) region from (y0, x0) of an
+    (H, W) image: natural bicubic splines through the box centres, extrapolated to the edges (as SExtractor
+    does); evaluated on a grid of 8 px and resampled bilinearly for images above 4 Mpx."""
     box_y, box_x = hh / ny, ww / nx
     cy = y0 + (np.arange(ny) + 0.5) * box_y - 0.5
     cx = x0 + (np.arange(nx) + 0.5) * box_x - 0.5
-    if ny == 1 or nx == 1:  # a single row or column of boxes: 1-D interpolation
-        if ny == 1:
-            row = np.interp(np.arange(W), cx, mesh[0])
-            return np.broadcast_to(row[None, :], (H, W)).astype(np.float32)
-        col = np.interp(np.arange(H), cy, mesh[:, 0])
-        return np.broadcast_to(col[:, None], (H, W)).astype(np.float32)
+    if ny * nx == 1 or ny == 1 or nx == 1:
+        return MeshInterpolant(None, None, 1, (H, W), (cy, cx))
+
     def basis(nodes, q):
         """(len(q), len(nodes)): the interpolant's weights on the nodes' values (natural cubic splines, zero
         curvature at the end nodes; linear through two nodes). A spline is linear in its data, so the surface is
@@ -266,17 +278,35 @@ def _upsample(mesh: np.ndarray, H: int, W: int, hh: int, ww: int, y0: int, x0: i
             return CubicSpline(nodes, eye, axis=0, bc_type="natural")(q)
         return np.stack([np.interp(q, nodes, e) for e in eye], 1)
 
-    def spl(yq, xq):
-        # in float32, the maps' own precision (the products' rounding is ~1e-7 of the level): half the time of
-        # float64's, and the full-resolution product is the map's array itself, with no cast after it
-        by, bx = basis(cy, yq).astype(np.float32), basis(cx, xq).astype(np.float32)
-        return (by @ mesh.astype(np.float32)) @ bx.T
-    if H * W <= 4_000_000:
-        return spl(np.arange(H, dtype=float), np.arange(W, dtype=float))
-    step = 8
-    gy = (np.arange(-(-H // step)) + 0.5) * step - 0.5  # centres of 8 x 8 cells
-    gx = (np.arange(-(-W // step)) + 0.5) * step - 0.5
-    coarse = spl(gy, gx)
-    # cv2.resize samples the coarse grid at (x + 0.5) / 8 - 0.5: exactly the cell centres above
-    full = cv2.resize(coarse, (len(gx) * step, len(gy) * step), interpolation=cv2.INTER_LINEAR)
+    step = 1 if H * W <= 4_000_000 else 8
+    if step == 1:
+        yq, xq = np.arange(H, dtype=float), np.arange(W, dtype=float)
+    else:
+        yq = (np.arange(-(-H // step)) + 0.5) * step - 0.5  # centres of 8 x 8 cells
+        xq = (np.arange(-(-W // step)) + 0.5) * step - 0.5
+    # in float32, the maps' own precision (the products' rounding is ~1e-7 of the level): half the time of
+    # float64's, and the full-resolution product is the map's array itself, with no cast after it
+    return MeshInterpolant(basis(cy, yq).astype(np.float32), basis(cx, xq).astype(np.float32), step, (H, W),
+                           (cy, cx))
+
+
+def _upsample(mesh: np.ndarray, it: MeshInterpolant) -> np.ndarray:
+    """The full-resolution (H, W) float32 map of the box values ``mesh`` (ny, nx) by the interpolant ``it``."""
+    H, W = it.shape
+    ny, nx = mesh.shape
+    if ny * nx == 1:
+        return np.full((H, W), float(mesh[0, 0]), np.float32)
+    cy, cx = it.nodes
+    if ny == 1 or nx == 1:  # a single row or column of boxes: 1-D interpolation
+        if ny == 1:
+            row = np.interp(np.arange(W), cx, mesh[0])
+            return np.broadcast_to(row[None, :], (H, W)).astype(np.float32)
+        col = np.interp(np.arange(H), cy, mesh[:, 0])
+        return np.broadcast_to(col[:, None], (H, W)).astype(np.float32)
+    assert it.rows is not None and it.cols is not None
+    grid = (it.rows @ mesh.astype(np.float32)) @ it.cols.T
+    if it.step == 1:
+        return grid
+    # cv2.resize samples the coarse grid at (x + 0.5) / 8 - 0.5: exactly the cell centres of the grid
+    full = cv2.resize(grid, (it.cols.shape[0] * it.step, it.rows.shape[0] * it.step), interpolation=cv2.INTER_LINEAR)
     return full[:H, :W]

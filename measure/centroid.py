@@ -244,7 +244,10 @@ def fit_windows_lm(data, wts_b, p, model_and_jac, clip, npar: int, gain, max_ite
         if active.size == 0:
             break
         a = active
-        pa, ma, Ja, wa, da = p[a], m[a], J[a], w[a], data[a]
+        if a.size == n:  # every star still moving (the first iterations): no gathered copies
+            pa, ma, Ja, wa, da = p, m, J, w, data
+        else:
+            pa, ma, Ja, wa, da = p[a], m[a], J[a], w[a], data[a]
         JW = Ja * wa[:, None, :]
         A = JW @ np.transpose(Ja, (0, 2, 1))
         g = (JW @ (da - ma)[:, :, None])[:, :, 0]
@@ -279,7 +282,12 @@ def fit_windows_lm(data, wts_b, p, model_and_jac, clip, npar: int, gain, max_ite
     JW = J * w[:, None, :]
     A = JW @ np.transpose(J, (0, 2, 1))
     cov = np.full((n, npar, npar), np.nan)
-    good = (np.linalg.cond(A) < 1e14) & ~failed
+    # the condition number of the symmetric normal matrix from its eigenvalues (its singular values): half the
+    # time of np.linalg.cond's SVD; a rounding-negative smallest eigenvalue is a singular matrix
+    finite = np.isfinite(A).all(axis=(1, 2))
+    eig = np.zeros((n, npar))
+    eig[finite] = np.linalg.eigvalsh(A[finite])
+    good = finite & (eig[:, 0] > 0) & (eig[:, -1] < 1e14 * np.where(eig[:, 0] > 0, eig[:, 0], np.inf)) & ~failed
     if good.any():
         cov[good] = np.linalg.inv(A[good])
     return p, cov, good
@@ -304,8 +312,10 @@ def _gauss_fit(win, var_b, valid, u0, v0, half, s0, bkg0, gain, max_iter, fit_si
 
     def model_and_jac(p):
         k = len(p)
-        Ex, dEx_du, dEx_ds = _pix_integrated(p[:, 0], p[:, 4], edges_row)
-        Ey, dEy_dv, dEy_ds = _pix_integrated(p[:, 1], p[:, 4], edges_row)
+        # both axes in one call (the same numbers as two: element-wise; half the calls' overhead at ~100 stars)
+        E, dE_dc, dE_ds = _pix_integrated(np.concatenate([p[:, 0], p[:, 1]]), np.concatenate([p[:, 4], p[:, 4]]),
+                                          edges_row)
+        Ex, Ey, dEx_du, dEy_dv, dEx_ds, dEy_ds = E[:k], E[k:], dE_dc[:k], dE_dc[k:], dE_ds[:k], dE_ds[k:]
         F_ = p[:, 2][:, None, None]
         psf = Ey[:, :, None] * Ex[:, None, :]
         m = (F_ * psf + p[:, 3][:, None, None]).reshape(k, P)

@@ -45,6 +45,19 @@ NOISE_EXCESS_TOLERANCE = 1.1
 NOISE_BOX_PX = 64
 
 
+def _median_last_axis(a: np.ndarray, keepdims: bool = False) -> np.ndarray:
+    """``np.median(a, axis=-1)`` of finite values, equal to it to the bit, by one single-``kth`` partition: for an
+    even count NumPy's median partitions at two ``kth`` at once, which took 4.1 ms on the (15, 20, 1024) float32
+    boxes of a 1.2 Mpx frame where one ``kth`` and the lower part's maximum take 0.9 ms (numpy/numpy#18298: median's
+    overhead over ``partition``)."""
+    n = a.shape[-1]
+    k = n // 2
+    part = np.partition(a, k, axis=-1)
+    hi = part[..., k]
+    med = hi if n % 2 else (part[..., :k].max(axis=-1) + hi) / a.dtype.type(2)
+    return med[..., None] if keepdims else med
+
+
 def filtered_noise_excess(filt: np.ndarray, rms: np.ndarray, white_gain: float, box_px: int = NOISE_BOX_PX):
     """How much noisier the matched-filter image is than white noise of the pixels' rms would make it, box by
     box: a (H, W) map (float32), or 1.0 where nothing exceeds the tolerance.
@@ -68,12 +81,12 @@ def filtered_noise_excess(filt: np.ndarray, rms: np.ndarray, white_gain: float, 
         return v[:, ::step, :, ::step].transpose(0, 2, 1, 3).reshape(ny, nx, -1).astype(np.float32)
 
     f = boxes(filt, st)
-    f -= np.median(f, axis=2, keepdims=True)
+    f -= _median_last_axis(f, keepdims=True)
     np.abs(f, out=f)
-    spread = 1.4826 * np.median(f, axis=2).astype(np.float64)
+    spread = 1.4826 * _median_last_axis(f).astype(np.float64)
     del f
     # the rms map is the background mesh's interpolation, smooth over a box: 16 samples a side give its median
-    expected = np.median(boxes(rms, max(st, box // 16)), axis=2).astype(np.float64) * white_gain
+    expected = _median_last_axis(boxes(rms, max(st, box // 16))).astype(np.float64) * white_gain
     ratio = np.where(expected > 0, spread / np.where(expected > 0, expected, 1.0), 1.0)
     ratio = np.where(ratio > NOISE_EXCESS_TOLERANCE, ratio, 1.0)
     if not np.any(ratio > 1.0):
@@ -173,15 +186,19 @@ def detect_stars(image: np.ndarray, *, psf_sigma_px: float = 1.0, threshold_sigm
         remake = H * W > MAP_REMAKE_MIN_PX
         if remake:
             del bkg  # before the rms map is made: one full-resolution map at a time
-        rms = mesh.rms_map()
-        if not remake:
-            mesh = None  # a small frame keeps its map: making it again costs more than holding it
     s = max(float(psf_sigma_px), 0.5)
     k = int(2 * np.ceil(3 * s) + 1)
     # in place: each full-frame temporary is spared or let go as soon as it is used (a 4096^2 float32 frame is
-    # 67 MB); OpenCV's separable filters buffer their rows, so the source may be the destination
+    # 67 MB); OpenCV's separable filters buffer their rows, so the source may be the destination. Straight after
+    # the subtraction, while its output is still in the cache: with the rms map made between the two, the blur
+    # of a 1.2 Mpx frame took 8-9 ms instead of 3.5
     filt = cv2.GaussianBlur(sub, (k, k), s, dst=sub, borderType=cv2.BORDER_REFLECT)
     del sub
+    if background is None:
+        assert mesh is not None
+        rms = mesh.rms_map()
+        if not remake:
+            mesh = None  # a small frame keeps its map: making it again costs more than holding it
     k1 = cv2.getGaussianKernel(k, s).ravel()
     # noise of the filtered image: rms * sqrt(sum k2d^2) = rms * sum k1^2 for a separable kernel, for white
     # noise; correlated noise (a JPEG's blocks, an interpolated or quantised sky) leaves more in the filter's

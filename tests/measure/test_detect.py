@@ -1,10 +1,11 @@
-"""Detection (measure/detect.py): the local maxima are those of the dilation formulation."""
+"""Detection (measure/detect.py): the local maxima are those of the dilation formulation; the boxes' median is
+NumPy's."""
 
 import cv2
 import numpy as np
 import pytest
 
-from stellarframe.measure.detect import PEAK_CHUNK, _local_maxima
+from stellarframe.measure.detect import PEAK_CHUNK, _local_maxima, _median_last_axis
 
 
 @pytest.mark.parametrize("r", [1, 2, 3])
@@ -34,3 +35,17 @@ def test_no_pixel_above_the_threshold_gives_no_peak():
     u, v = _local_maxima(f, np.zeros((20, 30), np.uint8), 2)
     assert u.size == 0 and v.size == 0
 
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("n", [1, 2, 255, 256, 1024, 1025])
+def test_median_by_one_partition_is_numpys_to_the_bit(dtype, n):
+    """The noise excess's box medians (one partition and the lower part's maximum) against ``np.median``: even and
+    odd counts, ties (values rounded to a few levels), both dtypes, with and without ``keepdims``."""
+    rng = np.random.default_rng(n)
+    a = rng.normal(size=(7, 5, n)).astype(dtype)
+    a[0] = np.round(a[0] * 2)  # ties
+    ref = np.median(a, axis=-1)
+    got = _median_last_axis(a)
+    assert got.dtype == ref.dtype and np.array_equal(got, ref)
+    assert np.array_equal(_median_last_axis(a, keepdims=True), np.median(a, axis=-1, keepdims=True))
