@@ -97,9 +97,12 @@ def plate_jacobian(R, dirs, f_px, k1, k2, rotvec, f0_px, fit_k1, fit_k2) -> np.n
 #: least squares, a misidentified star's (tens of sigmas) only as its square root
 ROBUST_SCALE = 3.0
 #: a pass has converged when no parameter steps by more than this fraction of its own precision 1 / sqrt(A_kk):
-#: the robust pass only has to reach the least-squares basin, the least-squares pass goes on to 1e-6
-STEP_TOL_SIGMA_ROBUST = 1e-2
-STEP_TOL_SIGMA = 1e-6
+#: the robust pass only has to reach the least-squares basin (the least-squares pass that follows it fits the same
+#: stars from there), the least-squares pass goes on to 1e-3 of a sigma, where Gauss-Newton's next step is ~1e-6
+#: (1e-2 and 1e-6 cost 17-28 Jacobians a real image's solution, these 13-20; the 13 real photographs' solutions moved by
+#: < 2e-7 of their sigmas, their sigmas by < 1e-10)
+STEP_TOL_SIGMA_ROBUST = 1e-1
+STEP_TOL_SIGMA = 1e-3
 #: iterations per pass at most (a plate solution from lost-in-space converges in 3-8)
 MAX_ITERATIONS = 100
 
