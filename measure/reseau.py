@@ -325,13 +325,22 @@ def _fit_node(img, uu, vv, arm, half, background, min_depth_snr) -> CrossFit:
 def measure_cross_near(img: np.ndarray, u0: float, v0: float, arm_px: float, half_px: float, *, search_px: int = 3,
                        threshold: float = 0.15, min_depth_snr: float = 8.0) -> CrossFit:
     """One cross near its predicted position (u0, v0) of ``img`` (a window of the scan): the correlation
-    maximum with the cross template within ``search_px``, checked to be a cross (four dark arms), then
+    maximum of the cross's lines with the scan's black top-hat (its thin dark features) within ``search_px``,
+    checked to be a cross (four dark arms), then
     fitted as :func:`measure_reseau` fits every node (plane, else the closing background). A cross not
     found or not significant comes back with ``ok`` False."""
     img = np.asarray(img, dtype=np.float32)
     tpl = _template(arm_px, half_px)
     off = tpl.shape[0] // 2
-    ncc = cv2_match(img, tpl)
+    # the search correlates the cross's lines with the scan's thin dark features alone, its black top-hat (the
+    # grey closing minus the scan): on the scan itself a broad dark band of ground across one arm (a field's edge)
+    # drew the correlation's peak along that arm to the band (7.5 px off, 1 of 1,200 crosses over the mission's
+    # textured ground, then fitted there as a cross); the top-hat keeps only features narrower than the closing
+    import cv2
+
+    k_close = 2 * int(math.ceil(2 * half_px)) + 1
+    lines = cv2.morphologyEx(img, cv2.MORPH_CLOSE, np.ones((k_close, k_close), np.uint8)) - img
+    ncc = cv2_match(lines, (1.0 - tpl).astype(np.float32))
     r0, c0 = int(round(v0)) - off - search_px, int(round(u0)) - off - search_px
     win = ncc[max(r0, 0):r0 + 2 * search_px + 1, max(c0, 0):c0 + 2 * search_px + 1]
     if win.size == 0 or float(win.max()) < threshold:

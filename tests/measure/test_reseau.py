@@ -124,3 +124,42 @@ def test_reseau_command_and_its_refusals(frames, tmp_path, capsys):
         assert main(["reseau", *args, "--out", str(tmp_path / "bad")]) == 2
         assert words in capsys.readouterr().err
         assert not (tmp_path / "bad").exists()
+
+
+#: draws of the banded cross
+BAND_DRAWS = 20
+#: px: a measured cross further than this from its truth is a gross error (the band's edge is 4 px off the centre)
+GROSS_PX = 1.0
+#: px: the fit near the band (a plane under the cross cannot follow the band: its centre moves a few hundredths)
+BAND_FIT_PX = 0.2
+
+
+def test_cross_search_is_not_drawn_along_an_arm_by_a_dark_band():
+    """A broad dark band of ground across one arm, 4-12 px below the centre (a field's edge; found as a 7.5 px
+    error, fitted and accepted, on 1 of 1,200 crosses rendered over the mission's textured ground): the scan's
+    own correlation with the cross template peaks on the band in most draws, which shows the case is one that
+    catches the old search; the search on the scan's thin dark features (its black top-hat) finds the cross, or
+    says it has none, and never returns the band as a cross."""
+    import math
+
+    from stellarframe.measure.reseau import _template, cross_model, cv2_match, measure_cross_near
+
+    arm, half, n, c0, search = 20.0, 0.6, 61, 30, 6
+    V, U = np.mgrid[0:n, 0:n].astype(float)
+    rng = np.random.default_rng(5)
+    fooled = found = 0
+    tpl = _template(arm, half)
+    off = tpl.shape[0] // 2
+    for _ in range(BAND_DRAWS):
+        uc, vc = c0 + rng.uniform(-0.5, 0.5), c0 + rng.uniform(-0.5, 0.5)
+        ground = 1.0 - 0.5 * ((V > vc + 4) & (V < vc + 12))
+        img = (ground * (1.0 - 0.6 * cross_model(uc, vc, arm, half, U, V))
+               + 0.02 * rng.standard_normal((n, n))).astype(np.float32)
+        ncc = cv2_match(img, tpl)[c0 - off - search:c0 - off + search + 1, c0 - off - search:c0 - off + search + 1]
+        fooled += abs(c0 - search + int(np.unravel_index(np.argmax(ncc), ncc.shape)[0]) - vc) > GROSS_PX
+        f = measure_cross_near(img, c0, c0, arm, half, search_px=search)
+        if f.ok:
+            assert math.hypot(f.u_px - uc, f.v_px - vc) < BAND_FIT_PX
+            found += 1
+    assert fooled >= BAND_DRAWS // 2
+    assert found >= BAND_DRAWS - 2
