@@ -56,7 +56,7 @@ def main(argv=None):
         image = read_image(d / r["file"], keep_integer=True)
         t_read = (time.perf_counter() - t0) * 1e3
         img = image.data.astype(np.float32)
-        times_t, times_s = [], []
+        times_t, times_s, stages = [], [], []
         for _ in range(repeats):
             t0 = time.perf_counter()
             ex = tetra3rs.extract_centroids(img)
@@ -65,6 +65,7 @@ def main(argv=None):
             t0 = time.perf_counter()
             rec, _ = solve_image(d / r["file"], float(r["fov_h_deg"]), db=db, catalogue=cat, image=image)
             times_s.append((time.perf_counter() - t0) * 1e3)
+            stages.append(rec["time_s"])
         t_t, t_s = statistics.median(times_t), statistics.median(times_s)
         sep_t = float(np.degrees(erfa.seps(np.radians(res.ra_deg), np.radians(res.dec_deg), *ref)) * 3600) if res else np.inf
         sep_s = float(np.degrees(erfa.seps(np.radians(rec["ra_deg"]), np.radians(rec["dec_deg"]), *ref)) * 3600)
@@ -74,9 +75,13 @@ def main(argv=None):
         out.append({"file": r["file"], "decode_ms": t_read, "tetra3rs_sep_arcsec": sep_t, "tetra3rs_ms": t_t,
                     "stellarframe_sep_arcsec": sep_s, "stellarframe_sigma_arcsec": rec["sigma_arcsec"]["boresight"],
                     "stars": rec["n_stars"], "stellarframe_ms": t_s,
-                    "stellarframe_stage_ms": {k: v * 1e3 for k, v in rec["time_s"].items()}})
+                    # each stage's median over the repeats (one repeat's stages are as noisy as its total)
+                    "stellarframe_stage_ms": {k: statistics.median(st[k] for st in stages) * 1e3 for k in stages[0]}})
         print(f"{r['file']:26s} {t_read:9.1f} | {sep_t:11.1f}\" {t_t:7.1f} | {sep_s:15.1f}\" "
               f"{rec['sigma_arcsec']['boresight']:5.1f}\" {rec['n_stars']:5d} {t_s:7.1f}")
+    names = list(out[0]["stellarframe_stage_ms"])
+    print("stellarframe stages, median over the images (ms): " + ", ".join(
+        f"{k} {statistics.median(o['stellarframe_stage_ms'][k] for o in out):.1f}" for k in names))
     print(f"within 30\": tetra3rs {ok_t}/{len(rows)}, stellarframe {ok_s}/{len(rows)}; "
           f"median time tetra3rs {statistics.median(tt):.1f} ms, "
           f"stellarframe {statistics.median(ts):.1f} ms per image, ratio {statistics.median(ts) / statistics.median(tt):.1f}x "

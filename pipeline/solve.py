@@ -77,6 +77,7 @@ def solve_image(path, fov_deg: float, *, epoch_utc: str = "2020-01-01T00:00:00",
     H, W = img.data.shape
     det = detect_stars(img.data, psf_sigma_px=psf_sigma_px, threshold_sigma=threshold_sigma,
                        saturation_adu=img.saturation_adu)
+    t_detect = time.perf_counter() - t0 - t_read
     cen = measure_centroids(img.data, det.u_px, det.v_px, rms=det.rms, background=det.background,
                             psf_sigma_px=psf_sigma_px, saturation_adu=img.saturation_adu)
     starlike = cen.ok & (cen.sigma_psf_px > 0.3) & (cen.sigma_psf_px < 4.0) & ((det.flags & FLAG_EDGE) == 0)
@@ -171,7 +172,8 @@ def solve_image(path, fov_deg: float, *, epoch_utc: str = "2020-01-01T00:00:00",
         "residual_rms_px": float(np.sqrt(np.mean(sol.residuals_px**2))),
         "lost_in_space": {"source": lis_source, "matches": int(len(lis.hip)), "solver_time_ms": lis.time_ms,
                           "rmse_arcsec": lis.rmse_arcsec},
-        "time_s": {"read": t_read, "measure": t_measure, "lost_in_space": t_lis,
+        "time_s": {"read": t_read, "detect": t_detect, "centroids": t_measure - t_detect, "measure": t_measure,
+                   "lost_in_space": t_lis,
                    "identify_and_plate": t_total - t_read - t_measure - t_lis, "total": t_total},
         "R_cam_from_icrs": R, "epoch_utc": epoch_utc,
         "conventions": "boresight = direction of the image centre (ICRS, catalogue frame at epoch_utc); "
