@@ -332,15 +332,7 @@ def measure_cross_near(img: np.ndarray, u0: float, v0: float, arm_px: float, hal
     img = np.asarray(img, dtype=np.float32)
     tpl = _template(arm_px, half_px)
     off = tpl.shape[0] // 2
-    # the search correlates the cross's lines with the scan's thin dark features alone, its black top-hat (the
-    # grey closing minus the scan): on the scan itself a broad dark band of ground across one arm (a field's edge)
-    # drew the correlation's peak along that arm to the band (7.5 px off, 1 of 1,200 crosses over the mission's
-    # textured ground, then fitted there as a cross); the top-hat keeps only features narrower than the closing
-    import cv2
-
-    k_close = 2 * int(math.ceil(2 * half_px)) + 1
-    lines = cv2.morphologyEx(img, cv2.MORPH_CLOSE, np.ones((k_close, k_close), np.uint8)) - img
-    ncc = cv2_match(lines, (1.0 - tpl).astype(np.float32))
+    ncc = line_correlation(img, tpl, half_px)
     r0, c0 = int(round(v0)) - off - search_px, int(round(u0)) - off - search_px
     win = ncc[max(r0, 0):r0 + 2 * search_px + 1, max(c0, 0):c0 + 2 * search_px + 1]
     if win.size == 0 or float(win.max()) < threshold:
@@ -379,6 +371,9 @@ def measure_reseau(image: np.ndarray, rows: int, cols: int, pitch_px: float, *, 
     arm = arm_px if arm_px is not None else 0.125 * pitch_px
     half = 0.5 * (line_px if line_px is not None else max(1.0, 0.015 * pitch_px))
     tpl = _template(arm, half)
+    # the scan's own correlation, not line_correlation's top-hat: on the KH-9 scan the top-hat (its closing sized
+    # by the nominal line) found 101 nodes against 107, 30 of the 32 an outside filter found against 31, and lost
+    # crosses that lie on the lattice to 0.1-0.2 px; the thresholds here are the scan correlation's
     ncc = cv2_match(img, tpl)
     off = tpl.shape[0] // 2
     # non-maximum suppression at half a pitch
@@ -509,6 +504,20 @@ def measure_reseau(image: np.ndarray, rows: int, cols: int, pitch_px: float, *, 
         "median_sigma_px": float(np.nanmedian(sig[ok])) if ok.any() else math.nan,
     }
     return ReseauResult(rows_all, cols_all, u, v, sig, flag, A_abs, summary)
+
+
+def line_correlation(img: np.ndarray, tpl: np.ndarray, half_px: float) -> np.ndarray:
+    """Normalised cross-correlation map (valid region) of a cross's lines (``1 - tpl``, the template's dark
+    lines) with the scan's thin dark features alone: its black top-hat, the grey closing (a square a little wider
+    than the lines) minus the scan. On the scan itself a broad dark band of ground across one arm (a field's
+    edge) drew the correlation's peak along that arm to the band (7.5 px off on 1 of 1,200 crosses rendered over
+    the mission's textured ground, then fitted there as a cross); the top-hat keeps only features narrower than
+    the closing."""
+    import cv2
+
+    k_close = 2 * int(math.ceil(2 * half_px)) + 1
+    lines = cv2.morphologyEx(img, cv2.MORPH_CLOSE, np.ones((k_close, k_close), np.uint8)) - img
+    return cv2_match(lines, (1.0 - tpl).astype(np.float32))
 
 
 def cv2_match(img: np.ndarray, tpl: np.ndarray) -> np.ndarray:
