@@ -304,13 +304,22 @@ def _grow(cands: np.ndarray, start: int, pitch: float, rot: float, max_nodes: in
     return A, inl
 
 
-def _ground_under_lines(img: np.ndarray, half: float) -> np.ndarray:
-    """The ground under the lines: a grey closing removes the dark lines; a light blur averages the grain
-    the closing picked up (a closing is a max-then-min filter: it takes the bright noise)."""
+def _grey_closing(img: np.ndarray, half: float) -> np.ndarray:
+    """The scan's grey closing by a square a little wider than the lines (half-width ``half`` px): the dark lines
+    removed, the ground kept."""
     import cv2
 
     k_close = 2 * int(math.ceil(2 * half)) + 1
-    return cv2.GaussianBlur(cv2.morphologyEx(img, cv2.MORPH_CLOSE, np.ones((k_close, k_close), np.uint8)), (0, 0), 1.0)
+    return cv2.morphologyEx(img, cv2.MORPH_CLOSE, np.ones((k_close, k_close), np.uint8))
+
+
+def _ground_under_lines(img: np.ndarray, half: float, closed: np.ndarray | None = None) -> np.ndarray:
+    """The ground under the lines: a grey closing removes the dark lines; a light blur averages the grain
+    the closing picked up (a closing is a max-then-min filter: it takes the bright noise). ``closed``: the
+    closing (:func:`_grey_closing`), when the caller has it."""
+    import cv2
+
+    return cv2.GaussianBlur(_grey_closing(img, half) if closed is None else closed, (0, 0), 1.0)
 
 
 def _fit_node(img, uu, vv, arm, half, background, min_depth_snr) -> CrossFit:
@@ -332,7 +341,8 @@ def measure_cross_near(img: np.ndarray, u0: float, v0: float, arm_px: float, hal
     img = np.asarray(img, dtype=np.float32)
     tpl = _template(arm_px, half_px)
     off = tpl.shape[0] // 2
-    ncc = line_correlation(img, tpl, half_px)
+    closed = _grey_closing(img, half_px)  # once, for the search and for the fit's ground
+    ncc = line_correlation(img, tpl, half_px, closed)
     r0, c0 = int(round(v0)) - off - search_px, int(round(u0)) - off - search_px
     win = ncc[max(r0, 0):r0 + 2 * search_px + 1, max(c0, 0):c0 + 2 * search_px + 1]
     if win.size == 0 or float(win.max()) < threshold:
@@ -341,7 +351,7 @@ def measure_cross_near(img: np.ndarray, u0: float, v0: float, arm_px: float, hal
     uu, vv = float(max(c0, 0) + wc + off), float(max(r0, 0) + wr + off)
     if not _four_arms(img, uu, vv, arm_px, half_px, k_sigma=2.0, need=3):
         return _NO_FIT
-    res = _fit_node(img, uu, vv, arm_px, half_px, _ground_under_lines(img, half_px), min_depth_snr)
+    res = _fit_node(img, uu, vv, arm_px, half_px, _ground_under_lines(img, half_px, closed), min_depth_snr)
     return res if res.depth_snr >= min_depth_snr else dataclasses.replace(res, ok=False)
 
 
@@ -506,17 +516,14 @@ def measure_reseau(image: np.ndarray, rows: int, cols: int, pitch_px: float, *, 
     return ReseauResult(rows_all, cols_all, u, v, sig, flag, A_abs, summary)
 
 
-def line_correlation(img: np.ndarray, tpl: np.ndarray, half_px: float) -> np.ndarray:
+def line_correlation(img: np.ndarray, tpl: np.ndarray, half_px: float, closed: np.ndarray | None = None) -> np.ndarray:
     """Normalised cross-correlation map (valid region) of a cross's lines (``1 - tpl``, the template's dark
     lines) with the scan's thin dark features alone: its black top-hat, the grey closing (a square a little wider
     than the lines) minus the scan. On the scan itself a broad dark band of ground across one arm (a field's
     edge) drew the correlation's peak along that arm to the band (7.5 px off on 1 of 1,200 crosses rendered over
     the mission's textured ground, then fitted there as a cross); the top-hat keeps only features narrower than
-    the closing."""
-    import cv2
-
-    k_close = 2 * int(math.ceil(2 * half_px)) + 1
-    lines = cv2.morphologyEx(img, cv2.MORPH_CLOSE, np.ones((k_close, k_close), np.uint8)) - img
+    the closing. ``closed``: the closing (:func:`_grey_closing`), when the caller has it."""
+    lines = (_grey_closing(img, half_px) if closed is None else closed) - img
     return cv2_match(lines, (1.0 - tpl).astype(np.float32))
 
 
