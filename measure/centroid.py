@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stellarframe.scenes.gaussian_psf import pixel_integrated_gaussian
+from .gauss_fit_kernel import fit_gaussian_windows
 
 __all__ = ["Centroids", "measure_centroids", "extract_windows", "fit_windows_lm", "photon_weights", "moment_centre"]
 
@@ -67,14 +67,6 @@ def extract_windows(image: np.ndarray, u0, v0, half: int, fill=np.nan) -> np.nda
     if bad.any():
         win = np.where(bad, fill, win)
     return win.reshape(len(u0), size, size)
-
-
-def _pix_integrated(centre, sigma, edges_lo):
-    """1-D pixel-integrated Gaussian and its derivatives wrt centre and sigma.
-
-    centre, sigma: (N,); edges_lo: (S,) or (N, S) lower edges of adjacent pixels. Returns E, dE/dc, dE/ds (N, S).
-    """
-    return pixel_integrated_gaussian(centre[:, None], sigma[:, None], edges_lo, derivatives=True, adjacent=True)
 
 
 def moment_centre(win, bkg_win, half):
@@ -280,7 +272,14 @@ def fit_windows_lm(data, wts_b, p, model_and_jac, clip, npar: int, gain, max_ite
         done = (better & (moved < tol)) | (lam[a] >= 1e8) | failed[a]
         active = a[~done]
     JW = J * w[:, None, :]
-    A = JW @ np.transpose(J, (0, 2, 1))
+    cov, good = _covariance(JW @ np.transpose(J, (0, 2, 1)), failed)
+    return p, cov, good
+
+
+def _covariance(A, failed):
+    """The inverse normal matrices (N, k, k) of a fit's solutions and where they are defined (N,): finite, positive
+    definite, condition number below 1e14 and the fit not ``failed``."""
+    n, npar = A.shape[0], A.shape[1]
     cov = np.full((n, npar, npar), np.nan)
     # the condition number of the symmetric normal matrix from its eigenvalues (its singular values): half the
     # time of np.linalg.cond's SVD; a rounding-negative smallest eigenvalue is a singular matrix
@@ -290,7 +289,7 @@ def fit_windows_lm(data, wts_b, p, model_and_jac, clip, npar: int, gain, max_ite
     good = finite & (eig[:, 0] > 0) & (eig[:, -1] < 1e14 * np.where(eig[:, 0] > 0, eig[:, 0], np.inf)) & ~failed
     if good.any():
         cov[good] = np.linalg.inv(A[good])
-    return p, cov, good
+    return cov, good
 
 
 def _gauss_fit(win, var_b, valid, u0, v0, half, s0, bkg0, gain, max_iter, fit_sigma=True):
@@ -301,7 +300,6 @@ def _gauss_fit(win, var_b, valid, u0, v0, half, s0, bkg0, gain, max_iter, fit_si
     npar = 5 if fit_sigma else 4
     size = 2 * half + 1
     P = size * size
-    edges_row = np.arange(-half, half + 1, dtype=float) - 0.5
     data = np.where(valid, win, 0.0).reshape(n, P)
     # start: moments for the centre, the window sum for the flux
     hm = min(half, int(np.ceil(2 * s0)))
@@ -310,29 +308,10 @@ def _gauss_fit(win, var_b, valid, u0, v0, half, s0, bkg0, gain, max_iter, fit_si
     p = np.stack([np.clip(du, -1, 1), np.clip(dv, -1, 1), np.maximum(F, 1e-3), bkg0, np.full(n, s0)], 1)
     wts_b = np.where(valid & np.isfinite(var_b), 1.0 / np.where(var_b > 0, var_b, np.inf), 0.0).reshape(n, P)
 
-    def model_and_jac(p):
-        k = len(p)
-        # both axes in one call (the same numbers as two: element-wise; half the calls' overhead at ~100 stars)
-        E, dE_dc, dE_ds = _pix_integrated(np.concatenate([p[:, 0], p[:, 1]]), np.concatenate([p[:, 4], p[:, 4]]),
-                                          edges_row)
-        Ex, Ey, dEx_du, dEy_dv, dEx_ds, dEy_ds = E[:k], E[k:], dE_dc[:k], dE_dc[k:], dE_ds[:k], dE_ds[k:]
-        F_ = p[:, 2][:, None, None]
-        psf = Ey[:, :, None] * Ex[:, None, :]
-        m = (F_ * psf + p[:, 3][:, None, None]).reshape(k, P)
-        J = np.empty((k, npar, P))
-        J[:, 0] = (F_ * Ey[:, :, None] * dEx_du[:, None, :]).reshape(k, P)
-        J[:, 1] = (F_ * dEy_dv[:, :, None] * Ex[:, None, :]).reshape(k, P)
-        J[:, 2] = psf.reshape(k, P)
-        J[:, 3] = 1.0
-        if npar == 5:
-            J[:, 4] = (F_ * (dEy_ds[:, :, None] * Ex[:, None, :] + Ey[:, :, None] * dEx_ds[:, None, :])).reshape(k, P)
-        return m, J
-
-    def clip(pn):
-        pn[:, 4] = np.clip(pn[:, 4], 0.25, 3 * half)
-        pn[:, 0:2] = np.clip(pn[:, 0:2], -half, half)
-
-    p, cov, good = fit_windows_lm(data, wts_b, p, model_and_jac, clip, npar, gain, max_iter)
+    # compiled, one star at a time (measure/gauss_fit_kernel.py): fit_windows_lm's algorithm with this model
+    p, A, failed = fit_gaussian_windows(data, wts_b, p, half, npar, gain, max_iter, CENTRE_STEP_TOL_SIGMA,
+                                        CENTRE_STEP_TOL_PX)
+    cov, good = _covariance(A, failed)
     ok = good & (p[:, 2] > 0) & (np.abs(p[:, 0]) < half - 0.5) & (np.abs(p[:, 1]) < half - 0.5)
     flux = p[:, 2]
     snr = flux / np.sqrt(np.where(np.isfinite(cov[:, 2, 2]) & (cov[:, 2, 2] > 0), cov[:, 2, 2], np.inf))

@@ -6,8 +6,10 @@ A Gaussian star of centre ``c`` and width ``s`` (px) puts the fraction
 
 of its flux into the pixel whose lower edge is ``e_i`` (pixel centres at integers, so e_i = i - 1/2,
 docs/conventions.md "Frames, units, pixels"); a 2-D star is the product of the two axes. The analytic
-renderer's truth (render/psf.py), the centroid fit (measure/centroid.py) and the Cramer-Rao bound
-(measure/crlb.py) all evaluate this one function, so the fit's model is the renderer's to the bit.
+renderer's truth (render/psf.py) and the Cramer-Rao bound (measure/crlb.py) evaluate this one function. The
+compiled Gaussian centroid fit (measure/gauss_fit_kernel.py) evaluates the same formula per pixel in machine
+code, with C's erf for SciPy's: the two agree to rounding (tests/measure/test_gauss_fit_kernel.py fits the same
+windows with both).
 """
 
 from __future__ import annotations

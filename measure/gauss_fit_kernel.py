@@ -1,0 +1,237 @@
+"""The pixel-integrated Gaussian centroid fit, compiled: one star at a time, in machine code.
+
+The fit is :func:`~.centroid.fit_windows_lm`'s Levenberg-Marquardt with :mod:`~stellarframe.scenes.gaussian_psf`'s
+model (parameters u, v offsets, flux F, background B, width sigma; docs/star-path.md "Centroids"), step for step:
+the same start, damping, acceptance, clip and stopping rule, so the two reach the same minimum
+(tests/measure/test_gauss_fit_kernel.py compares them star by star). Written by hand, compiled by Numba, because no
+library fits a batch of small windows quickly: the batched NumPy form spends its time in ~30 array operations an
+iteration over 60-700 stars' 11 x 11 windows (a real photograph's centroids took 12-30 ms of a 30-90 ms solution,
+docs/star-path.md "Solve speed"), while the arithmetic of one star's iteration is ~10^4 flops, a few microseconds.
+
+Per pixel the model and its Jacobian are formed on the fly from the two axes' 1-D fractions (each edge's erf and
+exp evaluated once, as ``pixel_integrated_gaussian(..., adjacent=True)`` does), so nothing of size (N, 5, P) is
+stored; a rejected trial step costs only the model, not its Jacobian.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+__all__ = ["fit_gaussian_windows"]
+
+_SQRT2 = math.sqrt(2.0)
+_INV_SQRT2PI = 1.0 / math.sqrt(2.0 * math.pi)
+#: the damping a fit starts with, and its factors on an accepted / rejected step (fit_windows_lm's)
+_LAM0, _LAM_DOWN, _LAM_UP, _LAM_MAX = 1e-3, 0.3, 10.0, 1e8
+
+
+@numba.njit(cache=True)
+def _axis(c, s, half, E, dE_dc, dE_ds):
+    """One axis's pixel fractions of a Gaussian (centre ``c``, width ``s``, px) over the pixels -half..half and
+    their derivatives, into E, dE_dc, dE_ds (2 half + 1,): scenes/gaussian_psf.py's formula, edges at i - 1/2."""
+    s2 = _SQRT2 * s
+    e = -half - 0.5
+    erf0 = math.erf((e - c) / s2)
+    t0 = (e - c) / s
+    p0 = _INV_SQRT2PI * math.exp(-0.5 * t0 * t0)
+    for i in range(2 * half + 1):
+        e = i - half + 0.5
+        erf1 = math.erf((e - c) / s2)
+        t1 = (e - c) / s
+        p1 = _INV_SQRT2PI * math.exp(-0.5 * t1 * t1)
+        E[i] = 0.5 * erf1 - 0.5 * erf0
+        dE_dc[i] = -(p1 - p0) / s
+        dE_ds[i] = -(t1 * p1 - t0 * p0) / s
+        erf0, t0, p0 = erf1, t1, p1
+
+
+@numba.njit(cache=True)
+def _chi2(p, data, wb, gain, half, Ex, Ey, dEx, dEy, dsx, dsy):
+    """The weighted sum of squares at ``p`` (the axes' fractions are left in the work arrays). The weights are
+    centroid.photon_weights': the background's ``wb`` plus the photon noise of the model above the fitted sky."""
+    _axis(p[0], p[4], half, Ex, dEx, dsx)
+    _axis(p[1], p[4], half, Ey, dEy, dsy)
+    size = 2 * half + 1
+    c2 = 0.0
+    for r in range(size):
+        for q in range(size):
+            k = r * size + q
+            if wb[k] <= 0.0:
+                continue
+            m = p[2] * Ey[r] * Ex[q] + p[3]
+            w = wb[k]
+            if gain > 0.0:
+                w = 1.0 / (1.0 / wb[k] + max(m - p[3], 0.0) / gain)
+            d = data[k] - m
+            c2 += w * d * d
+    return c2
+
+
+@numba.njit(cache=True)
+def _normal(p, data, wb, gain, half, npar, Ex, Ey, dEx, dEy, dsx, dsy, A, g):
+    """Normal matrix ``J W J^T`` (npar, npar) and gradient ``J W (d - m)`` (npar,) at ``p``, from the axes'
+    fractions that :func:`_chi2` left for this ``p``."""
+    size = 2 * half + 1
+    A[:, :] = 0.0
+    g[:] = 0.0
+    F = p[2]
+    for r in range(size):
+        for q in range(size):
+            k = r * size + q
+            if wb[k] <= 0.0:
+                continue
+            psf = Ey[r] * Ex[q]
+            m = F * psf + p[3]
+            w = wb[k]
+            if gain > 0.0:
+                w = 1.0 / (1.0 / wb[k] + max(m - p[3], 0.0) / gain)
+            j0 = F * Ey[r] * dEx[q]
+            j1 = F * dEy[r] * Ex[q]
+            j4 = F * (dsy[r] * Ex[q] + Ey[r] * dsx[q])
+            res = w * (data[k] - m)
+            # the lower triangle written out, so that the row's derivatives stay in registers
+            g[0] += res * j0
+            g[1] += res * j1
+            g[2] += res * psf
+            g[3] += res
+            A[0, 0] += w * j0 * j0
+            A[1, 0] += w * j1 * j0
+            A[1, 1] += w * j1 * j1
+            A[2, 0] += w * psf * j0
+            A[2, 1] += w * psf * j1
+            A[2, 2] += w * psf * psf
+            A[3, 0] += w * j0
+            A[3, 1] += w * j1
+            A[3, 2] += w * psf
+            A[3, 3] += w
+            if npar == 5:
+                g[4] += res * j4
+                A[4, 0] += w * j4 * j0
+                A[4, 1] += w * j4 * j1
+                A[4, 2] += w * j4 * psf
+                A[4, 3] += w * j4
+                A[4, 4] += w * j4 * j4
+    for a in range(npar):
+        for b in range(a):
+            A[b, a] = A[a, b]
+
+
+@numba.njit(cache=True)
+def _solve_small(M, b, x):
+    """x = M^-1 b for a small dense M (n, n) by Gaussian elimination with partial pivoting (LAPACK gesv's
+    algorithm); False where a pivot is exactly zero (a singular matrix, as gesv reports it). M and b are
+    overwritten."""
+    n = b.size
+    for col in range(n):
+        piv = col
+        for r in range(col + 1, n):
+            if abs(M[r, col]) > abs(M[piv, col]):
+                piv = r
+        if M[piv, col] == 0.0:
+            return False
+        if piv != col:
+            for c in range(n):
+                M[col, c], M[piv, c] = M[piv, c], M[col, c]
+            b[col], b[piv] = b[piv], b[col]
+        for r in range(col + 1, n):
+            f = M[r, col] / M[col, col]
+            for c in range(col, n):
+                M[r, c] -= f * M[col, c]
+            b[r] -= f * b[col]
+    for r in range(n - 1, -1, -1):
+        acc = b[r]
+        for c in range(r + 1, n):
+            acc -= M[r, c] * x[c]
+        x[r] = acc / M[r, r]
+    return True
+
+
+@numba.njit(cache=True)
+def _fit_one(p, data, wb, gain, half, npar, max_iter, centre_tol_sigma, centre_tol_px, A, work, small, pn):
+    """One star's fit from ``p`` (5,), in place; its normal matrix at the solution left in ``A`` (npar, npar).
+    ``work`` (6, 2 half + 1), ``small`` (npar + 4, npar) and ``pn`` (5,) are scratch. Returns False where a step's
+    system was singular (fit_windows_lm's ``failed``; the fit stays at its last accepted point)."""
+    Ex, Ey, dEx, dEy, dsx, dsy = work[0], work[1], work[2], work[3], work[4], work[5]
+    M = small[:npar]
+    g, rhs, step, diag = small[npar], small[npar + 1], small[npar + 2], small[npar + 3]
+    lam = _LAM0
+    c2 = _chi2(p, data, wb, gain, half, Ex, Ey, dEx, dEy, dsx, dsy)
+    _normal(p, data, wb, gain, half, npar, Ex, Ey, dEx, dEy, dsx, dsy, A, g)
+    for _ in range(max_iter):
+        for a in range(npar):
+            diag[a] = max(A[a, a], 1e-30)
+            for b in range(npar):
+                M[a, b] = A[a, b]
+            M[a, a] += lam * diag[a]
+            rhs[a] = g[a]
+        if not _solve_small(M, rhs, step):
+            return False
+        pn[:] = p
+        for a in range(npar):
+            pn[a] += step[a]
+        pn[4] = min(max(pn[4], 0.25), 3.0 * half)
+        pn[0] = min(max(pn[0], -half), half)
+        pn[1] = min(max(pn[1], -half), half)
+        c2n = _chi2(pn, data, wb, gain, half, Ex, Ey, dEx, dEy, dsx, dsy)
+        better = c2n <= c2
+        if better:
+            p[:] = pn
+            c2 = c2n
+            _normal(p, data, wb, gain, half, npar, Ex, Ey, dEx, dEy, dsx, dsy, A, g)
+            lam *= _LAM_DOWN
+        else:
+            lam *= _LAM_UP
+        moved = max(abs(step[0]), abs(step[1]))
+        tol = max(centre_tol_px, centre_tol_sigma / math.sqrt(max(diag[0], diag[1])))
+        if (better and moved < tol) or lam >= _LAM_MAX:
+            break
+    return True
+
+
+@numba.njit(cache=True)
+def _fit_all(p, data, wb, gain, half, npar, max_iter, centre_tol_sigma, centre_tol_px, A, ok):
+    work = np.empty((6, 2 * half + 1))
+    small = np.empty((npar + 4, npar))
+    pn = np.empty(5)
+    for i in range(p.shape[0]):
+        ok[i] = _fit_one(p[i], data[i], wb[i], gain, half, npar, max_iter, centre_tol_sigma, centre_tol_px, A[i],
+                         work, small, pn)
+
+
+def fit_gaussian_windows(data, wts_b, p, half: int, npar: int, gain, max_iter: int, centre_tol_sigma: float,
+                         centre_tol_px: float):
+    """Fit every window's pixel-integrated Gaussian.
+
+    Parameters
+    ----------
+    data, wts_b : ndarray (N, (2 half + 1)^2)
+        Window pixels (row-major, rows along v) and the background's inverse variance (0: pixel not used), ADU.
+    p : ndarray (N, 5)
+        Start (u offset px, v offset px, flux ADU, background ADU, sigma px); updated in place. With ``npar`` 4
+        the width stays at its start.
+    half : int
+        Window half-size, px.
+    npar : {4, 5}
+        Parameters fitted (the first ``npar`` columns).
+    gain : float or None
+        e-/ADU for the photon-noise weights (None: the background's noise only).
+    max_iter : int
+        Iterations per star at most.
+    centre_tol_sigma, centre_tol_px : float
+        The stopping rule: the centre's step below this fraction of its precision, or below this many pixels.
+
+    Returns
+    -------
+    p (N, 5), A (N, npar, npar), failed (N,)
+        The solution, the normal matrix ``J^T W J`` there and where a step's system was singular.
+    """
+    n = len(p)
+    A = np.zeros((n, npar, npar))
+    ok = np.ones(n, np.bool_)
+    _fit_all(p, np.ascontiguousarray(data, np.float64), np.ascontiguousarray(wts_b, np.float64),
+             float(gain) if gain else 0.0, int(half), int(npar), int(max_iter), float(centre_tol_sigma),
+             float(centre_tol_px), A, ok)
+    return p, A, ~ok
