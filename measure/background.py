@@ -12,6 +12,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from .clipped_histogram import histogram_clipped_stats
+
 __all__ = ["background_maps", "background_mesh", "BackgroundMesh"]
 
 
@@ -102,70 +104,14 @@ _MAX_BINS_PER_SAMPLE = 4
 
 
 def _histogram_stats(values: np.ndarray, rounds: int, k: float, truncation_correction: bool):
-    """:func:`_clipped_stats` for whole counts from per-row histograms, or None where they would be too large.
-
-    The same statistics on the same sorted rows, without sorting: a row's i-th smallest value is the bin where
-    its cumulative count passes i, and the sum of its i smallest values is the bins' cumulative sum below that
-    bin plus the rest of it, so every index-range quantity of the sorted form is two look-ups. One
-    ``np.bincount`` over all rows replaces the sort and the ``(rows, samples)`` comparisons of each clipping
-    round (an 8-bit 1280 x 960 frame: 80 ms to 5 ms). Hand-written: no library clips by histogram.
-    """
+    """:func:`_clipped_stats` for whole counts from per-row histograms (measure/clipped_histogram.py: the same
+    statistics on the same sorted rows, without sorting), or None where the histograms would be too large."""
     m, n = values.shape
     lo_v = float(values.min())
     span = int(values.max() - lo_v) + 1
     if m * (span + 1) > _MAX_BINS_PER_SAMPLE * m * n + 65536:
         return None
-    rows = np.arange(m)
-    if np.issubdtype(values.dtype, np.integer):  # an 8- or 16-bit frame's counts: one pass, no float64 copy
-        t = values.astype(np.int64)
-        t -= int(lo_v)
-    else:
-        t = (np.asarray(values, np.float64) - lo_v).astype(np.int64)
-    # each row's bins after the previous row's, added in place (a second (m, n) int64 array cost a 1.2 Mpx frame 1 ms)
-    t += (rows * span)[:, None]
-    h = np.bincount(t.ravel(), minlength=m * span).reshape(m, span)
-    bins = np.arange(span, dtype=np.float64)
-    zero = np.zeros((m, 1))
-    cnt_below = np.concatenate([zero, np.cumsum(h, axis=1, dtype=np.float64)], 1)     # C[v] = #{t < v}
-    sum_below = np.concatenate([zero, np.cumsum(h * bins, axis=1)], 1)
-    sq_below = np.concatenate([zero, np.cumsum(h * bins * bins, axis=1)], 1)
-    # row-wise search: row r's cumulative counts lie in [0, n], shifted by r (n + 1) they are one sorted array
-    keys = (cnt_below[:, 1:] + (rows * (n + 1))[:, None]).ravel()
-
-    def value_bin(i):
-        """bin of each row's i-th smallest value (i in [0, n]; n gives the bin past the last)"""
-        return np.searchsorted(keys, i + rows * (n + 1), side="right") - rows * span
-
-    def prefix(i, table, power):
-        """sum of the i smallest values' ``power`` per row: whole bins below, then the part of bin v"""
-        v = value_bin(i)
-        return table[rows, v] + (i - cnt_below[rows, v]) * v.astype(np.float64) ** power
-
-    def count_below(x_bins):
-        """#{t < x} per row for real x (whole counts: t < x is t < ceil x)"""
-        return cnt_below[rows, np.clip(np.ceil(x_bins), 0, span).astype(np.int64)]
-
-    def stats(lo, hi, clipped):
-        cnt = np.maximum(hi - lo, 1)
-        a = value_bin(np.minimum(lo + (cnt - 1) // 2, n - 1))
-        b = value_bin(np.minimum(lo + cnt // 2, n - 1))
-        # rounded in counts, not bins: half-way cases go to the even count, as in _clipped_stats
-        mid = np.round(0.5 * (a + b) + lo_v) - lo_v
-        # the grouped median, as in _clipped_stats: below and at the median's count within [lo, hi)
-        c_mid = np.clip(count_below(mid), lo, hi)
-        at = np.maximum(np.clip(count_below(mid + 1), lo, hi) - c_mid, 1)
-        med = mid - 0.5 + (0.5 * cnt - (c_mid - lo)) / at
-        s1 = prefix(hi, sum_below, 1) - prefix(lo, sum_below, 1)
-        s2 = prefix(hi, sq_below, 2) - prefix(lo, sq_below, 2)
-        mean = s1 / cnt
-        var = np.maximum(s2 / cnt - mean**2, 0.0)
-        std = np.sqrt(var) / (_TRUNC3 if clipped and truncation_correction else 1.0)
-        return med, mean, std
-
-    # t <= y is t < floor(y) + 1 for whole counts
-    bkg, std = _clip_and_mode(stats, np.zeros(m, np.int64), np.full(m, n, np.int64), count_below,
-                              lambda y: count_below(np.floor(y) + 1), rounds, k)
-    return bkg + lo_v, std
+    return histogram_clipped_stats(values, lo_v, span, rounds, k, truncation_correction)
 
 
 @dataclass(frozen=True)
