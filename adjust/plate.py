@@ -15,10 +15,11 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from scipy import stats
+from scipy import special
 
 from stellarframe.scenes.rotations import attitude_from_R_cam_from_icrs
 from .attitude import AttitudeError, euler_jacobian
+from .plate_model import plate_residuals
 
 __all__ = ["PlateSolution", "solve_plate", "project_plate", "levenberg_marquardt"]
 
@@ -50,47 +51,6 @@ def project_plate(R, dirs, f_px, k1, k2, cx, cy):
     r2 = xn * xn + yn * yn
     s = 1 + k1 * r2 + k2 * r2 * r2
     return cx + f_px * xn * s, cy + f_px * yn * s
-
-
-def _left_jacobian(phi) -> np.ndarray:
-    """SO(3)'s left Jacobian J_l(phi) (3, 3): exp([phi + d]x) = exp([J_l d]x) exp([phi]x) to first order in d."""
-    theta = float(np.linalg.norm(phi))
-    K = np.array([[0.0, -phi[2], phi[1]], [phi[2], 0.0, -phi[0]], [-phi[1], phi[0], 0.0]])
-    if theta < 1e-6:  # series: the closed form's coefficients lose their digits to cancellation
-        return np.eye(3) + 0.5 * K + K @ K / 6.0
-    return np.eye(3) + (1 - np.cos(theta)) / theta**2 * K + (theta - np.sin(theta)) / theta**3 * (K @ K)
-
-
-def plate_jacobian(R, dirs, f_px, k1, k2, rotvec, f0_px, fit_k1, fit_k2) -> np.ndarray:
-    """d(u, v)/d(parameters) of :func:`project_plate` (n, 2, n_par) for :func:`solve_plate`'s parameters:
-    the rotation vector ``rotvec`` left of the reference attitude, f_rel (f = f0 (1 + f_rel)), k1, k2."""
-    X = dirs @ R.T
-    inv_z = 1.0 / X[:, 2]
-    xn, yn = X[:, 0] * inv_z, X[:, 1] * inv_z
-    r2 = xn * xn + yn * yn
-    s = 1 + k1 * r2 + k2 * r2 * r2
-    g = 2 * (k1 + 2 * k2 * r2)                      # ds/dxn = g xn, ds/dyn = g yn
-    # d(u, v)/d(xn, yn) @ d(xn, yn)/dX, row by row: M (n, 2, 3)
-    M = np.empty((len(X), 2, 3))
-    a, b = f_px * (s + g * xn * xn), f_px * g * xn * yn
-    c = f_px * (s + g * yn * yn)
-    M[:, 0, 0], M[:, 0, 1], M[:, 0, 2] = a * inv_z, b * inv_z, -(a * xn + b * yn) * inv_z
-    M[:, 1, 0], M[:, 1, 1], M[:, 1, 2] = b * inv_z, c * inv_z, -(b * xn + c * yn) * inv_z
-    # dX/d(rotvec) = -[X]x J_l(rotvec), and m^T (-[X]x) = (X x m)^T for each row m of M
-    x0, x1, x2 = X[:, 0, None], X[:, 1, None], X[:, 2, None]
-    cr = np.empty((len(X), 2, 3))
-    cr[:, :, 0] = x1 * M[:, :, 2] - x2 * M[:, :, 1]
-    cr[:, :, 1] = x2 * M[:, :, 0] - x0 * M[:, :, 2]
-    cr[:, :, 2] = x0 * M[:, :, 1] - x1 * M[:, :, 0]
-    J = np.empty((len(X), 2, 4 + int(fit_k1) + int(fit_k2)))
-    J[:, :, :3] = cr @ _left_jacobian(np.asarray(rotvec, float))
-    xy = np.stack([xn, yn], 1)
-    J[:, :, 3] = (f0_px * s)[:, None] * xy
-    if fit_k1:
-        J[:, :, 4] = (f_px * r2)[:, None] * xy
-    if fit_k2:
-        J[:, :, 4 + int(fit_k1)] = (f_px * r2 * r2)[:, None] * xy
-    return J
 
 
 #: soft-L1 scale of the robust first pass, in whitened residual units (sigmas): residuals within it count as in
@@ -163,37 +123,33 @@ def solve_plate(dirs, u, v, cov_px2, cx: float, cy: float, f0: float, R0, *, fit
     ``robust_start``: reach the least-squares basin by a soft-L1 pass first (a start from lost-in-space, where a
     misidentified star may sit far out); False starts the least-squares pass at ``R0``, ``f0`` directly (a start
     that is already a plate solution of nearly the same stars). Both end at the same least-squares minimum."""
-    dirs = np.asarray(dirs, float)
-    u = np.asarray(u, float)
-    v = np.asarray(v, float)
+    dirs = np.ascontiguousarray(dirs, float)
+    u = np.ascontiguousarray(u, float)
+    v = np.ascontiguousarray(v, float)
     n = len(dirs)
     npar = 4 + int(fit_k1) + int(fit_k2)
     if 2 * n <= npar:
         raise AttitudeError(f"{n} stars cannot determine {npar} plate parameters")
     W = np.linalg.inv(np.asarray(cov_px2, float))
-    L = np.linalg.cholesky(W)  # whitening: r_w = L^T r
+    L = np.ascontiguousarray(np.linalg.cholesky(W))  # whitening: r_w = L^T r
+    R0 = np.ascontiguousarray(R0, float)
 
     def unpack(p):
         k1 = p[4] if fit_k1 else 0.0
         k2 = p[4 + int(fit_k1)] if fit_k2 else 0.0
-        # OpenCV's Rodrigues: the same active rotation as rotvec_matrix, 10x faster for one vector (a real
-        # image's plate solution evaluates it ~100 times)
+        # OpenCV's Rodrigues: the same active rotation as rotvec_matrix, 10x faster for one vector
         return cv2.Rodrigues(np.ascontiguousarray(p[:3]))[0] @ R0, f0 * (1 + p[3]), k1, k2
 
+    # the whitened residuals and their analytic Jacobian, compiled (adjust/plate_model.py; finite differences
+    # took 80 % of a real image's plate solution, NumPy's small array operations most of the rest)
     def resid(p):
-        R, f, k1, k2 = unpack(p)
-        pu, pv = project_plate(R, dirs, f, k1, k2, cx, cy)
-        r = np.stack([u - pu, v - pv], 1)
-        return np.einsum("nji,nj->ni", L, r).ravel()
+        return plate_residuals(p, R0, dirs, f0, cx, cy, fit_k1, fit_k2, u, v, L, False)[0]
 
     def jac(p):
-        R, f, k1, k2 = unpack(p)
-        d_pix = plate_jacobian(R, dirs, f, k1, k2, p[:3], f0, fit_k1, fit_k2)
-        return -np.einsum("nji,njk->nik", L, d_pix).reshape(2 * n, npar)
+        return plate_residuals(p, R0, dirs, f0, cx, cy, fit_k1, fit_k2, u, v, L, True)[1]
 
     p0 = np.zeros(npar)
-    # the analytic Jacobian (finite differences took 80 % of a real image's plate solution); the robust pass only
-    # has to reach the basin, the least-squares pass after it converges
+    # the robust pass only has to reach the basin, the least-squares pass after it converges
     if robust_start:
         p0, _, _ = levenberg_marquardt(resid, jac, p0, robust=True, step_tol_sigma=STEP_TOL_SIGMA_ROBUST)
     x, fun, J = levenberg_marquardt(resid, jac, p0, robust=False, step_tol_sigma=STEP_TOL_SIGMA)
@@ -210,4 +166,4 @@ def solve_plate(dirs, u, v, cov_px2, cx: float, cy: float, f0: float, R0, *, fit
     pu, pv = project_plate(R, dirs, f, k1, k2, cx, cy)
     names = ("rot_x", "rot_y", "rot_z", "f_rel") + (("k1",) if fit_k1 else ()) + (("k2",) if fit_k2 else ())
     return PlateSolution(R, a, d, k, f, k1, k2, cov, Je @ cov[:3, :3] @ Je.T, float(np.sqrt(vf)),
-                         np.stack([u - pu, v - pv], 1), n, red, chi2, float(stats.chi2.sf(chi2, red)), names)
+                         np.stack([u - pu, v - pv], 1), n, red, chi2, float(special.chdtrc(red, chi2)), names)

@@ -31,30 +31,59 @@ class Matches:
     unmatched_cat: np.ndarray
 
 
+#: detection x prediction pairs up to which the matching compares every pair directly (a 500 x 500 distance matrix
+#: is 2 MB): two k-d trees cost ~0.3 ms to build and query at a real image's 40-700 stars, the direct comparison
+#: 20-60 us; beyond it the trees' n log n wins
+DIRECT_MATCH_MAX_PAIRS = 250_000
+
+
 def match_nearest(u_det, v_det, u_pred, v_pred, radius_px: float) -> Matches:
-    """Mutual-nearest matching of detections to predictions within ``radius_px``."""
+    """Mutual-nearest matching of detections to predictions within ``radius_px`` (strictly less than it, as
+    ``cKDTree.query``'s ``distance_upper_bound``)."""
     det_xy = np.stack([np.asarray(u_det, float), np.asarray(v_det, float)], 1)
     cat_xy = np.stack([np.asarray(u_pred, float), np.asarray(v_pred, float)], 1)
     nd, nc = len(det_xy), len(cat_xy)
     if nd == 0 or nc == 0:
         e = np.zeros(0, np.int64)
         return Matches(e, e, e, np.arange(nd), np.arange(nc))
-    ct = cKDTree(cat_xy)
-    dt = cKDTree(det_xy)
     k = min(2, nc)
-    dist, idx = ct.query(det_xy, k=k, distance_upper_bound=radius_px)
-    if k == 1:
-        dist, idx = dist[:, None], idx[:, None]
-    dist2, back = dt.query(cat_xy, k=1, distance_upper_bound=radius_px)
-    near = np.isfinite(dist[:, 0])
-    amb = near & (np.isfinite(dist[:, 1]) if k == 2 else False)
+    if nd * nc <= DIRECT_MATCH_MAX_PAIRS:
+        # the squared distances the trees compare with radius^2, summed in the same order
+        dx = det_xy[:, 0, None] - cat_xy[None, :, 0]
+        dy = det_xy[:, 1, None] - cat_xy[None, :, 1]
+        d2 = dx * dx + dy * dy
+        within = d2 < radius_px * radius_px
+        first = np.argmin(d2, axis=1)
+        near = within[np.arange(nd), first]
+        if k == 2:
+            two = np.partition(d2, 1, axis=1)[:, 1]
+            amb = near & (two < radius_px * radius_px)
+        else:
+            amb = np.zeros(nd, bool)
+        idx0 = first
+        nearest_det = np.argmin(d2, axis=0)
+        back = np.where(within[nearest_det, np.arange(nc)], nearest_det, nd)
+    else:
+        ct = cKDTree(cat_xy)
+        dt = cKDTree(det_xy)
+        dist, idx = ct.query(det_xy, k=k, distance_upper_bound=radius_px)
+        if k == 1:
+            dist, idx = dist[:, None], idx[:, None]
+        _, back = dt.query(cat_xy, k=1, distance_upper_bound=radius_px)
+        near = np.isfinite(dist[:, 0])
+        amb = near & (np.isfinite(dist[:, 1]) if k == 2 else False)
+        idx0 = idx[:, 0]
     cand = np.nonzero(near & ~amb)[0]
-    ci = idx[cand, 0]
+    ci = idx0[cand]
     mutual = back[ci] == cand
     det_i, cat_i = cand[mutual], ci[mutual]
-    un_det = np.setdiff1d(np.arange(nd), np.concatenate([det_i, np.nonzero(amb)[0]]))
-    un_cat = np.setdiff1d(np.arange(nc), cat_i)
-    return Matches(det_i, cat_i, np.nonzero(amb)[0], un_det, un_cat)
+    ambiguous = np.nonzero(amb)[0]
+    un_det = np.ones(nd, bool)
+    un_det[det_i] = False
+    un_det[ambiguous] = False
+    un_cat = np.ones(nc, bool)
+    un_cat[cat_i] = False
+    return Matches(det_i, cat_i, ambiguous, np.nonzero(un_det)[0], np.nonzero(un_cat)[0])
 
 
 @dataclass(frozen=True)

@@ -1,16 +1,21 @@
-"""The plate model's analytic Jacobian (adjust/plate.py) against central differences of the model itself."""
+"""The plate model's analytic Jacobian (adjust/plate_model.py) against central differences of the model itself
+(adjust/plate.py project_plate), and the plate fit against SciPy's least squares."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from stellarframe.adjust.plate import plate_jacobian, project_plate
+from stellarframe.adjust.plate import project_plate
+from stellarframe.adjust.plate_model import plate_residuals
 from stellarframe.scenes.rotations import rotvec_matrix
 
 #: central differences at step 1e-7 of a model of ~1500 px: truncation ~1e-11 px, rounding ~1e-6 px per unit
 #: parameter; the Jacobian's entries reach 1.6e3 px per unit
 FD_ABS_TOL_PX = 2e-5
+#: the compiled residuals against project_plate: the same arithmetic but for the rotation's rounding (Rodrigues'
+#: formula written out against SciPy's), ~1e-16 of a 1500 px focal length
+RESIDUAL_AGREEMENT_PX = 1e-9
 
 
 @pytest.mark.parametrize("rotvec", [[0.0, 0.0, 0.0], [1e-8, -2e-8, 0.0], [0.01, -0.02, 0.03], [0.4, 0.2, -0.9]])
@@ -22,20 +27,35 @@ def test_plate_jacobian_matches_differences(rotvec):
     cam /= np.linalg.norm(cam, axis=1)[:, None]
     p = np.concatenate([rotvec, [0.01, -0.05, 0.02]])
     dirs = cam @ (rotvec_matrix(p[:3]) @ R0)          # the stars near the boresight at p
-    f0 = 1500.0
+    f0, cx, cy = 1500.0, 300.0, 200.0
+    # whitening by the identity and zero measurements: the residuals are minus the model, interleaved (u, v)
+    L = np.broadcast_to(np.eye(2), (25, 2, 2)).copy()
+    zero = np.zeros(25)
 
-    def model(q):
+    def model(q, k1=True, k2=True):
         R = rotvec_matrix(q[:3]) @ R0
-        return np.stack(project_plate(R, dirs, f0 * (1 + q[3]), q[4], q[5], 300.0, 200.0), 1)
+        return np.stack(project_plate(R, dirs, f0 * (1 + q[3]), q[4] if k1 else 0.0, q[5] if k2 else 0.0, cx, cy), 1)
 
-    J = plate_jacobian(rotvec_matrix(p[:3]) @ R0, dirs, f0 * (1 + p[3]), p[4], p[5], p[:3], f0, True, True)
+    r, J = plate_residuals(p, R0, dirs, f0, cx, cy, True, True, zero, zero, L, True)
+    np.testing.assert_allclose(-r.reshape(25, 2), model(p), rtol=0, atol=RESIDUAL_AGREEMENT_PX)
     h = 1e-7
     numeric = np.stack([(model(p + e) - model(p - e)) / (2 * h) for e in np.eye(6) * h], 2)
-    assert J.shape == (25, 2, 6)
-    np.testing.assert_allclose(J, numeric, rtol=0, atol=FD_ABS_TOL_PX)
-    # without k2, without k1: the columns drop out in order
-    J4 = plate_jacobian(rotvec_matrix(p[:3]) @ R0, dirs, f0 * (1 + p[3]), p[4], p[5], p[:3], f0, False, False)
-    np.testing.assert_array_equal(J4, J[:, :, :4])
+    assert J.shape == (50, 6)
+    np.testing.assert_allclose(-J.reshape(25, 2, 6), numeric, rtol=0, atol=FD_ABS_TOL_PX)
+    # without k2, without k1: the columns drop out, and the model is the one without them
+    q = np.concatenate([p[:4], [0.0, 0.0]])
+    r4, J4 = plate_residuals(p[:4], R0, dirs, f0, cx, cy, False, False, zero, zero, L, True)
+    np.testing.assert_allclose(-r4.reshape(25, 2), model(q, False, False), rtol=0, atol=RESIDUAL_AGREEMENT_PX)
+    numeric4 = np.stack([(model(q + e, False, False) - model(q - e, False, False)) / (2 * h) for e in np.eye(6)[:4] * h], 2)
+    np.testing.assert_allclose(-J4.reshape(25, 2, 4), numeric4, rtol=0, atol=FD_ABS_TOL_PX)
+    # a whitening that is not the identity: r = L^T e, J = -L^T d(model)
+    Lw = np.array([[2.0, 0.0], [0.5, 3.0]])
+    uv = model(p) + rng.normal(0, 0.3, (25, 2))
+    rw, Jw = plate_residuals(p, R0, dirs, f0, cx, cy, True, True, uv[:, 0].copy(), uv[:, 1].copy(),
+                             np.broadcast_to(Lw, (25, 2, 2)).copy(), True)
+    np.testing.assert_allclose(rw.reshape(25, 2), (uv - model(p)) @ Lw, rtol=0, atol=RESIDUAL_AGREEMENT_PX * 4)
+    np.testing.assert_allclose(Jw.reshape(25, 2, 6), -np.einsum("ji,njk->nik", Lw, numeric), rtol=0,
+                               atol=FD_ABS_TOL_PX * 4)
 
 
 #: both minimisers converge to 1e-6 of each parameter's sigma or better; 1e-4 sigma is far below any difference

@@ -49,3 +49,28 @@ def test_tracking_with_false_and_missing_stars(catalog, seed):
 def test_nearest_matching_reports_ambiguity():
     m = match_nearest([0.0, 10.0], [0.0, 0.0], [0.5, -0.5, 10.2], [0.0, 0.0, 0.0], 1.0)
     assert list(m.ambiguous) == [0] and list(m.det) == [1] and list(m.cat) == [2]
+
+
+def test_direct_matching_equals_the_k_d_trees(monkeypatch):
+    """Small sets are matched by comparing every pair (measure/identify.py DIRECT_MATCH_MAX_PAIRS), large ones by
+    k-d trees: the two give the same matches, ambiguities and leftovers, a prediction exactly at the radius
+    included (outside, as the trees' strict bound has it)."""
+    from stellarframe.measure import identify
+
+    rng = np.random.default_rng(1)
+    for _ in range(300):
+        nd, nc = int(rng.integers(0, 120)), int(rng.integers(0, 120))
+        ud, vd = rng.uniform(0, 200, nd), rng.uniform(0, 200, nd)
+        up, vp = rng.uniform(0, 200, nc), rng.uniform(0, 200, nc)
+        m = min(nd, nc) // 2
+        up[:m] = ud[:m] + rng.normal(0, 1.5, m)
+        vp[:m] = vd[:m] + rng.normal(0, 1.5, m)
+        if m > 2:
+            up[0], vp[0] = ud[0] + 3.0, vd[0]
+        r = float(rng.choice([1.0, 3.0, 5.0]))
+        direct = identify.match_nearest(ud, vd, up, vp, r)
+        with monkeypatch.context() as mp:
+            mp.setattr(identify, "DIRECT_MATCH_MAX_PAIRS", -1)
+            trees = identify.match_nearest(ud, vd, up, vp, r)
+        for field in ("det", "cat", "ambiguous", "unmatched_det", "unmatched_cat"):
+            np.testing.assert_array_equal(getattr(direct, field), getattr(trees, field), err_msg=field)
