@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from .background import background_mesh
+from .peak_kernel import threshold_peaks
 
 __all__ = ["Detections", "detect_stars", "FLAG_SATURATED", "FLAG_EDGE", "FLAG_BLEND"]
 
@@ -103,49 +104,6 @@ def filtered_noise_excess(filt: np.ndarray, rms: np.ndarray, white_gain: float, 
 #: frames above this many pixels let their background map go while the filtered image is held, and make it again
 #: after (a 4096^2 frame's map is 67 MB; below 4 Mpx holding it is cheaper than the second interpolation)
 MAP_REMAKE_MIN_PX = 4_000_000
-#: rows of the threshold map made at a time
-THRESHOLD_BLOCK_ROWS = 256
-#: frames up to this many pixels may find their local maxima by one dilation of the whole filtered image (two more
-#: frame-sized images: 32 MB at 4 Mpx), larger ones always from windows around the above-threshold pixels
-LOCAL_MAX_DILATE_MAX_PX = 4_000_000
-#: ... and do when the candidates' windows would cost more: a candidate's 7 x 7 window took 0.35 us, the dilation
-#: 1.1-1.6 ns a pixel (the 13 real star fields of tests/data/real/starfields, 0.26-2.1 Mpx, 1,200-15,000 candidates)
-DILATE_PX_PER_CANDIDATE = 300
-#: above-threshold pixels tested for a local maximum per pass (bounds the windows' memory: 2^16 x 49 floats)
-PEAK_CHUNK = 1 << 16
-
-
-def _local_maxima(filt: np.ndarray, above: np.ndarray, r: int) -> tuple[np.ndarray, np.ndarray]:
-    """(u, v) of the above-threshold pixels that equal the maximum of ``filt`` over their (2r + 1)^2 box (the
-    box clipped to the image), in row-major order: ``filt >= cv2.dilate(filt, box)`` masked by ``above``, or the
-    same from windows around the candidate pixels where they are few (:data:`DILATE_PX_PER_CANDIDATE`) or the
-    frame is large (:data:`LOCAL_MAX_DILATE_MAX_PX`: two frame-sized images are 134 MB at 4096^2)."""
-    H, W = filt.shape
-    if H * W <= LOCAL_MAX_DILATE_MAX_PX and cv2.countNonZero(above) * DILATE_PX_PER_CANDIDATE > H * W:
-        # many candidates (a foreground's 10^4 above-threshold pixels gathered 49 values each): one dilation of the
-        # frame is cheaper than their windows; cv2.dilate's border ignores the outside, as the clipped box does
-        box_max = cv2.dilate(filt, np.ones((2 * r + 1, 2 * r + 1), np.uint8))
-        peak = cv2.bitwise_and(above, cv2.compare(filt, box_max, cv2.CMP_GE))
-        pts = cv2.findNonZero(peak)
-        if pts is None:
-            return np.zeros(0, np.int64), np.zeros(0, np.int64)
-        pts = np.asarray(pts).reshape(-1, 2).astype(np.int64)
-        return pts[:, 0], pts[:, 1]
-    pts = cv2.findNonZero(above)
-    if pts is None:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    pts = np.asarray(pts).reshape(-1, 2).astype(np.int64)
-    off = np.arange(-r, r + 1)
-    keep = np.zeros(len(pts), bool)
-    for i in range(0, len(pts), PEAK_CHUNK):
-        u, v = pts[i:i + PEAK_CHUNK, 0], pts[i:i + PEAK_CHUNK, 1]
-        rows = np.clip(v[:, None] + off, 0, H - 1)
-        cols = np.clip(u[:, None] + off, 0, W - 1)
-        box_max = filt[rows[:, :, None], cols[:, None, :]].max(axis=(1, 2))
-        keep[i:i + PEAK_CHUNK] = filt[v, u] >= box_max
-    return pts[keep, 0], pts[keep, 1]
-
-
 def detect_stars(image: np.ndarray, *, psf_sigma_px: float = 1.0, threshold_sigma: float = 5.0,
                  min_area_px: int = 3, window_half_px: int | None = None,
                  saturation_adu: float | None = None, background=None) -> Detections:
@@ -188,11 +146,13 @@ def detect_stars(image: np.ndarray, *, psf_sigma_px: float = 1.0, threshold_sigm
             del bkg  # before the rms map is made: one full-resolution map at a time
     s = max(float(psf_sigma_px), 0.5)
     k = int(2 * np.ceil(3 * s) + 1)
-    # in place: each full-frame temporary is spared or let go as soon as it is used (a 4096^2 float32 frame is
-    # 67 MB); OpenCV's separable filters buffer their rows, so the source may be the destination. Straight after
-    # the subtraction, while its output is still in the cache: with the rms map made between the two, the blur
-    # of a 1.2 Mpx frame took 8-9 ms instead of 3.5
-    filt = cv2.GaussianBlur(sub, (k, k), s, dst=sub, borderType=cv2.BORDER_REFLECT)
+    # a large frame in place: each full-frame temporary is spared or let go as soon as it is used (a 4096^2 float32
+    # frame is 67 MB); OpenCV's separable filters buffer their rows, so the source may be the destination. A small
+    # one into a new array: in place cost a 1.2 Mpx frame's blur 3.0-3.2 ms against 2.3. Straight after the
+    # subtraction, while its output is still in the cache: with the rms map made between the two, the blur of a
+    # 1.2 Mpx frame took 8-9 ms instead of 3.5
+    filt = cv2.GaussianBlur(sub, (k, k), s, dst=sub if H * W > MAP_REMAKE_MIN_PX else None,
+                            borderType=cv2.BORDER_REFLECT)
     del sub
     if background is None:
         assert mesh is not None
@@ -205,26 +165,12 @@ def detect_stars(image: np.ndarray, *, psf_sigma_px: float = 1.0, threshold_sigm
     # pass band than the pixels' rms says, so the filtered image's own robust spread scales it up
     white = float(np.sum(k1**2))
     scale = filtered_noise_excess(filt, rms, white)
-    # 255 where above the threshold, compared in row blocks: the threshold map is never whole (67 MB at 4096^2)
-    above = np.empty(filt.shape, np.uint8)
     rms32 = np.asarray(rms, np.float32)
-    for i in range(0, H, THRESHOLD_BLOCK_ROWS):
-        rows = slice(i, i + THRESHOLD_BLOCK_ROWS)
-        thr = rms32[rows] * np.float32(threshold_sigma * white)
-        if np.ndim(scale):
-            thr *= np.asarray(scale, np.float32)[rows]
-        above[rows] = cv2.compare(filt[rows], thr, cv2.CMP_GE)
     r_max = max(1, int(np.ceil(1.5 * s)))
-    uu, vv = _local_maxima(filt, above, r_max)
-    # minimum area: above-threshold pixels in the peak's 5 x 5 neighbourhood (a local stand-in for
-    # the connected region, which would need a full-frame labelling pass)
-    a = 2
-    off = np.arange(-a, a + 1)
-    rr = np.clip(vv[:, None, None] + off[None, :, None], 0, H - 1)
-    cc = np.clip(uu[:, None, None] + off[None, None, :], 0, W - 1)
-    area = (above[rr, cc] > 0).sum(axis=(1, 2))
-    ok = area >= min_area_px
-    vv, uu = vv[ok], uu[ok]
+    # the threshold, the local maxima (the maximum of their (2 r_max + 1)^2 box) and the minimum area (candidates
+    # in the peak's 5 x 5 neighbourhood, a local stand-in for the connected region, which would need a full-frame
+    # labelling pass) in one compiled pass that makes no frame-sized array (measure/peak_kernel.py)
+    uu, vv = threshold_peaks(filt, rms32, scale, threshold_sigma * white, r_max, 2, min_area_px)
     # plateaus (saturated cores) give several equal maxima: keep one per r_max cell
     if vv.size:
         _, first = np.unique(np.stack([vv // (r_max + 1), uu // (r_max + 1)], 1), axis=0, return_index=True)
@@ -234,7 +180,7 @@ def detect_stars(image: np.ndarray, *, psf_sigma_px: float = 1.0, threshold_sigm
     if np.ndim(scale):
         noise_pk = noise_pk * np.asarray(scale, np.float32)[vv, uu]
     snr_pk = filt[vv, uu] / noise_pk
-    del filt, above
+    del filt
     if mesh is not None:
         bkg = mesh.background_map()
     order = np.argsort(-snr_pk, kind="stable")

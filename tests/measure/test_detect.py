@@ -1,40 +1,69 @@
-"""Detection (measure/detect.py): the local maxima are those of the dilation formulation; the boxes' median is
+"""Detection (measure/detect.py): the peaks are those of the threshold-and-dilation formulation; the boxes' median is
 NumPy's."""
 
 import cv2
 import numpy as np
 import pytest
 
-from stellarframe.measure.detect import PEAK_CHUNK, _local_maxima, _median_last_axis
+from stellarframe.measure.detect import _median_last_axis
+from stellarframe.measure.peak_kernel import threshold_peaks
+
+
+def _formulation(f, rms, scale, c, r, a, min_area):
+    """The peaks as array operations: the float32 threshold map, OpenCV's comparison and dilation (its border
+    ignores the outside, as the clipped box does), the area from clipped fancy indexing."""
+    thr = rms * np.float32(c)
+    if np.ndim(scale):
+        thr *= scale
+    above = cv2.compare(f, thr, cv2.CMP_GE)
+    dil = cv2.dilate(f, np.ones((2 * r + 1, 2 * r + 1), np.uint8))
+    pts = cv2.findNonZero(cv2.bitwise_and(above, cv2.compare(f, dil, cv2.CMP_GE)))
+    if pts is None:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    pts = np.asarray(pts).reshape(-1, 2)
+    u, v = pts[:, 0], pts[:, 1]
+    H, W = f.shape
+    off = np.arange(-a, a + 1)
+    rr = np.clip(v[:, None, None] + off[None, :, None], 0, H - 1)
+    cc = np.clip(u[:, None, None] + off[None, None, :], 0, W - 1)
+    keep = (above[rr, cc] > 0).sum(axis=(1, 2)) >= min_area
+    return u[keep], v[keep]
 
 
 @pytest.mark.parametrize("r", [1, 2, 3])
-@pytest.mark.parametrize("per_candidate", [0, 10**9], ids=["windows", "dilation"])
-def test_local_maxima_equal_the_dilation_formulation(r, per_candidate, monkeypatch):
-    """``filt >= cv2.dilate(filt, box)`` masked by the threshold (OpenCV's dilation ignores the border) against
-    both of _local_maxima's ways (the windows around the candidates, forced by DILATE_PX_PER_CANDIDATE = 0, and
-    its own dilation): plateaus, the image's edges and corners, chunked passes."""
-    import stellarframe.measure.detect as detect
-
+@pytest.mark.parametrize("with_scale", [False, True])
+def test_peaks_equal_the_dilation_formulation(r, with_scale):
+    """Plateaus (every pixel of one is a maximum), the image's edges and corners, a threshold map that varies, a
+    noise-excess map, single-pixel spikes that the area rejects."""
     rng = np.random.default_rng(r)
     f = rng.normal(size=(300, 420)).astype(np.float32)
-    f[100:104, 200:204] = 9.0   # a plateau: every pixel of it is a maximum
+    f[100:104, 200:204] = 9.0
     f[0, 5] = f[299, 419] = f[0, 0] = 8.0
-    above = cv2.compare(f, np.full_like(f, 1.0), cv2.CMP_GE)
-    dil = cv2.dilate(f, np.ones((2 * r + 1, 2 * r + 1), np.uint8))
-    ref = np.asarray(cv2.findNonZero(cv2.bitwise_and(above, cv2.compare(f, dil, cv2.CMP_GE)))).reshape(-1, 2)
-    monkeypatch.setattr(detect, "PEAK_CHUNK", 997)  # several passes, the last one short
-    monkeypatch.setattr(detect, "DILATE_PX_PER_CANDIDATE", per_candidate)
-    u, v = _local_maxima(f, above, r)
-    assert len(u) > 100 and np.array_equal(ref[:, 0], u) and np.array_equal(ref[:, 1], v)
-    assert PEAK_CHUNK >= 1 << 16
+    rms = (0.3 + 0.1 * np.sin(np.arange(420) / 50.0)[None, :] * np.ones((300, 1))).astype(np.float32)
+    scale = (1.0 + rng.uniform(0, 0.5, (300, 420))).astype(np.float32) if with_scale else 1.0
+    for min_area in (1, 3, 6):
+        u, v = threshold_peaks(f, rms, scale, 3.1, r, 2, min_area)
+        ru, rv = _formulation(f, rms, scale, 3.1, r, 2, min_area)
+        assert len(u) > 20
+        np.testing.assert_array_equal(u, ru)
+        np.testing.assert_array_equal(v, rv)
 
 
 def test_no_pixel_above_the_threshold_gives_no_peak():
     f = np.zeros((20, 30), np.float32)
-    u, v = _local_maxima(f, np.zeros((20, 30), np.uint8), 2)
+    u, v = threshold_peaks(f, np.ones((20, 30), np.float32), 1.0, 5.0, 2, 2, 3)
     assert u.size == 0 and v.size == 0
 
+
+def test_many_peaks_grow_the_output():
+    """More peaks than the kernel's first buffer (1,024): every one comes out, in row-major order."""
+    f = np.zeros((200, 200), np.float32)
+    f[::4, ::4] = 5.0
+    u, v = threshold_peaks(f, np.ones((200, 200), np.float32), 1.0, 1.0, 1, 0, 1)
+    ru, rv = _formulation(f, np.ones((200, 200), np.float32), 1.0, 1.0, 1, 0, 1)
+    assert len(u) == 2500
+    np.testing.assert_array_equal(u, ru)
+    np.testing.assert_array_equal(v, rv)
 
 
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])

@@ -1,0 +1,105 @@
+"""The detection's threshold, local maxima and minimum area in one compiled pass (measure/detect.py).
+
+A pixel of the matched-filter image ``filt`` is a candidate where ``filt >= rms * c * scale`` (the threshold: the
+rms map times the white-noise factor, times the noise-excess map where there is one, all float32 as NumPy forms
+them); a peak where it is also the maximum of ``filt`` over its (2r + 1)^2 box clipped to the image (the
+``filt >= cv2.dilate(filt, box)`` formulation, plateaus included); kept where at least ``min_area`` pixels of its
+(2a + 1)^2 neighbourhood, indices clipped to the image as NumPy's fancy indexing with ``np.clip`` does, are
+candidates too. Peaks come out in row-major order. tests/measure/test_detect.py checks them against that
+formulation built from OpenCV's dilation and comparison.
+
+Written by hand, compiled by Numba, because the array form made four frame-sized passes (the threshold map, the
+comparison, the dilation or the candidates' windows, the area's gathers: ~3-4 ms of a 1.2 Mpx frame's detection),
+where one pass needs to read only ``filt`` wherever it is below the frame's lowest threshold (float32 products are
+monotonic, so that bound never passes a pixel the exact test would keep): the sky, almost everywhere.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+__all__ = ["threshold_peaks"]
+
+
+@numba.njit(cache=True)
+def _above(filt, rms, scale, has_scale, c, y, x):
+    thr = rms[y, x] * c
+    if has_scale:
+        thr *= scale[y, x]
+    return filt[y, x] >= thr
+
+
+@numba.njit(cache=True)
+def _peaks(filt, rms, scale, has_scale, c, floor, r, a, min_area):
+    H, W = filt.shape
+    us = np.empty(1024, np.int64)
+    vs = np.empty(1024, np.int64)
+    n = 0
+    for y in range(H):
+        for x in range(W):
+            f = filt[y, x]
+            if f < floor or not _above(filt, rms, scale, has_scale, c, y, x):
+                continue
+            peak = True
+            for yy in range(max(y - r, 0), min(y + r + 1, H)):
+                for xx in range(max(x - r, 0), min(x + r + 1, W)):
+                    g = filt[yy, xx]
+                    if g > f or g != g:  # a NaN in the box: its maximum is NaN, and no pixel equals it
+                        peak = False
+                        break
+                if not peak:
+                    break
+            if not peak:
+                continue
+            area = 0
+            for dy in range(-a, a + 1):
+                yy = min(max(y + dy, 0), H - 1)
+                for dx in range(-a, a + 1):
+                    xx = min(max(x + dx, 0), W - 1)
+                    if filt[yy, xx] >= floor and _above(filt, rms, scale, has_scale, c, yy, xx):
+                        area += 1
+            if area < min_area:
+                continue
+            if n == us.size:
+                us = np.concatenate((us, np.empty(n, np.int64)))
+                vs = np.concatenate((vs, np.empty(n, np.int64)))
+            us[n], vs[n] = x, y
+            n += 1
+    return us[:n], vs[:n]
+
+
+def threshold_peaks(filt: np.ndarray, rms: np.ndarray, scale, threshold_factor: float, r: int, a: int,
+                    min_area: int) -> tuple[np.ndarray, np.ndarray]:
+    """Peaks of ``filt`` above ``rms * threshold_factor * scale`` with at least ``min_area`` such pixels near them.
+
+    Parameters
+    ----------
+    filt, rms : ndarray (H, W), float32
+        The matched-filter image and the noise map (the image's units).
+    scale : ndarray (H, W) float32, or a float
+        The noise excess (measure/detect.py filtered_noise_excess): a map, or 1.0 for none.
+    threshold_factor : float
+        The threshold in units of ``rms`` (threshold_sigma times the filter's white-noise gain), rounded to float32
+        as the array form rounds it.
+    r : int
+        The local maximum's box half-size, px.
+    a, min_area : int
+        The area's neighbourhood half-size (px) and the candidates it must hold.
+
+    Returns
+    -------
+    u, v : ndarray (N,) int64
+        Peak columns and rows, row-major.
+    """
+    filt = np.ascontiguousarray(filt, np.float32)
+    rms = np.ascontiguousarray(rms, np.float32)
+    c = np.float32(threshold_factor)
+    has_scale = bool(np.ndim(scale))
+    sc = np.ascontiguousarray(scale, np.float32) if has_scale else np.ones((1, 1), np.float32)
+    # the lowest threshold anywhere: float32 products are monotonic, so min(rms) c min(scale) <= rms c scale at
+    # every pixel, and a pixel below it is below its own threshold
+    floor = np.float32(rms.min()) * c
+    if has_scale:
+        floor = floor * np.float32(sc.min())
+    return _peaks(filt, rms, sc, has_scale, c, np.float32(floor), int(r), int(a), int(min_area))
