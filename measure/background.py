@@ -135,7 +135,11 @@ class BackgroundMesh:
     def rms_map(self) -> np.ndarray:
         """The noise rms (H, W), float32, at least 1e-6."""
         rms_map = _upsample(self.rms, self.interpolant)
-        return np.maximum(rms_map, np.float32(1e-6), out=rms_map)
+        # the floor only where the map reaches it: NumPy's float32 maximum took a 1.2 Mpx map 1.0-1.5 ms, its
+        # minimum 0.12 ms (a NaN map stays NaN either way)
+        if rms_map.min() < 1e-6:
+            np.maximum(rms_map, np.float32(1e-6), out=rms_map)
+        return rms_map
 
 
 def background_mesh(image: np.ndarray, box_px: int = 64, *, truncation_correction: bool = True) -> BackgroundMesh:

@@ -37,15 +37,27 @@ def _tables(values, lo_v, span):
     C = np.zeros((m, span + 1))
     S1 = np.zeros((m, span + 1))
     S2 = np.zeros((m, span + 1))
-    h = np.zeros(span, np.int64)
+    lo = int(lo_v)
+    # four interleaved histograms: consecutive samples of a sky fall in the same few bins, and one histogram's
+    # increments wait on each other (1.3 ms against 0.9 for a 1.2 Mpx frame's 300 x 4096 samples)
+    h = np.zeros((4, span), np.int64)
     for r in range(m):
-        h[:] = 0
-        for j in range(n):
-            h[int(np.float64(values[r, j]) - lo_v)] += 1
+        h[:, :] = 0
+        j = 0
+        while j + 4 <= n:
+            h[0, int(values[r, j]) - lo] += 1
+            h[1, int(values[r, j + 1]) - lo] += 1
+            h[2, int(values[r, j + 2]) - lo] += 1
+            h[3, int(values[r, j + 3]) - lo] += 1
+            j += 4
+        while j < n:
+            h[0, int(values[r, j]) - lo] += 1
+            j += 1
         for v in range(span):
-            C[r, v + 1] = C[r, v] + h[v]
-            S1[r, v + 1] = S1[r, v] + h[v] * float(v)
-            S2[r, v + 1] = S2[r, v] + h[v] * float(v) * float(v)
+            count = h[0, v] + h[1, v] + h[2, v] + h[3, v]
+            C[r, v + 1] = C[r, v] + count
+            S1[r, v + 1] = S1[r, v] + count * float(v)
+            S2[r, v + 1] = S2[r, v] + count * float(v) * float(v)
     return C, S1, S2
 
 
