@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 
 from .clipped_histogram import histogram_clipped_stats
+from .mesh_spline import natural_curvature, spline_map
 
 __all__ = ["background_maps", "background_mesh", "BackgroundMesh"]
 
@@ -195,16 +196,18 @@ def background_maps(image: np.ndarray, box_px: int = 64, *, truncation_correctio
 
 @dataclass(frozen=True)
 class MeshInterpolant:
-    """The linear map from a mesh's box values to its full-resolution map: ``rows`` (Hq, ny) @ mesh @ ``cols``.T
-    (nx, Wq), float32, evaluated on the pixels (``step`` 1) or on the centres of ``step`` x ``step`` cells and
-    resampled bilinearly; None for a single box, a single row or a single column of boxes (interpolated directly).
-    Made once per mesh: the background and the rms maps are the same map of different values."""
+    """How a mesh's box values become its full-resolution map: natural bicubic splines through the box centres
+    (measure/mesh_spline.py), evaluated on the pixels (``step`` 1) or on the centres of ``step`` x ``step`` cells
+    and resampled bilinearly; ``curvature`` None for a single box, a single row or a single column of boxes
+    (interpolated directly). Made once per mesh: the background and the rms maps are the same map of different
+    values."""
 
-    rows: np.ndarray | None
-    cols: np.ndarray | None
+    nodes: tuple[np.ndarray, np.ndarray]  # the box centres (cy (ny,), cx (nx,)), px
+    spacing: tuple[float, float]          # box_y, box_x, px
+    curvature: tuple[np.ndarray, np.ndarray] | None  # natural_curvature of each axis ((ny, ny), (nx, nx))
+    queries: tuple[np.ndarray, np.ndarray]  # the rows and columns the spline is evaluated at, px
     step: int
     shape: tuple[int, int]
-    nodes: tuple[np.ndarray, np.ndarray]  # the box centres (cy (ny,), cx (nx,)), px
 
 
 def mesh_interpolant(ny: int, nx: int, H: int, W: int, hh: int, ww: int, y0: int, x0: int) -> MeshInterpolant:
@@ -214,30 +217,16 @@ def mesh_interpolant(ny: int, nx: int, H: int, W: int, hh: int, ww: int, y0: int
     box_y, box_x = hh / ny, ww / nx
     cy = y0 + (np.arange(ny) + 0.5) * box_y - 0.5
     cx = x0 + (np.arange(nx) + 0.5) * box_x - 0.5
-    if ny * nx == 1 or ny == 1 or nx == 1:
-        return MeshInterpolant(None, None, 1, (H, W), (cy, cx))
-
-    def basis(nodes, q):
-        """(len(q), len(nodes)): the interpolant's weights on the nodes' values (natural cubic splines, zero
-        curvature at the end nodes; linear through two nodes). A spline is linear in its data, so the surface is
-        B_y @ mesh @ B_x^T: two small matrix products instead of a spline evaluated at every pixel (3x faster)"""
-        eye = np.eye(len(nodes))
-        if len(nodes) >= 3:
-            from scipy.interpolate import CubicSpline
-
-            return CubicSpline(nodes, eye, axis=0, bc_type="natural")(q)
-        return np.stack([np.interp(q, nodes, e) for e in eye], 1)
-
     step = 1 if H * W <= 4_000_000 else 8
     if step == 1:
         yq, xq = np.arange(H, dtype=float), np.arange(W, dtype=float)
     else:
         yq = (np.arange(-(-H // step)) + 0.5) * step - 0.5  # centres of 8 x 8 cells
         xq = (np.arange(-(-W // step)) + 0.5) * step - 0.5
-    # in float32, the maps' own precision (the products' rounding is ~1e-7 of the level): half the time of
-    # float64's, and the full-resolution product is the map's array itself, with no cast after it
-    return MeshInterpolant(basis(cy, yq).astype(np.float32), basis(cx, xq).astype(np.float32), step, (H, W),
-                           (cy, cx))
+    curvature = None
+    if ny >= 2 and nx >= 2:
+        curvature = (natural_curvature(ny, box_y), natural_curvature(nx, box_x))
+    return MeshInterpolant((cy, cx), (box_y, box_x), curvature, (yq, xq), step, (H, W))
 
 
 def _upsample(mesh: np.ndarray, it: MeshInterpolant) -> np.ndarray:
@@ -253,10 +242,11 @@ def _upsample(mesh: np.ndarray, it: MeshInterpolant) -> np.ndarray:
             return np.broadcast_to(row[None, :], (H, W)).astype(np.float32)
         col = np.interp(np.arange(H), cy, mesh[:, 0])
         return np.broadcast_to(col[:, None], (H, W)).astype(np.float32)
-    assert it.rows is not None and it.cols is not None
-    grid = (it.rows @ mesh.astype(np.float32)) @ it.cols.T
+    assert it.curvature is not None
+    grid = spline_map(mesh, (cy[0], it.spacing[0], it.curvature[0]), (cx[0], it.spacing[1], it.curvature[1]),
+                      *it.queries)
     if it.step == 1:
         return grid
     # cv2.resize samples the coarse grid at (x + 0.5) / 8 - 0.5: exactly the cell centres of the grid
-    full = cv2.resize(grid, (it.cols.shape[0] * it.step, it.rows.shape[0] * it.step), interpolation=cv2.INTER_LINEAR)
+    full = cv2.resize(grid, (grid.shape[1] * it.step, grid.shape[0] * it.step), interpolation=cv2.INTER_LINEAR)
     return full[:H, :W]

@@ -1,0 +1,107 @@
+"""The background mesh's bicubic spline, evaluated piece by piece in compiled code (measure/background.py).
+
+SExtractor's background map is a natural bicubic spline through the box centres (zero curvature at the end nodes,
+extrapolated by the end pieces to the image's edges). A spline is linear in its node values and the bicubic one is
+the tensor product of two 1-D splines, so the map is ``B_y @ mesh @ B_x^T`` with dense basis matrices; that product
+costs H W nx multiply-adds (a 1.2 Mpx frame's 15 x 20 mesh: 25 M, ~2 ms a map on this machine). Piece by piece a
+1-D natural spline on uniform nodes x_j = x_0 + j h is, for t = (x - x_j) / h in its piece j,
+
+    S(x) = (1 - t) y_j + t y_{j+1} + h^2 / 6 [((1 - t)^3 - (1 - t)) M_j + (t^3 - t) M_{j+1}],
+
+with M the second derivatives at the nodes, ``M = K y`` (:func:`natural_curvature`). Along x for each mesh row, then
+along y for each column: 4 multiply-adds a pixel. Written by hand because SciPy's 2-D interpolating splines
+(``RectBivariateSpline``) have other end conditions than SExtractor's natural ones and its ``CubicSpline`` is 1-D;
+tests/measure/test_mesh_spline.py checks the map against the product of ``CubicSpline`` bases.
+
+Two nodes: the interpolation is linear between them and constant beyond them (``np.interp``'s, as the mesh had it).
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+__all__ = ["natural_curvature", "spline_map"]
+
+
+def natural_curvature(n: int, h: float) -> np.ndarray:
+    """The natural cubic spline's second derivatives at n uniform nodes of spacing ``h`` per unit of each node's
+    value: (n, n), ``M = K y``; zero rows at the ends (the natural condition) and for n < 3.
+
+    The interior rows solve the spline's continuity equations ``M_{j-1} + 4 M_j + M_{j+1} = 6 (y_{j-1} - 2 y_j +
+    y_{j+1}) / h^2``."""
+    K = np.zeros((n, n))
+    if n < 3:
+        return K
+    m = n - 2
+    A = np.diag(np.full(m, 4.0)) + np.diag(np.ones(m - 1), 1) + np.diag(np.ones(m - 1), -1)
+    D = np.zeros((m, n))
+    for j in range(m):
+        D[j, j], D[j, j + 1], D[j, j + 2] = 1.0, -2.0, 1.0
+    K[1:-1] = np.linalg.solve(A, D * (6.0 / (h * h)))
+    return K
+
+
+@numba.njit(cache=True)
+def _pieces(q, x0, h, n, clamp):
+    """Each query's piece j (len(q),) and its four weights (len(q), 4) on y_j, y_{j+1}, M_j, M_{j+1}."""
+    j = np.empty(q.size, np.int64)
+    w = np.empty((q.size, 4))
+    for k in range(q.size):
+        u = (q[k] - x0) / h
+        jj = int(np.floor(u))
+        jj = min(max(jj, 0), n - 2)
+        t = u - jj
+        if clamp:
+            t = min(max(t, 0.0), 1.0)
+        s = 1.0 - t
+        j[k] = jj
+        w[k, 0], w[k, 1] = s, t
+        w[k, 2], w[k, 3] = h * h / 6.0 * (s * s * s - s), h * h / 6.0 * (t * t * t - t)
+    return j, w
+
+
+@numba.njit(cache=True)
+def _map(mesh, Ky, Kx, jy, wy, jx, wx):
+    ny, nx = mesh.shape
+    Hq, Wq = jy.size, jx.size
+    Mx = mesh @ Kx.T                               # (ny, nx): each mesh row's curvature along x
+    T = np.empty((ny, Wq))                         # each mesh row's spline at the query columns
+    for i in range(ny):
+        for k in range(Wq):
+            j = jx[k]
+            T[i, k] = (wx[k, 0] * mesh[i, j] + wx[k, 1] * mesh[i, j + 1] + wx[k, 2] * Mx[i, j]
+                       + wx[k, 3] * Mx[i, j + 1])
+    Ty = Ky @ T                                    # (ny, Wq): the curvature along y of each query column
+    out = np.empty((Hq, Wq), np.float32)
+    for r in range(Hq):
+        j = jy[r]
+        a, b, c, d = wy[r, 0], wy[r, 1], wy[r, 2], wy[r, 3]
+        for k in range(Wq):
+            out[r, k] = a * T[j, k] + b * T[j + 1, k] + c * Ty[j, k] + d * Ty[j + 1, k]
+    return out
+
+
+def spline_map(mesh: np.ndarray, nodes_y: tuple[float, float, np.ndarray], nodes_x: tuple[float, float, np.ndarray],
+               yq: np.ndarray, xq: np.ndarray) -> np.ndarray:
+    """The natural bicubic spline of ``mesh`` (ny, nx), ny and nx >= 2, at the grid ``yq`` x ``xq``.
+
+    Parameters
+    ----------
+    mesh : ndarray (ny, nx)
+        The node values.
+    nodes_y, nodes_x : (first node, spacing, curvature operator)
+        Each axis's uniform nodes (px) and its :func:`natural_curvature` (n, n).
+    yq, xq : ndarray
+        The query rows and columns, px.
+
+    Returns
+    -------
+    ndarray (len(yq), len(xq)), float32
+    """
+    m = np.ascontiguousarray(mesh, np.float64)
+    (y0, hy, Ky), (x0, hx, Kx) = nodes_y, nodes_x
+    ny, nx = m.shape
+    jy, wy = _pieces(np.asarray(yq, np.float64), float(y0), float(hy), ny, ny < 3)
+    jx, wx = _pieces(np.asarray(xq, np.float64), float(x0), float(hx), nx, nx < 3)
+    return _map(m, np.ascontiguousarray(Ky), np.ascontiguousarray(Kx), jy, wy, jx, wx)

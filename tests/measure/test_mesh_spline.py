@@ -1,0 +1,50 @@
+"""The background mesh's piecewise bicubic spline (measure/mesh_spline.py) against the product of SciPy's natural
+``CubicSpline`` bases (``B_y @ mesh @ B_x^T``), the form measure/background.py used before, and ``np.interp`` for
+two nodes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.interpolate import CubicSpline
+
+from stellarframe.measure.mesh_spline import natural_curvature, spline_map
+
+#: the map is float32: its rounding is 6e-8 of the level; 1e-6 of the mesh's spread allows the two forms' different
+#: float64 sums and nothing a wrong curvature or piece would leave (those are of the order of the spread itself)
+MAP_AGREEMENT_REL = 1e-6
+
+
+def _basis(nodes, q):
+    eye = np.eye(len(nodes))
+    if len(nodes) >= 3:
+        return CubicSpline(nodes, eye, axis=0, bc_type="natural")(q)
+    return np.stack([np.interp(q, nodes, e) for e in eye], 1)
+
+
+@pytest.mark.parametrize("ny, nx", [(2, 2), (2, 5), (3, 3), (4, 7), (15, 20), (64, 64)])
+def test_piecewise_map_equals_the_basis_product(ny, nx):
+    rng = np.random.default_rng(ny * 100 + nx)
+    box_y, box_x = 64.0, 51.2
+    y0, x0 = 3.0, 1.0
+    cy = y0 + (np.arange(ny) + 0.5) * box_y - 0.5
+    cx = x0 + (np.arange(nx) + 0.5) * box_x - 0.5
+    H, W = int(ny * box_y + 2 * y0 + 1), int(nx * box_x + 2 * x0)
+    mesh = 100.0 + 10.0 * rng.normal(size=(ny, nx))
+    # every pixel, the edges beyond the end nodes (extrapolated) included, and a coarse grid of cell centres
+    for yq, xq in ((np.arange(H, dtype=float), np.arange(W, dtype=float)),
+                   ((np.arange(-(-H // 8)) + 0.5) * 8 - 0.5, (np.arange(-(-W // 8)) + 0.5) * 8 - 0.5)):
+        got = spline_map(mesh, (cy[0], box_y, natural_curvature(ny, box_y)), (cx[0], box_x, natural_curvature(nx, box_x)),
+                         yq, xq)
+        ref = _basis(cy, yq) @ mesh @ _basis(cx, xq).T
+        assert got.dtype == np.float32 and got.shape == ref.shape
+        assert np.max(np.abs(got - ref)) < MAP_AGREEMENT_REL * np.ptp(mesh)
+
+
+def test_curvature_equals_cubic_splines_second_derivative():
+    """The curvature operator against CubicSpline's second derivative at the nodes; a straight line has none."""
+    K = natural_curvature(9, 2.5)
+    x = np.arange(9) * 2.5
+    np.testing.assert_allclose(K @ (3.0 * x - 7.0), 0.0, atol=1e-12)
+    y = np.sin(x / 3.0) + 0.5 * x**2
+    np.testing.assert_allclose(K @ y, CubicSpline(x, y, bc_type="natural")(x, 2), rtol=0, atol=1e-12)
