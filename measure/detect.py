@@ -46,15 +46,20 @@ NOISE_EXCESS_TOLERANCE = 1.1
 NOISE_BOX_PX = 64
 
 
-def _median_last_axis(a: np.ndarray, keepdims: bool = False) -> np.ndarray:
+def _median_last_axis(a: np.ndarray, keepdims: bool = False, in_place: bool = False) -> np.ndarray:
     """``np.median(a, axis=-1)`` of finite values, equal to it to the bit, by one single-``kth`` partition: for an
     even count NumPy's median partitions at two ``kth`` at once, which took 4.1 ms on the (15, 20, 1024) float32
     boxes of a 1.2 Mpx frame where one ``kth`` and the lower part's maximum take 0.9 ms (numpy/numpy#18298: median's
-    overhead over ``partition``)."""
+    overhead over ``partition``). ``in_place``: reorder ``a`` itself along the last axis instead of a copy (a
+    4096^2 frame's samples are 16 MB, at the detection's peak memory)."""
     n = a.shape[-1]
     k = n // 2
-    part = np.partition(a, k, axis=-1)
-    hi = part[..., k]
+    if in_place:
+        a.partition(k, axis=-1)
+        part = a
+    else:
+        part = np.partition(a, k, axis=-1)
+    hi = part[..., k].copy()  # not a view of ``a``: the caller may subtract the median from ``a`` in place
     med = hi if n % 2 else (part[..., :k].max(axis=-1) + hi) / a.dtype.type(2)
     return med[..., None] if keepdims else med
 
@@ -79,15 +84,20 @@ def filtered_noise_excess(filt: np.ndarray, rms: np.ndarray, white_gain: float, 
         # strided view first, one float32 copy of the samples only (converting the whole frame first cost a
         # 4096^2 frame 1.7 s; float64 samples cost 100 MB at the chain's peak memory)
         v = np.asarray(a)[y0:y0 + ny * box, x0:x0 + nx * box].reshape(ny, box, nx, box)
-        return v[:, ::step, :, ::step].transpose(0, 2, 1, 3).reshape(ny, nx, -1).astype(np.float32)
+        b = v[:, ::step, :, ::step].transpose(0, 2, 1, 3).reshape(ny, nx, -1)
+        # the reshape has copied the strided samples (a second float32 copy cost a 4096^2 frame 16 MB at the
+        # detection's peak memory); a single column of boxes sampled at every pixel is still a view of the frame,
+        # and the medians below reorder their samples in place
+        return b.astype(np.float32) if b.dtype != np.float32 or np.may_share_memory(b, a) else b
 
     f = boxes(filt, st)
-    f -= _median_last_axis(f, keepdims=True)
+    # the samples are this function's own copy and their order does not matter to a median: partitioned in place
+    f -= _median_last_axis(f, keepdims=True, in_place=True)
     np.abs(f, out=f)
-    spread = 1.4826 * _median_last_axis(f).astype(np.float64)
+    spread = 1.4826 * _median_last_axis(f, in_place=True).astype(np.float64)
     del f
     # the rms map is the background mesh's interpolation, smooth over a box: 16 samples a side give its median
-    expected = _median_last_axis(boxes(rms, max(st, box // 16))).astype(np.float64) * white_gain
+    expected = _median_last_axis(boxes(rms, max(st, box // 16)), in_place=True).astype(np.float64) * white_gain
     ratio = np.where(expected > 0, spread / np.where(expected > 0, expected, 1.0), 1.0)
     ratio = np.where(ratio > NOISE_EXCESS_TOLERANCE, ratio, 1.0)
     if not np.any(ratio > 1.0):

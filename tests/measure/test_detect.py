@@ -78,3 +78,7 @@ def test_median_by_one_partition_is_numpys_to_the_bit(dtype, n):
     got = _median_last_axis(a)
     assert got.dtype == ref.dtype and np.array_equal(got, ref)
     assert np.array_equal(_median_last_axis(a, keepdims=True), np.median(a, axis=-1, keepdims=True))
+    # in place: the same median, and the array holds the same values reordered along the last axis
+    b = a.copy()
+    assert np.array_equal(_median_last_axis(b, keepdims=True, in_place=True), np.median(a, axis=-1, keepdims=True))
+    assert np.array_equal(np.sort(b, axis=-1), np.sort(a, axis=-1))
