@@ -6,8 +6,9 @@ Estimators (``method``):
   Gaussian (u, v, flux F, background B, sigma) to each star's window. Weights are the inverse
   model variance, ``var = (model - B) / gain + rms_bkg^2`` (photon noise of the star plus the
   background's measured noise); saturated pixels get zero weight. The covariance is the inverse
-  Fisher information ``(J^T W J)^-1`` at the solution. All stars iterate together as a batch of
-  5 x 5 normal equations (no per-star Python loop).
+  Fisher information ``(J^T W J)^-1`` at the solution. The fit runs compiled, one star at a time
+  (measure/gauss_fit_kernel.py); :func:`fit_windows_lm` is the same Levenberg-Marquardt over all stars at once as
+  array operations, for any model (the ePSF fit's) and as the compiled fit's reference.
 - ``"windowed"``: SExtractor's XWIN iteration, ``x <- x + 2 sum(w I (x_i - x)) / sum(w I)`` with a
   Gaussian window of the pixel-integrated PSF's width sqrt(sigma^2 + 1/12); error from SExtractor's
   ERRX2WIN formula.

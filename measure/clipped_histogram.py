@@ -4,7 +4,7 @@ measure/background.py's boxes of an integer image (an 8- or 16-bit file, a rende
 k-sigma-clipped grouped median, mean and std from histograms instead of sorted samples: a box's i-th smallest
 value is the bin where its cumulative count passes i, and the sum of its i smallest values is the bins' cumulative
 sum below that bin plus the rest of it, so every index-range quantity of the sorted form is two look-ups
-(docs/star-path.md "Background"). The clipping rounds and SExtractor's mode estimate are background.py's
+(measure/background.py `_clipped_stats`). The clipping rounds and SExtractor's mode estimate are background.py's
 ``_clip_and_mode``, step for step, including its stopping rule: the rounds stop when no box of the chunk moves its
 range, so a box is clipped (and its std corrected for the truncation) for as long as any box of its chunk is.
 tests/measure/test_background_histogram.py checks the result against the sorted path to 1e-9 ADU.

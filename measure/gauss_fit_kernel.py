@@ -1,7 +1,7 @@
 """The pixel-integrated Gaussian centroid fit, compiled: one star at a time, in machine code.
 
 The fit is :func:`~.centroid.fit_windows_lm`'s Levenberg-Marquardt with :mod:`~stellarframe.scenes.gaussian_psf`'s
-model (parameters u, v offsets, flux F, background B, width sigma; docs/star-path.md "Centroids"), step for step:
+model (parameters u, v offsets, flux F, background B, width sigma; measure/centroid.py), step for step:
 the same start, damping, acceptance, clip and stopping rule, so the two reach the same minimum
 (tests/measure/test_gauss_fit_kernel.py compares them star by star). Written by hand, compiled by Numba, because no
 library fits a batch of small windows quickly: the batched NumPy form spends its time in ~30 array operations an
