@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .gauss_fit_kernel import fit_gaussian_windows
+from .gauss_fit_kernel import LAM_DOWN, LAM_MAX, LAM_START, LAM_UP, fit_gaussian_windows
 
 __all__ = ["Centroids", "measure_centroids", "extract_windows", "fit_windows_lm", "photon_weights", "moment_centre"]
 
@@ -226,7 +226,7 @@ def fit_windows_lm(data, wts_b, p, model_and_jac, clip, npar: int, gain, max_ite
         The solution, the inverse Fisher information ``(J^T W J)^-1`` there, and where it is defined.
     """
     n = len(p)
-    lam = np.full(n, 1e-3)
+    lam = np.full(n, LAM_START)
     eye = np.eye(npar)
     m, J = model_and_jac(p)
     w = photon_weights(m, p[:, 3] if sky is None else sky, wts_b, gain)
@@ -264,13 +264,13 @@ def fit_windows_lm(data, wts_b, p, model_and_jac, clip, npar: int, gain, max_ite
         better = c2n <= c2[a]
         b = a[better]
         p[b], m[b], J[b], w[b], c2[b] = pn[better], mn[better], Jn[better], wn[better], c2n[better]
-        lam[a] = np.where(better, lam[a] * 0.3, lam[a] * 10.0)
+        lam[a] = np.where(better, lam[a] * LAM_DOWN, lam[a] * LAM_UP)
         moved = np.max(np.abs(step[:, :2]), axis=1)
         # converged when the centre's step is below CENTRE_STEP_TOL_SIGMA of its own precision (1 / sqrt(A_kk) is
         # at most the centre's sigma) or CENTRE_STEP_TOL_PX: a real star is not the model, its residuals are large
         # and Gauss-Newton converges only linearly there (a JPEG's stars at ~0.5 a step: 30 iterations to 1e-6 px)
         tol = np.maximum(CENTRE_STEP_TOL_PX, CENTRE_STEP_TOL_SIGMA / np.sqrt(np.max(diag[:, :2], axis=1)))
-        done = (better & (moved < tol)) | (lam[a] >= 1e8) | failed[a]
+        done = (better & (moved < tol)) | (lam[a] >= LAM_MAX) | failed[a]
         active = a[~done]
     JW = J * w[:, None, :]
     cov, good = _covariance(JW @ np.transpose(J, (0, 2, 1)), failed)

@@ -24,8 +24,9 @@ __all__ = ["fit_gaussian_windows"]
 
 _SQRT2 = math.sqrt(2.0)
 _INV_SQRT2PI = 1.0 / math.sqrt(2.0 * math.pi)
-#: the damping a fit starts with, and its factors on an accepted / rejected step (fit_windows_lm's)
-_LAM0, _LAM_DOWN, _LAM_UP, _LAM_MAX = 1e-3, 0.3, 10.0, 1e8
+#: the Levenberg-Marquardt damping a fit starts with, its factors on an accepted / rejected step, and the damping at
+#: which a fit gives up: one set for this kernel and centroid.py's fit_windows_lm
+LAM_START, LAM_DOWN, LAM_UP, LAM_MAX = 1e-3, 0.3, 10.0, 1e8
 
 
 @numba.njit(cache=True)
@@ -157,7 +158,7 @@ def _fit_one(p, data, wb, gain, half, npar, max_iter, centre_tol_sigma, centre_t
     Ex, Ey, dEx, dEy, dsx, dsy = work[0], work[1], work[2], work[3], work[4], work[5]
     M = small[:npar]
     g, rhs, step, diag = small[npar], small[npar + 1], small[npar + 2], small[npar + 3]
-    lam = _LAM0
+    lam = LAM_START
     c2 = _chi2(p, data, wb, gain, half, Ex, Ey, dEx, dEy, dsx, dsy)
     _normal(p, data, wb, gain, half, npar, Ex, Ey, dEx, dEy, dsx, dsy, A, g)
     for _ in range(max_iter):
@@ -181,12 +182,12 @@ def _fit_one(p, data, wb, gain, half, npar, max_iter, centre_tol_sigma, centre_t
             p[:] = pn
             c2 = c2n
             _normal(p, data, wb, gain, half, npar, Ex, Ey, dEx, dEy, dsx, dsy, A, g)
-            lam *= _LAM_DOWN
+            lam *= LAM_DOWN
         else:
-            lam *= _LAM_UP
+            lam *= LAM_UP
         moved = max(abs(step[0]), abs(step[1]))
         tol = max(centre_tol_px, centre_tol_sigma / math.sqrt(max(diag[0], diag[1])))
-        if (better and moved < tol) or lam >= _LAM_MAX:
+        if (better and moved < tol) or lam >= LAM_MAX:
             break
     return True
 
