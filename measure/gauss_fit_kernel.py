@@ -8,9 +8,9 @@ library fits a batch of small windows quickly: the batched NumPy form spends its
 iteration over 60-700 stars' 11 x 11 windows (a real photograph's centroids took 12-30 ms of a 30-90 ms solution,
 docs/star-path.md "Solve speed"), while the arithmetic of one star's iteration is ~10^4 flops, a few microseconds.
 
-Per pixel the model and its Jacobian are formed on the fly from the two axes' 1-D fractions (each edge's erf and
-exp evaluated once, as ``pixel_integrated_gaussian(..., adjacent=True)`` does), so nothing of size (N, 5, P) is
-stored; a rejected trial step costs only the model, not its Jacobian.
+Per pixel the model and its Jacobian are formed on the fly from the two axes' 1-D fractions (each edge's erf
+evaluated once, as ``pixel_integrated_gaussian(..., adjacent=True)`` does, and its density by a recurrence along the
+axis), so nothing of size (N, 5, P) is stored; a rejected trial step costs only the model, not its Jacobian.
 """
 
 from __future__ import annotations
@@ -27,29 +27,52 @@ _INV_SQRT2PI = 1.0 / math.sqrt(2.0 * math.pi)
 #: the Levenberg-Marquardt damping a fit starts with, its factors on an accepted / rejected step, and the damping at
 #: which a fit gives up: one set for this kernel and centroid.py's fit_windows_lm
 LAM_START, LAM_DOWN, LAM_UP, LAM_MAX = 1e-3, 0.3, 10.0, 1e8
+#: the edges' |t| (in sigmas) below which their densities follow by recurrence: exp(-30^2 / 2) = 1e-196 keeps every
+#: product of the recurrence far from float64's underflow (1e-308) and its ratios below 1e+197 (s >= 0.25 px)
+_RECURRENCE_MAX_T = 30.0
+#: the pixel sums' floating-point freedom: reassociation lets LLVM vectorise the sums over a window's row,
+#: contraction fuses their multiply-adds (18 % of the fit's time on the 13 photographs). No finite-math
+#: assumption: a NaN or infinite pixel still propagates as IEEE arithmetic says
+_SUM_FASTMATH = {"reassoc", "contract"}
 
 
 @numba.njit(cache=True)
 def _axis(c, s, half, E, dE_dc, dE_ds):
     """One axis's pixel fractions of a Gaussian (centre ``c``, width ``s``, px) over the pixels -half..half and
-    their derivatives, into E, dE_dc, dE_ds (2 half + 1,): scenes/gaussian_psf.py's formula, edges at i - 1/2."""
+    their derivatives, into E, dE_dc, dE_ds (2 half + 1,): scenes/gaussian_psf.py's formula, edges at i - 1/2.
+
+    The edges are 1 px apart, so the density at edge i + 1 is the one at edge i times a ratio that itself changes
+    by the factor exp(-1/s^2) from edge to edge: two exponentials an axis instead of one an edge (the exponentials
+    were 45 % of an axis's time, the erfs the rest). The products' rounding grows by an ulp an edge, ~1e-15 of the
+    density over a window; where the edges reach |t| >= :data:`_RECURRENCE_MAX_T` the densities would underflow
+    before the ratio lifts them again, and each is evaluated directly."""
     s2 = _SQRT2 * s
     e = -half - 0.5
     erf0 = math.erf((e - c) / s2)
     t0 = (e - c) / s
+    d = 1.0 / s  # the edges' step in t
+    n = 2 * half + 1
+    recur = abs(t0) < _RECURRENCE_MAX_T and abs(t0 + n * d) < _RECURRENCE_MAX_T
     p0 = _INV_SQRT2PI * math.exp(-0.5 * t0 * t0)
-    for i in range(2 * half + 1):
+    # exp(-(t + d)^2 / 2) = exp(-t^2 / 2) * exp(-t d - d^2 / 2), and that ratio times exp(-d^2) is the next one
+    ratio = math.exp(-t0 * d - 0.5 * d * d) if recur else 0.0
+    ratio_step = math.exp(-d * d) if recur else 0.0
+    for i in range(n):
         e = i - half + 0.5
         erf1 = math.erf((e - c) / s2)
         t1 = (e - c) / s
-        p1 = _INV_SQRT2PI * math.exp(-0.5 * t1 * t1)
+        if recur:
+            p1 = p0 * ratio
+            ratio *= ratio_step
+        else:
+            p1 = _INV_SQRT2PI * math.exp(-0.5 * t1 * t1)
         E[i] = 0.5 * erf1 - 0.5 * erf0
         dE_dc[i] = -(p1 - p0) / s
         dE_ds[i] = -(t1 * p1 - t0 * p0) / s
         erf0, t0, p0 = erf1, t1, p1
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, fastmath=_SUM_FASTMATH)
 def _chi2(p, data, wb, gain, half, Ex, Ey, dEx, dEy, dsx, dsy):
     """The weighted sum of squares at ``p`` (the axes' fractions are left in the work arrays). The weights are
     centroid.photon_weights': the background's ``wb`` plus the photon noise of the model above the fitted sky."""
@@ -71,50 +94,62 @@ def _chi2(p, data, wb, gain, half, Ex, Ey, dEx, dEy, dsx, dsy):
     return c2
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, fastmath=_SUM_FASTMATH)
 def _normal(p, data, wb, gain, half, npar, Ex, Ey, dEx, dEy, dsx, dsy, A, g):
     """Normal matrix ``J W J^T`` (npar, npar) and gradient ``J W (d - m)`` (npar,) at ``p``, from the axes'
     fractions that :func:`_chi2` left for this ``p``."""
     size = 2 * half + 1
-    A[:, :] = 0.0
-    g[:] = 0.0
     F = p[2]
+    # the sums in scalars, not in A and g: the compiler cannot keep an array's elements in registers across a loop
+    # that also reads other arrays (they might alias), so every += was a load and a store
+    g0 = g1 = g2 = g3 = g4 = 0.0
+    a00 = a10 = a11 = a20 = a21 = a22 = a30 = a31 = a32 = a33 = 0.0
+    a40 = a41 = a42 = a43 = a44 = 0.0
     for r in range(size):
+        ey, dey, dsy_r = Ey[r], dEy[r], dsy[r]
         for q in range(size):
             k = r * size + q
             if wb[k] <= 0.0:
                 continue
-            psf = Ey[r] * Ex[q]
+            psf = ey * Ex[q]
             m = F * psf + p[3]
             w = wb[k]
             if gain > 0.0:
                 w = 1.0 / (1.0 / wb[k] + max(m - p[3], 0.0) / gain)
-            j0 = F * Ey[r] * dEx[q]
-            j1 = F * dEy[r] * Ex[q]
-            j4 = F * (dsy[r] * Ex[q] + Ey[r] * dsx[q])
+            j0 = F * ey * dEx[q]
+            j1 = F * dey * Ex[q]
             res = w * (data[k] - m)
-            # the lower triangle written out, so that the row's derivatives stay in registers
-            g[0] += res * j0
-            g[1] += res * j1
-            g[2] += res * psf
-            g[3] += res
-            A[0, 0] += w * j0 * j0
-            A[1, 0] += w * j1 * j0
-            A[1, 1] += w * j1 * j1
-            A[2, 0] += w * psf * j0
-            A[2, 1] += w * psf * j1
-            A[2, 2] += w * psf * psf
-            A[3, 0] += w * j0
-            A[3, 1] += w * j1
-            A[3, 2] += w * psf
-            A[3, 3] += w
+            wj0, wj1, wp = w * j0, w * j1, w * psf
+            g0 += res * j0
+            g1 += res * j1
+            g2 += res * psf
+            g3 += res
+            a00 += wj0 * j0
+            a10 += wj1 * j0
+            a11 += wj1 * j1
+            a20 += wp * j0
+            a21 += wp * j1
+            a22 += wp * psf
+            a30 += wj0
+            a31 += wj1
+            a32 += wp
+            a33 += w
             if npar == 5:
-                g[4] += res * j4
-                A[4, 0] += w * j4 * j0
-                A[4, 1] += w * j4 * j1
-                A[4, 2] += w * j4 * psf
-                A[4, 3] += w * j4
-                A[4, 4] += w * j4 * j4
+                j4 = F * (dsy_r * Ex[q] + ey * dsx[q])
+                wj4 = w * j4
+                g4 += res * j4
+                a40 += wj4 * j0
+                a41 += wj4 * j1
+                a42 += wj4 * psf
+                a43 += wj4
+                a44 += wj4 * j4
+    g[0], g[1], g[2], g[3] = g0, g1, g2, g3
+    A[0, 0], A[1, 0], A[1, 1] = a00, a10, a11
+    A[2, 0], A[2, 1], A[2, 2] = a20, a21, a22
+    A[3, 0], A[3, 1], A[3, 2], A[3, 3] = a30, a31, a32, a33
+    if npar == 5:
+        g[4] = g4
+        A[4, 0], A[4, 1], A[4, 2], A[4, 3], A[4, 4] = a40, a41, a42, a43, a44
     for a in range(npar):
         for b in range(a):
             A[b, a] = A[a, b]
