@@ -35,17 +35,23 @@ def main(argv=None):
     from stellarframe.measure.image_io import read_image
     from stellarframe.measure.lost_in_space import solver_database
     from stellarframe.scenes.catalog import load_hipparcos
+    from stellarframe.pipeline.allocator import retain_freed_buffers
     from stellarframe.pipeline.solve import solve_image
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--smoke", action="store_true", help="the first two images only (the test suite's run)")
     ap.add_argument("--repeats", type=int, default=5, help="solutions of each image by each solver (median kept)")
     args = ap.parse_args(argv)
+    # the solve command's process keeps its freed frame buffers (pipeline/allocator.py); tetra3rs runs in the
+    # same process under the same allocator
+    retained = retain_freed_buffers()
     repeats = 1 if args.smoke else max(1, args.repeats)
     d = ROOT / "tests" / "data" / "real" / "starfields"
     rows = list(csv.DictReader(open(d / "solutions.csv")))[: 2 if args.smoke else None]
     out = []
     db, cat = solver_database(), load_hipparcos()
+    print("allocator: " + ("glibc keeps freed frame buffers for both solvers (pipeline/allocator.py, as the solve command)"
+                           if retained else "not glibc, its defaults"))
     print(f"{'image':26s} {'decode ms':>9s} | {'tetra3rs sep':>12s} {'ms':>7s} | {'stellarframe sep':>16s} {'sigma':>6s} "
           f"{'stars':>5s} {'ms':>7s}")
     ok_t = ok_s = 0

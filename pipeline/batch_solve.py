@@ -93,9 +93,11 @@ def solve_row(path: Path, opts: SolveOptions, db, catalogue=None) -> dict:
 
 def _solve_chunk(paths: list[str], opts: SolveOptions) -> list[dict]:
     from stellarframe.measure.lost_in_space import solver_database
-
     from stellarframe.scenes.catalog import load_hipparcos
 
+    from .allocator import retain_freed_buffers
+
+    retain_freed_buffers()  # a Dask worker solves frame after frame, as the solve command's own process does
     db, catalogue = solver_database(), load_hipparcos()
     return [solve_row(Path(p), opts, db, catalogue) for p in paths]
 

@@ -446,6 +446,9 @@ def cmd_solve(args) -> int:
         parse_epoch_utc(args.epoch_utc)
     except ValueError as exc:
         raise StellarframeInputError(f"--epoch-utc: {exc}") from None
+    from .allocator import retain_freed_buffers
+
+    retain_freed_buffers()  # frame after frame in one process: the freed maps are reused (pipeline/allocator.py)
     one = args.image[0]
     if len(args.image) > 1 or Path(one).is_dir() or any(ch in one for ch in "*?["):
         return _solve_batch(args)
