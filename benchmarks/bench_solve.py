@@ -35,12 +35,15 @@ def main(argv=None):
     from stellarframe.measure.image_io import read_image
     from stellarframe.measure.lost_in_space import solver_database
     from stellarframe.scenes.catalog import load_hipparcos
+    from stellarframe.measure.kernel_threads import kernel_threads, usable_cores
     from stellarframe.pipeline.allocator import retain_freed_buffers
     from stellarframe.pipeline.solve import solve_image
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--smoke", action="store_true", help="the first two images only (the test suite's run)")
     ap.add_argument("--repeats", type=int, default=5, help="solutions of each image by each solver (median kept)")
+    ap.add_argument("--threads", type=int, default=None,
+                    help="stellarframe's kernel threads (default: the usable cores, as the solve command)")
     args = ap.parse_args(argv)
     # the solve command's process keeps its freed frame buffers (pipeline/allocator.py); tetra3rs runs in the
     # same process under the same allocator
@@ -52,39 +55,43 @@ def main(argv=None):
     db, cat = solver_database(), load_hipparcos()
     print("allocator: " + ("glibc keeps freed frame buffers for both solvers (pipeline/allocator.py, as the solve command)"
                            if retained else "not glibc, its defaults"))
+    print(f"threads: stellarframe's kernels {args.threads or usable_cores()} (measure/kernel_threads.py, as the solve "
+          f"command); tetra3rs its own")
     print(f"{'image':26s} {'decode ms':>9s} | {'tetra3rs sep':>12s} {'ms':>7s} | {'stellarframe sep':>16s} {'sigma':>6s} "
           f"{'stars':>5s} {'ms':>7s}")
     ok_t = ok_s = 0
     tt, ts = [], []
-    for r in rows:
-        ref = np.radians([float(r["ra_deg"]), float(r["dec_deg"])])
-        t0 = time.perf_counter()
-        image = read_image(d / r["file"], keep_integer=True)
-        t_read = (time.perf_counter() - t0) * 1e3
-        img = image.data.astype(np.float32)
-        times_t, times_s, stages = [], [], []
-        for _ in range(repeats):
+    with kernel_threads(args.threads) as threads:
+        for r in rows:
+            ref = np.radians([float(r["ra_deg"]), float(r["dec_deg"])])
             t0 = time.perf_counter()
-            ex = tetra3rs.extract_centroids(img)
-            res = db.solve_from_centroids(ex.centroids, fov_estimate_deg=float(r["fov_h_deg"]), image_shape=img.shape)
-            times_t.append((time.perf_counter() - t0) * 1e3)
-            t0 = time.perf_counter()
-            rec, _ = solve_image(d / r["file"], float(r["fov_h_deg"]), db=db, catalogue=cat, image=image)
-            times_s.append((time.perf_counter() - t0) * 1e3)
-            stages.append(rec["time_s"])
-        t_t, t_s = statistics.median(times_t), statistics.median(times_s)
-        sep_t = float(np.degrees(erfa.seps(np.radians(res.ra_deg), np.radians(res.dec_deg), *ref)) * 3600) if res else np.inf
-        sep_s = float(np.degrees(erfa.seps(np.radians(rec["ra_deg"]), np.radians(rec["dec_deg"]), *ref)) * 3600)
-        ok_t += sep_t <= 30
-        ok_s += sep_s <= 30
-        tt.append(t_t); ts.append(t_s)
-        out.append({"file": r["file"], "decode_ms": t_read, "tetra3rs_sep_arcsec": sep_t, "tetra3rs_ms": t_t,
-                    "stellarframe_sep_arcsec": sep_s, "stellarframe_sigma_arcsec": rec["sigma_arcsec"]["boresight"],
-                    "stars": rec["n_stars"], "stellarframe_ms": t_s,
-                    # each stage's median over the repeats (one repeat's stages are as noisy as its total)
-                    "stellarframe_stage_ms": {k: statistics.median(st[k] for st in stages) * 1e3 for k in stages[0]}})
-        print(f"{r['file']:26s} {t_read:9.1f} | {sep_t:11.1f}\" {t_t:7.1f} | {sep_s:15.1f}\" "
-              f"{rec['sigma_arcsec']['boresight']:5.1f}\" {rec['n_stars']:5d} {t_s:7.1f}")
+            image = read_image(d / r["file"], keep_integer=True)
+            t_read = (time.perf_counter() - t0) * 1e3
+            img = image.data.astype(np.float32)
+            times_t, times_s, stages = [], [], []
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                ex = tetra3rs.extract_centroids(img)
+                res = db.solve_from_centroids(ex.centroids, fov_estimate_deg=float(r["fov_h_deg"]), image_shape=img.shape)
+                times_t.append((time.perf_counter() - t0) * 1e3)
+                t0 = time.perf_counter()
+                rec, _ = solve_image(d / r["file"], float(r["fov_h_deg"]), db=db, catalogue=cat, image=image,
+                                     threads=threads)
+                times_s.append((time.perf_counter() - t0) * 1e3)
+                stages.append(rec["time_s"])
+            t_t, t_s = statistics.median(times_t), statistics.median(times_s)
+            sep_t = float(np.degrees(erfa.seps(np.radians(res.ra_deg), np.radians(res.dec_deg), *ref)) * 3600) if res else np.inf
+            sep_s = float(np.degrees(erfa.seps(np.radians(rec["ra_deg"]), np.radians(rec["dec_deg"]), *ref)) * 3600)
+            ok_t += sep_t <= 30
+            ok_s += sep_s <= 30
+            tt.append(t_t); ts.append(t_s)
+            out.append({"file": r["file"], "decode_ms": t_read, "tetra3rs_sep_arcsec": sep_t, "tetra3rs_ms": t_t,
+                        "stellarframe_sep_arcsec": sep_s, "stellarframe_sigma_arcsec": rec["sigma_arcsec"]["boresight"],
+                        "stars": rec["n_stars"], "stellarframe_ms": t_s,
+                        # each stage's median over the repeats (one repeat's stages are as noisy as its total)
+                        "stellarframe_stage_ms": {k: statistics.median(st[k] for st in stages) * 1e3 for k in stages[0]}})
+            print(f"{r['file']:26s} {t_read:9.1f} | {sep_t:11.1f}\" {t_t:7.1f} | {sep_s:15.1f}\" "
+                  f"{rec['sigma_arcsec']['boresight']:5.1f}\" {rec['n_stars']:5d} {t_s:7.1f}")
     names = list(out[0]["stellarframe_stage_ms"])
     print("stellarframe stages, median over the images (ms): " + ", ".join(
         f"{k} {statistics.median(o['stellarframe_stage_ms'][k] for o in out):.1f}" for k in names))

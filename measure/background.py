@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 
 from .clipped_histogram import histogram_clipped_stats
+from .kernel_threads import KernelThreads
 from .mesh_spline import natural_curvature, spline_map
 
 __all__ = ["background_maps", "background_mesh", "BackgroundMesh"]
@@ -30,7 +31,7 @@ MESH_CHUNK_BOXES = 512
 
 
 def _clipped_stats(blocks: np.ndarray, rounds: int = 5, k: float = 3.0, max_samples: int = _MAX_SAMPLES,
-                   truncation_correction: bool = True, integer: bool = False):
+                   truncation_correction: bool = True, integer: bool = False, threads: KernelThreads | None = None):
     """Background and rms of each row of ``blocks`` (M, n) after k-sigma clipping.
 
     Rows are sorted once; clipping then only moves the [lo, hi) index range, and the clipped mean
@@ -42,10 +43,13 @@ def _clipped_stats(blocks: np.ndarray, rounds: int = 5, k: float = 3.0, max_samp
     within its count (``m - 1/2 + (n/2 - below) / at``): the plain median of counts is a whole number,
     up to half a count off, and the mode estimate multiplies that by 2.5 (an 8-bit sky of rms one count
     had its background a count low in whole meshes, and 500 false detections).
+
+    ``threads``: the histogram path's boxes on these threads (measure/kernel_threads.py); the sorted path runs in
+    this thread.
     """
     step = max(1, blocks.shape[1] // max_samples)
     if integer:
-        hist = _histogram_stats(blocks[:, ::step], rounds, k, truncation_correction)
+        hist = _histogram_stats(blocks[:, ::step], rounds, k, truncation_correction, threads)
         if hist is not None:
             return hist
     return _sorted_stats(blocks[:, ::step], rounds, k, truncation_correction, integer)
@@ -104,7 +108,8 @@ def _clip_and_mode(stats, lo, hi, count_less, count_at_most, rounds: int, k: flo
 _MAX_BINS_PER_SAMPLE = 4
 
 
-def _histogram_stats(values: np.ndarray, rounds: int, k: float, truncation_correction: bool):
+def _histogram_stats(values: np.ndarray, rounds: int, k: float, truncation_correction: bool,
+                     threads: KernelThreads | None = None):
     """:func:`_clipped_stats` for whole counts from per-row histograms (measure/clipped_histogram.py: the same
     statistics on the same sorted rows, without sorting), or None where the histograms would be too large."""
     m, n = values.shape
@@ -112,7 +117,7 @@ def _histogram_stats(values: np.ndarray, rounds: int, k: float, truncation_corre
     span = int(values.max() - lo_v) + 1
     if m * (span + 1) > _MAX_BINS_PER_SAMPLE * m * n + 65536:
         return None
-    return histogram_clipped_stats(values, lo_v, span, rounds, k, truncation_correction)
+    return histogram_clipped_stats(values, lo_v, span, rounds, k, truncation_correction, threads)
 
 
 @dataclass(frozen=True)
@@ -129,13 +134,13 @@ class BackgroundMesh:
     covered: tuple[int, int, int, int]  # hh, ww, y0, x0
     interpolant: MeshInterpolant
 
-    def background_map(self) -> np.ndarray:
-        """The background level (H, W), float32."""
-        return _upsample(self.background, self.interpolant)
+    def background_map(self, threads: KernelThreads | None = None) -> np.ndarray:
+        """The background level (H, W), float32; ``threads``: the spline's rows on these threads."""
+        return _upsample(self.background, self.interpolant, threads)
 
-    def rms_map(self) -> np.ndarray:
-        """The noise rms (H, W), float32, at least 1e-6."""
-        rms_map = _upsample(self.rms, self.interpolant)
+    def rms_map(self, threads: KernelThreads | None = None) -> np.ndarray:
+        """The noise rms (H, W), float32, at least 1e-6; ``threads``: the spline's rows on these threads."""
+        rms_map = _upsample(self.rms, self.interpolant, threads)
         # the floor only where the map reaches it: NumPy's float32 maximum took a 1.2 Mpx map 1.0-1.5 ms, its
         # minimum 0.12 ms (a NaN map stays NaN either way)
         if rms_map.min() < 1e-6:
@@ -143,8 +148,10 @@ class BackgroundMesh:
         return rms_map
 
 
-def background_mesh(image: np.ndarray, box_px: int = 64, *, truncation_correction: bool = True) -> BackgroundMesh:
-    """The box statistics of ``image`` (H, W) (:class:`BackgroundMesh`); :func:`background_maps` interpolates them."""
+def background_mesh(image: np.ndarray, box_px: int = 64, *, truncation_correction: bool = True,
+                    threads: KernelThreads | None = None) -> BackgroundMesh:
+    """The box statistics of ``image`` (H, W) (:class:`BackgroundMesh`); :func:`background_maps` interpolates them.
+    ``threads``: an integer image's boxes on these threads (measure/kernel_threads.py)."""
     H, W = image.shape
     box = int(max(8, min(box_px, H // 2 or 1, W // 2 or 1)))
     ny, nx = max(1, H // box), max(1, W // box)
@@ -163,7 +170,7 @@ def background_mesh(image: np.ndarray, box_px: int = 64, *, truncation_correctio
     # a chunk of boxes at a time (each box's statistics are its own): a 4096^2 frame's 4096 boxes at once held
     # 170 MB of sorted samples and their cumulative sums, more than the frame's maps
     stats = [_clipped_stats(blocks[i:i + MESH_CHUNK_BOXES], max_samples=max_samples,
-                            truncation_correction=truncation_correction, integer=integer)
+                            truncation_correction=truncation_correction, integer=integer, threads=threads)
              for i in range(0, len(blocks), MESH_CHUNK_BOXES)]
     med = np.concatenate([m for m, _ in stats])
     rms = np.concatenate([r for _, r in stats])
@@ -229,8 +236,9 @@ def mesh_interpolant(ny: int, nx: int, H: int, W: int, hh: int, ww: int, y0: int
     return MeshInterpolant((cy, cx), (box_y, box_x), curvature, (yq, xq), step, (H, W))
 
 
-def _upsample(mesh: np.ndarray, it: MeshInterpolant) -> np.ndarray:
-    """The full-resolution (H, W) float32 map of the box values ``mesh`` (ny, nx) by the interpolant ``it``."""
+def _upsample(mesh: np.ndarray, it: MeshInterpolant, threads: KernelThreads | None = None) -> np.ndarray:
+    """The full-resolution (H, W) float32 map of the box values ``mesh`` (ny, nx) by the interpolant ``it``; the
+    spline's rows on ``threads``."""
     H, W = it.shape
     ny, nx = mesh.shape
     if ny * nx == 1:
@@ -244,7 +252,7 @@ def _upsample(mesh: np.ndarray, it: MeshInterpolant) -> np.ndarray:
         return np.broadcast_to(col[:, None], (H, W)).astype(np.float32)
     assert it.curvature is not None
     grid = spline_map(mesh, (cy[0], it.spacing[0], it.curvature[0]), (cx[0], it.spacing[1], it.curvature[1]),
-                      *it.queries)
+                      *it.queries, threads=threads)
     if it.step == 1:
         return grid
     # cv2.resize samples the coarse grid at (x + 0.5) / 8 - 0.5: exactly the cell centres of the grid

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .gauss_fit_kernel import LAM_DOWN, LAM_MAX, LAM_START, LAM_UP, fit_gaussian_windows
+from .kernel_threads import KernelThreads
 
 __all__ = ["Centroids", "measure_centroids", "extract_windows", "fit_windows_lm", "photon_weights", "moment_centre"]
 
@@ -87,7 +88,7 @@ def moment_centre(win, bkg_win, half):
 def measure_centroids(image: np.ndarray, u0, v0, *, rms: np.ndarray, background: np.ndarray,
                       method: str = "gaussian-fit", psf_sigma_px: float = 1.0,
                       gain_e_per_adu: float | None = None, saturation_adu: float | None = None,
-                      max_iter: int = 30, fit_sigma: bool = True) -> Centroids:
+                      max_iter: int = 30, fit_sigma: bool = True, threads: KernelThreads | None = None) -> Centroids:
     """Measure centroids of stars detected at integer pixels (u0, v0).
 
     Parameters
@@ -107,6 +108,8 @@ def measure_centroids(image: np.ndarray, u0, v0, *, rms: np.ndarray, background:
     fit_sigma : bool
         gaussian-fit only: estimate the PSF width too (default), or hold it at ``psf_sigma_px``
         when the PSF is known (closer to the bound at low SNR).
+    threads : KernelThreads, optional
+        gaussian-fit only: the stars' fits on these threads (measure/kernel_threads.py); the same centroids.
     """
     u0 = np.asarray(u0, np.int64)
     v0 = np.asarray(v0, np.int64)
@@ -142,7 +145,8 @@ def measure_centroids(image: np.ndarray, u0, v0, *, rms: np.ndarray, background:
         return _windowed(win, bkg_c[:, 0, 0], var_b, valid, u0, v0, half, s0, gain_e_per_adu, max_iter)
     if method != "gaussian-fit":
         raise ValueError(f"unknown centroid method {method!r}")
-    return _gauss_fit(win, var_b, valid, u0, v0, half, s0, bkg_c[:, 0, 0], gain_e_per_adu, max_iter, fit_sigma)
+    return _gauss_fit(win, var_b, valid, u0, v0, half, s0, bkg_c[:, 0, 0], gain_e_per_adu, max_iter, fit_sigma,
+                      threads)
 
 
 def _windowed(win, bkg, var_b, valid, u0, v0, half, s0, gain, max_iter):
@@ -293,7 +297,7 @@ def _covariance(A, failed):
     return cov, good
 
 
-def _gauss_fit(win, var_b, valid, u0, v0, half, s0, bkg0, gain, max_iter, fit_sigma=True):
+def _gauss_fit(win, var_b, valid, u0, v0, half, s0, bkg0, gain, max_iter, fit_sigma=True, threads=None):
     """The pixel-integrated Gaussian fit (:func:`fit_windows_lm`), parameters (u, v, F, B, sigma); with
     ``fit_sigma`` False sigma stays at ``s0`` (a known PSF: at low SNR the free width costs a few per
     cent of centroid variance)."""
@@ -311,7 +315,7 @@ def _gauss_fit(win, var_b, valid, u0, v0, half, s0, bkg0, gain, max_iter, fit_si
 
     # compiled, one star at a time (measure/gauss_fit_kernel.py): fit_windows_lm's algorithm with this model
     p, A, failed = fit_gaussian_windows(data, wts_b, p, half, npar, gain, max_iter, CENTRE_STEP_TOL_SIGMA,
-                                        CENTRE_STEP_TOL_PX)
+                                        CENTRE_STEP_TOL_PX, threads)
     cov, good = _covariance(A, failed)
     ok = good & (p[:, 2] > 0) & (np.abs(p[:, 0]) < half - 0.5) & (np.abs(p[:, 1]) < half - 0.5)
     flux = p[:, 2]

@@ -22,13 +22,15 @@ import math
 import numba
 import numpy as np
 
+from .kernel_threads import KernelThreads, part_range, run_parts
+
 __all__ = ["histogram_clipped_stats"]
 
 #: std of a unit Gaussian truncated at +-3 sigma (background.py's _TRUNC3; the clipped std is divided by it)
 _TRUNC3 = 0.98658
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _tables(values, lo_v, span):
     """Per row: the cumulative count below each bin ``C[v] = #{t < v}`` and the cumulative sums of the values and
     their squares below it (m, span + 1), in bins (the value minus ``lo_v``). All are whole numbers below 2^53:
@@ -61,27 +63,27 @@ def _tables(values, lo_v, span):
     return C, S1, S2
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _value_bin(C, r, i):
     """The bin of row r's i-th smallest value (i in [0, n]; n gives the bin past the last): the number of bins v
     with C[v + 1] <= i."""
     return np.searchsorted(C[r, 1:], i, side="right")
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _prefix(C, T, r, i, power):
     """Sum of row r's i smallest values' ``power``: whole bins below, then the part of bin v."""
     v = _value_bin(C, r, i)
     return T[r, v] + (i - C[r, v]) * float(v) ** power
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _count_below(C, r, x, span):
     """#{t < x} in row r for real x (whole counts: t < x is t < ceil x)."""
     return C[r, int(min(max(math.ceil(x), 0), span))]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _stats(C, S1, S2, r, lo, hi, n, span, lo_v, clipped, truncation):
     """(grouped median, mean, std) of row r's sorted index range [lo, hi), in bins: background.py's
     ``_sorted_stats`` quantities."""
@@ -101,7 +103,7 @@ def _stats(C, S1, S2, r, lo, hi, n, span, lo_v, clipped, truncation):
     return med, mean, std
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _clip(values, lo_v, span, rounds, k, truncation):
     m, n = values.shape
     C, S1, S2 = _tables(values, lo_v, span)
@@ -132,8 +134,13 @@ def _clip(values, lo_v, span, rounds, k, truncation):
     return bkg, std
 
 
+#: a thread's share of the mesh is at least this many boxes
+MIN_BOXES_PER_THREAD = 32
+
+
 def histogram_clipped_stats(values: np.ndarray, lo_v: float, span: int, rounds: int, k: float,
-                            truncation_correction: bool) -> tuple[np.ndarray, np.ndarray]:
+                            truncation_correction: bool, threads: KernelThreads | None = None
+                            ) -> tuple[np.ndarray, np.ndarray]:
     """Clipped background (SExtractor's mode estimate, the median in a crowded box) and rms of each row.
 
     Parameters
@@ -148,9 +155,19 @@ def histogram_clipped_stats(values: np.ndarray, lo_v: float, span: int, rounds: 
         Clipping rounds at most, and the clip at ``k`` std about the median.
     truncation_correction : bool
         Divide a clipped std by the std of a unit Gaussian cut at +-3 sigma.
+    threads : KernelThreads, optional
+        Rows in contiguous shares on these threads. The same statistics: the rounds stop when no row of a share
+        moves, and a row that did not move computes the same range again in any later round.
 
     Returns
     -------
     background, rms : ndarray (M,), float64, in the image's counts
     """
-    return _clip(values, float(lo_v), int(span), int(rounds), float(k), bool(truncation_correction))
+    def share(j, parts):
+        lo, hi = part_range(j, parts, len(values))
+        return _clip(values[lo:hi], float(lo_v), int(span), int(rounds), float(k), bool(truncation_correction))
+
+    found = run_parts(threads, share, len(values), MIN_BOXES_PER_THREAD)
+    if len(found) == 1:
+        return found[0]
+    return np.concatenate([b for b, _ in found]), np.concatenate([r for _, r in found])

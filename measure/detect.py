@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from .background import background_mesh
+from .kernel_threads import KernelThreads, part_range, run_parts
 from .peak_kernel import threshold_peaks
 
 __all__ = ["Detections", "detect_stars", "FLAG_SATURATED", "FLAG_EDGE", "FLAG_BLEND"]
@@ -46,16 +47,22 @@ NOISE_EXCESS_TOLERANCE = 1.1
 NOISE_BOX_PX = 64
 
 
-def _median_last_axis(a: np.ndarray, keepdims: bool = False, in_place: bool = False) -> np.ndarray:
+def _median_last_axis(a: np.ndarray, keepdims: bool = False, in_place: bool = False,
+                      threads: KernelThreads | None = None) -> np.ndarray:
     """``np.median(a, axis=-1)`` of finite values, equal to it to the bit, by one single-``kth`` partition: for an
     even count NumPy's median partitions at two ``kth`` at once, which took 4.1 ms on the (15, 20, 1024) float32
     boxes of a 1.2 Mpx frame where one ``kth`` and the lower part's maximum take 0.9 ms (numpy/numpy#18298: median's
     overhead over ``partition``). ``in_place``: reorder ``a`` itself along the last axis instead of a copy (a
-    4096^2 frame's samples are 16 MB, at the detection's peak memory)."""
+    4096^2 frame's samples are 16 MB, at the detection's peak memory). ``threads``: an in-place partition cut
+    along the first axis on these threads (NumPy's partition releases the GIL)."""
     n = a.shape[-1]
     k = n // 2
     if in_place:
-        a.partition(k, axis=-1)
+        def share(j, parts):
+            lo, hi = part_range(j, parts, a.shape[0])
+            a[lo:hi].partition(k, axis=-1)
+
+        run_parts(threads if a.ndim > 1 else None, share, a.shape[0] if a.ndim > 1 else 1)
         part = a
     else:
         part = np.partition(a, k, axis=-1)
@@ -64,7 +71,8 @@ def _median_last_axis(a: np.ndarray, keepdims: bool = False, in_place: bool = Fa
     return med[..., None] if keepdims else med
 
 
-def filtered_noise_excess(filt: np.ndarray, rms: np.ndarray, white_gain: float, box_px: int = NOISE_BOX_PX):
+def filtered_noise_excess(filt: np.ndarray, rms: np.ndarray, white_gain: float, box_px: int = NOISE_BOX_PX,
+                          threads: KernelThreads | None = None):
     """How much noisier the matched-filter image is than white noise of the pixels' rms would make it, box by
     box: a (H, W) map (float32), or 1.0 where nothing exceeds the tolerance.
 
@@ -73,7 +81,7 @@ def filtered_noise_excess(filt: np.ndarray, rms: np.ndarray, white_gain: float, 
     1 below :data:`NOISE_EXCESS_TOLERANCE` (the detector's own frames); median-filtered over 3 x 3 boxes and
     interpolated. Measured box by box so that a foreground (a roof, trees) raises the threshold where it is,
     not over the sky. An 8-bit JPEG of a star field measured 5-30 (its blocks keep the low frequencies the
-    filter passes while its smoothing lowers the pixels' rms)."""
+    filter passes while its smoothing lowers the pixels' rms). ``threads``: the boxes' medians on these threads."""
     H, W = filt.shape
     box = int(max(8, min(box_px, H // 2 or 1, W // 2 or 1)))
     ny, nx = max(1, H // box), max(1, W // box)
@@ -92,9 +100,9 @@ def filtered_noise_excess(filt: np.ndarray, rms: np.ndarray, white_gain: float, 
 
     f = boxes(filt, st)
     # the samples are this function's own copy and their order does not matter to a median: partitioned in place
-    f -= _median_last_axis(f, keepdims=True, in_place=True)
+    f -= _median_last_axis(f, keepdims=True, in_place=True, threads=threads)
     np.abs(f, out=f)
-    spread = 1.4826 * _median_last_axis(f, in_place=True).astype(np.float64)
+    spread = 1.4826 * _median_last_axis(f, in_place=True, threads=threads).astype(np.float64)
     del f
     # the rms map is the background mesh's interpolation, smooth over a box: 16 samples a side give its median
     expected = _median_last_axis(boxes(rms, max(st, box // 16)), in_place=True).astype(np.float64) * white_gain
@@ -116,7 +124,8 @@ def filtered_noise_excess(filt: np.ndarray, rms: np.ndarray, white_gain: float, 
 MAP_REMAKE_MIN_PX = 4_000_000
 def detect_stars(image: np.ndarray, *, psf_sigma_px: float = 1.0, threshold_sigma: float = 5.0,
                  min_area_px: int = 3, window_half_px: int | None = None,
-                 saturation_adu: float | None = None, background=None) -> Detections:
+                 saturation_adu: float | None = None, background=None,
+                 threads: KernelThreads | None = None) -> Detections:
     """Find star-like peaks in ``image`` (H, W).
 
     Parameters
@@ -133,6 +142,8 @@ def detect_stars(image: np.ndarray, *, psf_sigma_px: float = 1.0, threshold_sigm
         Pixels at or above this level are saturated.
     background : (bkg, rms), optional
         Precomputed maps.
+    threads : KernelThreads, optional
+        Run the compiled kernels' parts on these threads (measure/kernel_threads.py): the same detections.
     """
     # float32 throughout: the full-frame passes are memory-bound (a 4096^2 frame is 64 MB per copy); an 8- or
     # 16-bit image is read as it is (OpenCV's subtraction converts it), with no float copy of the frame
@@ -148,8 +159,8 @@ def detect_stars(image: np.ndarray, *, psf_sigma_px: float = 1.0, threshold_sigm
         # one full-resolution map at a time beside the filtered image: the background map is let go once it is
         # subtracted and made again from its mesh when the filtered image is gone (the same array; 67 MB less at
         # a 4096^2 frame's peak, where a campaign worker's memory is set)
-        mesh = background_mesh(img)
-        bkg = mesh.background_map()
+        mesh = background_mesh(img, threads=threads)
+        bkg = mesh.background_map(threads)
         sub = cv2.subtract(img, bkg, dtype=cv2.CV_32F)
         remake = H * W > MAP_REMAKE_MIN_PX
         if remake:
@@ -166,7 +177,7 @@ def detect_stars(image: np.ndarray, *, psf_sigma_px: float = 1.0, threshold_sigm
     del sub
     if background is None:
         assert mesh is not None
-        rms = mesh.rms_map()
+        rms = mesh.rms_map(threads)
         if not remake:
             mesh = None  # a small frame keeps its map: making it again costs more than holding it
     k1 = cv2.getGaussianKernel(k, s).ravel()
@@ -174,13 +185,13 @@ def detect_stars(image: np.ndarray, *, psf_sigma_px: float = 1.0, threshold_sigm
     # noise; correlated noise (a JPEG's blocks, an interpolated or quantised sky) leaves more in the filter's
     # pass band than the pixels' rms says, so the filtered image's own robust spread scales it up
     white = float(np.sum(k1**2))
-    scale = filtered_noise_excess(filt, rms, white)
+    scale = filtered_noise_excess(filt, rms, white, threads=threads)
     rms32 = np.asarray(rms, np.float32)
     r_max = max(1, int(np.ceil(1.5 * s)))
     # the threshold, the local maxima (the maximum of their (2 r_max + 1)^2 box) and the minimum area (candidates
     # in the peak's 5 x 5 neighbourhood, a local stand-in for the connected region, which would need a full-frame
     # labelling pass) in one compiled pass that makes no frame-sized array (measure/peak_kernel.py)
-    uu, vv = threshold_peaks(filt, rms32, scale, threshold_sigma * white, r_max, 2, min_area_px)
+    uu, vv = threshold_peaks(filt, rms32, scale, threshold_sigma * white, r_max, 2, min_area_px, threads)
     # plateaus (saturated cores) give several equal maxima: keep one per r_max cell
     if vv.size:
         _, first = np.unique(np.stack([vv // (r_max + 1), uu // (r_max + 1)], 1), axis=0, return_index=True)
@@ -192,7 +203,7 @@ def detect_stars(image: np.ndarray, *, psf_sigma_px: float = 1.0, threshold_sigm
     snr_pk = filt[vv, uu] / noise_pk
     del filt
     if mesh is not None:
-        bkg = mesh.background_map()
+        bkg = mesh.background_map(threads)
     order = np.argsort(-snr_pk, kind="stable")
     vv, uu, snr_pk = vv[order], uu[order], snr_pk[order]
     flags = np.zeros(vv.size, np.int32)

@@ -20,6 +20,8 @@ import math
 import numba
 import numpy as np
 
+from .kernel_threads import KernelThreads, run_parts
+
 __all__ = ["fit_gaussian_windows"]
 
 _SQRT2 = math.sqrt(2.0)
@@ -36,7 +38,7 @@ _RECURRENCE_MAX_T = 30.0
 _SUM_FASTMATH = {"reassoc", "contract"}
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _axis(c, s, half, E, dE_dc, dE_ds):
     """One axis's pixel fractions of a Gaussian (centre ``c``, width ``s``, px) over the pixels -half..half and
     their derivatives, into E, dE_dc, dE_ds (2 half + 1,): scenes/gaussian_psf.py's formula, edges at i - 1/2.
@@ -72,7 +74,7 @@ def _axis(c, s, half, E, dE_dc, dE_ds):
         erf0, t0, p0 = erf1, t1, p1
 
 
-@numba.njit(cache=True, fastmath=_SUM_FASTMATH)
+@numba.njit(cache=True, nogil=True, fastmath=_SUM_FASTMATH)
 def _chi2(p, data, wb, gain, half, Ex, Ey, dEx, dEy, dsx, dsy):
     """The weighted sum of squares at ``p`` (the axes' fractions are left in the work arrays). The weights are
     centroid.photon_weights': the background's ``wb`` plus the photon noise of the model above the fitted sky."""
@@ -94,7 +96,7 @@ def _chi2(p, data, wb, gain, half, Ex, Ey, dEx, dEy, dsx, dsy):
     return c2
 
 
-@numba.njit(cache=True, fastmath=_SUM_FASTMATH)
+@numba.njit(cache=True, nogil=True, fastmath=_SUM_FASTMATH)
 def _normal(p, data, wb, gain, half, npar, Ex, Ey, dEx, dEy, dsx, dsy, A, g):
     """Normal matrix ``J W J^T`` (npar, npar) and gradient ``J W (d - m)`` (npar,) at ``p``, from the axes'
     fractions that :func:`_chi2` left for this ``p``."""
@@ -155,7 +157,7 @@ def _normal(p, data, wb, gain, half, npar, Ex, Ey, dEx, dEy, dsx, dsy, A, g):
             A[b, a] = A[a, b]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _solve_small(M, b, x):
     """x = M^-1 b for a small dense M (n, n) by Gaussian elimination with partial pivoting (LAPACK gesv's
     algorithm); False where a pivot is exactly zero (a singular matrix, as gesv reports it). M and b are
@@ -185,7 +187,7 @@ def _solve_small(M, b, x):
     return True
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _fit_one(p, data, wb, gain, half, npar, max_iter, centre_tol_sigma, centre_tol_px, A, work, small, pn):
     """One star's fit from ``p`` (5,), in place; its normal matrix at the solution left in ``A`` (npar, npar).
     ``work`` (6, 2 half + 1), ``small`` (npar + 4, npar) and ``pn`` (5,) are scratch. Returns False where a step's
@@ -227,7 +229,7 @@ def _fit_one(p, data, wb, gain, half, npar, max_iter, centre_tol_sigma, centre_t
     return True
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _fit_all(p, data, wb, gain, half, npar, max_iter, centre_tol_sigma, centre_tol_px, A, ok):
     work = np.empty((6, 2 * half + 1))
     small = np.empty((npar + 4, npar))
@@ -237,8 +239,12 @@ def _fit_all(p, data, wb, gain, half, npar, max_iter, centre_tol_sigma, centre_t
                          work, small, pn)
 
 
+#: a thread's share of a fit is at least this many stars (a part costs ~30 us to hand over; a star ~30 us to fit)
+MIN_STARS_PER_THREAD = 8
+
+
 def fit_gaussian_windows(data, wts_b, p, half: int, npar: int, gain, max_iter: int, centre_tol_sigma: float,
-                         centre_tol_px: float):
+                         centre_tol_px: float, threads: KernelThreads | None = None):
     """Fit every window's pixel-integrated Gaussian.
 
     Parameters
@@ -258,6 +264,9 @@ def fit_gaussian_windows(data, wts_b, p, half: int, npar: int, gain, max_iter: i
         Iterations per star at most.
     centre_tol_sigma, centre_tol_px : float
         The stopping rule: the centre's step below this fraction of its precision, or below this many pixels.
+    threads : KernelThreads, optional
+        Fit the stars on these threads, every ``parts``-th star to a thread (the stars come brightest first, and
+        a faint star takes more iterations than a bright one: interleaved shares take about as long).
 
     Returns
     -------
@@ -267,7 +276,14 @@ def fit_gaussian_windows(data, wts_b, p, half: int, npar: int, gain, max_iter: i
     n = len(p)
     A = np.zeros((n, npar, npar))
     ok = np.ones(n, np.bool_)
-    _fit_all(p, np.ascontiguousarray(data, np.float64), np.ascontiguousarray(wts_b, np.float64),
-             float(gain) if gain else 0.0, int(half), int(npar), int(max_iter), float(centre_tol_sigma),
-             float(centre_tol_px), A, ok)
+    data = np.ascontiguousarray(data, np.float64)
+    wts_b = np.ascontiguousarray(wts_b, np.float64)
+    g = float(gain) if gain else 0.0
+
+    def share(k, parts):
+        # every parts-th star from the k-th: strided views, each star's rows its own
+        _fit_all(p[k::parts], data[k::parts], wts_b[k::parts], g, int(half), int(npar), int(max_iter),
+                 float(centre_tol_sigma), float(centre_tol_px), A[k::parts], ok[k::parts])
+
+    run_parts(threads, share, n, MIN_STARS_PER_THREAD)
     return p, A, ~ok

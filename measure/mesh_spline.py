@@ -21,6 +21,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from .kernel_threads import KernelThreads, part_range, run_parts
+
 __all__ = ["natural_curvature", "spline_map"]
 
 
@@ -42,7 +44,7 @@ def natural_curvature(n: int, h: float) -> np.ndarray:
     return K
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _pieces(q, x0, h, n, clamp):
     """Each query's piece j (len(q),) and its four weights (len(q), 4) on y_j, y_{j+1}, M_j, M_{j+1}."""
     j = np.empty(q.size, np.int64)
@@ -61,8 +63,10 @@ def _pieces(q, x0, h, n, clamp):
     return j, w
 
 
-@numba.njit(cache=True)
-def _map(mesh, Ky, Kx, jy, wy, jx, wx):
+@numba.njit(cache=True, nogil=True)
+def _map(mesh, Ky, Kx, jy, wy, jx, wx, out):
+    # the map's rows for the pieces jy, wy into out (len(jy), len(jx)); every caller forms the mesh's rows along x
+    # anew (ny x Wq values, ~1 % of a map)
     ny, nx = mesh.shape
     Hq, Wq = jy.size, jx.size
     Mx = mesh @ Kx.T                               # (ny, nx): each mesh row's curvature along x
@@ -73,17 +77,19 @@ def _map(mesh, Ky, Kx, jy, wy, jx, wx):
             T[i, k] = (wx[k, 0] * mesh[i, j] + wx[k, 1] * mesh[i, j + 1] + wx[k, 2] * Mx[i, j]
                        + wx[k, 3] * Mx[i, j + 1])
     Ty = Ky @ T                                    # (ny, Wq): the curvature along y of each query column
-    out = np.empty((Hq, Wq), np.float32)
     for r in range(Hq):
         j = jy[r]
         a, b, c, d = wy[r, 0], wy[r, 1], wy[r, 2], wy[r, 3]
         for k in range(Wq):
             out[r, k] = a * T[j, k] + b * T[j + 1, k] + c * Ty[j, k] + d * Ty[j + 1, k]
-    return out
+
+
+#: a thread's share of a map is at least this many rows
+MIN_ROWS_PER_THREAD = 64
 
 
 def spline_map(mesh: np.ndarray, nodes_y: tuple[float, float, np.ndarray], nodes_x: tuple[float, float, np.ndarray],
-               yq: np.ndarray, xq: np.ndarray) -> np.ndarray:
+               yq: np.ndarray, xq: np.ndarray, threads: KernelThreads | None = None) -> np.ndarray:
     """The natural bicubic spline of ``mesh`` (ny, nx), ny and nx >= 2, at the grid ``yq`` x ``xq``.
 
     Parameters
@@ -94,6 +100,8 @@ def spline_map(mesh: np.ndarray, nodes_y: tuple[float, float, np.ndarray], nodes
         Each axis's uniform nodes (px) and its :func:`natural_curvature` (n, n).
     yq, xq : ndarray
         The query rows and columns, px.
+    threads : KernelThreads, optional
+        Bands of the map's rows on these threads.
 
     Returns
     -------
@@ -104,4 +112,12 @@ def spline_map(mesh: np.ndarray, nodes_y: tuple[float, float, np.ndarray], nodes
     ny, nx = m.shape
     jy, wy = _pieces(np.asarray(yq, np.float64), float(y0), float(hy), ny, ny < 3)
     jx, wx = _pieces(np.asarray(xq, np.float64), float(x0), float(hx), nx, nx < 3)
-    return _map(m, np.ascontiguousarray(Ky), np.ascontiguousarray(Kx), jy, wy, jx, wx)
+    Ky, Kx = np.ascontiguousarray(Ky), np.ascontiguousarray(Kx)
+    out = np.empty((jy.size, jx.size), np.float32)
+
+    def band(k, parts):
+        lo, hi = part_range(k, parts, jy.size)
+        _map(m, Ky, Kx, jy[lo:hi], wy[lo:hi], jx, wx, out[lo:hi])
+
+    run_parts(threads, band, jy.size, MIN_ROWS_PER_THREAD)
+    return out

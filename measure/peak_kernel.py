@@ -19,10 +19,12 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from .kernel_threads import KernelThreads, part_range, run_parts
+
 __all__ = ["threshold_peaks"]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _above(filt, rms, scale, has_scale, c, y, x):
     thr = rms[y, x] * c
     if has_scale:
@@ -30,13 +32,14 @@ def _above(filt, rms, scale, has_scale, c, y, x):
     return filt[y, x] >= thr
 
 
-@numba.njit(cache=True)
-def _peaks(filt, rms, scale, has_scale, c, floor, r, a, min_area):
+@numba.njit(cache=True, nogil=True)
+def _peaks(filt, rms, scale, has_scale, c, floor, r, a, min_area, y_lo, y_hi):
+    # the peaks in rows [y_lo, y_hi); their boxes and neighbourhoods read the rows around them
     H, W = filt.shape
     us = np.empty(1024, np.int64)
     vs = np.empty(1024, np.int64)
     n = 0
-    for y in range(H):
+    for y in range(y_lo, y_hi):
         for x in range(W):
             f = filt[y, x]
             if f < floor or not _above(filt, rms, scale, has_scale, c, y, x):
@@ -69,8 +72,12 @@ def _peaks(filt, rms, scale, has_scale, c, floor, r, a, min_area):
     return us[:n], vs[:n]
 
 
+#: a thread's band of the frame is at least this many rows
+MIN_ROWS_PER_THREAD = 64
+
+
 def threshold_peaks(filt: np.ndarray, rms: np.ndarray, scale, threshold_factor: float, r: int, a: int,
-                    min_area: int) -> tuple[np.ndarray, np.ndarray]:
+                    min_area: int, threads: KernelThreads | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Peaks of ``filt`` above ``rms * threshold_factor * scale`` with at least ``min_area`` such pixels near them.
 
     Parameters
@@ -86,6 +93,8 @@ def threshold_peaks(filt: np.ndarray, rms: np.ndarray, scale, threshold_factor: 
         The local maximum's box half-size, px.
     a, min_area : int
         The area's neighbourhood half-size (px) and the candidates it must hold.
+    threads : KernelThreads, optional
+        Search bands of rows on these threads (their peaks joined in band order: the same row-major list).
 
     Returns
     -------
@@ -102,4 +111,13 @@ def threshold_peaks(filt: np.ndarray, rms: np.ndarray, scale, threshold_factor: 
     floor = np.float32(rms.min()) * c
     if has_scale:
         floor = floor * np.float32(sc.min())
-    return _peaks(filt, rms, sc, has_scale, c, np.float32(floor), int(r), int(a), int(min_area))
+    H = filt.shape[0]
+
+    def band(k, parts):
+        return _peaks(filt, rms, sc, has_scale, c, np.float32(floor), int(r), int(a), int(min_area),
+                      *part_range(k, parts, H))
+
+    found = run_parts(threads, band, H, MIN_ROWS_PER_THREAD)
+    if len(found) == 1:
+        return found[0]
+    return np.concatenate([u for u, _ in found]), np.concatenate([v for _, v in found])

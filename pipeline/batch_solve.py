@@ -71,15 +71,16 @@ def _failed(path: Path, reason: str, t0: float) -> dict:
     return row
 
 
-def solve_row(path: Path, opts: SolveOptions, db, catalogue=None) -> dict:
+def solve_row(path: Path, opts: SolveOptions, db, catalogue=None, threads=None) -> dict:
     """One image's row (:data:`COLUMNS`). An image that cannot be read or solved (the chain's own errors, a
-    singular adjustment, an unreadable file) is a row with ``ok = false`` and the reason."""
+    singular adjustment, an unreadable file) is a row with ``ok = false`` and the reason. ``threads``: the kernels'
+    (measure/kernel_threads.py)."""
     from .solve import solve_image
 
     t0 = time.perf_counter()
     try:
         rec, _ = solve_image(path, opts.fov_deg, epoch_utc=opts.epoch_utc, psf_sigma_px=opts.psf_sigma_px,
-                             fit_k1=opts.fit_k1, db=db, catalogue=catalogue)
+                             fit_k1=opts.fit_k1, db=db, catalogue=catalogue, threads=threads)
     except (StellarframeInputError, OSError, np.linalg.LinAlgError) as exc:
         return _failed(path, f"{type(exc).__name__}: {exc}", t0)
     s, pm = rec["sigma_arcsec"], rec["plate_model"]
@@ -109,14 +110,18 @@ def solve_batch(paths: list[Path], opts: SolveOptions, *, workers: int = 2, sche
 
     names = [str(p) for p in paths]
     if workers == 1 and scheduler is None:
+        from stellarframe.measure.kernel_threads import kernel_threads
         from stellarframe.measure.lost_in_space import solver_database
         from stellarframe.scenes.catalog import load_hipparcos
 
         db, catalogue = solver_database(), load_hipparcos()
         rows = []
-        for k, p in enumerate(paths):
-            rows.append(solve_row(p, opts, db, catalogue))
-            progress_bar(k + 1, len(paths), "images")
+        # one process for the whole batch: its cores run each image's kernels (with Dask, the workers are the
+        # parallelism and each runs its kernels in one thread)
+        with kernel_threads() as threads:
+            for k, p in enumerate(paths):
+                rows.append(solve_row(p, opts, db, catalogue, threads))
+                progress_bar(k + 1, len(paths), "images")
         return rows
     n_chunks = max(1, min(len(names), workers * CHUNKS_PER_WORKER))
     chunks = [list(c) for c in np.array_split(np.array(names, dtype=object), n_chunks) if len(c)]

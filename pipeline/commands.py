@@ -454,8 +454,11 @@ def cmd_solve(args) -> int:
         return _solve_batch(args)
     args.image = one
     out = OutputDir(args.out, inputs=[one]) if args.out else None
-    rec, table = solve_image(args.image, args.fov_deg, epoch_utc=args.epoch_utc, psf_sigma_px=args.psf_sigma_px,
-                             fit_k1=not args.no_distortion)
+    from stellarframe.measure.kernel_threads import kernel_threads
+
+    with kernel_threads() as threads:  # the process's cores for the detection's and the centroids' kernels
+        rec, table = solve_image(args.image, args.fov_deg, epoch_utc=args.epoch_utc, psf_sigma_px=args.psf_sigma_px,
+                                 fit_k1=not args.no_distortion, threads=threads)
     if out is not None:
         with out as stage:
             table.write_csv(stage / "stars.csv")

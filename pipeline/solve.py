@@ -33,6 +33,7 @@ from stellarframe.measure.centroid import measure_centroids
 from stellarframe.measure.detect import FLAG_EDGE, detect_stars
 from stellarframe.measure.identify import match_nearest
 from stellarframe.measure.image_io import MeasuredImage, read_image
+from stellarframe.measure.kernel_threads import KernelThreads
 from stellarframe.scenes.units import ARCSEC_PER_RAD
 from stellarframe.measure.lost_in_space import solve_lost_in_space, solver_database
 from stellarframe.scenes.catalog import load_hipparcos
@@ -60,14 +61,16 @@ def roll_deg(R, f_px, k1, k2, cx, cy) -> float:
 
 def solve_image(path, fov_deg: float, *, epoch_utc: str = "2020-01-01T00:00:00", psf_sigma_px: float = 1.5,
                 threshold_sigma: float = 5.0, mag_limit: float = 8.5, fit_k1: bool = True, db=None, catalogue=None,
-                image: MeasuredImage | None = None):
+                image: MeasuredImage | None = None, threads: KernelThreads | None = None):
     """Solve an image; returns (solution record, stars table).
 
     ``path``: the image file; ``image``: its pixels already read (:func:`read_image`), when the caller has them
     (the time then starts at the pixels, as a solver handed decoded pixels is timed). ``db``: the lost-in-space
     database (:func:`~stellarframe.measure.lost_in_space.solver_database`) and ``catalogue``: the Hipparcos
     catalogue (:func:`~stellarframe.scenes.catalog.load_hipparcos`), each loaded here when not given; hand them in
-    when solving many images (each load takes about as long as the solution itself)."""
+    when solving many images (each load takes about as long as the solution itself). ``threads``: the detection's
+    and the centroids' kernels on these threads (:func:`~stellarframe.measure.kernel_threads.kernel_threads`; the
+    same solution)."""
     if not 1.0 <= fov_deg <= 60.0:
         raise DataError(f"--fov-deg {fov_deg}: expected the horizontal field of view in degrees (1-60)")
     t0 = time.perf_counter()
@@ -76,10 +79,10 @@ def solve_image(path, fov_deg: float, *, epoch_utc: str = "2020-01-01T00:00:00",
     t_read = time.perf_counter() - t0
     H, W = img.data.shape
     det = detect_stars(img.data, psf_sigma_px=psf_sigma_px, threshold_sigma=threshold_sigma,
-                       saturation_adu=img.saturation_adu)
+                       saturation_adu=img.saturation_adu, threads=threads)
     t_detect = time.perf_counter() - t0 - t_read
     cen = measure_centroids(img.data, det.u_px, det.v_px, rms=det.rms, background=det.background,
-                            psf_sigma_px=psf_sigma_px, saturation_adu=img.saturation_adu)
+                            psf_sigma_px=psf_sigma_px, saturation_adu=img.saturation_adu, threads=threads)
     starlike = cen.ok & (cen.sigma_psf_px > 0.3) & (cen.sigma_psf_px < 4.0) & ((det.flags & FLAG_EDGE) == 0)
     t_measure = time.perf_counter() - t0 - t_read
     db = db or solver_database()
