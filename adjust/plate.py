@@ -2,7 +2,7 @@
 
 For an image with no camera calibration the model is the canonical projection with
 ``u = cx + f x_n (1 + k1 r^2 + k2 r^4)`` (x_n = X/Z, r^2 = x_n^2 + y_n^2, principal point at the
-image centre), solved by Levenberg-Marquardt (:func:`levenberg_marquardt`) on the pixel residuals
+image centre), solved by Levenberg-Marquardt (adjust/plate_model.py :func:`fit_plate`) on the pixel residuals
 weighted by each star's centroid covariance, with a robust-loss (soft-L1) first pass that
 identification errors cannot dominate. The rotation is a rotation vector on a reference attitude
 (no gimbal lock), converted to (alpha0, delta0, kappa0) with the analytic Euler Jacobian; the
@@ -19,9 +19,9 @@ from scipy import special
 
 from stellarframe.scenes.rotations import attitude_from_R_cam_from_icrs
 from .attitude import AttitudeError, euler_jacobian
-from .plate_model import plate_residuals
+from .plate_model import fit_plate
 
-__all__ = ["PlateSolution", "solve_plate", "project_plate", "levenberg_marquardt"]
+__all__ = ["PlateSolution", "solve_plate", "project_plate"]
 
 
 @dataclass(frozen=True)
@@ -67,55 +67,6 @@ STEP_TOL_SIGMA = 1e-3
 MAX_ITERATIONS = 100
 
 
-def levenberg_marquardt(resid, jac, p0, *, robust: bool, step_tol_sigma: float, max_iter: int = MAX_ITERATIONS):
-    """Minimise ``sum(rho(r_i^2))`` over p for whitened residuals ``r = resid(p)`` (m,) with Jacobian ``jac(p)``
-    (m, n): Levenberg-Marquardt with Marquardt's diagonal scaling; ``robust`` uses the soft-L1 loss
-    ``rho(z) = 2 c^2 (sqrt(1 + z / c^2) - 1)`` (c = :data:`ROBUST_SCALE`) by iteratively reweighted least squares
-    (weights ``rho'(z) = 1 / sqrt(1 + z / c^2)``), otherwise least squares.
-
-    Returns (p, r, J) at the solution. Written here rather than calling ``scipy.optimize.least_squares``: the plate
-    problem has 4-6 unknowns and 40-400 residuals, where SciPy's per-iteration bookkeeping in Python (its trust
-    region, its robust loss's rescaling) outweighs the arithmetic: its robust TRF pass and LM pass took 2.7x as long
-    on a 52-star plate as these two (11-12 ms against 4-5 ms a solution, on the 2-core machine while it was busy);
-    the minimum is the same (tests/adjust/test_plate.py compares the two)."""
-    p = np.array(p0, float)
-    c2 = ROBUST_SCALE**2
-
-    def cost(r):
-        if robust:
-            return float(2 * c2 * np.sum(np.sqrt(1 + r * r / c2) - 1))
-        return float(r @ r)
-
-    r = resid(p)
-    c = cost(r)
-    lam = 1e-3
-    for _ in range(max_iter):
-        J = jac(p)
-        JW = J / np.sqrt(1 + r * r / c2)[:, None] if robust else J
-        A = JW.T @ J
-        g = JW.T @ r
-        d = np.maximum(np.diag(A), 1e-300)
-        while True:
-            try:
-                step = -np.linalg.solve(A + lam * np.diag(d), g)
-            except np.linalg.LinAlgError:
-                step = None
-            if step is not None:
-                pn = p + step
-                rn = resid(pn)
-                cn = cost(rn)
-                if cn <= c:
-                    break
-            lam *= 10.0
-            if lam > 1e12:  # no step lowers the cost: p is the minimum to the arithmetic's precision
-                return p, r, J
-        p, r, c = pn, rn, cn
-        lam = max(lam * 0.3, 1e-12)
-        if np.all(np.abs(step) * np.sqrt(d) <= step_tol_sigma):
-            break
-    return p, r, jac(p)
-
-
 def solve_plate(dirs, u, v, cov_px2, cx: float, cy: float, f0: float, R0, *, fit_k1: bool = True,
                 fit_k2: bool = False, robust_start: bool = True) -> PlateSolution:
     """Least-squares attitude, focal length and radial distortion from identified stars.
@@ -140,19 +91,18 @@ def solve_plate(dirs, u, v, cov_px2, cx: float, cy: float, f0: float, R0, *, fit
         # OpenCV's Rodrigues: the same active rotation as rotvec_matrix, 10x faster for one vector
         return cv2.Rodrigues(np.ascontiguousarray(p[:3]))[0] @ R0, f0 * (1 + p[3]), k1, k2
 
-    # the whitened residuals and their analytic Jacobian, compiled (adjust/plate_model.py; finite differences
-    # took 80 % of a real image's plate solution, NumPy's small array operations most of the rest)
-    def resid(p):
-        return plate_residuals(p, R0, dirs, f0, cx, cy, fit_k1, fit_k2, u, v, L, False)[0]
-
-    def jac(p):
-        return plate_residuals(p, R0, dirs, f0, cx, cy, fit_k1, fit_k2, u, v, L, True)[1]
+    # the whitened residuals, their analytic Jacobian and the Levenberg-Marquardt loop, compiled
+    # (adjust/plate_model.py; finite differences took 80 % of a real image's plate solution, NumPy's small array
+    # operations most of the rest)
+    def fit(p0, robust, step_tol_sigma):
+        return fit_plate(p0, R0, dirs, f0, cx, cy, fit_k1, fit_k2, u, v, L, robust=robust, robust_scale=ROBUST_SCALE,
+                         step_tol_sigma=step_tol_sigma, max_iter=MAX_ITERATIONS)
 
     p0 = np.zeros(npar)
     # the robust pass only has to reach the basin, the least-squares pass after it converges
     if robust_start:
-        p0, _, _ = levenberg_marquardt(resid, jac, p0, robust=True, step_tol_sigma=STEP_TOL_SIGMA_ROBUST)
-    x, fun, J = levenberg_marquardt(resid, jac, p0, robust=False, step_tol_sigma=STEP_TOL_SIGMA)
+        p0, _, _ = fit(p0, True, STEP_TOL_SIGMA_ROBUST)
+    x, fun, J = fit(p0, False, STEP_TOL_SIGMA)
     chi2 = float(fun @ fun)
     red = 2 * n - npar
     vf = chi2 / red

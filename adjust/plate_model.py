@@ -4,10 +4,16 @@ The model is ``u = cx + f x_n (1 + k1 r^2 + k2 r^4)`` for x_n = X/Z, X = R d (ad
 the rotation vector left of a reference attitude, f_rel (f = f0 (1 + f_rel)), k1 and k2. The residuals are whitened
 by each star's ``L`` (W = L L^T, the inverse centroid covariance): r_w = L^T (measured - model).
 
-Written by hand and compiled by Numba because the plate fit evaluates this ~50 times a real image's solution on
-20-400 stars, where NumPy's ~40 small array operations an evaluation (0.1-0.15 ms) were most of the fit's time and
-the arithmetic is a few microseconds (docs/star-path.md "Solve speed"). tests/adjust/test_plate.py checks the
-Jacobian against finite differences of the projection and the fit against SciPy's ``least_squares``.
+The fit itself (:func:`fit_plate`) is Levenberg-Marquardt with Marquardt's diagonal scaling, with an optional
+soft-L1 loss by iteratively reweighted least squares, compiled around the model.
+
+Written by hand and compiled by Numba because the plate fit evaluates the model ~50 times a real image's solution
+on 20-400 stars, where NumPy's ~40 small array operations an evaluation (0.1-0.15 ms) were most of the fit's time
+and the arithmetic is a few microseconds; the Levenberg-Marquardt loop around it, written in NumPy, still cost ~15
+small array operations an iteration, 1.0-1.3 ms of a solution's two fits (docs/star-path.md "Solve speed").
+SciPy's ``least_squares`` is a general trust-region solver whose per-iteration bookkeeping is Python: its robust
+TRF pass and LM pass took 2.7x as long on a 52-star plate as the NumPy loop. tests/adjust/test_plate.py checks the
+Jacobian against finite differences of the projection and the fit's minimum against ``least_squares``'.
 """
 
 from __future__ import annotations
@@ -17,7 +23,13 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["plate_residuals"]
+from stellarframe.scenes.small_linear import solve_small
+
+__all__ = ["plate_residuals", "fit_plate"]
+
+#: the damping a fit starts with, its factors after an accepted / a rejected step, its floor, and the damping beyond
+#: which no step lowers the cost (the start is then the minimum to the arithmetic's precision)
+LAM_START, LAM_DOWN, LAM_UP, LAM_MIN, LAM_GIVE_UP = 1e-3, 0.3, 10.0, 1e-12, 1e12
 
 
 @numba.njit(cache=True)
@@ -130,3 +142,98 @@ def plate_residuals(p, R0, dirs, f0_px: float, cx: float, cy: float, fit_k1: boo
     """
     return _plate(np.asarray(p, np.float64), np.ascontiguousarray(R0, np.float64), dirs, float(f0_px), float(cx),
                   float(cy), bool(fit_k1), bool(fit_k2), u, v, L, bool(jacobian))
+
+
+@numba.njit(cache=True, nogil=True)
+def _cost(r, robust, c2):
+    """sum(rho(r_i^2)): soft-L1 ``2 c^2 (sqrt(1 + r^2 / c^2) - 1)`` or least squares."""
+    acc = 0.0
+    if robust:
+        for x in r:
+            acc += math.sqrt(1.0 + x * x / c2) - 1.0
+        return 2.0 * c2 * acc
+    for x in r:
+        acc += x * x
+    return acc
+
+
+@numba.njit(cache=True, nogil=True)
+def _fit(p0, R0, dirs, f0, cx, cy, fit_k1, fit_k2, u, v, L, robust, c2, step_tol, max_iter):
+    npar = p0.size
+    p = p0.copy()
+    r, J = _plate(p, R0, dirs, f0, cx, cy, fit_k1, fit_k2, u, v, L, False)
+    c = _cost(r, robust, c2)
+    lam = LAM_START
+    A = np.empty((npar, npar))
+    g = np.empty(npar)
+    d = np.empty(npar)
+    M = np.empty((npar, npar))
+    rhs = np.empty(npar)
+    step = np.empty(npar)
+    pn, rn, cn = p.copy(), r, c
+    for _ in range(max_iter):
+        r, J = _plate(p, R0, dirs, f0, cx, cy, fit_k1, fit_k2, u, v, L, True)
+        # the normal equations J^T W J, J^T W r with the robust loss's weights W = rho'(r^2) = 1 / sqrt(1 + r^2 / c^2)
+        A[:, :] = 0.0
+        g[:] = 0.0
+        for i in range(r.size):
+            w = 1.0 / math.sqrt(1.0 + r[i] * r[i] / c2) if robust else 1.0
+            for a in range(npar):
+                ja = J[i, a] * w
+                g[a] += ja * r[i]
+                for b in range(npar):
+                    A[a, b] += ja * J[i, b]
+        for a in range(npar):
+            d[a] = max(A[a, a], 1e-300)
+        while True:
+            for a in range(npar):
+                for b in range(npar):
+                    M[a, b] = A[a, b]
+                M[a, a] += lam * d[a]
+                rhs[a] = -g[a]
+            if solve_small(M, rhs, step):
+                pn = p + step
+                rn = _plate(pn, R0, dirs, f0, cx, cy, fit_k1, fit_k2, u, v, L, False)[0]
+                cn = _cost(rn, robust, c2)
+                if cn <= c:
+                    break
+            lam *= LAM_UP
+            if lam > LAM_GIVE_UP:
+                return p, r, J
+        p, r, c = pn, rn, cn
+        lam = max(lam * LAM_DOWN, LAM_MIN)
+        done = True
+        for a in range(npar):
+            done = done and abs(step[a]) * math.sqrt(d[a]) <= step_tol
+        if done:
+            break
+    r, J = _plate(p, R0, dirs, f0, cx, cy, fit_k1, fit_k2, u, v, L, True)
+    return p, r, J
+
+
+def fit_plate(p0, R0, dirs, f0_px: float, cx: float, cy: float, fit_k1: bool, fit_k2: bool, u, v, L, *,
+              robust: bool, robust_scale: float, step_tol_sigma: float, max_iter: int):
+    """Minimise ``sum(rho(r_i^2))`` over the plate parameters for the whitened residuals of
+    :func:`plate_residuals`: Levenberg-Marquardt with Marquardt's diagonal scaling; ``robust`` uses the soft-L1 loss
+    ``rho(z) = 2 c^2 (sqrt(1 + z / c^2) - 1)`` (c = ``robust_scale``, sigmas) by iteratively reweighted least
+    squares, otherwise least squares.
+
+    Parameters
+    ----------
+    p0 : ndarray (4 + fit_k1 + fit_k2,)
+        The start (rotation vector left of ``R0``, f_rel, k1, k2 as in :func:`plate_residuals`).
+    R0, dirs, f0_px, cx, cy, fit_k1, fit_k2, u, v, L
+        As in :func:`plate_residuals`.
+    step_tol_sigma : float
+        Stop when every parameter's step is below this fraction of its precision (``|step| sqrt(A_kk)``).
+    max_iter : int
+        Iterations (Jacobians) at most.
+
+    Returns
+    -------
+    p (n_par,), r (2 n,), J (2 n, n_par)
+        The solution and its residuals and Jacobian.
+    """
+    return _fit(np.asarray(p0, np.float64), np.ascontiguousarray(R0, np.float64), dirs, float(f0_px), float(cx),
+                float(cy), bool(fit_k1), bool(fit_k2), u, v, L, bool(robust), float(robust_scale) ** 2,
+                float(step_tol_sigma), int(max_iter))

@@ -20,6 +20,8 @@ import math
 import numba
 import numpy as np
 
+from stellarframe.scenes.small_linear import solve_small
+
 from .kernel_threads import KernelThreads, run_parts
 
 __all__ = ["fit_gaussian_windows"]
@@ -158,36 +160,6 @@ def _normal(p, data, wb, gain, half, npar, Ex, Ey, dEx, dEy, dsx, dsy, A, g):
 
 
 @numba.njit(cache=True, nogil=True)
-def _solve_small(M, b, x):
-    """x = M^-1 b for a small dense M (n, n) by Gaussian elimination with partial pivoting (LAPACK gesv's
-    algorithm); False where a pivot is exactly zero (a singular matrix, as gesv reports it). M and b are
-    overwritten."""
-    n = b.size
-    for col in range(n):
-        piv = col
-        for r in range(col + 1, n):
-            if abs(M[r, col]) > abs(M[piv, col]):
-                piv = r
-        if M[piv, col] == 0.0:
-            return False
-        if piv != col:
-            for c in range(n):
-                M[col, c], M[piv, c] = M[piv, c], M[col, c]
-            b[col], b[piv] = b[piv], b[col]
-        for r in range(col + 1, n):
-            f = M[r, col] / M[col, col]
-            for c in range(col, n):
-                M[r, c] -= f * M[col, c]
-            b[r] -= f * b[col]
-    for r in range(n - 1, -1, -1):
-        acc = b[r]
-        for c in range(r + 1, n):
-            acc -= M[r, c] * x[c]
-        x[r] = acc / M[r, r]
-    return True
-
-
-@numba.njit(cache=True, nogil=True)
 def _fit_one(p, data, wb, gain, half, npar, max_iter, centre_tol_sigma, centre_tol_px, A, work, small, pn):
     """One star's fit from ``p`` (5,), in place; its normal matrix at the solution left in ``A`` (npar, npar).
     ``work`` (6, 2 half + 1), ``small`` (npar + 4, npar) and ``pn`` (5,) are scratch. Returns False where a step's
@@ -205,7 +177,7 @@ def _fit_one(p, data, wb, gain, half, npar, max_iter, centre_tol_sigma, centre_t
                 M[a, b] = A[a, b]
             M[a, a] += lam * diag[a]
             rhs[a] = g[a]
-        if not _solve_small(M, rhs, step):
+        if not solve_small(M, rhs, step):
             return False
         pn[:] = p
         for a in range(npar):
