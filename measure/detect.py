@@ -15,7 +15,8 @@ import cv2
 import numpy as np
 
 from .background import background_mesh
-from .kernel_threads import KernelThreads, part_range, run_parts
+from .kernel_threads import KernelThreads
+from .noise_excess import filtered_noise_excess
 from .peak_kernel import threshold_peaks
 
 __all__ = ["Detections", "detect_stars", "FLAG_SATURATED", "FLAG_EDGE", "FLAG_BLEND"]
@@ -35,88 +36,6 @@ class Detections:
     flags: np.ndarray
     background: np.ndarray  # (H, W) map
     rms: np.ndarray         # (H, W) map
-
-
-#: the filtered image is sampled every this many pixels in each box for its spread (its correlation length is
-#: the kernel's)
-NOISE_SAMPLE_STEP_PX = 2
-#: below this excess the white-noise threshold stands: a detector frame's filtered spread is 1.005-1.018 of it
-#: (the stars' light and the mesh's own error in the MAD, scenes/qian-stellar.toml at PSF sigma 1-2 px)
-NOISE_EXCESS_TOLERANCE = 1.1
-#: the boxes over which the excess is measured: the background mesh's (measure/background.py)
-NOISE_BOX_PX = 64
-
-
-def _median_last_axis(a: np.ndarray, keepdims: bool = False, in_place: bool = False,
-                      threads: KernelThreads | None = None) -> np.ndarray:
-    """``np.median(a, axis=-1)`` of finite values, equal to it to the bit, by one single-``kth`` partition: for an
-    even count NumPy's median partitions at two ``kth`` at once, which took 4.1 ms on the (15, 20, 1024) float32
-    boxes of a 1.2 Mpx frame where one ``kth`` and the lower part's maximum take 0.9 ms (numpy/numpy#18298: median's
-    overhead over ``partition``). ``in_place``: reorder ``a`` itself along the last axis instead of a copy (a
-    4096^2 frame's samples are 16 MB, at the detection's peak memory). ``threads``: an in-place partition cut
-    along the first axis on these threads (NumPy's partition releases the GIL)."""
-    n = a.shape[-1]
-    k = n // 2
-    if in_place:
-        def share(j, parts):
-            lo, hi = part_range(j, parts, a.shape[0])
-            a[lo:hi].partition(k, axis=-1)
-
-        run_parts(threads if a.ndim > 1 else None, share, a.shape[0] if a.ndim > 1 else 1)
-        part = a
-    else:
-        part = np.partition(a, k, axis=-1)
-    hi = part[..., k].copy()  # not a view of ``a``: the caller may subtract the median from ``a`` in place
-    med = hi if n % 2 else (part[..., :k].max(axis=-1) + hi) / a.dtype.type(2)
-    return med[..., None] if keepdims else med
-
-
-def filtered_noise_excess(filt: np.ndarray, rms: np.ndarray, white_gain: float, box_px: int = NOISE_BOX_PX,
-                          threads: KernelThreads | None = None):
-    """How much noisier the matched-filter image is than white noise of the pixels' rms would make it, box by
-    box: a (H, W) map (float32), or 1.0 where nothing exceeds the tolerance.
-
-    In each ``box_px`` box the ratio of the filtered image's robust spread (1.4826 MAD, sampled every
-    :data:`NOISE_SAMPLE_STEP_PX` px; the stars are too few to move a median) to ``median(rms) * white_gain``;
-    1 below :data:`NOISE_EXCESS_TOLERANCE` (the detector's own frames); median-filtered over 3 x 3 boxes and
-    interpolated. Measured box by box so that a foreground (a roof, trees) raises the threshold where it is,
-    not over the sky. An 8-bit JPEG of a star field measured 5-30 (its blocks keep the low frequencies the
-    filter passes while its smoothing lowers the pixels' rms). ``threads``: the boxes' medians on these threads."""
-    H, W = filt.shape
-    box = int(max(8, min(box_px, H // 2 or 1, W // 2 or 1)))
-    ny, nx = max(1, H // box), max(1, W // box)
-    y0, x0 = (H - ny * box) // 2, (W - nx * box) // 2
-    st = NOISE_SAMPLE_STEP_PX
-
-    def boxes(a, step):
-        # strided view first, one float32 copy of the samples only (converting the whole frame first cost a
-        # 4096^2 frame 1.7 s; float64 samples cost 100 MB at the chain's peak memory)
-        v = np.asarray(a)[y0:y0 + ny * box, x0:x0 + nx * box].reshape(ny, box, nx, box)
-        b = v[:, ::step, :, ::step].transpose(0, 2, 1, 3).reshape(ny, nx, -1)
-        # the reshape has copied the strided samples (a second float32 copy cost a 4096^2 frame 16 MB at the
-        # detection's peak memory); a single column of boxes sampled at every pixel is still a view of the frame,
-        # and the medians below reorder their samples in place
-        return b.astype(np.float32) if b.dtype != np.float32 or np.may_share_memory(b, a) else b
-
-    f = boxes(filt, st)
-    # the samples are this function's own copy and their order does not matter to a median: partitioned in place
-    f -= _median_last_axis(f, keepdims=True, in_place=True, threads=threads)
-    np.abs(f, out=f)
-    spread = 1.4826 * _median_last_axis(f, in_place=True, threads=threads).astype(np.float64)
-    del f
-    # the rms map is the background mesh's interpolation, smooth over a box: 16 samples a side give its median
-    expected = _median_last_axis(boxes(rms, max(st, box // 16)), in_place=True).astype(np.float64) * white_gain
-    ratio = np.where(expected > 0, spread / np.where(expected > 0, expected, 1.0), 1.0)
-    ratio = np.where(ratio > NOISE_EXCESS_TOLERANCE, ratio, 1.0)
-    if not np.any(ratio > 1.0):
-        return 1.0
-    if ny >= 3 and nx >= 3:
-        from scipy.ndimage import median_filter
-
-        ratio = median_filter(ratio, size=3, mode="nearest")
-        if not np.any(ratio > 1.0):
-            return 1.0
-    return cv2.resize(ratio.astype(np.float32), (W, H), interpolation=cv2.INTER_LINEAR)
 
 
 #: frames above this many pixels let their background map go while the filtered image is held, and make it again
@@ -185,21 +104,21 @@ def detect_stars(image: np.ndarray, *, psf_sigma_px: float = 1.0, threshold_sigm
     # noise; correlated noise (a JPEG's blocks, an interpolated or quantised sky) leaves more in the filter's
     # pass band than the pixels' rms says, so the filtered image's own robust spread scales it up
     white = float(np.sum(k1**2))
-    scale = filtered_noise_excess(filt, rms, white, threads=threads)
+    excess = filtered_noise_excess(filt, rms, white, threads=threads)
     rms32 = np.asarray(rms, np.float32)
     r_max = max(1, int(np.ceil(1.5 * s)))
     # the threshold, the local maxima (the maximum of their (2 r_max + 1)^2 box) and the minimum area (candidates
     # in the peak's 5 x 5 neighbourhood, a local stand-in for the connected region, which would need a full-frame
     # labelling pass) in one compiled pass that makes no frame-sized array (measure/peak_kernel.py)
-    uu, vv = threshold_peaks(filt, rms32, scale, threshold_sigma * white, r_max, 2, min_area_px, threads)
+    uu, vv = threshold_peaks(filt, rms32, excess, threshold_sigma * white, r_max, 2, min_area_px, threads)
     # plateaus (saturated cores) give several equal maxima: keep one per r_max cell
     if vv.size:
         _, first = np.unique(np.stack([vv // (r_max + 1), uu // (r_max + 1)], 1), axis=0, return_index=True)
         vv, uu = vv[np.sort(first)], uu[np.sort(first)]
     # the threshold at the peaks, as it was computed above (without the frame-sized map)
     noise_pk = rms32[vv, uu] * np.float32(white)
-    if np.ndim(scale):
-        noise_pk = noise_pk * np.asarray(scale, np.float32)[vv, uu]
+    if excess is not None:
+        noise_pk = noise_pk * excess.at(vv, uu)
     snr_pk = filt[vv, uu] / noise_pk
     del filt
     if mesh is not None:

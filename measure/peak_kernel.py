@@ -1,12 +1,12 @@
 """The detection's threshold, local maxima and minimum area in one compiled pass (measure/detect.py).
 
 A pixel of the matched-filter image ``filt`` is a candidate where ``filt >= rms * c * scale`` (the threshold: the
-rms map times the white-noise factor, times the noise-excess map where there is one, all float32 as NumPy forms
-them); a peak where it is also the maximum of ``filt`` over its (2r + 1)^2 box clipped to the image (the
-``filt >= cv2.dilate(filt, box)`` formulation, plateaus included); kept where at least ``min_area`` pixels of its
-(2a + 1)^2 neighbourhood, indices clipped to the image as NumPy's fancy indexing with ``np.clip`` does, are
-candidates too. Peaks come out in row-major order. tests/measure/test_detect.py checks them against that
-formulation built from OpenCV's dilation and comparison.
+rms map times the white-noise factor, times the noise excess where there is one (measure/noise_excess.py, evaluated
+at the pixel), all float32 as NumPy forms them); a peak where it is also the maximum of ``filt`` over its (2r + 1)^2
+box clipped to the image (the ``filt >= cv2.dilate(filt, box)`` formulation, plateaus included); kept where at least
+``min_area`` pixels of its (2a + 1)^2 neighbourhood, indices clipped to the image as NumPy's fancy indexing with
+``np.clip`` does, are candidates too. Peaks come out in row-major order. tests/measure/test_detect.py checks them
+against that formulation built from OpenCV's dilation and comparison.
 
 Written by hand, compiled by Numba, because the array form made four frame-sized passes (the threshold map, the
 comparison, the dilation or the candidates' windows, the area's gathers: ~3-4 ms of a 1.2 Mpx frame's detection),
@@ -16,24 +16,52 @@ monotonic, so that bound never passes a pixel the exact test would keep): the sk
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numba
 import numpy as np
 
 from .kernel_threads import KernelThreads, part_range, run_parts
+from .noise_excess import NoiseExcess
 
 __all__ = ["threshold_peaks"]
 
 
+class _Excess(NamedTuple):
+    """The noise excess as the kernel reads it (a NamedTuple: Numba compiles its fields' access); ``has`` False and
+    one-element arrays for none."""
+
+    has: bool
+    grid: np.ndarray  # (ny, nx) float64
+    r0: np.ndarray
+    r1: np.ndarray
+    ty: np.ndarray
+    c0: np.ndarray
+    c1: np.ndarray
+    tx: np.ndarray
+
+    @staticmethod
+    def of(excess: NoiseExcess | None) -> "_Excess":
+        if excess is None:
+            i, t = np.zeros(1, np.int64), np.zeros(1)
+            return _Excess(False, np.ones((1, 1)), i, i, t, i, i, t)
+        return _Excess(True, np.ascontiguousarray(excess.ratio, np.float64), *excess.rows, *excess.cols)
+
+
 @numba.njit(cache=True, nogil=True)
-def _above(filt, rms, scale, has_scale, c, y, x):
+def _above(filt, rms, ex, c, y, x):
     thr = rms[y, x] * c
-    if has_scale:
-        thr *= scale[y, x]
+    if ex.has:
+        # NoiseExcess.at's bilinear arithmetic, in float64, rounded to float32
+        t, u = ex.ty[y], ex.tx[x]
+        top = ex.grid[ex.r0[y], ex.c0[x]] * (1.0 - u) + ex.grid[ex.r0[y], ex.c1[x]] * u
+        bottom = ex.grid[ex.r1[y], ex.c0[x]] * (1.0 - u) + ex.grid[ex.r1[y], ex.c1[x]] * u
+        thr *= np.float32(top * (1.0 - t) + bottom * t)
     return filt[y, x] >= thr
 
 
 @numba.njit(cache=True, nogil=True)
-def _peaks(filt, rms, scale, has_scale, c, floor, r, a, min_area, y_lo, y_hi):
+def _peaks(filt, rms, ex, c, floor, r, a, min_area, y_lo, y_hi):
     # the peaks in rows [y_lo, y_hi); their boxes and neighbourhoods read the rows around them
     H, W = filt.shape
     us = np.empty(1024, np.int64)
@@ -42,7 +70,7 @@ def _peaks(filt, rms, scale, has_scale, c, floor, r, a, min_area, y_lo, y_hi):
     for y in range(y_lo, y_hi):
         for x in range(W):
             f = filt[y, x]
-            if f < floor or not _above(filt, rms, scale, has_scale, c, y, x):
+            if f < floor or not _above(filt, rms, ex, c, y, x):
                 continue
             peak = True
             for yy in range(max(y - r, 0), min(y + r + 1, H)):
@@ -60,7 +88,7 @@ def _peaks(filt, rms, scale, has_scale, c, floor, r, a, min_area, y_lo, y_hi):
                 yy = min(max(y + dy, 0), H - 1)
                 for dx in range(-a, a + 1):
                     xx = min(max(x + dx, 0), W - 1)
-                    if filt[yy, xx] >= floor and _above(filt, rms, scale, has_scale, c, yy, xx):
+                    if filt[yy, xx] >= floor and _above(filt, rms, ex, c, yy, xx):
                         area += 1
             if area < min_area:
                 continue
@@ -76,16 +104,17 @@ def _peaks(filt, rms, scale, has_scale, c, floor, r, a, min_area, y_lo, y_hi):
 MIN_ROWS_PER_THREAD = 64
 
 
-def threshold_peaks(filt: np.ndarray, rms: np.ndarray, scale, threshold_factor: float, r: int, a: int,
-                    min_area: int, threads: KernelThreads | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Peaks of ``filt`` above ``rms * threshold_factor * scale`` with at least ``min_area`` such pixels near them.
+def threshold_peaks(filt: np.ndarray, rms: np.ndarray, excess: NoiseExcess | None, threshold_factor: float, r: int,
+                    a: int, min_area: int, threads: KernelThreads | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Peaks of ``filt`` above ``rms * threshold_factor * excess`` with at least ``min_area`` such pixels near
+    them.
 
     Parameters
     ----------
     filt, rms : ndarray (H, W), float32
         The matched-filter image and the noise map (the image's units).
-    scale : ndarray (H, W) float32, or a float
-        The noise excess (measure/detect.py filtered_noise_excess): a map, or 1.0 for none.
+    excess : NoiseExcess, optional
+        The noise excess (measure/noise_excess.py); None for none.
     threshold_factor : float
         The threshold in units of ``rms`` (threshold_sigma times the filter's white-noise gain), rounded to float32
         as the array form rounds it.
@@ -104,18 +133,16 @@ def threshold_peaks(filt: np.ndarray, rms: np.ndarray, scale, threshold_factor: 
     filt = np.ascontiguousarray(filt, np.float32)
     rms = np.ascontiguousarray(rms, np.float32)
     c = np.float32(threshold_factor)
-    has_scale = bool(np.ndim(scale))
-    sc = np.ascontiguousarray(scale, np.float32) if has_scale else np.ones((1, 1), np.float32)
-    # the lowest threshold anywhere: float32 products are monotonic, so min(rms) c min(scale) <= rms c scale at
+    ex = _Excess.of(excess)
+    # the lowest threshold anywhere: float32 products are monotonic, so min(rms) c min(excess) <= rms c excess at
     # every pixel, and a pixel below it is below its own threshold
     floor = np.float32(rms.min()) * c
-    if has_scale:
-        floor = floor * np.float32(sc.min())
+    if excess is not None:
+        floor = floor * np.float32(excess.lowest())
     H = filt.shape[0]
 
     def band(k, parts):
-        return _peaks(filt, rms, sc, has_scale, c, np.float32(floor), int(r), int(a), int(min_area),
-                      *part_range(k, parts, H))
+        return _peaks(filt, rms, ex, c, np.float32(floor), int(r), int(a), int(min_area), *part_range(k, parts, H))
 
     found = run_parts(threads, band, H, MIN_ROWS_PER_THREAD)
     if len(found) == 1:

@@ -5,16 +5,25 @@ import cv2
 import numpy as np
 import pytest
 
-from stellarframe.measure.detect import _median_last_axis
+from stellarframe.measure.noise_excess import NoiseExcess, _linear_axis, _median_last_axis
 from stellarframe.measure.peak_kernel import threshold_peaks
 
+#: the noise excess between the boxes, ours in float64 rounded to float32 against OpenCV's float32 arithmetic: a few
+#: float32 ulps (1.2e-7 each) of values 1-30
+EXCESS_AGREEMENT_REL = 1e-6
 
-def _formulation(f, rms, scale, c, r, a, min_area):
+
+def _excess(rng, H, W, ny, nx):
+    ratio = (1.0 + rng.uniform(0, 0.5, (ny, nx))).astype(np.float32)
+    return NoiseExcess(ratio, _linear_axis(H, ny), _linear_axis(W, nx))
+
+
+def _formulation(f, rms, excess, c, r, a, min_area):
     """The peaks as array operations: the float32 threshold map, OpenCV's comparison and dilation (its border
     ignores the outside, as the clipped box does), the area from clipped fancy indexing."""
     thr = rms * np.float32(c)
-    if np.ndim(scale):
-        thr *= scale
+    if excess is not None:
+        thr *= excess.full_map()
     above = cv2.compare(f, thr, cv2.CMP_GE)
     dil = cv2.dilate(f, np.ones((2 * r + 1, 2 * r + 1), np.uint8))
     pts = cv2.findNonZero(cv2.bitwise_and(above, cv2.compare(f, dil, cv2.CMP_GE)))
@@ -40,10 +49,11 @@ def test_peaks_equal_the_dilation_formulation(r, with_scale):
     f[100:104, 200:204] = 9.0
     f[0, 5] = f[299, 419] = f[0, 0] = 8.0
     rms = (0.3 + 0.1 * np.sin(np.arange(420) / 50.0)[None, :] * np.ones((300, 1))).astype(np.float32)
-    scale = (1.0 + rng.uniform(0, 0.5, (300, 420))).astype(np.float32) if with_scale else 1.0
+    # a coarse excess grid, as the detection's boxes give (its rows and columns cut unevenly by the frame)
+    excess = _excess(rng, 300, 420, 4, 7) if with_scale else None
     for min_area in (1, 3, 6):
-        u, v = threshold_peaks(f, rms, scale, 3.1, r, 2, min_area)
-        ru, rv = _formulation(f, rms, scale, 3.1, r, 2, min_area)
+        u, v = threshold_peaks(f, rms, excess, 3.1, r, 2, min_area)
+        ru, rv = _formulation(f, rms, excess, 3.1, r, 2, min_area)
         assert len(u) > 20
         np.testing.assert_array_equal(u, ru)
         np.testing.assert_array_equal(v, rv)
@@ -51,7 +61,7 @@ def test_peaks_equal_the_dilation_formulation(r, with_scale):
 
 def test_no_pixel_above_the_threshold_gives_no_peak():
     f = np.zeros((20, 30), np.float32)
-    u, v = threshold_peaks(f, np.ones((20, 30), np.float32), 1.0, 5.0, 2, 2, 3)
+    u, v = threshold_peaks(f, np.ones((20, 30), np.float32), None, 5.0, 2, 2, 3)
     assert u.size == 0 and v.size == 0
 
 
@@ -59,8 +69,8 @@ def test_many_peaks_grow_the_output():
     """More peaks than the kernel's first buffer (1,024): every one comes out, in row-major order."""
     f = np.zeros((200, 200), np.float32)
     f[::4, ::4] = 5.0
-    u, v = threshold_peaks(f, np.ones((200, 200), np.float32), 1.0, 1.0, 1, 0, 1)
-    ru, rv = _formulation(f, np.ones((200, 200), np.float32), 1.0, 1.0, 1, 0, 1)
+    u, v = threshold_peaks(f, np.ones((200, 200), np.float32), None, 1.0, 1, 0, 1)
+    ru, rv = _formulation(f, np.ones((200, 200), np.float32), None, 1.0, 1, 0, 1)
     assert len(u) == 2500
     np.testing.assert_array_equal(u, ru)
     np.testing.assert_array_equal(v, rv)
@@ -82,3 +92,15 @@ def test_median_by_one_partition_is_numpys_to_the_bit(dtype, n):
     b = a.copy()
     assert np.array_equal(_median_last_axis(b, keepdims=True, in_place=True), np.median(a, axis=-1, keepdims=True))
     assert np.array_equal(np.sort(b, axis=-1), np.sort(a, axis=-1))
+
+
+@pytest.mark.parametrize("shape,grid", [((960, 1280), (15, 20)), ((300, 420), (4, 7)), ((97, 64), (1, 3))])
+def test_noise_excess_is_opencvs_bilinear_resize(shape, grid):
+    """NoiseExcess between its boxes is ``cv2.resize(ratio, (W, H), INTER_LINEAR)``: the map the detection made
+    before it evaluated the excess at its pixels; and its lowest() bounds every pixel's value from below."""
+    rng = np.random.default_rng(len(shape) + grid[1])
+    ex = _excess(rng, *shape, *grid)
+    ref = cv2.resize(ex.ratio, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
+    got = ex.full_map()
+    np.testing.assert_allclose(got, ref, rtol=EXCESS_AGREEMENT_REL, atol=0)
+    assert got.min() >= np.float32(ex.lowest())

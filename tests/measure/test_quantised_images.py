@@ -3,7 +3,7 @@ the detector's own frame holds stars, and every detection flagged good a real st
 
 The quantised sky broke the noise estimate (a background median of whole counts, off by up to half a count
 and multiplied by the mode estimate's 2.5: measure/background.py), and a JPEG's blocks keep the low
-frequencies the matched filter passes while its smoothing lowers the pixels' rms (measure/detect.py's
+frequencies the matched filter passes while its smoothing lowers the pixels' rms (measure/noise_excess.py's
 ``filtered_noise_excess``): an 8-bit PNG with a sky of one count rms gave 1,138 detections of which 940
 flagged good were not stars, the JPEG 194,195, against 122 stars."""
 
@@ -71,7 +71,7 @@ def test_the_threshold_rises_only_where_the_noise_is_correlated():
     """White noise on the left, smoothed (correlated) noise on the right: the filtered image's excess over
     white noise is 1 on the left and about the correlation's gain on the right, box by box."""
     from stellarframe.measure.background import background_maps
-    from stellarframe.measure.detect import filtered_noise_excess
+    from stellarframe.measure.noise_excess import filtered_noise_excess
 
     rng = np.random.default_rng(21)
     img = rng.normal(100, 2, (512, 512)).astype(np.float32)
@@ -81,7 +81,9 @@ def test_the_threshold_rises_only_where_the_noise_is_correlated():
     s = 1.0
     k1 = cv2.getGaussianKernel(7, s).ravel()
     filt = cv2.GaussianBlur(img - bkg, (7, 7), s, borderType=cv2.BORDER_REFLECT)
-    m = np.broadcast_to(np.asarray(filtered_noise_excess(filt, rms, float(np.sum(k1**2)))), img.shape)
+    excess = filtered_noise_excess(filt, rms, float(np.sum(k1**2)))
+    assert excess is not None
+    m = excess.full_map()
     assert np.all(m[:, :192] == 1.0)
     # closed form: noise pre-smoothed by a sigma-1 Gaussian has pixel variance s0^2 / (4 pi); through the
     # sigma-1 filter s0^2 / (8 pi), where white noise of that pixel rms would give s0^2 / (16 pi^2): sqrt(2 pi)
