@@ -28,6 +28,8 @@ QUANTUM_RMS_ADU = 1.0 / np.sqrt(12.0)
 _MAX_SAMPLES = 1024
 #: boxes whose statistics are computed together (bounds the sorted samples' memory: 512 x 1024 float64 values)
 MESH_CHUNK_BOXES = 512
+#: the rms map's floor (image units): a flat float sky clips to an rms of 0, whose threshold would pass every pixel
+RMS_FLOOR = 1e-6
 
 
 def _clipped_stats(blocks: np.ndarray, rounds: int = 5, k: float = 3.0, max_samples: int = _MAX_SAMPLES,
@@ -138,14 +140,16 @@ class BackgroundMesh:
         """The background level (H, W), float32; ``threads``: the spline's rows on these threads."""
         return _upsample(self.background, self.interpolant, threads)
 
+    def subtracted(self, image: np.ndarray, threads: KernelThreads | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The background map (H, W) and ``image`` minus it (H, W), both float32 (``cv2.subtract(image, map,
+        dtype=cv2.CV_32F)``): one pass over the frame where the spline is evaluated at every pixel."""
+        bkg, sub = _upsample(self.background, self.interpolant, threads, minuend=image)
+        return bkg, sub
+
     def rms_map(self, threads: KernelThreads | None = None) -> np.ndarray:
-        """The noise rms (H, W), float32, at least 1e-6; ``threads``: the spline's rows on these threads."""
-        rms_map = _upsample(self.rms, self.interpolant, threads)
-        # the floor only where the map reaches it: NumPy's float32 maximum took a 1.2 Mpx map 1.0-1.5 ms, its
-        # minimum 0.12 ms (a NaN map stays NaN either way)
-        if rms_map.min() < 1e-6:
-            np.maximum(rms_map, np.float32(1e-6), out=rms_map)
-        return rms_map
+        """The noise rms (H, W), float32, at least :data:`RMS_FLOOR`; ``threads``: the spline's rows on these
+        threads."""
+        return _upsample(self.rms, self.interpolant, threads, floor=RMS_FLOOR)
 
 
 def background_mesh(image: np.ndarray, box_px: int = 64, *, truncation_correction: bool = True,
@@ -236,9 +240,27 @@ def mesh_interpolant(ny: int, nx: int, H: int, W: int, hh: int, ww: int, y0: int
     return MeshInterpolant((cy, cx), (box_y, box_x), curvature, (yq, xq), step, (H, W))
 
 
-def _upsample(mesh: np.ndarray, it: MeshInterpolant, threads: KernelThreads | None = None) -> np.ndarray:
-    """The full-resolution (H, W) float32 map of the box values ``mesh`` (ny, nx) by the interpolant ``it``; the
-    spline's rows on ``threads``."""
+def _upsample(mesh: np.ndarray, it: MeshInterpolant, threads: KernelThreads | None = None, floor: float | None = None,
+              minuend: np.ndarray | None = None):
+    """The full-resolution (H, W) float32 map of the box values ``mesh`` (ny, nx) by the interpolant ``it``, raised
+    to ``floor`` where below it; with ``minuend`` (H, W) also ``minuend - map`` (float32). The spline evaluated at
+    every pixel does both in its own pass (measure/mesh_spline.py), its rows on ``threads``."""
+    if it.step == 1 and it.curvature is not None:
+        cy, cx = it.nodes
+        return spline_map(mesh, (cy[0], it.spacing[0], it.curvature[0]), (cx[0], it.spacing[1], it.curvature[1]),
+                          *it.queries, threads=threads, floor=floor, minuend=minuend)
+    out = _upsample_map(mesh, it, threads)
+    # the floor only where the map reaches it: NumPy's float32 maximum took a 1.2 Mpx map 1.0-1.5 ms, its
+    # minimum 0.12 ms (a NaN map stays NaN either way)
+    if floor is not None and out.min() < floor:
+        np.maximum(out, np.float32(floor), out=out)
+    if minuend is None:
+        return out
+    return out, cv2.subtract(minuend, out, dtype=cv2.CV_32F)
+
+
+def _upsample_map(mesh: np.ndarray, it: MeshInterpolant, threads: KernelThreads | None) -> np.ndarray:
+    """:func:`_upsample`'s map alone."""
     H, W = it.shape
     ny, nx = mesh.shape
     if ny * nx == 1:

@@ -79,8 +79,7 @@ def detect_stars(image: np.ndarray, *, psf_sigma_px: float = 1.0, threshold_sigm
         # subtracted and made again from its mesh when the filtered image is gone (the same array; 67 MB less at
         # a 4096^2 frame's peak, where a campaign worker's memory is set)
         mesh = background_mesh(img, threads=threads)
-        bkg = mesh.background_map(threads)
-        sub = cv2.subtract(img, bkg, dtype=cv2.CV_32F)
+        bkg, sub = mesh.subtracted(img, threads)
         remake = H * W > MAP_REMAKE_MIN_PX
         if remake:
             del bkg  # before the rms map is made: one full-resolution map at a time

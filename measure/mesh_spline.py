@@ -64,9 +64,11 @@ def _pieces(q, x0, h, n, clamp):
 
 
 @numba.njit(cache=True, nogil=True)
-def _map(mesh, Ky, Kx, jy, wy, jx, wx, out):
-    # the map's rows for the pieces jy, wy into out (len(jy), len(jx)); every caller forms the mesh's rows along x
-    # anew (ny x Wq values, ~1 % of a map)
+def _map(mesh, Ky, Kx, jy, wy, jx, wx, out, floor, minuend, diff, with_diff):
+    # the map's rows for the pieces jy, wy into out (len(jy), len(jx)), raised to ``floor`` where below it (a NaN
+    # stays NaN, as np.maximum keeps it); with_diff: also minuend - map into diff, in float32 as OpenCV's
+    # subtraction to CV_32F computes it. Every caller forms the mesh's rows along x anew (ny x Wq values, ~1 % of a
+    # map)
     ny, nx = mesh.shape
     Hq, Wq = jy.size, jx.size
     Mx = mesh @ Kx.T                               # (ny, nx): each mesh row's curvature along x
@@ -81,7 +83,12 @@ def _map(mesh, Ky, Kx, jy, wy, jx, wx, out):
         j = jy[r]
         a, b, c, d = wy[r, 0], wy[r, 1], wy[r, 2], wy[r, 3]
         for k in range(Wq):
-            out[r, k] = a * T[j, k] + b * T[j + 1, k] + c * Ty[j, k] + d * Ty[j + 1, k]
+            m = np.float32(a * T[j, k] + b * T[j + 1, k] + c * Ty[j, k] + d * Ty[j + 1, k])
+            if m < floor:
+                m = floor
+            out[r, k] = m
+            if with_diff:
+                diff[r, k] = np.float32(minuend[r, k]) - m
 
 
 #: a thread's share of a map is at least this many rows
@@ -89,7 +96,8 @@ MIN_ROWS_PER_THREAD = 64
 
 
 def spline_map(mesh: np.ndarray, nodes_y: tuple[float, float, np.ndarray], nodes_x: tuple[float, float, np.ndarray],
-               yq: np.ndarray, xq: np.ndarray, threads: KernelThreads | None = None) -> np.ndarray:
+               yq: np.ndarray, xq: np.ndarray, threads: KernelThreads | None = None, floor: float | None = None,
+               minuend: np.ndarray | None = None):
     """The natural bicubic spline of ``mesh`` (ny, nx), ny and nx >= 2, at the grid ``yq`` x ``xq``.
 
     Parameters
@@ -102,10 +110,16 @@ def spline_map(mesh: np.ndarray, nodes_y: tuple[float, float, np.ndarray], nodes
         The query rows and columns, px.
     threads : KernelThreads, optional
         Bands of the map's rows on these threads.
+    floor : float, optional
+        Raise the map to this value where it is below it (``np.maximum(map, float32(floor))``), in the same pass.
+    minuend : ndarray (len(yq), len(xq)), optional
+        An image to subtract the map from in the same pass (``cv2.subtract(minuend, map, dtype=cv2.CV_32F)``): the
+        detection's background-subtracted frame without a pass of its own over the frame and the map.
 
     Returns
     -------
-    ndarray (len(yq), len(xq)), float32
+    map : ndarray (len(yq), len(xq)), float32
+        And ``minuend - map`` (float32) after it where ``minuend`` is given.
     """
     m = np.ascontiguousarray(mesh, np.float64)
     (y0, hy, Ky), (x0, hx, Kx) = nodes_y, nodes_x
@@ -114,10 +128,20 @@ def spline_map(mesh: np.ndarray, nodes_y: tuple[float, float, np.ndarray], nodes
     jx, wx = _pieces(np.asarray(xq, np.float64), float(x0), float(hx), nx, nx < 3)
     Ky, Kx = np.ascontiguousarray(Ky), np.ascontiguousarray(Kx)
     out = np.empty((jy.size, jx.size), np.float32)
+    lowest = np.float32(-np.inf if floor is None else floor)
+    with_diff = minuend is not None
+    if with_diff:
+        if minuend.shape != out.shape:
+            raise ValueError(f"spline_map: minuend {minuend.shape} is not the map's {out.shape}")
+        img = np.ascontiguousarray(minuend)
+        diff = np.empty(out.shape, np.float32)
+    else:
+        img = diff = np.empty((0, 0), np.float32)
 
     def band(k, parts):
         lo, hi = part_range(k, parts, jy.size)
-        _map(m, Ky, Kx, jy[lo:hi], wy[lo:hi], jx, wx, out[lo:hi])
+        _map(m, Ky, Kx, jy[lo:hi], wy[lo:hi], jx, wx, out[lo:hi], lowest, img[lo:hi] if with_diff else img,
+             diff[lo:hi] if with_diff else diff, with_diff)
 
     run_parts(threads, band, jy.size, MIN_ROWS_PER_THREAD)
-    return out
+    return (out, diff) if with_diff else out

@@ -48,3 +48,33 @@ def test_curvature_equals_cubic_splines_second_derivative():
     np.testing.assert_allclose(K @ (3.0 * x - 7.0), 0.0, atol=1e-12)
     y = np.sin(x / 3.0) + 0.5 * x**2
     np.testing.assert_allclose(K @ y, CubicSpline(x, y, bc_type="natural")(x, 2), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.uint16, np.float32])
+def test_floor_and_subtraction_in_the_maps_pass_equal_numpys_and_opencvs(dtype):
+    """The rms map's floor and the detection's background subtraction, made in the spline's own pass, equal
+    ``np.maximum(map, float32(floor))`` and ``cv2.subtract(image, map, dtype=CV_32F)`` to the bit, NaN included."""
+    import cv2
+
+    from stellarframe.measure.kernel_threads import kernel_threads
+
+    rng = np.random.default_rng(3)
+    ny, nx, box = 6, 9, 40.0
+    cy = (np.arange(ny) + 0.5) * box - 0.5
+    cx = (np.arange(nx) + 0.5) * box - 0.5
+    H, W = int(ny * box), int(nx * box)
+    mesh = 20.0 + 5.0 * rng.normal(size=(ny, nx))
+    nodes = ((cy[0], box, natural_curvature(ny, box)), (cx[0], box, natural_curvature(nx, box)))
+    q = (np.arange(H, dtype=float), np.arange(W, dtype=float))
+    plain = spline_map(mesh, *nodes, *q)
+    floor = float(np.quantile(plain, 0.3))  # a floor the map crosses
+    img = rng.uniform(0, 60, (H, W)).astype(dtype)
+    if dtype == np.float32:
+        img[5, 7] = np.nan
+    with kernel_threads(2) as threads:
+        got, diff = spline_map(mesh, *nodes, *q, threads=threads, floor=floor, minuend=img)
+    ref = np.maximum(plain, np.float32(floor))
+    assert np.array_equal(got, ref)
+    assert np.array_equal(diff, cv2.subtract(img, ref, dtype=cv2.CV_32F), equal_nan=True)
+    with pytest.raises(ValueError, match="minuend"):
+        spline_map(mesh, *nodes, *q, minuend=img[:-1])
