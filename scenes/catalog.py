@@ -108,6 +108,12 @@ class Catalog:
         cd = np.cos(columns["dec_rad"])
         self._unit = np.stack([np.cos(columns["ra_rad"]) * cd, np.sin(columns["ra_rad"]) * cd,
                                np.sin(columns["dec_rad"])], -1)
+        # the rows brightest first: a cone's magnitude cut is a prefix, and its search reads only the stars
+        # brighter than the limit (at 8.5 mag a third of the catalogue; the whole catalogue's search took 0.4 ms of
+        # a 1.1 ms cone)
+        self._by_mag = np.argsort(columns["hp_mag"], kind="stable")
+        self._mag_sorted = columns["hp_mag"][self._by_mag]
+        self._unit_by_mag = np.ascontiguousarray(self._unit[self._by_mag])
 
     def __len__(self) -> int:
         return int(self.hip.size)
@@ -142,9 +148,9 @@ class Catalog:
         c = c / np.linalg.norm(c)
         dt_yr = (epoch.tt1 - JD_J1991_25 + epoch.tt2) / 365.25
         margin = abs(dt_yr) * 10.5 / 3600 * np.pi / 180 + 1e-6
-        col = self.columns
-        sel = (col["hp_mag"] <= magnitude_limit) & (self._unit @ c >= np.cos(min(radius_rad + margin, np.pi)))
-        idx = np.nonzero(sel)[0]
+        n_bright = int(np.searchsorted(self._mag_sorted, magnitude_limit, side="right"))
+        near = self._unit_by_mag[:n_bright] @ c >= np.cos(min(radius_rad + margin, np.pi))
+        idx = np.sort(self._by_mag[:n_bright][near])  # in the catalogue's row order, as a full-catalogue mask gives
         stars = self._starset(idx, epoch)
         return stars.take(stars.unit @ c >= np.cos(radius_rad))
 
