@@ -31,6 +31,8 @@ NOISE_SAMPLE_STEP_PX = 2
 NOISE_EXCESS_TOLERANCE = 1.1
 #: the boxes over which the excess is measured: the background mesh's (measure/background.py)
 NOISE_BOX_PX = 64
+#: the filtered image's samples are taken this many bytes of box rows at a time (a 1.2 Mpx frame's 1.2 MB at once)
+NOISE_CHUNK_BYTES = 2 * 1024 * 1024
 
 
 def _median_last_axis(a: np.ndarray, keepdims: bool = False, in_place: bool = False,
@@ -75,22 +77,29 @@ def filtered_noise_excess(filt: np.ndarray, rms: np.ndarray, white_gain: float, 
     y0, x0 = (H - ny * box) // 2, (W - nx * box) // 2
     st = NOISE_SAMPLE_STEP_PX
 
-    def boxes(a, step):
-        # strided view first, one float32 copy of the samples only (converting the whole frame first cost a
-        # 4096^2 frame 1.7 s; float64 samples cost 100 MB at the chain's peak memory)
-        v = np.asarray(a)[y0:y0 + ny * box, x0:x0 + nx * box].reshape(ny, box, nx, box)
-        b = v[:, ::step, :, ::step].transpose(0, 2, 1, 3).reshape(ny, nx, -1)
+    def boxes(a, step, b0=0, b1=ny):
+        # box rows [b0, b1); strided view first, one float32 copy of the samples only (converting the whole frame
+        # first cost a 4096^2 frame 1.7 s; float64 samples cost 100 MB at the chain's peak memory)
+        v = np.asarray(a)[y0 + b0 * box:y0 + b1 * box, x0:x0 + nx * box].reshape(b1 - b0, box, nx, box)
+        b = v[:, ::step, :, ::step].transpose(0, 2, 1, 3).reshape(b1 - b0, nx, -1)
         # the reshape has copied the strided samples (a second float32 copy cost a 4096^2 frame 16 MB at the
         # detection's peak memory); a single column of boxes sampled at every pixel is still a view of the frame,
         # and the medians below reorder their samples in place
         return b.astype(np.float32) if b.dtype != np.float32 or np.may_share_memory(b, a) else b
 
-    f = boxes(filt, st)
-    # the samples are this function's own copy and their order does not matter to a median: partitioned in place
-    f -= _median_last_axis(f, keepdims=True, in_place=True, threads=threads)
-    np.abs(f, out=f)
-    spread = 1.4826 * _median_last_axis(f, in_place=True, threads=threads).astype(np.float64)
-    del f
+    # a band of box rows at a time, each box's spread its own: a 4096^2 frame's samples were 16 MB together, at the
+    # detection's peak memory
+    samples = ((box + st - 1) // st) ** 2
+    band = max(1, NOISE_CHUNK_BYTES // (4 * samples * nx))
+    spread = np.empty((ny, nx))
+    for b0 in range(0, ny, band):
+        f = boxes(filt, st, b0, min(ny, b0 + band))
+        # the samples are this function's own copy and their order does not matter to a median: partitioned in
+        # place
+        f -= _median_last_axis(f, keepdims=True, in_place=True, threads=threads)
+        np.abs(f, out=f)
+        spread[b0:b0 + band] = 1.4826 * _median_last_axis(f, in_place=True, threads=threads).astype(np.float64)
+        del f
     # the rms map is the background mesh's interpolation, smooth over a box: 16 samples a side give its median
     expected = _median_last_axis(boxes(rms, max(st, box // 16)), in_place=True).astype(np.float64) * white_gain
     ratio = np.where(expected > 0, spread / np.where(expected > 0, expected, 1.0), 1.0)
