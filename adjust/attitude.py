@@ -29,7 +29,7 @@ import numpy as np
 from stellarframe.scenes.catalog import StarSet
 from stellarframe.scenes.forward import ForwardModel
 from stellarframe.scenes.units import ARCSEC_PER_RAD, RAD_PER_MAS
-from scipy import stats
+from scipy import special
 
 from stellarframe.scenes.errors import StellarframeInputError
 from stellarframe.scenes.rotations import FLIP_XY, attitude_from_R_cam_from_icrs, rotvec_matrix
@@ -38,7 +38,7 @@ __all__ = ["AttitudeSolution", "solve_attitude", "euler_jacobian", "design_rotve
            "ARCSEC_PER_RAD", "W_CRITICAL_0001", "catalog_covariance_mm2", "attitude_from_pixels"]
 
 #: Baarda's critical value for the w-test at alpha0 = 0.1 % (two-sided normal)
-W_CRITICAL_0001 = float(stats.norm.isf(0.0005))
+W_CRITICAL_0001 = float(-special.ndtri(0.0005))  # scipy.stats.norm.isf's own formula
 
 
 class AttitudeError(StellarframeInputError):
@@ -341,7 +341,7 @@ def solve_attitude(directions_icrs, x_mm, y_mm, cov_mm2, f_mm: float, R0: np.nda
             chi2_0 = float(np.einsum("nk,nkl,nl->", r, W, r))
             if self_calibrate:
                 chi2_0 += float(np.sum((cal / np.asarray(prior_all)) ** 2))
-            p_0 = float(stats.chi2.sf(chi2_0, red)) if red > 0 else float("nan")
+            p_0 = float(special.chdtrc(red, chi2_0)) if red > 0 else float("nan")
         if not snooping or red <= 1 or wmax.max() <= w_critical or len(keep) <= 3:
             break
         worst = int(np.argmax(wmax))
@@ -387,7 +387,7 @@ def solve_attitude(directions_icrs, x_mm, y_mm, cov_mm2, f_mm: float, R0: np.nda
         R_cam_from_icrs=R, ra_rad=alpha, dec_rad=delta, swing_rad=kappa,
         cov_euler_rad2=J @ Nrv @ J.T * vf, cov_euler_apriori_rad2=J @ Nrv @ J.T, cov_rotvec_rad2=Nrv * vf,
         m0_um=float(sigma_ref_mm * np.sqrt(vf) * 1e3), sigma_ref_um=sigma_ref_mm * 1e3, n_stars=len(keep),
-        redundancy=red, chi2=chi2, chi2_pvalue=float(stats.chi2.sf(chi2, red)) if red > 0 else float("nan"),
+        redundancy=red, chi2=chi2, chi2_pvalue=float(special.chdtrc(red, chi2)) if red > 0 else float("nan"),
         residuals_um=r * 1e3, iterations=it, used=keep, rejected=np.array(rejected, dtype=np.int64),
         w_max=wfull, calibration=calibration, notes=notes, chi2_global=chi2_0, chi2_global_pvalue=p_0,
         cov_euler_calibration_rad2=cov_direction)

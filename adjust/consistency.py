@@ -21,7 +21,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats
+from scipy import special
 
 __all__ = ["TestResult", "sigma_ratio_test", "bias_test", "rate_test", "BIAS_Z_MAX", "RATE_K_SIGMA",
            "TAIL_Z", "TAIL_P"]
@@ -32,7 +32,7 @@ BIAS_Z_MAX = 3.0
 RATE_K_SIGMA = 3.0
 #: the tail of the normalised errors counted per star: |z| > 3.29 holds 0.100 % of a unit Gaussian
 TAIL_Z = 3.29
-TAIL_P = float(2 * stats.norm.sf(TAIL_Z))
+TAIL_P = float(2 * special.ndtr(-TAIL_Z))
 
 
 @dataclass(frozen=True)
@@ -58,8 +58,9 @@ def sigma_ratio_test(normalised_errors, name: str = "sigma ratio", level: float 
     n = int(z.size)
     r = float(np.sqrt(np.mean(z**2))) if n else math.nan
     a = (1 - level) / 2
-    lo = float(np.sqrt(stats.chi2.ppf(a, n) / n)) if n > 1 else math.nan
-    hi = float(np.sqrt(stats.chi2.ppf(1 - a, n) / n)) if n > 1 else math.nan
+    # scipy.stats.chi2.ppf's own formula, 2 gammaincinv(n / 2, q) (docs/architecture.md "Imports")
+    lo = float(np.sqrt(2 * special.gammaincinv(n / 2, a) / n)) if n > 1 else math.nan
+    hi = float(np.sqrt(2 * special.gammaincinv(n / 2, 1 - a) / n)) if n > 1 else math.nan
     return TestResult(name, r, (lo, hi), n, bool(lo <= r <= hi))
 
 

@@ -21,7 +21,7 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats
+from scipy import special
 from scipy.interpolate import RectBivariateSpline
 
 from .centroid import Centroids, extract_windows, fit_windows_lm, moment_centre
@@ -306,7 +306,7 @@ def build_epsf(frames, *, width_guess_px: float, snr_min: float = EPSF_SNR_MIN, 
         if len(d) >= n_min:
             # robust: the median of d^2 over chi^2_1's median (0.4549), so that a star one half-ePSF fit
             # lost does not set every star's error
-            model = np.sqrt(np.median(d**2, axis=0) / stats.chi2.ppf(0.5, 1) / 4.0)
+            model = np.sqrt(np.median(d**2, axis=0) / (2 * special.gammaincinv(0.5, 0.5)) / 4.0)
     epsf, _ = iterate([np.ones(len(k), bool) for _, k in chosen])
     return dataclasses.replace(epsf, n_stars=int(n), model_sigma_px=(float(model[0]), float(model[1])))
 

@@ -26,7 +26,7 @@ fits a phase-dependent centroid bias from dithers.
 from __future__ import annotations
 
 import numpy as np
-from scipy import stats
+from scipy import special
 
 from .centroid import Centroids
 from .epsf import PHASE_HARMONICS, PhaseBias, phase_basis
@@ -153,7 +153,7 @@ def measure_phase_bias(groups: list[list[tuple[Centroids, np.ndarray]]]) -> Phas
         return None
     fits = [_axis_fit(fitted, axis) for axis in (0, 1)]
     K2 = 2 * PHASE_HARMONICS
-    pvalues = tuple(float(stats.chi2.sf(chi2, K2)) for _, _, chi2, _ in fits)
+    pvalues = tuple(float(special.chdtrc(K2, chi2)) for _, _, chi2, _ in fits)
     coefs = tuple(c if p < PHASE_TEST_ALPHA else np.zeros(K2) for (c, _, _, _), p in zip(fits, pvalues))
     return PhaseBias(coefs, tuple(C for _, C, _, _ in fits), tuple(f[2] for f in fits), pvalues,
                      min(f[3] for f in fits))

@@ -175,7 +175,7 @@ def sky_distribution(expected_e: np.ndarray, det: Detector) -> SkyDistribution |
     (NumPy's Poisson sampler was 0.6 s of a 4096^2 frame's 1 s); the lit pixels take the general path. No
     library samples this convolution; the table is computed here from SciPy's Poisson and normal laws.
     """
-    from scipy import stats
+    from scipy import special
 
     level = float(expected_e.min())
     if level <= 0 or np.count_nonzero(expected_e == level) < SKY_TABLE_MIN_FRACTION * expected_e.size:
@@ -186,7 +186,8 @@ def sky_distribution(expected_e: np.ndarray, det: Detector) -> SkyDistribution |
     top = 2**det.bits - 1
     if k[-1] >= det.full_well_e:
         return None
-    pk = stats.poisson.pmf(k, level)
+    # scipy.stats.poisson.pmf's and norm.cdf's own formulas (docs/architecture.md "Imports")
+    pk = np.exp(special.xlogy(k, level) - special.gammaln(k + 1) - level)
     lo_adu = int(np.floor((k[0] - SUPPORT_SIGMAS * rn) / g + b)) - 1
     hi_adu = int(np.ceil((k[-1] + SUPPORT_SIGMAS * rn) / g + b)) + 1
     if hi_adu >= top:
@@ -195,7 +196,7 @@ def sky_distribution(expected_e: np.ndarray, det: Detector) -> SkyDistribution |
     if rn > 0:
         # P(rint(x) = a) = P(a - 1/2 <= x < a + 1/2) for a continuous x = (k + N) / g + b
         edges = ((np.r_[a - 0.5, a[-1] + 0.5] - b) * g)[None, :] - k[:, None]
-        cum = stats.norm.cdf(edges / rn)
+        cum = special.ndtr(edges / rn)
         pa = pk @ np.diff(cum, axis=1)
     else:
         # no read noise: x = k / g + b exactly, rounded as the general path rounds it (np.rint: half to even)

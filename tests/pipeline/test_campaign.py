@@ -248,3 +248,20 @@ def test_pooled_running_ratio_ends_at_the_mission_campaigns_pooled_test(tmp_path
              **{f"lm{i}_{c}_sigma_m": 3.0 for i in range(5) for c in ("along", "cross", "up")}} for t in range(60)]
     assert _convergence_plot(tmp_path / "convergence.png", rows) and (tmp_path / "convergence.png").is_file()
     assert not _convergence_plot(tmp_path / "none.png", rows[:2])
+
+
+def test_a_campaign_worker_does_not_import_scipy_stats():
+    """A worker's trials (whole frames and windows) run without ``scipy.stats``: importing it costs every worker
+    process ~21 MB of the 500 MB budget (docs/architecture.md "Imports"), and the chain needs only the special
+    functions its distributions call."""
+    code = ("import sys\n"
+            "from stellarframe.scenes.loader import load_scene\n"
+            "from stellarframe.pipeline import campaign as C\n"
+            f"base = load_scene({SCENE!r})\n"
+            "for mode in ('frames', 'windows'):\n"
+            "    rows = C.run_batch(base, [({}, 0, C.trial_seed(base.scene.seed, 0))], mode)\n"
+            "    assert 'failed' not in rows[0] or not rows[0]['failed'], rows[0].get('failed')\n"
+            "print('scipy.stats' in sys.modules)\n")
+    r = subprocess.run([PY, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip().splitlines()[-1] == "False"
