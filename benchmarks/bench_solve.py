@@ -35,7 +35,7 @@ def main(argv=None):
     from stellarframe.measure.image_io import read_image
     from stellarframe.measure.lost_in_space import solver_database
     from stellarframe.scenes.catalog import load_hipparcos
-    from stellarframe.measure.kernel_threads import kernel_threads, usable_cores
+    from stellarframe.measure.kernel_threads import MAX_DEFAULT_THREADS, kernel_threads, usable_cores
     from stellarframe.pipeline.allocator import retain_freed_buffers
     from stellarframe.pipeline.solve import solve_image
 
@@ -55,8 +55,9 @@ def main(argv=None):
     db, cat = solver_database(), load_hipparcos()
     print("allocator: " + ("glibc keeps freed frame buffers for both solvers (pipeline/allocator.py, as the solve command)"
                            if retained else "not glibc, its defaults"))
-    print(f"threads: stellarframe's kernels {args.threads or usable_cores()} (measure/kernel_threads.py, as the solve "
-          f"command); tetra3rs its own")
+    n_threads = args.threads or min(usable_cores(), MAX_DEFAULT_THREADS)
+    print(f"threads: stellarframe's kernels {n_threads} (measure/kernel_threads.py, as the solve command); tetra3rs "
+          f"its own")
     print(f"{'image':26s} {'decode ms':>9s} | {'tetra3rs sep':>12s} {'ms':>7s} | {'stellarframe sep':>16s} {'sigma':>6s} "
           f"{'stars':>5s} {'ms':>7s}")
     ok_t = ok_s = 0

@@ -37,7 +37,7 @@ _RECURRENCE_MAX_T = 30.0
 #: the pixel sums' floating-point freedom: reassociation lets LLVM vectorise the sums over a window's row,
 #: contraction fuses their multiply-adds (18 % of the fit's time on the 13 photographs). No finite-math
 #: assumption: a NaN or infinite pixel still propagates as IEEE arithmetic says
-_SUM_FASTMATH = {"reassoc", "contract"}
+_SUM_FASTMATH = ("reassoc", "contract")
 
 
 @numba.njit(cache=True, nogil=True)
@@ -76,7 +76,7 @@ def _axis(c, s, half, E, dE_dc, dE_ds):
         erf0, t0, p0 = erf1, t1, p1
 
 
-@numba.njit(cache=True, nogil=True, fastmath=_SUM_FASTMATH)
+@numba.njit(cache=True, nogil=True, fastmath=set(_SUM_FASTMATH))
 def _chi2(p, data, wb, gain, half, Ex, Ey, dEx, dEy, dsx, dsy):
     """The weighted sum of squares at ``p`` (the axes' fractions are left in the work arrays). The weights are
     centroid.photon_weights': the background's ``wb`` plus the photon noise of the model above the fitted sky."""
@@ -98,7 +98,7 @@ def _chi2(p, data, wb, gain, half, Ex, Ey, dEx, dEy, dsx, dsy):
     return c2
 
 
-@numba.njit(cache=True, nogil=True, fastmath=_SUM_FASTMATH)
+@numba.njit(cache=True, nogil=True, fastmath=set(_SUM_FASTMATH))
 def _normal(p, data, wb, gain, half, npar, Ex, Ey, dEx, dEy, dsx, dsy, A, g):
     """Normal matrix ``J W J^T`` (npar, npar) and gradient ``J W (d - m)`` (npar,) at ``p``, from the axes'
     fractions that :func:`_chi2` left for this ``p``."""
@@ -211,7 +211,7 @@ def _fit_all(p, data, wb, gain, half, npar, max_iter, centre_tol_sigma, centre_t
                          work, small, pn)
 
 
-#: a thread's share of a fit is at least this many stars (a part costs ~30 us to hand over; a star ~30 us to fit)
+#: a thread's share of a fit is at least this many stars (a part costs ~25 us to hand over; a star ~30 us to fit)
 MIN_STARS_PER_THREAD = 8
 
 

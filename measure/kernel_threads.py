@@ -4,7 +4,7 @@ a mesh.
 The kernels (docs/architecture.md "Compiled kernels") release the GIL (Numba's ``nogil``), and NumPy's partition
 does too, so a kernel cut into parts runs them on several cores from plain Python threads. Numba's own ``parallel``
 needs a threading layer, and its default one (workqueue) is not safe for concurrent callers, which a Dask worker
-with several threads is; a pool the caller owns is safe for any caller and costs ~30 us a part. Every part writes
+with several threads is; a pool the caller owns is safe for any caller and costs ~25 us a part. Every part writes
 its own rows of the output, so the result is the serial one to the bit, whatever the number of threads
 (tests/measure/test_kernel_threads.py).
 
@@ -26,6 +26,11 @@ __all__ = ["KernelThreads", "kernel_threads", "part_range", "run_parts", "usable
 
 T = TypeVar("T")
 
+#: the threads :func:`kernel_threads` opens by default at most: a part costs ~25 us to hand to the pool and back (this
+#: machine, a thread idle), and a 1.2 Mpx frame's kernels take 0.5-2 ms each, so past a few parts each more costs
+#: nearly what it saves (a bound chosen from that arithmetic; measured only on 2 cores)
+MAX_DEFAULT_THREADS = 8
+
 
 @dataclass(frozen=True)
 class KernelThreads:
@@ -45,8 +50,9 @@ def usable_cores() -> int:
 
 @contextlib.contextmanager
 def kernel_threads(n: int | None = None) -> Iterator[KernelThreads | None]:
-    """``n`` threads (default: :func:`usable_cores`) for the kernels, shut down on leaving; None for one thread."""
-    n = usable_cores() if n is None else int(n)
+    """``n`` threads (default: :func:`usable_cores`, at most :data:`MAX_DEFAULT_THREADS`) for the kernels, shut down
+    on leaving; None for one thread."""
+    n = min(usable_cores(), MAX_DEFAULT_THREADS) if n is None else int(n)
     if n <= 1:
         yield None
         return
