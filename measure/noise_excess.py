@@ -35,22 +35,16 @@ NOISE_BOX_PX = 64
 NOISE_CHUNK_BYTES = 2 * 1024 * 1024
 
 
-def _median_last_axis(a: np.ndarray, keepdims: bool = False, in_place: bool = False,
-                      threads: KernelThreads | None = None) -> np.ndarray:
+def _median_last_axis(a: np.ndarray, keepdims: bool = False, in_place: bool = False) -> np.ndarray:
     """``np.median(a, axis=-1)`` of finite values, equal to it to the bit, by one single-``kth`` partition: for an
     even count NumPy's median partitions at two ``kth`` at once, which took 4.1 ms on the (15, 20, 1024) float32
     boxes of a 1.2 Mpx frame where one ``kth`` and the lower part's maximum take 0.9 ms (numpy/numpy#18298: median's
     overhead over ``partition``). ``in_place``: reorder ``a`` itself along the last axis instead of a copy (a
-    4096^2 frame's samples are 16 MB, at the detection's peak memory). ``threads``: an in-place partition cut
-    along the first axis on these threads (NumPy's partition releases the GIL)."""
+    4096^2 frame's samples are 16 MB, at the detection's peak memory)."""
     n = a.shape[-1]
     k = n // 2
     if in_place:
-        def share(j, parts):
-            lo, hi = part_range(j, parts, a.shape[0])
-            a[lo:hi].partition(k, axis=-1)
-
-        run_parts(threads if a.ndim > 1 else None, share, a.shape[0] if a.ndim > 1 else 1)
+        a.partition(k, axis=-1)
         part = a
     else:
         part = np.partition(a, k, axis=-1)
@@ -92,14 +86,21 @@ def filtered_noise_excess(filt: np.ndarray, rms: np.ndarray, white_gain: float, 
     samples = ((box + st - 1) // st) ** 2
     band = max(1, NOISE_CHUNK_BYTES // (4 * samples * nx))
     spread = np.empty((ny, nx))
-    for b0 in range(0, ny, band):
-        f = boxes(filt, st, b0, min(ny, b0 + band))
-        # the samples are this function's own copy and their order does not matter to a median: partitioned in
-        # place
-        f -= _median_last_axis(f, keepdims=True, in_place=True, threads=threads)
-        np.abs(f, out=f)
-        spread[b0:b0 + band] = 1.4826 * _median_last_axis(f, in_place=True, threads=threads).astype(np.float64)
-        del f
+
+    def spread_rows(k, parts):
+        # part k's box rows, the gathering, both medians and the deviations in one thread (NumPy's copies, ufuncs
+        # and partitions release the GIL): one hand-over to the pool instead of one for each step
+        lo, hi = part_range(k, parts, ny)
+        for b0 in range(lo, hi, band):
+            b1 = min(hi, b0 + band)
+            f = boxes(filt, st, b0, b1)
+            # the samples are this function's own copy and their order does not matter to a median: partitioned
+            # in place
+            f -= _median_last_axis(f, keepdims=True, in_place=True)
+            np.abs(f, out=f)
+            spread[b0:b1] = 1.4826 * _median_last_axis(f, in_place=True).astype(np.float64)
+
+    run_parts(threads, spread_rows, ny)
     # the rms map is the background mesh's interpolation, smooth over a box: 16 samples a side give its median
     expected = _median_last_axis(boxes(rms, max(st, box // 16)), in_place=True).astype(np.float64) * white_gain
     ratio = np.where(expected > 0, spread / np.where(expected > 0, expected, 1.0), 1.0)
