@@ -15,11 +15,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from .kernel_threads import KernelThreads, part_range, run_parts
 
-__all__ = ["NoiseExcess", "filtered_noise_excess", "NOISE_SAMPLE_STEP_PX", "NOISE_EXCESS_TOLERANCE",
+__all__ = ["NoiseExcess", "filtered_noise_excess", "excess_at", "NOISE_SAMPLE_STEP_PX", "NOISE_EXCESS_TOLERANCE",
            "NOISE_BOX_PX"]
 
 
@@ -126,13 +127,10 @@ class NoiseExcess:
     cols: tuple[np.ndarray, np.ndarray, np.ndarray]
 
     def at(self, v: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """The excess at pixels (row ``v``, column ``u``) (N,), float32: the peak kernel's arithmetic."""
-        (r0, r1, ty), (c0, c1, tx) = self.rows, self.cols
-        g = self.ratio.astype(np.float64)
-        ty, tx = ty[v], tx[u]
-        top = g[r0[v], c0[u]] * (1.0 - tx) + g[r0[v], c1[u]] * tx
-        bottom = g[r1[v], c0[u]] * (1.0 - tx) + g[r1[v], c1[u]] * tx
-        return (top * (1.0 - ty) + bottom * ty).astype(np.float32)
+        """The excess at pixels (row ``v``, column ``u``) (N,), float32: :func:`excess_at`, as the peak kernel
+        evaluates it."""
+        return _at_points(np.ascontiguousarray(self.ratio, np.float64), *self.rows, *self.cols,
+                          np.asarray(v, np.int64).ravel(), np.asarray(u, np.int64).ravel())
 
     def full_map(self) -> np.ndarray:
         """The excess at every pixel (H, W), float32 (for plots and tests; the detection evaluates it where it
@@ -159,3 +157,23 @@ def _linear_axis(n_px: int, n_boxes: int) -> tuple[np.ndarray, np.ndarray, np.nd
     t[below | beyond] = 0.0
     i1 = np.minimum(i0 + 1, n_boxes - 1)
     return i0, i1, t
+
+
+@numba.njit(cache=True, nogil=True)
+def excess_at(grid, r0, r1, ty, c0, c1, tx, y, x):
+    """The excess at pixel (row ``y``, column ``x``), float32: the bilinear combination of the four boxes' ratios
+    ``grid`` (float64) with :func:`_linear_axis`'s pieces of each axis, in float64, rounded once. One formula for
+    :meth:`NoiseExcess.at` and the peak kernel's threshold (measure/peak_kernel.py)."""
+    t, u = ty[y], tx[x]
+    top = grid[r0[y], c0[x]] * (1.0 - u) + grid[r0[y], c1[x]] * u
+    bottom = grid[r1[y], c0[x]] * (1.0 - u) + grid[r1[y], c1[x]] * u
+    return np.float32(top * (1.0 - t) + bottom * t)
+
+
+@numba.njit(cache=True, nogil=True)
+def _at_points(grid, r0, r1, ty, c0, c1, tx, v, u):
+    out = np.empty(v.size, np.float32)
+    for i in range(v.size):
+        out[i] = excess_at(grid, r0, r1, ty, c0, c1, tx, v[i], u[i])
+    return out
+

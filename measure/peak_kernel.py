@@ -22,7 +22,7 @@ import numba
 import numpy as np
 
 from .kernel_threads import KernelThreads, part_range, run_parts
-from .noise_excess import NoiseExcess
+from .noise_excess import NoiseExcess, excess_at
 
 __all__ = ["threshold_peaks"]
 
@@ -52,11 +52,7 @@ class _Excess(NamedTuple):
 def _above(filt, rms, ex, c, y, x):
     thr = rms[y, x] * c
     if ex.has:
-        # NoiseExcess.at's bilinear arithmetic, in float64, rounded to float32
-        t, u = ex.ty[y], ex.tx[x]
-        top = ex.grid[ex.r0[y], ex.c0[x]] * (1.0 - u) + ex.grid[ex.r0[y], ex.c1[x]] * u
-        bottom = ex.grid[ex.r1[y], ex.c0[x]] * (1.0 - u) + ex.grid[ex.r1[y], ex.c1[x]] * u
-        thr *= np.float32(top * (1.0 - t) + bottom * t)
+        thr *= excess_at(ex.grid, ex.r0, ex.r1, ex.ty, ex.c0, ex.c1, ex.tx, y, x)
     return filt[y, x] >= thr
 
 
