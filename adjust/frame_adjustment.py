@@ -37,7 +37,7 @@ from .orbit import ELEMENT_STEPS
 from .shared_errors import SharedErrors, shared_covariance
 
 __all__ = ["FrameDesign", "Observations", "build_and_solve", "assemble", "simulate_observations", "angles_jacobian_rotvec",
-           "source_covariances", "shared_error_covariance", "SOURCES"]
+           "source_covariances", "shared_error_covariance", "photo_gains", "SOURCES"]
 
 _I1, _I2 = np.eye(1), np.eye(2)
 
@@ -231,21 +231,35 @@ def shared_error_covariance(design: FrameDesign, obs: Observations, solution: So
     n = n1 + 3 * npts
     if obs.shared is None:
         return np.zeros((n, n))
+    Ninv, B, T = photo_gains(design, obs, solution, parts)
+    return shared_covariance(Ninv, T, obs.shared)
+
+
+def photo_gains(design: FrameDesign, obs: Observations, solution: Solution, parts: dict | None = None
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The photo observations' linear algebra at ``solution``: the full inverse normal matrix ``Ninv`` (n, n)
+    without the shared errors' term (globals first, then each point's 3; a-priori units), each observation's
+    design rows ``B`` (n_obs, 2, n) over all n parameters, and ``T = B' W`` (n_obs, n, 2), how its misclosure
+    enters the normal equations (adjust/shared_errors.py)."""
+    n1, npts = solution.x_global.size, solution.points.shape[0]
+    n = n1 + 3 * npts
     parts = parts or assemble(design, obs)
     blocks, lin = parts["blocks"], parts["options"]["linearise"]
     n_obs = len(design.visible)
-    if len(obs.shared.loadings) != n_obs:
+    if obs.shared is not None and len(obs.shared.loadings) != n_obs:
         raise StellarframeInputError(f"shared errors: {len(obs.shared.loadings)} loadings for {n_obs} photo observations")
     evals = lin([b.l_obs.copy() for b in blocks], solution.x_global, solution.points)
+    B = np.zeros((n_obs, 2, n))
     T = np.zeros((n_obs, n, 2))
     for k in range(n_obs):
         _, A, B1, B2 = evals[k]
         W = np.linalg.inv(A @ blocks[k].cov_l @ A.T)
         p = blocks[k].point
-        T[k, :n1] = B1.T @ W
-        T[k, n1 + 3 * p:n1 + 3 * p + 3] = B2.T @ W
+        B[k, :, :n1] = B1
+        B[k, :, n1 + 3 * p:n1 + 3 * p + 3] = B2
+        T[k] = B[k].T @ W
     Ninv, _ = group_covariances(blocks, parts["priors"], solution.x_global, solution.points, {}, linearise=lin)
-    return shared_covariance(Ninv, T, obs.shared)
+    return Ninv, B, T
 
 
 def assemble(design: FrameDesign, obs: Observations) -> dict:

@@ -634,6 +634,7 @@ def _mission_from_products(args) -> int:
     rec.update({"knowledge": "instrument team", "products": str(src.resolve()),
                 "sigma_systematic_um": m.sigma_systematic_um, "stellar": m.attitude.records,
                 "points_measured": m.points, "in_flight_calibration": in_flight, "timings": m.timings,
+                "data_snooping": m.snooping,
                 # GOPSS 3.4.2's shares as the team predicts them (no truth: no errors)
                 "single_model": single_model_analysis(design, m.observations, sol, scored=False)[0]})
     with out as stage:

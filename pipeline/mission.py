@@ -39,6 +39,7 @@ import erfa
 import numpy as np
 
 from stellarframe.adjust.attitude import euler_jacobian
+from stellarframe.adjust.data_snooping import snoop
 from stellarframe.adjust.frame_adjustment import FrameDesign, Observations, build_and_solve
 from stellarframe.adjust.shared_errors import SharedErrors
 from stellarframe.adjust.orbit import OrbitArc, elements_covariance, elements_from_state, kepler_elements_at
@@ -521,6 +522,7 @@ class MissionMeasured:
     in_flight: dict | None
     sigma_systematic_um: float
     timings: dict
+    snooping: dict  # the data snooping's record (adjust/data_snooping.py ``Snooped.record``)
 
 
 def measure_and_adjust(products: MissionProducts, catalog: Catalog, sigma_systematic_um: float) -> MissionMeasured:
@@ -610,10 +612,18 @@ def measure_and_adjust(products: MissionProducts, catalog: Catalog, sigma_system
     obs = Observations(np.array(photo), np.array([pp_team[0], pp_team[1], f_team]), np.asarray(k["elements"], float),
                        ang_team, survey, photo_cov_mm2=np.array(cov), shared=_shared_errors(shared_by))
     t1 = time.perf_counter()
-    sol = build_and_solve(design, obs)
+    # Baarda's data snooping on the measured photo coordinates, the shared reseau errors in the residuals'
+    # covariance (adjust/data_snooping.py): a misread target is removed and the adjustment solved again
+    snooped = snoop(design, obs, solution=build_and_solve(design, obs))
+    design, obs, sol = snooped.design, snooped.observations, snooped.solution
+    for r in snooped.rejected:
+        for p in point_recs:
+            if p["frame"] == r.frame and ids[p["index"]] == r.point_id and "x_mm" in p:
+                p["rejected"] = f"data snooping: |w| {r.w:.2f} in {r.axis} > {snooped.tests.critical:.2f}"
     timings = {"in_flight_calibration_s": t_cal - t0, "stellar_s": t_stellar - t_cal, "terrain_s": t_terrain - t_stellar,
                "solve_s": time.perf_counter() - t1}
-    return MissionMeasured(design, obs, sol, att, point_recs, crosses, in_flight, sigma_systematic_um, timings)
+    return MissionMeasured(design, obs, sol, att, point_recs, crosses, in_flight, sigma_systematic_um, timings,
+                           snooped.record())
 
 
 def score(measured: MissionMeasured, products: MissionProducts, truth: MissionTruth, extras: dict,
@@ -690,6 +700,7 @@ def score(measured: MissionMeasured, products: MissionProducts, truth: MissionTr
         "control_points": int(truth.control.sum()), "observations": len(design.visible),
         "sigma0_sq": sol.sigma0_sq, "redundancy": sol.redundancy, "chi2_pvalue": sol.chi2_pvalue,
         "iterations": sol.iterations, "sigma_image_um": float(design.sigma_image_mm * 1e3),
+        "data_snooping": measured.snooping,
         "orientation": [{"frame": j, "error_arcsec": dict(zip(("omega", "phi", "kappa"), ang_err[j].tolist())),
                          "sigma_arcsec": dict(zip(("omega", "phi", "kappa"), ang_sig[j].tolist())),
                          "stellar_prior_error_arcsec": dict(zip(("omega", "phi", "kappa"), prior_err[j].tolist())),

@@ -88,6 +88,9 @@ def trial_row(run, trial: int, seed: int) -> dict:
         row[f"camera_{name}_sigma_um"] = float(s)
     pts = [p for p in rec["points"] if "x_mm" in p]
     row["points_measured"] = len(pts)
+    row["snooping_rejected"] = len(rec["data_snooping"]["rejected"])
+    row["snooping_max_abs_w"] = float(rec["data_snooping"]["max_abs_w"])
+    row["snooping_mean_w2"] = float(rec["data_snooping"]["mean_w2_before"])
     row["target_error_rms_px"] = float(np.sqrt(np.mean([p["error_u_px"] ** 2 + p["error_v_px"] ** 2 for p in pts]) / 2))
     cal = rec["team"].get("in_flight_calibration")
     if cal is not None:  # the in-flight calibration (GOPSS 3.2.3) against the true interior orientation
@@ -215,6 +218,21 @@ def _in_flight_summary(ok: list[dict]) -> dict | None:
     return out
 
 
+def _snooping_summary(ok: list[dict]) -> dict | None:
+    """The data snooping over the trials (adjust/data_snooping.py): how many trials rejected an observation, and
+    the test of the photo w's mean square before snooping against 1 (each trial's mean over its coordinates, the
+    trials independent: Student's t within +-3), or None for rows without it."""
+    if "snooping_mean_w2" not in ok[0]:
+        return None
+    m = np.array([r["snooping_mean_w2"] for r in ok])
+    bt, mean, se = bias_test(m - 1.0, name="photo w mean square - 1, z")
+    return {"trials_with_rejections": int(sum(r["snooping_rejected"] > 0 for r in ok)),
+            "observations_rejected": int(sum(r["snooping_rejected"] for r in ok)),
+            "max_abs_w_median": float(np.median([r["snooping_max_abs_w"] for r in ok])),
+            "mean_w2": float(np.mean(m)), "mean_w2_standard_error": se, "mean_w2_test": bt.record(),
+            "failed": [] if bt.passed else [bt.describe()]}
+
+
 def summarise_rows(rows: list[dict]) -> dict:
     """The campaign's tests from its rows (the module docstring); every failed test is listed."""
     ok = [r for r in rows if r["ok"]]
@@ -292,9 +310,13 @@ def summarise_rows(rows: list[dict]) -> dict:
     chi = rate_test(int(sum(r["chi2_pvalue"] < 0.05 for r in ok)), n, 0.05, name="chi-square rejection rate")
     if not chi.passed:
         failures.append(chi.describe())
+    snooping = _snooping_summary(ok)
+    if snooping is not None:
+        failures += snooping.pop("failed")
     out.update({"landmarks": lm, "single_model": single, "single_model_cross_terms": cross,
                 "draws": _draws_summary(ok),
                 "orientation": ori, "chi2_rejection": chi.record(), "in_flight_calibration": in_flight,
+                "data_snooping": snooping,
                 "cross_z_rms_median": float(np.median([r["cross_z_rms"] for r in ok])),
                 "target_error_rms_px_median": float(np.median([r["target_error_rms_px"] for r in ok])),
                 "time_per_trial_s_median": float(np.median([r["time_s"] for r in ok])),

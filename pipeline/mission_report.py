@@ -20,6 +20,16 @@ __all__ = ["write_mission_report", "GOPSS_THREE_PHOTO_FT"]
 GOPSS_THREE_PHOTO_FT = MappingProxyType({"along": 42.0, "cross": 39.0})
 
 
+def _snooping_line(ds: dict) -> str:
+    """The data snooping's outcome (adjust/data_snooping.py) as one paragraph."""
+    rej = "; ".join(f"{r['point_id']} in frame {r['frame']} (|w| {r['w']:.2f} in {r['axis']})" for r in ds["rejected"])
+    text = (f"Data snooping (Baarda's w-test, alpha0 {ds['alpha0']:g}, critical |w| {ds['critical_w']:.2f}): "
+            f"largest |w| {ds['max_abs_w']:.2f}; " + (f"rejected {rej}" if rej else "no observation rejected") + ".")
+    if ds["stopped"]:
+        text += f" Stopped: {ds['stopped']}."
+    return f"<p>{html.escape(text)}</p>"
+
+
 def _table(head: list[str], rows: list[list]) -> str:
     def cell(v):
         if isinstance(v, float):
@@ -242,6 +252,7 @@ def write_mission_report(stage: Path, scene, record: dict, cols: dict, campaign:
              f"{record['control_points']} ground control points, {record['observations']} "
              f"measured image points; variance factor {record['sigma0_sq']:.3f} (redundancy {record['redundancy']}, "
              f"chi-square p {record['chi2_pvalue']:.3f}); knowledge: {record['knowledge']}.</p>",
+             _snooping_line(record["data_snooping"]),
              "<h2>Landmarks (this flight)</h2><img src='landmarks.png'>",
              _table(["id", "error along m", "error cross m", "error up m", "sigma along m", "sigma cross m", "sigma up m",
                      "images"], lm_rows),

@@ -20,6 +20,7 @@ from stellarframe.adjust.shared_errors import SharedErrors, shared_covariance
 from stellarframe.scenes.loader import load_scene
 
 from ..conftest import SCENES
+from .shared_sources import interpolation_like_sources
 
 #: float64 round-off of the closed form (a handful of products of O(1) numbers)
 CLOSED_FORM_REL = 1e-12
@@ -46,16 +47,8 @@ def shared_problem():
     design = design_from_scene(load_scene(SCENES / "gopss-three-photo.toml"))
     n = len(design.visible)
     rng = np.random.default_rng(11)
-    # every observation shares two of six sources (a reseau's crosses, say) at interpolation-like weights
-    n_src = 6
-    sig_src = np.full(n_src, 0.6 * design.sigma_image_mm)
-    loads = []
-    for _ in range(n):
-        s = rng.choice(n_src, 2, replace=False)
-        w = rng.uniform(0.2, 0.8)
-        loads.append(((int(s[0]), w), (int(s[1]), 1.0 - w)))
-    shared = SharedErrors(tuple(f"s{i}" for i in range(n_src)), sig_src, tuple(loads))
-    own = np.array([np.eye(2) * (design.sigma_image_mm**2 + sum((w * sig_src[s]) ** 2 for s, w in ld)) for ld in loads])
+    shared, L = interpolation_like_sources(n, 0.6 * design.sigma_image_mm, rng)
+    own = np.array([np.eye(2) * (design.sigma_image_mm**2 + np.sum(L[k] ** 2)) for k in range(n)])
     obs = dataclasses.replace(simulate_observations(design, rng, sources=(), photo_cov_mm2=own), shared=shared)
     return design, obs, own, shared
 

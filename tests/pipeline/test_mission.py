@@ -194,6 +194,12 @@ def test_one_flight_from_pixels_measured_where_the_truth_never_was(tmp_path):
     rec, c = run.record, run.landmarks
     assert rec["knowledge"] == "instrument team"
     assert rec["observations"] == 3 * len(c["id"])  # every target measured on every frame
+    # Baarda's data snooping on the measured photo coordinates: nothing misread on this flight, every coordinate
+    # tested (adjust/data_snooping.py; tests/adjust/test_data_snooping.py finds a blunder)
+    ds = rec["data_snooping"]
+    assert ds["rejected"] == [] and ds["stopped"] == "" and 0 < ds["max_abs_w"] < ds["critical_w"]
+    assert ds["tested_coordinates"] == 2 * rec["observations"]
+    assert json.loads(team_text)["data_snooping"]["max_abs_w"] == ds["max_abs_w"]
     assert rec["chi2_pvalue"] > 1e-3
     for k in ("along", "cross", "up"):
         z = np.asarray(c[f"error_{k}_m"], float) / np.asarray(c[f"sigma_{k}_m"], float)
@@ -248,6 +254,18 @@ def test_campaign_tests_can_fail():
     assert any("bias" in f for f in biased["failures"])
     wide = summarise_rows(_rows(200, rng, sigma_scale=1.3))
     assert any("pooled sigma ratio" in f for f in wide["failures"])
+
+
+def test_snooping_summary_can_fail():
+    from stellarframe.pipeline.mission_campaign import _snooping_summary
+
+    rng = np.random.default_rng(4)
+    # 30 coordinates a trial: under the model each trial's mean w^2 is chi-square(30) / 30
+    for scale, passes in ((1.0, True), (1.15, False)):
+        rows = [{"snooping_mean_w2": scale**2 * float(np.mean(rng.standard_normal(30) ** 2)), "snooping_rejected": 0,
+                 "snooping_max_abs_w": 2.0} for _ in range(200)]
+        s = _snooping_summary(rows)
+        assert (s["failed"] == []) == passes, s["mean_w2_test"]
 
 
 def test_cell_weights_interpolate_the_cell():
