@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from .gauss_fit_kernel import LAM_DOWN, LAM_MAX, LAM_START, LAM_UP, fit_gaussian_windows
@@ -56,19 +57,27 @@ class Centroids:
 
 
 def extract_windows(image: np.ndarray, u0, v0, half: int, fill=np.nan) -> np.ndarray:
-    """Windows (N, 2 half + 1, 2 half + 1) centred on integer pixels (u0, v0); outside -> ``fill``."""
+    """Windows (N, 2 half + 1, 2 half + 1), float64, centred on integer pixels (u0, v0); outside -> ``fill``.
+
+    Compiled (:func:`_gather`): NumPy's fancy indexing (the clipped index grids, the gather, the cast, the outside
+    mask) took ~130 us a call at a real image's 70 stars, three calls a measurement, where the loop takes ~10."""
+    u = np.ascontiguousarray(u0, np.int64).ravel()
+    v = np.ascontiguousarray(v0, np.int64).ravel()
+    return _gather(np.asarray(image), u, v, int(half), float(fill))
+
+
+@numba.njit(cache=True, nogil=True)
+def _gather(image, u0, v0, half, fill):
     H, W = image.shape
     size = 2 * half + 1
-    off = np.arange(-half, half + 1)
-    rows = np.asarray(v0)[:, None] + off[None, :]
-    cols = np.asarray(u0)[:, None] + off[None, :]
-    r = np.clip(rows, 0, H - 1)
-    c = np.clip(cols, 0, W - 1)
-    win = image[r[:, :, None], c[:, None, :]].astype(np.float64)
-    bad = ((rows < 0) | (rows >= H))[:, :, None] | ((cols < 0) | (cols >= W))[:, None, :]
-    if bad.any():
-        win = np.where(bad, fill, win)
-    return win.reshape(len(u0), size, size)
+    out = np.empty((u0.size, size, size))
+    for n in range(u0.size):
+        for i in range(size):
+            r = v0[n] - half + i
+            for j in range(size):
+                c = u0[n] - half + j
+                out[n, i, j] = image[r, c] if 0 <= r < H and 0 <= c < W else fill
+    return out
 
 
 def moment_centre(win, bkg_win, half):

@@ -112,7 +112,10 @@ def detect_stars(image: np.ndarray, *, psf_sigma_px: float = 1.0, threshold_sigm
     uu, vv = threshold_peaks(filt, rms32, excess, threshold_sigma * white, r_max, 2, min_area_px, threads)
     # plateaus (saturated cores) give several equal maxima: keep one per r_max cell
     if vv.size:
-        _, first = np.unique(np.stack([vv // (r_max + 1), uu // (r_max + 1)], 1), axis=0, return_index=True)
+        # one integer key per cell (np.unique over rows took 0.1 ms of a 1.2 Mpx frame's detection; over a 1-D key
+        # it returns the same first occurrences)
+        cell = r_max + 1
+        _, first = np.unique((vv // cell) * (W // cell + 1) + uu // cell, return_index=True)
         vv, uu = vv[np.sort(first)], uu[np.sort(first)]
     # the threshold at the peaks, as it was computed above (without the frame-sized map)
     noise_pk = rms32[vv, uu] * np.float32(white)
