@@ -151,6 +151,11 @@ class BackgroundMesh:
         threads."""
         return _upsample(self.rms, self.interpolant, threads, floor=RMS_FLOOR)
 
+    def rms_map_and_lowest(self, threads: KernelThreads | None = None) -> tuple[np.ndarray, np.float32]:
+        """:meth:`rms_map` and its smallest value (``map.min()``, float32; NaN where the map has one), found while
+        the map is made: the detection's threshold floor without another pass over the frame."""
+        return _upsample(self.rms, self.interpolant, threads, floor=RMS_FLOOR, lowest=True)
+
 
 def background_mesh(image: np.ndarray, box_px: int = 64, *, truncation_correction: bool = True,
                     threads: KernelThreads | None = None) -> BackgroundMesh:
@@ -241,22 +246,27 @@ def mesh_interpolant(ny: int, nx: int, H: int, W: int, hh: int, ww: int, y0: int
 
 
 def _upsample(mesh: np.ndarray, it: MeshInterpolant, threads: KernelThreads | None = None, floor: float | None = None,
-              minuend: np.ndarray | None = None):
+              minuend: np.ndarray | None = None, lowest: bool = False):
     """The full-resolution (H, W) float32 map of the box values ``mesh`` (ny, nx) by the interpolant ``it``, raised
-    to ``floor`` where below it; with ``minuend`` (H, W) also ``minuend - map`` (float32). The spline evaluated at
-    every pixel does both in its own pass (measure/mesh_spline.py), its rows on ``threads``."""
+    to ``floor`` where below it; with ``minuend`` (H, W) also ``minuend - map`` (float32); with ``lowest`` also the
+    map's smallest value (``map.min()``, float32), last. The spline evaluated at every pixel does all of it in its
+    own pass (measure/mesh_spline.py), its rows on ``threads``."""
     if it.step == 1 and it.curvature is not None:
         cy, cx = it.nodes
         return spline_map(mesh, (cy[0], it.spacing[0], it.curvature[0]), (cx[0], it.spacing[1], it.curvature[1]),
-                          *it.queries, threads=threads, floor=floor, minuend=minuend)
+                          *it.queries, threads=threads, floor=floor, minuend=minuend, lowest=lowest)
     out = _upsample_map(mesh, it, threads)
     # the floor only where the map reaches it: NumPy's float32 maximum took a 1.2 Mpx map 1.0-1.5 ms, its
     # minimum 0.12 ms (a NaN map stays NaN either way)
-    if floor is not None and out.min() < floor:
+    # the minimum only where it is wanted (a 4096^2 map is 67 MB to read)
+    least = (out.min() if out.size else np.float32(np.inf)) if floor is not None or lowest else None
+    if floor is not None and least < floor:
         np.maximum(out, np.float32(floor), out=out)
-    if minuend is None:
-        return out
-    return out, cv2.subtract(minuend, out, dtype=cv2.CV_32F)
+        least = np.float32(floor)  # the map's minimum after the floor (no NaN: a NaN minimum is not below it)
+    result = (out,) if minuend is None else (out, cv2.subtract(minuend, out, dtype=cv2.CV_32F))
+    if lowest:
+        result = result + (np.float32(least),)
+    return result[0] if len(result) == 1 else result
 
 
 def _upsample_map(mesh: np.ndarray, it: MeshInterpolant, threads: KernelThreads | None) -> np.ndarray:

@@ -93,9 +93,10 @@ def detect_stars(image: np.ndarray, *, psf_sigma_px: float = 1.0, threshold_sigm
     filt = cv2.GaussianBlur(sub, (k, k), s, dst=sub if H * W > MAP_REMAKE_MIN_PX else None,
                             borderType=cv2.BORDER_REFLECT)
     del sub
+    rms_lowest = None
     if background is None:
         assert mesh is not None
-        rms = mesh.rms_map(threads)
+        rms, rms_lowest = mesh.rms_map_and_lowest(threads)
         if not remake:
             mesh = None  # a small frame keeps its map: making it again costs more than holding it
     k1 = cv2.getGaussianKernel(k, s).ravel()
@@ -109,7 +110,8 @@ def detect_stars(image: np.ndarray, *, psf_sigma_px: float = 1.0, threshold_sigm
     # the threshold, the local maxima (the maximum of their (2 r_max + 1)^2 box) and the minimum area (candidates
     # in the peak's 5 x 5 neighbourhood, a local stand-in for the connected region, which would need a full-frame
     # labelling pass) in one compiled pass that makes no frame-sized array (measure/peak_kernel.py)
-    uu, vv = threshold_peaks(filt, rms32, excess, threshold_sigma * white, r_max, 2, min_area_px, threads)
+    uu, vv = threshold_peaks(filt, rms32, excess, threshold_sigma * white, r_max, 2, min_area_px, threads,
+                             rms_lowest=rms_lowest)
     # plateaus (saturated cores) give several equal maxima: keep one per r_max cell
     if vv.size:
         # one integer key per cell (np.unique over rows took 0.1 ms of a 1.2 Mpx frame's detection; over a 1-D key

@@ -64,11 +64,12 @@ def _pieces(q, x0, h, n, clamp):
 
 
 @numba.njit(cache=True, nogil=True)
-def _map(mesh, Ky, Kx, jy, wy, jx, wx, out, floor, minuend, diff, with_diff):
+def _map(mesh, Ky, Kx, jy, wy, jx, wx, out, floor, minuend, diff, with_diff, want_min):
     # the map's rows for the pieces jy, wy into out (len(jy), len(jx)), raised to ``floor`` where below it (a NaN
     # stays NaN, as np.maximum keeps it); with_diff: also minuend - map into diff, in float32 as OpenCV's
     # subtraction to CV_32F computes it. Every caller forms the mesh's rows along x anew (ny x Wq values, ~1 % of a
-    # map)
+    # map). want_min: returns the rows' smallest value (+inf for no rows; the caller has made sure the mesh is
+    # finite, so the map is): the detection's threshold floor without a pass of its own over the map
     ny, nx = mesh.shape
     Hq, Wq = jy.size, jx.size
     Mx = mesh @ Kx.T                               # (ny, nx): each mesh row's curvature along x
@@ -79,6 +80,7 @@ def _map(mesh, Ky, Kx, jy, wy, jx, wx, out, floor, minuend, diff, with_diff):
             T[i, k] = (wx[k, 0] * mesh[i, j] + wx[k, 1] * mesh[i, j + 1] + wx[k, 2] * Mx[i, j]
                        + wx[k, 3] * Mx[i, j + 1])
     Ty = Ky @ T                                    # (ny, Wq): the curvature along y of each query column
+    lowest = np.float32(np.inf)
     for r in range(Hq):
         j = jy[r]
         a, b, c, d = wy[r, 0], wy[r, 1], wy[r, 2], wy[r, 3]
@@ -89,6 +91,21 @@ def _map(mesh, Ky, Kx, jy, wy, jx, wx, out, floor, minuend, diff, with_diff):
             out[r, k] = m
             if with_diff:
                 diff[r, k] = np.float32(minuend[r, k]) - m
+        if want_min:
+            # the row just written, while it is in the cache; in the loop above the reduction kept it from being
+            # vectorised (the bkg and rms maps took 1.2-1.5 ms instead of 0.5)
+            lowest = min(lowest, _finite_min(out[r]))
+    return lowest
+
+
+@numba.njit(cache=True, nogil=True, fastmath=True)
+def _finite_min(row):
+    # the smallest of finite values: reassociating a minimum changes nothing, and fastmath lets it be vectorised
+    # (the caller has ruled out NaN and inf: a finite mesh's map is finite)
+    lowest = np.float32(np.inf)
+    for k in range(row.size):
+        lowest = min(lowest, row[k])
+    return lowest
 
 
 #: a thread's share of a map is at least this many rows
@@ -97,7 +114,7 @@ MIN_ROWS_PER_THREAD = 64
 
 def spline_map(mesh: np.ndarray, nodes_y: tuple[float, float, np.ndarray], nodes_x: tuple[float, float, np.ndarray],
                yq: np.ndarray, xq: np.ndarray, threads: KernelThreads | None = None, floor: float | None = None,
-               minuend: np.ndarray | None = None):
+               minuend: np.ndarray | None = None, lowest: bool = False):
     """The natural bicubic spline of ``mesh`` (ny, nx), ny and nx >= 2, at the grid ``yq`` x ``xq``.
 
     Parameters
@@ -116,10 +133,15 @@ def spline_map(mesh: np.ndarray, nodes_y: tuple[float, float, np.ndarray], nodes
         An image to subtract the map from in the same pass (``cv2.subtract(minuend, map, dtype=cv2.CV_32F)``): the
         detection's background-subtracted frame without a pass of its own over the frame and the map.
 
+    lowest : bool
+        Also return the map's smallest value (float32, ``map.min()``: NaN where the map has one), found in the same
+        pass.
+
     Returns
     -------
     map : ndarray (len(yq), len(xq)), float32
-        And ``minuend - map`` (float32) after it where ``minuend`` is given.
+        And ``minuend - map`` (float32) after it where ``minuend`` is given, and the smallest value last where
+        ``lowest``.
     """
     m = np.ascontiguousarray(mesh, np.float64)
     (y0, hy, Ky), (x0, hx, Kx) = nodes_y, nodes_x
@@ -128,7 +150,7 @@ def spline_map(mesh: np.ndarray, nodes_y: tuple[float, float, np.ndarray], nodes
     jx, wx = _pieces(np.asarray(xq, np.float64), float(x0), float(hx), nx, nx < 3)
     Ky, Kx = np.ascontiguousarray(Ky), np.ascontiguousarray(Kx)
     out = np.empty((jy.size, jx.size), np.float32)
-    lowest = np.float32(-np.inf if floor is None else floor)
+    raise_to = np.float32(-np.inf if floor is None else floor)
     with_diff = minuend is not None
     if with_diff:
         if minuend.shape != out.shape:
@@ -138,10 +160,17 @@ def spline_map(mesh: np.ndarray, nodes_y: tuple[float, float, np.ndarray], nodes
     else:
         img = diff = np.empty((0, 0), np.float32)
 
+    # the smallest value in the pass for a finite mesh and floor (then the map is finite); else NumPy's, NaN included
+    in_pass = lowest and bool(np.isfinite(m).all()) and bool(np.isfinite(raise_to) or floor is None)
+
     def band(k, parts):
         lo, hi = part_range(k, parts, jy.size)
-        _map(m, Ky, Kx, jy[lo:hi], wy[lo:hi], jx, wx, out[lo:hi], lowest, img[lo:hi] if with_diff else img,
-             diff[lo:hi] if with_diff else diff, with_diff)
+        return _map(m, Ky, Kx, jy[lo:hi], wy[lo:hi], jx, wx, out[lo:hi], raise_to, img[lo:hi] if with_diff else img,
+                    diff[lo:hi] if with_diff else diff, with_diff, in_pass)
 
-    run_parts(threads, band, jy.size, MIN_ROWS_PER_THREAD)
-    return (out, diff) if with_diff else out
+    parts_lowest = run_parts(threads, band, jy.size, MIN_ROWS_PER_THREAD)
+    result = (out, diff) if with_diff else (out,)
+    if lowest:
+        least = np.float32(min(parts_lowest)) if in_pass else (out.min() if out.size else np.float32(np.inf))
+        result = result + (np.float32(least),)
+    return result[0] if len(result) == 1 else result

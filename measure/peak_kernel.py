@@ -101,7 +101,8 @@ MIN_ROWS_PER_THREAD = 64
 
 
 def threshold_peaks(filt: np.ndarray, rms: np.ndarray, excess: NoiseExcess | None, threshold_factor: float, r: int,
-                    a: int, min_area: int, threads: KernelThreads | None = None) -> tuple[np.ndarray, np.ndarray]:
+                    a: int, min_area: int, threads: KernelThreads | None = None, *, rms_lowest: float | None = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
     """Peaks of ``filt`` above ``rms * threshold_factor * excess`` with at least ``min_area`` such pixels near
     them.
 
@@ -120,6 +121,9 @@ def threshold_peaks(filt: np.ndarray, rms: np.ndarray, excess: NoiseExcess | Non
         The area's neighbourhood half-size (px) and the candidates it must hold.
     threads : KernelThreads, optional
         Search bands of rows on these threads (their peaks joined in band order: the same row-major list).
+    rms_lowest : float, optional
+        ``rms.min()`` when the caller has it (the background mesh finds it while it makes the map,
+        measure/background.py ``rms_map_and_lowest``: a 1.2 Mpx map's pass 0.1-0.2 ms, a 4096^2 one's 67 MB).
 
     Returns
     -------
@@ -132,7 +136,7 @@ def threshold_peaks(filt: np.ndarray, rms: np.ndarray, excess: NoiseExcess | Non
     ex = _Excess.of(excess)
     # the lowest threshold anywhere: float32 products are monotonic, so min(rms) c min(excess) <= rms c excess at
     # every pixel, and a pixel below it is below its own threshold
-    floor = np.float32(rms.min()) * c
+    floor = np.float32(rms.min() if rms_lowest is None else rms_lowest) * c
     if excess is not None:
         floor = floor * np.float32(excess.lowest())
     H = filt.shape[0]

@@ -78,3 +78,33 @@ def test_floor_and_subtraction_in_the_maps_pass_equal_numpys_and_opencvs(dtype):
     assert np.array_equal(diff, cv2.subtract(img, ref, dtype=cv2.CV_32F), equal_nan=True)
     with pytest.raises(ValueError, match="minuend"):
         spline_map(mesh, *nodes, *q, minuend=img[:-1])
+
+
+@pytest.mark.parametrize("threads_n", [1, 2])
+def test_the_maps_lowest_value_from_its_pass_is_its_minimum(threads_n):
+    """The smallest value the spline's pass reports equals ``map.min()`` (float32, NaN where a mesh value is NaN),
+    with and without the floor, on one and two threads; and the background mesh's rms map and lowest, on the
+    spline's every-pixel path and the 8 px grid's (a frame above 4 Mpx), equal its map and ``map.min()``."""
+    from stellarframe.measure.background import background_mesh
+    from stellarframe.measure.kernel_threads import kernel_threads
+
+    rng = np.random.default_rng(8)
+    ny, nx, box = 5, 7, 32.0
+    cy = (np.arange(ny) + 0.5) * box - 0.5
+    cx = (np.arange(nx) + 0.5) * box - 0.5
+    nodes = ((cy[0], box, natural_curvature(ny, box)), (cx[0], box, natural_curvature(nx, box)))
+    q = (np.arange(int(ny * box), dtype=float), np.arange(int(nx * box), dtype=float))
+    mesh = 10.0 + 3.0 * rng.normal(size=(ny, nx))
+    with kernel_threads(threads_n) as threads:
+        for floor in (None, float(np.quantile(spline_map(mesh, *nodes, *q), 0.2))):
+            got, low = spline_map(mesh, *nodes, *q, threads=threads, floor=floor, lowest=True)
+            assert low.dtype == np.float32 and low == got.min()
+        bad = mesh.copy()
+        bad[2, 3] = np.nan
+        got, low = spline_map(bad, *nodes, *q, threads=threads, lowest=True)
+        assert np.isnan(low) and np.isnan(got.min())
+        for shape in ((300, 500), (2100, 2100)):  # every pixel; the 8 px grid resampled (above 4 Mpx)
+            img = rng.poisson(40.0, shape).astype(np.uint16)
+            m = background_mesh(img, threads=threads)
+            rms, low = m.rms_map_and_lowest(threads)
+            assert np.array_equal(rms, m.rms_map(threads)) and low == rms.min() and low.dtype == np.float32
