@@ -14,6 +14,7 @@ import numpy as np
 
 from .clipped_histogram import histogram_clipped_stats
 from .kernel_threads import KernelThreads
+from .mesh_median import median3x3_nearest
 from .mesh_spline import natural_curvature, spline_map
 
 __all__ = ["background_maps", "background_mesh", "BackgroundMesh"]
@@ -191,10 +192,8 @@ def background_mesh(image: np.ndarray, box_px: int = 64, *, truncation_correctio
     med = med.reshape(ny, nx)
     rms = rms.reshape(ny, nx)
     if ny >= 3 and nx >= 3:
-        from scipy.ndimage import median_filter
-
-        med = median_filter(med, size=3, mode="nearest")
-        rms = median_filter(rms, size=3, mode="nearest")
+        med = median3x3_nearest(med)
+        rms = median3x3_nearest(rms)
     return BackgroundMesh(med, rms, (H, W), (hh, ww, y0, x0), mesh_interpolant(ny, nx, H, W, hh, ww, y0, x0))
 
 

@@ -19,6 +19,7 @@ import numba
 import numpy as np
 
 from .kernel_threads import KernelThreads, part_range, run_parts
+from .mesh_median import median3x3_nearest
 
 __all__ = ["NoiseExcess", "filtered_noise_excess", "excess_at", "NOISE_SAMPLE_STEP_PX", "NOISE_EXCESS_TOLERANCE",
            "NOISE_BOX_PX"]
@@ -109,9 +110,7 @@ def filtered_noise_excess(filt: np.ndarray, rms: np.ndarray, white_gain: float, 
     if not np.any(ratio > 1.0):
         return None
     if ny >= 3 and nx >= 3:
-        from scipy.ndimage import median_filter
-
-        ratio = median_filter(ratio, size=3, mode="nearest")
+        ratio = median3x3_nearest(ratio)
         if not np.any(ratio > 1.0):
             return None
     return NoiseExcess(ratio.astype(np.float32), _linear_axis(H, ny), _linear_axis(W, nx))
