@@ -753,6 +753,12 @@ def cmd_mission(args) -> int:
                       f"{v['sigma_ratio']['band'][0]:.3f}-{v['sigma_ratio']['band'][1]:.3f}), bias z "
                       f"{v['bias_z']['value']:+.2f}, beyond 3 sigma {v['beyond_3_sigma']['value']:.1%}, max |z| "
                       f"{v['max_abs_z']:.2f}")
+        ds = sm.get("data_snooping")
+        if ds:
+            t = ds["mean_w2_test"]
+            print(f"  data snooping: {ds['observations_rejected']} observations rejected in {ds['trials_with_rejections']}"
+                  f" trials; photo w mean square before snooping {ds['mean_w2']:.3f} +- {ds['mean_w2_standard_error']:.3f}"
+                  f" (z {t['value']:+.2f}, |z| <= {t['band'][1]:g})")
         print(f"  {len(sm['failures'])} failed tests" + (": " + "; ".join(sm["failures"][:6]) if sm["failures"] else ""))
     print(f"outputs in {Path(args.out).resolve()}")
     return EXIT_TESTS_FAILED if campaign is not None and campaign["summary"]["failures"] else 0

@@ -409,6 +409,9 @@ def test_mission_command_campaign_resumes(tmp_path, capsys):
     # the groups' cross terms, in campaign.json and the report: three pairs per coordinate and angle
     assert {len(v) for v in camp["single_model_cross_terms"].values()} == {3}
     assert "Cross terms between the groups" in report and "photogrammetric x orbital" in report
+    # the data snooping's campaign test, in campaign.json and on the console; its outcome in the report
+    assert camp["data_snooping"]["mean_w2_test"]["n"] == 2 and "data snooping:" in first
+    assert "Data snooping (Baarda" in report
     batches = sorted((out / "batches").iterdir())
     stamp = [b.stat().st_mtime_ns for b in batches]
     # the same command again: the batches on disk are kept, none is run again; with --products the measuring
