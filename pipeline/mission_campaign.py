@@ -56,8 +56,9 @@ TAIL_3_SIGMA = float(2 * stats.norm.sf(3.0))
 ANGLES = ("omega", "phi", "kappa")
 FT_PER_M = 1.0 / 0.3048
 #: the batches' columns' version: another version's folder is refused, not mixed (2: the single-model shares and
-#: the distance along the track; 3: the groups' shares of the orientation; 4: the error sources' own draws)
-_VERSION = 4
+#: the distance along the track; 3: the groups' shares of the orientation; 4: the error sources' own draws; 5: the
+#: data snooping's columns)
+_VERSION = 5
 
 
 def trial_row(run, trial: int, seed: int) -> dict:
