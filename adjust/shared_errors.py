@@ -16,6 +16,12 @@ adjust/gauss_helmert.py ``group_covariances``), so errors ``dl_k = sum_s w_ks e_
 ``e_s ~ N(0, sigma_s^2 I_2)`` give ``N^-1 (sum_s sigma_s^2 M_s M_s' ) N^-1`` with ``M_s = sum_k w_ks T_k``, of
 which ``N^-1 (sum_k sum_s sigma_s^2 w_ks^2 T_k T_k') N^-1`` is already in ``N^-1``. The difference is added.
 Written here because no least-squares library takes a covariance that couples the eliminated points' blocks.
+
+The same map gives one set of sources' part of an error (:func:`source_part`): the solution's move
+``-N^-1 sum_s M_s e_s`` for those sources' draws ``e_s`` and its booked covariance
+``N^-1 (sum_s sigma_s^2 M_s M_s') N^-1``. A campaign's scoring uses it for the reseau's calibration, a part drawn
+exactly as booked (docs/mission.md "The photogrammetric share without the reseau's
+calibration").
 """
 
 from __future__ import annotations
@@ -24,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["SharedErrors", "shared_covariance"]
+__all__ = ["SharedErrors", "shared_covariance", "source_part"]
 
 
 @dataclass(frozen=True)
@@ -71,3 +77,39 @@ def shared_covariance(Ninv: np.ndarray, T: np.ndarray, shared: SharedErrors) -> 
             own += (s2[s] * w * w) * (T[k] @ T[k].T)
     every = np.einsum("s,sia,sja->ij", s2, M, M)
     return Ninv @ (every - own) @ Ninv
+
+
+def source_part(Ninv: np.ndarray, T: np.ndarray, shared: SharedErrors, sources, draws_mm: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """What some of the shared sources' draws do to the solution, linearised (the module docstring), and the
+    covariance the adjustment books for that part.
+
+    Parameters
+    ----------
+    Ninv, T, shared : as :func:`shared_covariance`.
+    sources : sequence of int (m,)
+        The sources (indices into ``shared.names``) whose part is wanted.
+    draws_mm : ndarray (m, 2)
+        Their errors per plate axis (mm).
+
+    Returns
+    -------
+    dx : ndarray (n,)
+        The solution's move ``-N^-1 sum_s M_s e_s`` (a-priori units, globals first, then each point's 3).
+    cov : ndarray (n, n)
+        Its booked covariance ``N^-1 (sum_s sigma_s^2 M_s M_s') N^-1`` (the axes independent).
+    """
+    idx = {int(s): i for i, s in enumerate(sources)}
+    e = np.asarray(draws_mm, float).reshape(len(idx), 2)
+    n = Ninv.shape[0]
+    M = np.zeros((len(idx), n, 2))
+    for k, load in enumerate(shared.loadings):
+        for s, w in load:
+            i = idx.get(int(s))
+            if i is not None:
+                M[i] += w * T[k]
+    sig = np.asarray(shared.sigma_mm, float)[list(idx)]
+    dx = -Ninv @ np.einsum("ina,ia->n", M, e)
+    G = np.einsum("ij,mja->mia", Ninv, M)  # (m, n, 2): each source's gain per axis
+    cov = np.einsum("m,mia,mja->ij", sig**2, G, G)
+    return dx, cov

@@ -61,6 +61,7 @@ from stellarframe.scenes.units import RAD_PER_ARCSEC
 from .budget import residual_systematics_um, simulated_distortion_calibration
 from .mission_products import MissionProducts, StellarFrame, TerrainScans
 from .stellar import measure_stellar, prior_attitude_scene, score_stellar, stellar_image, team_scene
+from .reseau_part import reseau_calibration_part
 from .single_model import single_model_analysis
 from .triangulate import landmark_columns
 
@@ -656,6 +657,15 @@ def score(measured: MissionMeasured, products: MissionProducts, truth: MissionTr
         for c, axis in enumerate(("along", "cross", "up")):
             cols[f"{g}_error_{axis}_m"] = v["error"].points_acu_m[:, c]
             cols[f"{g}_sigma_{axis}_m"] = v["sigma"].points_acu_m[:, c]
+    # the reseau calibration's part of the photogrammetric share (pipeline/reseau_part.py): one draw a trial,
+    # exactly as booked, which a campaign sets at its expectation
+    glass = truth.exposures[0].frame.camera.reseau
+    part = reseau_calibration_part(design, obs, sol, {(int(r), int(c)): glass.calibrated_mm[q] - glass.true_mm[q]
+                                                      for q, (r, c) in enumerate(zip(glass.rows, glass.cols))})
+    if part is not None:
+        for c, axis in enumerate(("along", "cross", "up")):
+            cols[f"reseau_error_{axis}_m"] = part[0].points_acu_m[:, c]
+            cols[f"reseau_sigma_{axis}_m"] = part[1].points_acu_m[:, c]
     ii, st, an = design.layout()
     sig_g = np.sqrt(np.diag(sol.cov_global))
     ang_err = (sol.x_global[an].reshape(-1, 3) - ang_true) / RAD_PER_ARCSEC
@@ -710,7 +720,10 @@ def score(measured: MissionMeasured, products: MissionProducts, truth: MissionTr
                          # each group's share of this frame's orientation (pipeline/single_model.py)
                          "single_model": {g: {q: dict(zip(("omega", "phi", "kappa"),
                                                           (v[q].angles_rad[j] / RAD_PER_ARCSEC).tolist()))
-                                              for q in ("error", "sigma")} for g, v in per_group.items()}}
+                                              for q in ("error", "sigma")} for g, v in per_group.items()},
+                         **({} if part is None else {"reseau_part": {q: dict(zip(("omega", "phi", "kappa"),
+                                                                                (v.angles_rad[j] / RAD_PER_ARCSEC).tolist()))
+                                                                     for q, v in zip(("error", "sigma"), part)}})}
                         for j in range(nf)],
         "camera": {"error_um": ((sol.x_global[ii] - [cam.principal_point_mm[0], cam.principal_point_mm[1],
                                                      cam.focal_length_mm]) * 1e3).tolist(),

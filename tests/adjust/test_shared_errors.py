@@ -14,9 +14,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from stellarframe.adjust.frame_adjustment import build_and_solve, simulate_observations, source_covariances
+from stellarframe.adjust.frame_adjustment import build_and_solve, photo_gains, simulate_observations, source_covariances
 from stellarframe.adjust.gopss_cases import design_from_scene
-from stellarframe.adjust.shared_errors import SharedErrors, shared_covariance
+from stellarframe.adjust.shared_errors import SharedErrors, shared_covariance, source_part
 from stellarframe.scenes.loader import load_scene
 
 from ..conftest import SCENES
@@ -53,31 +53,51 @@ def shared_problem():
     return design, obs, own, shared
 
 
-def test_the_adjustment_propagates_the_full_observation_covariance(shared_problem):
-    design, obs, own, shared = shared_problem
-    sol = build_and_solve(design, obs)
-    n_obs = len(design.visible)
-    # the oracle: the full covariance of the 2 n_obs photo coordinates, and the gain by finite differences
-    L = np.zeros((2 * n_obs, 2 * len(shared.names)))
+def _state(s):
+    """A solution's parameters as one vector: globals first, then each point's 3 (photo_gains' order)."""
+    return np.concatenate([s.x_global, s.points.ravel()])
+
+
+def _source_loadings(shared: SharedErrors, n_obs: int, sources) -> np.ndarray:
+    """(2 n_obs, 2 m): the photo coordinates' errors per unit error of the ``sources`` (m), axes interleaved."""
+    L = np.zeros((2 * n_obs, 2 * len(sources)))
+    col = {int(s): i for i, s in enumerate(sources)}
     for k, ld in enumerate(shared.loadings):
         for s, w in ld:
-            L[2 * k:2 * k + 2, 2 * s:2 * s + 2] = w * np.eye(2)
-    # each observation's own part (what ``own`` books beyond its shares of the sources) plus the sources' L S L'
-    sigma_full = L @ np.diag(np.repeat(shared.sigma_mm**2, 2)) @ L.T + np.eye(2 * n_obs) * design.sigma_image_mm**2
+            if int(s) in col:
+                i = col[int(s)]
+                L[2 * k:2 * k + 2, 2 * i:2 * i + 2] = w * np.eye(2)
+    return L
+
+
+@pytest.fixture(scope="module")
+def finite_difference_gain(shared_problem):
+    """The estimator's gain (n, 2 n_obs) by central differences of whole solves: the oracle that does not use the
+    module's algebra."""
+    design, obs, _, _ = shared_problem
+    n_obs = len(design.visible)
     base = build_and_solve(design, obs, covariance=False)
-
-    def state(s):
-        return np.concatenate([s.x_global, s.points.ravel()])
-
-    K = np.zeros((state(base).size, 2 * n_obs))
+    K = np.zeros((_state(base).size, 2 * n_obs))
     for k in range(n_obs):
         for c in range(2):
             p, m = obs.photo_mm.copy(), obs.photo_mm.copy()
             p[k, c] += STEP_MM
             m[k, c] -= STEP_MM
-            K[:, 2 * k + c] = (state(build_and_solve(design, dataclasses.replace(obs, photo_mm=p), covariance=False))
-                               - state(build_and_solve(design, dataclasses.replace(obs, photo_mm=m), covariance=False))
+            K[:, 2 * k + c] = (_state(build_and_solve(design, dataclasses.replace(obs, photo_mm=p), covariance=False))
+                               - _state(build_and_solve(design, dataclasses.replace(obs, photo_mm=m), covariance=False))
                                ) / (2 * STEP_MM)
+    return K
+
+
+def test_the_adjustment_propagates_the_full_observation_covariance(shared_problem, finite_difference_gain):
+    design, obs, own, shared = shared_problem
+    sol = build_and_solve(design, obs)
+    n_obs = len(design.visible)
+    # the oracle: the full covariance of the 2 n_obs photo coordinates, and the gain by finite differences
+    L = _source_loadings(shared, n_obs, range(len(shared.names)))
+    # each observation's own part (what ``own`` books beyond its shares of the sources) plus the sources' L S L'
+    sigma_full = L @ np.diag(np.repeat(shared.sigma_mm**2, 2)) @ L.T + np.eye(2 * n_obs) * design.sigma_image_mm**2
+    K = finite_difference_gain
     image_share = K @ sigma_full @ K.T
     shares = source_covariances(design, obs, sol)
     got = shares["image"][2]
@@ -92,3 +112,30 @@ def test_the_adjustment_propagates_the_full_observation_covariance(shared_proble
     dg = np.sqrt(np.diag(sol.cov_global))
     assert np.max(np.abs(total_g - sol.cov_global) / np.outer(dg, dg)) < 1e-7
     assert n1 == sol.cov_global.shape[0]
+
+
+def test_a_source_part_is_what_those_sources_alone_do(shared_problem, finite_difference_gain):
+    # some sources' draws (the reseau's calibration in a flight, pipeline/reseau_part.py): the solution's move
+    # equals a solve with only their errors added, and the booked covariance of that part equals the
+    # finite-difference gain times their covariance (both relative to each parameter's whole image sigma)
+    design, obs, _, shared = shared_problem
+    n_obs = len(design.visible)
+    sol = build_and_solve(design, obs)
+    Ninv, _, T = photo_gains(design, obs, sol)
+    picked = [0, 2, 3]
+    draws = np.random.default_rng(5).standard_normal((len(picked), 2)) * shared.sigma_mm[picked][:, None]
+    dx, cov = source_part(Ninv, T, shared, picked, draws)
+    K = finite_difference_gain
+    L_all = _source_loadings(shared, n_obs, range(len(shared.names)))
+    whole = K @ (L_all @ np.diag(np.repeat(shared.sigma_mm**2, 2)) @ L_all.T
+                 + np.eye(2 * n_obs) * design.sigma_image_mm**2) @ K.T
+    d = np.sqrt(np.diag(whole))
+    L = _source_loadings(shared, n_obs, picked)
+    ref = K @ L @ np.diag(np.repeat(shared.sigma_mm[picked] ** 2, 2)) @ L.T @ K.T
+    assert np.max(np.abs(cov - ref) / np.outer(d, d)) < GAIN_REL
+    # the part is a real part: a tenth of the whole's variance or more in some parameter
+    assert np.max(np.diag(ref) / d**2) > 0.1
+    errors = obs.photo_mm + (L @ draws.ravel()).reshape(-1, 2)
+    moved = (_state(build_and_solve(design, dataclasses.replace(obs, photo_mm=errors), covariance=False))
+             - _state(build_and_solve(design, obs, covariance=False)))
+    assert np.max(np.abs(dx - moved) / d) < GAIN_REL
