@@ -79,6 +79,12 @@ class FrameDesign:
     def n_frames(self):
         return len(self.dt_s)
 
+    def interior_covariance(self) -> np.ndarray:
+        """(3, 3) mm^2: the prior covariance of the camera constants (x0, y0, f) the adjustment books."""
+        if self.interior_cov_mm2 is not None:
+            return np.asarray(self.interior_cov_mm2, float)
+        return np.diag([self.sigma_pp_mm**2, self.sigma_pp_mm**2, self.sigma_f_mm**2])
+
     def layout(self):
         """Slices of x1: interior (3), stations (6 or 3 nf), angles (3 nf)."""
         nf = self.n_frames
@@ -323,9 +329,7 @@ def assemble(design: FrameDesign, obs: Observations) -> dict:
     if obs.altimeter_m is not None:
         blocks += [ConditionBlock(np.atleast_1d(obs.altimeter_m[j]), np.eye(1) * design.altimeter_sigma_m**2, None,
                                   None, name=f"altimeter frame {j}") for j in range(design.n_frames)]
-    icov = (np.diag([design.sigma_pp_mm**2, design.sigma_pp_mm**2, design.sigma_f_mm**2])
-            if design.interior_cov_mm2 is None else np.asarray(design.interior_cov_mm2, float))
-    priors = [Prior(obs.interior_prior, icov,
+    priors = [Prior(obs.interior_prior, design.interior_covariance(),
                     np.arange(ii.start, ii.stop), name="camera calibration")]
     if design.orbit is not None:
         priors.append(Prior(np.asarray(obs.station_prior, float), design.elements_cov, np.arange(st.start, st.stop),

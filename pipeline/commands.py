@@ -759,10 +759,12 @@ def cmd_mission(args) -> int:
             print(f"  data snooping: {ds['observations_rejected']} observations rejected in {ds['trials_with_rejections']}"
                   f" trials; photo w mean square before snooping {ds['mean_w2']:.3f} +- {ds['mean_w2_standard_error']:.3f}"
                   f" (z {t['value']:+.2f}, |z| <= {t['band'][1]:g})")
-        rp = sm.get("reseau_part")
-        if rp:
-            print("  photogrammetric share without the reseau's calibration, pooled ratio (z): " + ", ".join(
-                f"{q} {v['rest']['sigma_ratio']['value']:.3f} ({v['rest']['bias_z']['value']:+.2f})" for q, v in rp.items()))
+        dp = sm.get("drawn_parts")
+        if dp:
+            print("  photogrammetric share without its drawn parts (the reseau's calibration, the camera's prior), "
+                  "pooled ratio (bias z): " + ", ".join(
+                      f"{q} {v['rest']['sigma_ratio']['value']:.3f} ({v['rest']['bias_z']['value']:+.2f})"
+                      for q, v in dp.items()))
         print(f"  {len(sm['failures'])} failed tests" + (": " + "; ".join(sm["failures"][:6]) if sm["failures"] else ""))
     print(f"outputs in {Path(args.out).resolve()}")
     return EXIT_TESTS_FAILED if campaign is not None and campaign["summary"]["failures"] else 0

@@ -61,7 +61,7 @@ from stellarframe.scenes.units import RAD_PER_ARCSEC
 from .budget import residual_systematics_um, simulated_distortion_calibration
 from .mission_products import MissionProducts, StellarFrame, TerrainScans
 from .stellar import measure_stellar, prior_attitude_scene, score_stellar, stellar_image, team_scene
-from .reseau_part import reseau_calibration_part
+from .drawn_parts import drawn_parts
 from .single_model import single_model_analysis
 from .triangulate import landmark_columns
 
@@ -657,15 +657,15 @@ def score(measured: MissionMeasured, products: MissionProducts, truth: MissionTr
         for c, axis in enumerate(("along", "cross", "up")):
             cols[f"{g}_error_{axis}_m"] = v["error"].points_acu_m[:, c]
             cols[f"{g}_sigma_{axis}_m"] = v["sigma"].points_acu_m[:, c]
-    # the reseau calibration's part of the photogrammetric share (pipeline/reseau_part.py): one draw a trial,
-    # exactly as booked, which a campaign sets at its expectation
+    # the parts of the photogrammetric share that the simulation draws as booked (pipeline/drawn_parts.py): the
+    # reseau's calibration (one glass) and the camera constants' prior, which a campaign takes out of the share
     glass = truth.exposures[0].frame.camera.reseau
-    part = reseau_calibration_part(design, obs, sol, {(int(r), int(c)): glass.calibrated_mm[q] - glass.true_mm[q]
-                                                      for q, (r, c) in enumerate(zip(glass.rows, glass.cols))})
-    if part is not None:
+    parts = drawn_parts(design, obs, sol, {(int(r), int(c)): glass.calibrated_mm[q] - glass.true_mm[q]
+                                           for q, (r, c) in enumerate(zip(glass.rows, glass.cols))})
+    for name, (err, sig) in parts.items():
         for c, axis in enumerate(("along", "cross", "up")):
-            cols[f"reseau_error_{axis}_m"] = part[0].points_acu_m[:, c]
-            cols[f"reseau_sigma_{axis}_m"] = part[1].points_acu_m[:, c]
+            cols[f"drawn_{name}_error_{axis}_m"] = err.points_acu_m[:, c]
+            cols[f"drawn_{name}_sigma_{axis}_m"] = sig.points_acu_m[:, c]
     ii, st, an = design.layout()
     sig_g = np.sqrt(np.diag(sol.cov_global))
     ang_err = (sol.x_global[an].reshape(-1, 3) - ang_true) / RAD_PER_ARCSEC
@@ -721,9 +721,10 @@ def score(measured: MissionMeasured, products: MissionProducts, truth: MissionTr
                          "single_model": {g: {q: dict(zip(("omega", "phi", "kappa"),
                                                           (v[q].angles_rad[j] / RAD_PER_ARCSEC).tolist()))
                                               for q in ("error", "sigma")} for g, v in per_group.items()},
-                         **({} if part is None else {"reseau_part": {q: dict(zip(("omega", "phi", "kappa"),
-                                                                                (v.angles_rad[j] / RAD_PER_ARCSEC).tolist()))
-                                                                     for q, v in zip(("error", "sigma"), part)}})}
+                         # the share's drawn parts (pipeline/drawn_parts.py)
+                         "drawn_parts": {name: {q: dict(zip(("omega", "phi", "kappa"),
+                                                            (v.angles_rad[j] / RAD_PER_ARCSEC).tolist()))
+                                                for q, v in zip(("error", "sigma"), pv)} for name, pv in parts.items()}}
                         for j in range(nf)],
         "camera": {"error_um": ((sol.x_global[ii] - [cam.principal_point_mm[0], cam.principal_point_mm[1],
                                                      cam.focal_length_mm]) * 1e3).tolist(),

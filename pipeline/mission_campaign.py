@@ -43,6 +43,7 @@ from .campaign import trial_seed
 from .mission import fly, systematic_sigma_um, with_seed
 from .outputs import write_json, write_parquet
 from .scheduling import progress_bar, run_on_dask
+from .drawn_parts import DRAWN_PARTS
 from .single_model import SINGLE_MODEL_SOURCES
 
 __all__ = ["run_mission_campaign", "summarise_rows", "trial_row", "COORDS", "ANGLES", "FT_PER_M"]
@@ -57,7 +58,7 @@ ANGLES = ("omega", "phi", "kappa")
 FT_PER_M = 1.0 / 0.3048
 #: the batches' columns' version: another version's folder is refused, not mixed (2: the single-model shares and
 #: the distance along the track; 3: the groups' shares of the orientation; 4: the error sources' own draws; 5: the
-#: data snooping's columns; 6: the reseau calibration's part of the photogrammetric share)
+#: data snooping's columns; 6: the photogrammetric share's drawn parts)
 _VERSION = 6
 
 
@@ -77,9 +78,10 @@ def trial_row(run, trial: int, seed: int) -> dict:
             for g in groups:  # the single-model shares (pipeline/single_model.py)
                 row[f"sm_{g}_lm{n}_{k}_error_m"] = float(c[f"{g}_error_{k}_m"][i])
                 row[f"sm_{g}_lm{n}_{k}_sigma_m"] = float(c[f"{g}_sigma_{k}_m"][i])
-            if f"reseau_error_{k}_m" in c:  # the reseau calibration's part of the photogrammetric share
-                row[f"rp_lm{n}_{k}_error_m"] = float(c[f"reseau_error_{k}_m"][i])
-                row[f"rp_lm{n}_{k}_sigma_m"] = float(c[f"reseau_sigma_{k}_m"][i])
+            for part in DRAWN_PARTS:  # the photogrammetric share's drawn parts (pipeline/drawn_parts.py)
+                if f"drawn_{part}_error_{k}_m" in c:
+                    row[f"dp_{part}_lm{n}_{k}_error_m"] = float(c[f"drawn_{part}_error_{k}_m"][i])
+                    row[f"dp_{part}_lm{n}_{k}_sigma_m"] = float(c[f"drawn_{part}_sigma_{k}_m"][i])
     for o in rec["orientation"]:
         for a in ANGLES:
             row[f"f{o['frame']}_{a}_error_arcsec"] = float(o["error_arcsec"][a])
@@ -87,9 +89,9 @@ def trial_row(run, trial: int, seed: int) -> dict:
             for g, v in o["single_model"].items():  # the groups' shares of the orientation
                 row[f"sm_{g}_f{o['frame']}_{a}_error_arcsec"] = float(v["error"][a])
                 row[f"sm_{g}_f{o['frame']}_{a}_sigma_arcsec"] = float(v["sigma"][a])
-            if "reseau_part" in o:
-                row[f"rp_f{o['frame']}_{a}_error_arcsec"] = float(o["reseau_part"]["error"][a])
-                row[f"rp_f{o['frame']}_{a}_sigma_arcsec"] = float(o["reseau_part"]["sigma"][a])
+            for part, v in o.get("drawn_parts", {}).items():
+                row[f"dp_{part}_f{o['frame']}_{a}_error_arcsec"] = float(v["error"][a])
+                row[f"dp_{part}_f{o['frame']}_{a}_sigma_arcsec"] = float(v["sigma"][a])
     for name, e, s in zip(rec["camera"]["parameters"], rec["camera"]["error_um"], rec["camera"]["sigma_um"]):
         row[f"camera_{name}_error_um"] = float(e)
         row[f"camera_{name}_sigma_um"] = float(s)
@@ -240,34 +242,36 @@ def _snooping_summary(ok: list[dict]) -> dict | None:
             "failed": [] if bt.passed else [bt.describe()]}
 
 
-def _reseau_part_summary(ok: list[dict], prefixes: list[str], unit: str, name: str, failures: list[str]) -> dict | None:
-    """The photogrammetric share taken apart at the reseau's calibration (pipeline/reseau_part.py), per item
-    column stem of ``prefixes`` (``lm0_along``, ``f0_phi``, ...):
+def _drawn_parts_summary(ok: list[dict], prefixes: list[str], unit: str, name: str, failures: list[str]) -> dict | None:
+    """The photogrammetric share without its drawn parts (pipeline/drawn_parts.py: the reseau's calibration and
+    the camera constants' prior, each one draw a trial as booked), per item column stem of ``prefixes``
+    (``lm0_along``, ``f0_phi``, ...):
 
-    - ``rest``: the share without the reseau part, ``e - r``, over its booked sigma ``sqrt(s^2 - s_r^2)`` (``e``,
-      ``s`` the share's error and sigma; ``r``, ``s_r`` the part's), pooled (:func:`_pooled`). This is the test of
-      what the pixels measured (the crosses, the targets, the film correction's remainder) and of the camera
-      constants' prior. On the strip the reseau part is ~80 % of the share's variance and is drawn exactly as
-      booked, so it sets most of the share's trial-to-trial noise; without it the rest's excess is seen with
-      about a fifth of the share's standard error in units of the share's variance.
-    - ``cross_term``: each trial's mean of ``2 r (e - r) / s^2``, zero in expectation (the rest is independent
-      of the glass's calibration), tested like :func:`_cross_terms`.
-    - ``reseau``: the part over its own sigma, pooled: context, not a failure (it is the simulation's draw).
+    - ``rest``: ``e - d`` over ``sqrt(s^2 - s_d^2)`` (``e``, ``s`` the share's error and sigma; ``d`` the drawn
+      parts' sum, ``s_d^2`` their booked variances' sum: the two are independent sources), pooled
+      (:func:`_pooled`). This is the test of what the pixels measured (the crosses, the targets, the film
+      correction's remainder). Where the drawn parts are most of the share's variance (the strip's orientation:
+      ~85 %) they set most of its trial-to-trial noise; without them an excess of the rest is seen with a fraction
+      ``~ s_rest^2 / s^2`` of the share's standard error (in units of the share's variance).
+    - ``cross_term``: each trial's mean of ``2 d (e - d) / s^2``, zero in expectation (the rest is independent of
+      the glass's calibration and of the camera's prior), tested like :func:`_cross_terms`.
+    - per part: its own pooled ratio and bias, context (the simulation's draws), not a failure.
 
-    Failures of the first two are appended to ``failures``; None for rows without the part."""
-    if f"rp_{prefixes[0]}_error_{unit}" not in ok[0]:
+    Failures of the first two are appended to ``failures``; None for rows without the parts."""
+    parts = [p for p in DRAWN_PARTS if f"dp_{p}_{prefixes[0]}_error_{unit}" in ok[0]]
+    if not parts:
         return None
 
     def col(fmt: str) -> np.ndarray:
         return np.array([[r[fmt.format(p)] for p in prefixes] for r in ok])
 
     e, s = col("sm_photogrammetric_{}_error_" + unit), col("sm_photogrammetric_{}_sigma_" + unit)
-    er, sr = col("rp_{}_error_" + unit), col("rp_{}_sigma_" + unit)
-    s_rest = np.sqrt(np.maximum(s**2 - sr**2, 0.0))
-    rest = _pooled((e - er) / s_rest, f"{name} photogrammetric share without the reseau part")
-    cross, mean, se = bias_test(np.mean(2 * er * (e - er) / s**2, axis=1),
-                                name=f"{name} reseau part x the rest cross term z")
-    stem = f"{name} photogrammetric share without the reseau part"
+    own = {p: (col(f"dp_{p}_{{}}_error_{unit}"), col(f"dp_{p}_{{}}_sigma_{unit}")) for p in parts}
+    d = sum(v[0] for v in own.values())
+    s_rest = np.sqrt(np.maximum(s**2 - sum(v[1] ** 2 for v in own.values()), 0.0))
+    stem = f"{name} photogrammetric share without its drawn parts"
+    rest = _pooled((e - d) / s_rest, stem)
+    cross, mean, se = bias_test(np.mean(2 * d * (e - d) / s**2, axis=1), name=f"{name} drawn parts x the rest cross term z")
     failures += [f"{stem} {what} {v['value']:.4g} outside {v['band']}"
                  for what, v in (("pooled sigma ratio", rest["sigma_ratio"]), ("pooled bias z", rest["bias_z"]))
                  if not v["passed"]]
@@ -275,7 +279,8 @@ def _reseau_part_summary(ok: list[dict], prefixes: list[str], unit: str, name: s
         failures.append(cross.describe())
     return {"rest": rest, "rest_part_of_variance": float(np.mean(s_rest**2) / np.mean(s**2)),
             "cross_term": {"mean": mean, "standard_error": se, "z": cross.record()},
-            "reseau": _pooled(er / sr, f"{name} reseau part")}
+            "parts": {p: {**_pooled(er / sr, f"{name} {p} part"), "part_of_variance": float(np.mean(sr**2) / np.mean(s**2))}
+                      for p, (er, sr) in own.items()}}
 
 
 def summarise_rows(rows: list[dict]) -> dict:
@@ -336,15 +341,15 @@ def summarise_rows(rows: list[dict]) -> dict:
             for a in ANGLES:
                 cross[a] = _cross_terms(ok, groups, [f"f{j}_{a}" for j in range(n_f)], "arcsec", f"orientation {a}",
                                         failures)
-    reseau_parts: dict = {}
+    drawn: dict = {}
     if "photogrammetric" in single:
         items = [(k, [f"lm{i}_{k}" for i in range(n_lm)], "m", f"landmark {k}") for k in COORDS]
         items += [(a, [f"f{j}_{a}" for j in range(n_f)], "arcsec", f"orientation {a}") for a in ANGLES
                   if a in single["photogrammetric"]]
         for key, prefixes, unit, name in items:
-            part = _reseau_part_summary(ok, prefixes, unit, name, failures)
+            part = _drawn_parts_summary(ok, prefixes, unit, name, failures)
             if part is not None:
-                reseau_parts[key] = part
+                drawn[key] = part
     ori: dict = {}
     for a in ANGLES:
         e = np.array([[r[f"f{j}_{a}_error_arcsec"] for j in range(n_f)] for r in ok])
@@ -368,7 +373,7 @@ def summarise_rows(rows: list[dict]) -> dict:
     if snooping is not None:
         failures += snooping.pop("failed")
     out.update({"landmarks": lm, "single_model": single, "single_model_cross_terms": cross,
-                "reseau_part": reseau_parts or None,
+                "drawn_parts": drawn or None,
                 "draws": _draws_summary(ok),
                 "orientation": ori, "chi2_rejection": chi.record(), "in_flight_calibration": in_flight,
                 "data_snooping": snooping,

@@ -222,27 +222,27 @@ def _cross_terms_table(campaign: dict) -> str:
             + _table(["coordinate or angle", "groups", "mean", "standard error", "z"], rows))
 
 
-def _reseau_part_table(campaign: dict) -> str:
-    """The photogrammetric share taken apart at the reseau's calibration (pipeline/mission_campaign.py
-    ``_reseau_part_summary``): per coordinate and angle the rest's pooled ratio and bias (tested), the cross term
-    (tested) and the reseau part's own ratio (context)."""
-    parts = campaign.get("reseau_part") or {}
+def _drawn_parts_table(campaign: dict) -> str:
+    """The photogrammetric share without its drawn parts (pipeline/mission_campaign.py ``_drawn_parts_summary``):
+    per coordinate and angle the rest's pooled ratio and bias (tested), the cross term (tested) and each drawn
+    part's own ratio (context)."""
+    dp = campaign.get("drawn_parts") or {}
     rows = [[q, v["rest_part_of_variance"], v["rest"]["sigma_ratio"]["value"],
              f"{v['rest']['sigma_ratio']['band'][0]:.3f}-{v['rest']['sigma_ratio']['band'][1]:.3f}",
              f"{v['rest']['bias_z']['value']:+.2f}", f"{v['cross_term']['mean']:+.3f} +- {v['cross_term']['standard_error']:.3f}",
-             v["reseau"]["sigma_ratio"]["value"],
-             f"{v['reseau']['sigma_ratio']['band'][0]:.3f}-{v['reseau']['sigma_ratio']['band'][1]:.3f}"]
-            for q, v in parts.items()]
+             "; ".join(f"{p} {w['sigma_ratio']['value']:.3f} ({w['part_of_variance']:.2f} of the variance)"
+                       for p, w in v["parts"].items())]
+            for q, v in dp.items()]
     if not rows:
         return ""
-    return ("<h3>The photogrammetric share without the reseau's calibration</h3><p>The register glass's calibration "
-            "errors are one draw a trial, exactly as booked; their part of the photogrammetric share is taken out "
-            "(the truth's draws through the adjustment's linear map), and the rest (the crosses, the targets, the "
-            "film correction's remainder, the camera constants' prior) is tested against its own sigma, with the "
-            "noise of its own draws only. The cross term of the two is zero in expectation (tested); the reseau "
-            "part's own ratio is context.</p>"
+    return ("<h3>The photogrammetric share without its drawn parts</h3><p>The register glass's calibration errors "
+            "and the camera constants' prior are one draw a trial each, exactly as booked; their parts of the "
+            "photogrammetric share (the truth's draws through the adjustment's linear map) are taken out, and the "
+            "rest (the crosses, the targets, the film correction's remainder) is tested against its own sigma, with "
+            "the noise of its own errors only. The cross term of the two is zero in expectation (tested); the drawn "
+            "parts' own ratios are context.</p>"
             + _table(["coordinate or angle", "rest's part of the variance", "rest's pooled ratio", "95 % band",
-                      "rest's bias z", "cross term", "reseau part's ratio", "95 % band"], rows))
+                      "rest's bias z", "cross term", "drawn parts' ratios"], rows))
 
 
 def _draws_table(campaign: dict) -> str:
@@ -307,7 +307,7 @@ def write_mission_report(stage: Path, scene, record: dict, cols: dict, campaign:
                                  "pooled bias z"], rows))
             parts.append(_orientation_campaign_table(sm))
             parts.append(_cross_terms_table(sm))
-            parts.append(_reseau_part_table(sm))
+            parts.append(_drawn_parts_table(sm))
             parts.append(_draws_table(sm))
             if trial_rows and record["frames"] > 3 and _strip_campaign_plot(stage / "strip.png", trial_rows):
                 parts.append("<p>Along the strip: each landmark's rms error over the trials against its predicted "

@@ -206,19 +206,23 @@ def test_one_flight_from_pixels_measured_where_the_truth_never_was(tmp_path):
         assert np.all(np.abs(z) < Z_MAX), (k, z)
     for x in rec["crosses"]:
         assert x["ok"] and max(abs(e) for e in x["error_px"]) < CROSS_TOL_PX
-    # the reseau calibration's part of the photogrammetric share (pipeline/reseau_part.py): a part of it, never
-    # more than the share, and the share's rest within its own sigma
+    # the photogrammetric share's drawn parts (pipeline/drawn_parts.py): parts of it, never more than the share
+    # together, and the share's rest within its own sigma
     for o in rec["orientation"]:
-        sh, part = o["single_model"]["photogrammetric"], o["reseau_part"]
+        sh, dp = o["single_model"]["photogrammetric"], o["drawn_parts"]
+        assert set(dp) == {"reseau", "camera"}
         for a in ("omega", "phi", "kappa"):
-            assert 0 < part["sigma"][a] <= sh["sigma"][a] * (1 + ADDITIVITY_REL)
-            rest = math.sqrt(sh["sigma"][a] ** 2 - part["sigma"][a] ** 2)
-            assert abs(sh["error"][a] - part["error"][a]) < Z_MAX * rest, (o["frame"], a)
+            s_d2 = sum(v["sigma"][a] ** 2 for v in dp.values())
+            assert all(v["sigma"][a] > 0 for v in dp.values()) and s_d2 <= sh["sigma"][a] ** 2 * (1 + ADDITIVITY_REL)
+            rest = sh["error"][a] - sum(v["error"][a] for v in dp.values())
+            assert abs(rest) < Z_MAX * math.sqrt(sh["sigma"][a] ** 2 - s_d2), (o["frame"], a)
     for k in ("along", "cross", "up"):
-        s_r, s_g = np.asarray(c[f"reseau_sigma_{k}_m"], float), np.asarray(c[f"photogrammetric_sigma_{k}_m"], float)
-        assert np.all((s_r > 0) & (s_r <= s_g * (1 + ADDITIVITY_REL)))
-        rest = np.asarray(c[f"photogrammetric_error_{k}_m"], float) - np.asarray(c[f"reseau_error_{k}_m"], float)
-        assert np.all(np.abs(rest) < Z_MAX * np.sqrt(s_g**2 - s_r**2)), k
+        s_g = np.asarray(c[f"photogrammetric_sigma_{k}_m"], float)
+        s_d2 = sum(np.asarray(c[f"drawn_{p}_sigma_{k}_m"], float) ** 2 for p in ("reseau", "camera"))
+        assert np.all(s_d2 <= s_g**2 * (1 + ADDITIVITY_REL))
+        rest = np.asarray(c[f"photogrammetric_error_{k}_m"], float) - sum(
+            np.asarray(c[f"drawn_{p}_error_{k}_m"], float) for p in ("reseau", "camera"))
+        assert np.all(np.abs(rest) < Z_MAX * np.sqrt(s_g**2 - s_d2)), k
     for s in rec["stellar"]:
         assert s["n_stars"] >= 20 and s["chi2_pvalue"] > 1e-3
     # the error sources' own draws, whitened from what the scoring holds (the matrices flown, the ephemeris, the
@@ -424,12 +428,13 @@ def test_mission_command_campaign_resumes(tmp_path, capsys):
     assert "Cross terms between the groups" in report and "photogrammetric x orbital" in report
     # the data snooping's campaign test, in campaign.json and on the console; its outcome in the report
     assert camp["data_snooping"]["mean_w2_test"]["n"] == 2 and "data snooping:" in first
-    assert "without the reseau's calibration" in first
+    assert "without its drawn parts" in first
     assert "Data snooping (Baarda" in report
-    # the photogrammetric share without the reseau's calibration, tested per coordinate and angle
-    assert set(camp["reseau_part"]) == {"along", "cross", "up", "omega", "phi", "kappa"}
-    assert camp["reseau_part"]["up"]["rest"]["sigma_ratio"]["n"] == 2
-    assert "without the reseau" in report
+    # the photogrammetric share without its drawn parts, tested per coordinate and angle
+    assert set(camp["drawn_parts"]) == {"along", "cross", "up", "omega", "phi", "kappa"}
+    assert camp["drawn_parts"]["up"]["rest"]["sigma_ratio"]["n"] == 2
+    assert set(camp["drawn_parts"]["up"]["parts"]) == {"reseau", "camera"}
+    assert "without its drawn parts" in report
     batches = sorted((out / "batches").iterdir())
     stamp = [b.stat().st_mtime_ns for b in batches]
     # the same command again: the batches on disk are kept, none is run again; with --products the measuring
@@ -543,37 +548,41 @@ def test_single_model_cross_terms_can_fail():
     assert all(out["single_model"]["photogrammetric"][k]["pooled"]["sigma_ratio"]["passed"] for k in COORDS)
 
 
-def test_reseau_part_summary_sees_the_measured_rest():
-    # the photogrammetric share of the strip's orientation: 9 frames of one draw a trial, 80 % of it the reseau
-    # calibration's part (pipeline/reseau_part.py). A rest 1.5x its sigma fails the rest's test over 60 trials,
-    # where the share's own pooled ratio (1.12 in expectation) cannot tell; a rest that follows the reseau part
-    # fails the cross term; independent parts at their sigmas pass
-    from stellarframe.pipeline.mission_campaign import _pooled, _reseau_part_summary
+def test_drawn_parts_summary_sees_the_measured_rest():
+    # the photogrammetric share of the strip's orientation: 9 frames of one draw a trial, 70 % of it the reseau
+    # calibration's part and 15 % the camera's prior (pipeline/drawn_parts.py). A rest 1.5x its sigma fails the
+    # rest's test over 60 trials, where the share's own pooled ratio (1.08 in expectation) cannot tell; a rest that
+    # follows the drawn parts fails the cross term; independent parts at their sigmas pass
+    from stellarframe.pipeline.mission_campaign import _drawn_parts_summary, _pooled
 
     rng = np.random.default_rng(6)
     stems = [f"f{j}_phi" for j in range(9)]
+    var = {"reseau": 0.7, "camera": 0.15, "rest": 0.15}
 
     def rows(rest_scale: float, follows: float) -> list[dict]:
         out = []
         for _ in range(60):
-            r = rng.normal(0.0, math.sqrt(0.8))
-            o = rest_scale * (follows * r / math.sqrt(0.8) * math.sqrt(0.2) + math.sqrt(1 - follows**2)
-                              * rng.normal(0.0, math.sqrt(0.2)))
+            d = {p: rng.normal(0.0, math.sqrt(var[p])) for p in ("reseau", "camera")}
+            unit_d = (d["reseau"] + d["camera"]) / math.sqrt(var["reseau"] + var["camera"])
+            o = rest_scale * math.sqrt(var["rest"]) * (follows * unit_d + math.sqrt(1 - follows**2) * rng.normal())
             row = {}
             for st in stems:
-                row.update({f"sm_photogrammetric_{st}_error_arcsec": r + o, f"sm_photogrammetric_{st}_sigma_arcsec": 1.0,
-                            f"rp_{st}_error_arcsec": r, f"rp_{st}_sigma_arcsec": math.sqrt(0.8)})
+                row.update({f"sm_photogrammetric_{st}_error_arcsec": d["reseau"] + d["camera"] + o,
+                            f"sm_photogrammetric_{st}_sigma_arcsec": 1.0})
+                for p in d:
+                    row.update({f"dp_{p}_{st}_error_arcsec": d[p], f"dp_{p}_{st}_sigma_arcsec": math.sqrt(var[p])})
             out.append(row)
         return out
 
     for scale, follows, passes in ((1.0, 0.0, True), (1.5, 0.0, False), (1.0, 0.6, False)):
         rs = rows(scale, follows)
         failures: list[str] = []
-        s = _reseau_part_summary(rs, stems, "arcsec", "orientation phi", failures)
+        s = _drawn_parts_summary(rs, stems, "arcsec", "orientation phi", failures)
         assert s is not None and (failures == []) == passes, (scale, follows, failures)
-        assert abs(s["rest_part_of_variance"] - 0.2) < 1e-12
+        assert abs(s["rest_part_of_variance"] - var["rest"]) < 1e-12
+        assert abs(s["parts"]["camera"]["part_of_variance"] - var["camera"]) < 1e-12
         if scale > 1:
-            assert any("without the reseau part pooled sigma ratio" in f for f in failures)
+            assert any("without its drawn parts pooled sigma ratio" in f for f in failures)
             share = _pooled(np.array([[r[f"sm_photogrammetric_{st}_error_arcsec"] for st in stems] for r in rs]), "share")
             assert share["sigma_ratio"]["passed"], share
         if follows:
