@@ -109,7 +109,11 @@ def _sandwich_covariance(J: np.ndarray, res: np.ndarray, shape: tuple, lag_px: i
     ``B (sum_l w_l C(l) M(l)) B`` with ``B = (J^T J)^-1``, ``C(l)`` the residuals' autocovariance at lag l,
     ``M(l) = sum_p J(p) J(p + l)^T`` and Bartlett weights ``w_l`` over lags up to ``lag_px`` (the spatial
     form of Newey and West's estimator; with white residuals it is the usual ``s^2 (J^T J)^-1``, scaled by
-    n / (n - p) for the parameters fitted). Why by hand: no library computes it on an image grid.
+    n / (n - p) for the parameters fitted). The residuals of correlated errors lose more to the fit than white
+    ones, about p of the field's ``n_eff = n / sum_l w_l rho(l)`` independent pixels (``rho`` the residuals'
+    autocorrelation), so the scale is ``n_eff / (n_eff - p)``: on 1,200 crosses over textured ground rendered as
+    the mission renders them, sum(e^2) / sum(sigma^2) 1.12 where ``n / (n - p)`` gave 1.26 (docs/mission.md "The
+    photogrammetric share without its drawn parts"). Why by hand: no library computes it on an image grid.
 
     The sum over lags is one correlation per parameter: ``sum_l K(l) M_ab(l) = sum_p J_a(p) (J_b * K)(p)``
     with the kernel ``K(l) = w_l C(l)`` and both the autocovariance and ``J_b * K`` correlations of the
@@ -129,7 +133,11 @@ def _sandwich_covariance(J: np.ndarray, res: np.ndarray, shape: tuple, lag_px: i
     JK = np.stack([correlate(Ji[b], K, mode="same") for b in range(p)])
     meat = np.einsum("aij,bij->ab", Ji, JK)
     meat = 0.5 * (meat + meat.T)
-    return B @ meat @ B * n / max(n - p, 1)
+    # the residuals lack what the fitted parameters absorbed: about p of the n_eff independent pixels a correlated
+    # field holds (n_eff = n / sum_l w_l rho(l), the effective number of the window's pixels; white residuals: n),
+    # so the meat is scaled by n_eff / (n_eff - p) (the n / (n - p) of white noise)
+    n_eff = n / max(float(K.sum()) / max(float(C[L, L]), 1e-300), 1.0)
+    return B @ meat @ B * n_eff / max(n_eff - p, 1.0)
 
 
 def fit_cross(img: np.ndarray, u0: float, v0: float, arm_px: float, half_px: float, *, free_shape: bool = False,
